@@ -1,0 +1,54 @@
+"""Checks applied once, at the planner's public boundary, to caller-supplied values."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.errors import InvalidInputError
+
+
+def finite_vector(value: Any, name: str, length: int) -> NDArray[np.float64]:
+    """``value`` as a float array of shape (length,), or InvalidInputError naming ``name``."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvalidInputError(
+            f"{name} must be a sequence of {length} numbers", argument=name
+        ) from None
+    if arr.shape != (length,):
+        raise InvalidInputError(
+            f"{name} must have shape ({length},); got {arr.shape}", argument=name
+        )
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"{name} must be finite; got {arr.tolist()}", argument=name)
+    return arr
+
+
+def finite_scalar(value: Any, name: str) -> float:
+    """``value`` as a finite float, or InvalidInputError naming ``name``."""
+    if isinstance(value, bool):
+        raise InvalidInputError(f"{name} must be a number, not a bool", argument=name)
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{name} must be a number; got {value!r}", argument=name) from None
+    if not math.isfinite(x):
+        raise InvalidInputError(f"{name} must be finite; got {x}", argument=name)
+    return x
+
+
+def positive_scalar(
+    value: Any, name: str, error: type[InvalidInputError] = InvalidInputError
+) -> float:
+    """``value`` as a finite float > 0, or ``error`` naming ``name``."""
+    try:
+        x = finite_scalar(value, name)
+    except InvalidInputError as exc:
+        raise error(str(exc), argument=name) from None
+    if x <= 0.0:
+        raise error(f"{name} must be > 0; got {x}", argument=name)
+    return x

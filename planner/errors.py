@@ -1,0 +1,48 @@
+"""Exceptions raised by the planner.
+
+Every failure the planner can report is a subclass of :class:`PlannerError`, which is
+itself a :class:`ValueError`. Each carries the name of the offending argument (or
+``None`` when no single argument is at fault) so callers can point at it.
+"""
+
+from __future__ import annotations
+
+
+class PlannerError(ValueError):
+    """Base class of every error the planner raises on purpose."""
+
+    def __init__(self, message: str, *, argument: str | None = None) -> None:
+        super().__init__(message)
+        self.argument = argument
+
+
+class InvalidInputError(PlannerError):
+    """An argument is malformed: wrong shape, non-finite or out of its domain."""
+
+
+class DurationError(InvalidInputError):
+    """The duration is not a positive finite number of seconds."""
+
+
+class UnknownFormError(InvalidInputError):
+    """The requested holonomy form or sign is not in the table."""
+
+
+class PhaseOrderError(InvalidInputError):
+    """The phase order is not a permutation of ('xi1', 'xi2', 'xi3')."""
+
+
+class TimeOutOfRangeError(InvalidInputError):
+    """A requested evaluation time lies outside [0, duration]."""
+
+
+class AmplitudeOverflowError(PlannerError):
+    """The plan's input amplitudes or states are not representable (overflow)."""
+
+
+class SingularOrientationError(PlannerError):
+    """A start or goal orientation is at or too close to theta = +-pi/2."""
+
+
+class UnreachablePoseError(PlannerError):
+    """A task-space pose cannot be reached by the arm."""

@@ -1,0 +1,161 @@
+"""Independent check of a plan: integrate the chained form numerically under its inputs.
+
+The closed form of :mod:`planner.chained` is not used here: the ODE of
+:func:`planner.chained.dynamics` is integrated with scipy's DOP853 (an 8th-order
+Dormand-Prince method, as the paper's GSL ``rk8pd``), restarted at every segment
+boundary where the inputs may jump.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.integrate import solve_ivp
+
+from planner.arguments import positive_scalar
+from planner.chained import dynamics
+from planner.errors import InvalidInputError
+from planner.plan import ChainedPlan, Segment
+from planner.trajectory import evaluation_times
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_RTOL = 1e-12
+"""Relative tolerance of the validation integrator (the paper's rk8pd setting)."""
+DEFAULT_ATOL = 1e-12
+"""Absolute tolerance of the validation integrator."""
+MIN_TOLERANCE = 1e-14
+"""Smallest tolerance accepted: below it DOP853 only chases rounding noise."""
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """Outcome of integrating the chained form under a plan's inputs.
+
+    Attributes
+    ----------
+    success : bool
+        Every segment integrated without a solver failure.
+    message : str
+        The solver's message for the first failure, or ``"ok"``.
+    t : ndarray, shape (N,)
+        Times at which the simulated state was recorded, s.
+    state : ndarray, shape (N, 6)
+        Simulated (xi, xi') at ``t``.
+    final_state : ndarray, shape (6,)
+        Simulated state at ``duration``.
+    final_error : float
+        Max-norm of ``final_state - (goal, 0)``.
+    max_deviation : float
+        Max over ``t`` of the max-norm between simulation and closed form.
+    nfev : int
+        Right-hand-side evaluations over all segments.
+    rtol, atol : float
+        The tolerances used.
+    """
+
+    success: bool
+    message: str
+    t: FloatArray
+    state: FloatArray
+    final_state: FloatArray
+    final_error: float
+    max_deviation: float
+    nfev: int
+    rtol: float
+    atol: float
+
+
+def tolerance(value: float, name: str) -> float:
+    """``value`` as an integrator tolerance in [1e-14, 1), or InvalidInputError."""
+    x = positive_scalar(value, name)
+    if not MIN_TOLERANCE <= x < 1.0:
+        raise InvalidInputError(f"{name} must lie in [{MIN_TOLERANCE}, 1); got {x}", argument=name)
+    return x
+
+
+def _segment_inputs(segment: Segment, omega: float) -> Callable[[float, FloatArray], FloatArray]:
+    """The ODE right-hand side with the segment's inputs, as solve_ivp wants it."""
+    a = np.array(segment.u_sin)
+    b = np.array(segment.u_cos)
+    t0 = segment.t_start
+
+    def rhs(t: float, z: FloatArray) -> FloatArray:
+        wt = omega * (t - t0)
+        return dynamics(z, a * math.sin(wt) + b * math.cos(wt))
+
+    return rhs
+
+
+def simulate(
+    plan: ChainedPlan,
+    times: ArrayLike | None = None,
+    *,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+) -> SimulationResult:
+    """Integrate the plan's inputs from its start state and compare with its claims.
+
+    Parameters
+    ----------
+    plan : ChainedPlan
+    times : array_like, shape (N,), optional
+        Sorted times in [0, duration] at which to compare simulation and closed form,
+        s; default the segment boundaries.
+    rtol, atol : float
+        DOP853 tolerances (each >= 1e-14).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    rtol = tolerance(rtol, "rtol")
+    atol = tolerance(atol, "atol")
+    t_out = np.sort(plan.boundaries if times is None else evaluation_times(times, plan.duration))
+    z = np.concatenate([plan.start, np.zeros(3)])
+    state = np.empty((t_out.size, 6))
+    state[t_out <= 0.0] = z
+    nfev = 0
+    success, message = True, "ok"
+    for seg in plan.segments:
+        inside = (t_out > seg.t_start) & (t_out <= seg.t_end)
+        sol = solve_ivp(
+            _segment_inputs(seg, plan.omega),
+            (seg.t_start, seg.t_end),
+            z,
+            method="DOP853",
+            rtol=rtol,
+            atol=atol,
+            t_eval=t_out[inside] if inside.any() else None,
+        )
+        nfev += int(sol.nfev)
+        if sol.status != 0:
+            success, message = False, f"{seg.name}: {sol.message}"
+            state[t_out > seg.t_start] = np.nan
+            break
+        if inside.any():
+            state[inside] = sol.y.T
+        z = sol.y[:, -1]
+    if not plan.segments:
+        state[:] = z
+    final = z if success else np.full(6, np.nan)
+    goal = np.concatenate([plan.goal, np.zeros(3)])
+    final_error = float(np.max(np.abs(final - goal))) if success else math.inf
+    predicted = plan.evaluate(t_out).state
+    max_dev = float(np.max(np.abs(state - predicted))) if success else math.inf
+    return SimulationResult(
+        success=success,
+        message=message,
+        t=t_out,
+        state=state,
+        final_state=final,
+        final_error=final_error,
+        max_deviation=max_dev,
+        nfev=nfev,
+        rtol=rtol,
+        atol=atol,
+    )
