@@ -1,0 +1,51 @@
+"""The validation integrator reports honestly, including when a plan is wrong."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from planner import InvalidInputError, plan, simulate
+
+
+def test_reports_work_and_tolerances() -> None:
+    p = plan([0, 0, 0], [1, 1, 1], 4.0)
+    tight = simulate(p, p.sample_times(10))
+    loose = simulate(p, p.sample_times(10), rtol=1e-6, atol=1e-6)
+    assert tight.success and loose.success
+    assert (tight.rtol, tight.atol, loose.rtol) == (1e-12, 1e-12, 1e-6)
+    assert tight.nfev > loose.nfev > 0
+    assert tight.final_error < 1e-11 < loose.final_error
+    assert tight.state.shape == (tight.t.size, 6)
+
+
+def test_detects_a_plan_that_does_not_land() -> None:
+    p = plan([0, 0, 0], [1, 1, 1], 4.0)
+    seg = p.segments[-1]
+    broken_seg = dataclasses.replace(seg, u_sin=(seg.u_sin[0] * 1.01, seg.u_sin[1]))
+    broken = dataclasses.replace(p, segments=(*p.segments[:-1], broken_seg))
+    result = simulate(broken, broken.sample_times(10))
+    assert result.final_error > 1e-3
+
+
+def test_simulation_does_not_use_the_closed_form_states() -> None:
+    p = plan([0, 0, 0], [1, 1, 1], 4.0)
+    lying = dataclasses.replace(p, segment_states=p.segment_states + 0.5)
+    result = simulate(lying, lying.sample_times(10))
+    assert result.final_error < 1e-11  # the inputs still land
+    assert result.max_deviation > 0.4  # but the claimed states are caught
+
+
+@pytest.mark.parametrize("bad", [0.0, 1e-16, 1.0, float("nan")])
+def test_tolerances_are_checked(bad: float) -> None:
+    p = plan([0, 0, 0], [1, 1, 1], 4.0)
+    with pytest.raises(InvalidInputError) as exc:
+        simulate(p, rtol=bad)
+    assert exc.value.argument == "rtol"
+
+
+def test_default_times_are_the_boundaries() -> None:
+    p = plan([0, 0, 0], [1, 1, 1], 4.0)
+    np.testing.assert_array_equal(simulate(p).t, p.boundaries)
