@@ -1,0 +1,591 @@
+"""The plan store: atomic commits, verification, id checks, LRU bound, concurrency, ENOSPC."""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import multiprocessing
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from service.store import (
+    STALE_TEMP_AGE_S,
+    CorruptPlanError,
+    InvalidPlanIdError,
+    PlanStore,
+    StoreError,
+    StoreFullError,
+    is_plan_id,
+)
+
+BIG = 10**9
+"""A bound no test reaches."""
+
+
+def plan_id(n: int | str) -> str:
+    """A well-formed id derived from ``n``."""
+    return hashlib.sha256(str(n).encode()).hexdigest()
+
+
+def response_of(pid: str, size: int = 64) -> bytes:
+    """Deterministic response bytes for ``pid``, as two workers computing it would produce."""
+    return json.dumps({"plan_id": pid, "pad": "x" * size}).encode()
+
+
+def log_of(pid: str, size: int = 256) -> bytes:
+    """Deterministic binary log bytes for ``pid``."""
+    seed = hashlib.sha256(pid.encode()).digest()
+    return (seed * (size // len(seed) + 1))[:size]
+
+
+def paths(root: Path, pid: str) -> dict[str, Path]:
+    """The documented layout of one plan's files."""
+    shard = root / pid[:2]
+    return {
+        "json": shard / f"{pid}.json",
+        "mcap": shard / f"{pid}.mcap",
+        "manifest": shard / f"{pid}.manifest.json",
+    }
+
+
+def all_files(top: Path) -> set[Path]:
+    """Every regular file under ``top`` (hidden ones included)."""
+    return {Path(d) / n for d, _, names in os.walk(top) for n in names}
+
+
+def temp_files(root: Path) -> set[Path]:
+    """Every temp file a writer leaves in the store."""
+    return {p for p in all_files(root) if p.name.startswith(".") and p.name.endswith(".tmp")}
+
+
+def set_age(path: Path, seconds_ago: float) -> None:
+    """Backdate a file's mtime."""
+    t = time.time() - seconds_ago
+    os.utime(path, (t, t))
+
+
+@pytest.fixture
+def root(tmp_path: Path) -> Path:
+    return tmp_path / "store"
+
+
+@pytest.fixture
+def store(root: Path) -> PlanStore:
+    return PlanStore(root, max_bytes=BIG)
+
+
+# -- round trip ------------------------------------------------------------------------
+
+
+def test_round_trip_with_log(store: PlanStore, root: Path) -> None:
+    pid = plan_id(1)
+    log = bytes(range(256)) * 10
+    store.put(pid, b'{"ok": true}', log)
+    assert store.get_response(pid) == b'{"ok": true}'
+    assert store.get_log(pid) == log
+    assert store.has_log(pid)
+    assert store.log_size(pid) == len(log)
+    assert {p.name for p in all_files(root / pid[:2])} == {
+        f"{pid}.json",
+        f"{pid}.mcap",
+        f"{pid}.manifest.json",
+    }
+    manifest = json.loads(paths(root, pid)["manifest"].read_bytes())
+    assert manifest["response"] == {
+        "sha256": hashlib.sha256(b'{"ok": true}').hexdigest(),
+        "size": 12,
+    }
+    assert manifest["log"] == {"sha256": hashlib.sha256(log).hexdigest(), "size": len(log)}
+
+
+def test_plan_without_log(store: PlanStore, root: Path) -> None:
+    pid = plan_id(2)
+    store.put(pid, b"{}", None)
+    assert store.get_response(pid) == b"{}"
+    assert store.get_log(pid) is None
+    assert not store.has_log(pid)
+    assert store.log_size(pid) is None
+    assert not paths(root, pid)["mcap"].exists()
+    assert json.loads(paths(root, pid)["manifest"].read_bytes())["log"] is None
+
+
+def test_empty_log_is_a_log(store: PlanStore) -> None:
+    pid = plan_id(3)
+    store.put(pid, b"{}", b"")
+    assert store.get_log(pid) == b""
+    assert store.has_log(pid)
+    assert store.log_size(pid) == 0
+
+
+def test_re_put_without_log_drops_the_old_log(store: PlanStore, root: Path) -> None:
+    pid = plan_id(4)
+    store.put(pid, b"{}", b"log")
+    store.put(pid, b"{}", None)
+    assert store.get_log(pid) is None
+    assert not paths(root, pid)["mcap"].exists()
+
+
+@settings(max_examples=40, deadline=None)
+@given(response=st.binary(max_size=4096), log=st.none() | st.binary(max_size=4096))
+def test_round_trip_any_bytes(response: bytes, log: bytes | None) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        s = PlanStore(Path(tmp), max_bytes=BIG)
+        pid = plan_id(response.hex())
+        s.put(pid, response, log)
+        assert s.get_response(pid) == response
+        assert s.get_log(pid) == log
+        assert s.log_size(pid) == (None if log is None else len(log))
+
+
+def test_unknown_id_is_none_and_reading_creates_nothing(store: PlanStore, root: Path) -> None:
+    pid = plan_id("unknown")
+    assert store.get_response(pid) is None
+    assert store.get_log(pid) is None
+    assert not store.has_log(pid)
+    assert store.log_size(pid) is None
+    assert not store.delete(pid)
+    assert store.stats() == {"plans": 0, "bytes": 0}
+    assert not root.exists()
+    store.put(plan_id("other"), b"{}", None)
+    assert store.get_response(pid) is None
+
+
+def test_put_writes_every_file_durably_and_the_manifest_last(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if not Path("/proc/self/fd").is_dir():
+        pytest.skip("needs /proc/self/fd to name fsynced descriptors")
+    events: list[tuple[str, ...]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        events.append(("fsync", os.path.realpath(os.readlink(f"/proc/self/fd/{fd}"))))
+        real_fsync(fd)
+
+    def replace(src: Any, dst: Any) -> None:
+        events.append(("replace", os.path.realpath(src), os.path.realpath(dst)))
+        real_replace(src, dst)
+
+    pid = plan_id(5)
+    root.mkdir()
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    store.put(pid, b"{}", b"log")
+    monkeypatch.undo()
+
+    final = {k: os.path.realpath(p) for k, p in paths(root, pid).items()}
+    shard = os.path.realpath(root / pid[:2])
+    replaces = [i for i, e in enumerate(events) if e[0] == "replace"]
+    assert [events[i][2] for i in replaces] == [final["json"], final["mcap"], final["manifest"]]
+    for i in replaces:
+        assert ("fsync", events[i][1]) in events[:i], "temp file replaced before fsync"
+        assert Path(events[i][1]).name.startswith(".")
+    manifest_at = replaces[-1]
+    assert ("fsync", shard) in events[replaces[1] : manifest_at], "artefact renames not durable"
+    assert ("fsync", shard) in events[manifest_at:], "manifest rename not durable"
+
+
+# -- ids -------------------------------------------------------------------------------
+
+MALFORMED_IDS = [
+    "",
+    ".",
+    "..",
+    "../../etc/passwd",
+    "../" + "a" * 61,
+    "/" + "a" * 63,
+    "aa/../../" + "a" * 55,
+    "a" * 62 + "/.",
+    "A" * 64,
+    "a" * 63,
+    "a" * 65,
+    "a" * 63 + "\0",
+    "\0" + "a" * 63,
+    "a" * 64 + "\n",
+    "a" * 63 + " ",
+    "g" * 64,
+    "０" * 64,
+    "a" * 60 + ".tmp",
+    "aa\\" + "a" * 61,
+]
+
+
+@pytest.mark.parametrize("bad_id", MALFORMED_IDS)
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda s, i: s.put(i, b"{}", b"log"),
+        lambda s, i: s.get_response(i),
+        lambda s, i: s.get_log(i),
+        lambda s, i: s.has_log(i),
+        lambda s, i: s.log_size(i),
+        lambda s, i: s.delete(i),
+    ],
+    ids=["put", "get_response", "get_log", "has_log", "log_size", "delete"],
+)
+def test_malformed_id_is_refused_before_touching_disk(
+    tmp_path: Path, bad_id: str, call: Callable[[PlanStore, str], object]
+) -> None:
+    s = PlanStore(tmp_path / "a" / "store", max_bytes=BIG)
+    with pytest.raises(InvalidPlanIdError, match="64 lowercase hex"):
+        call(s, bad_id)
+    assert not is_plan_id(bad_id)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("bad_id", MALFORMED_IDS)
+def test_malformed_id_leaves_existing_store_untouched(store: PlanStore, bad_id: str) -> None:
+    store.put(plan_id(6), b"{}", None)
+    outside = store.root.parent
+    before = all_files(outside)
+    with pytest.raises(InvalidPlanIdError):
+        store.put(bad_id, b"{}", b"log")
+    assert all_files(outside) == before
+
+
+def test_is_plan_id() -> None:
+    assert is_plan_id(plan_id(7))
+    assert is_plan_id("0" * 64)
+    assert not is_plan_id(b"0" * 64)  # type: ignore[arg-type]
+    assert not is_plan_id(None)  # type: ignore[arg-type]
+
+
+def test_errors_share_a_base() -> None:
+    for exc in (CorruptPlanError, InvalidPlanIdError, StoreFullError):
+        assert issubclass(exc, StoreError)
+    assert CorruptPlanError(plan_id(8)).plan_id == plan_id(8)
+
+
+def test_max_bytes_must_be_positive(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="max_bytes"):
+        PlanStore(tmp_path, max_bytes=0)
+
+
+# -- commit marker and corruption ------------------------------------------------------
+
+
+@pytest.mark.parametrize("artefact", ["json", "mcap"])
+@pytest.mark.parametrize("damage", ["flip", "truncate", "extend", "delete"])
+def test_damaged_artefact_is_corrupt(
+    store: PlanStore, root: Path, artefact: str, damage: str
+) -> None:
+    pid = plan_id(9)
+    store.put(pid, response_of(pid), log_of(pid))
+    path = paths(root, pid)[artefact]
+    data = bytearray(path.read_bytes())
+    if damage == "flip":
+        data[len(data) // 2] ^= 0x01
+        path.write_bytes(bytes(data))
+    elif damage == "truncate":
+        path.write_bytes(bytes(data[:-1]))
+    elif damage == "extend":
+        path.write_bytes(bytes(data) + b"\0")
+    else:
+        path.unlink()
+    read = store.get_response if artefact == "json" else store.get_log
+    other = store.get_log if artefact == "json" else store.get_response
+    with pytest.raises(CorruptPlanError, match=pid) as exc:
+        read(pid)
+    assert exc.value.plan_id == pid
+    assert other(pid) is not None  # the intact artefact still verifies
+
+
+def test_missing_manifest_means_uncommitted(store: PlanStore, root: Path) -> None:
+    pid = plan_id(10)
+    store.put(pid, b"{}", b"log")
+    paths(root, pid)["manifest"].unlink()
+    assert store.get_response(pid) is None
+    assert store.get_log(pid) is None
+    assert not store.has_log(pid)
+    assert store.stats()["plans"] == 0
+
+
+@pytest.mark.parametrize(
+    "manifest",
+    [
+        b"",
+        b"{not json",
+        b"\xff\xfe",
+        b"[]",
+        b'{"format": 1}',
+        b'{"format": 99, "plan_id": "%s", "response": {"sha256": "%s", "size": 2}, "log": null}',
+        b'{"format": 1, "plan_id": "%s", "response": {"sha256": "%s", "size": -1}, "log": null}',
+        b'{"format": 1, "plan_id": "%s", "response": {"sha256": "%s", "size": 2}, "log": 7}',
+        b'{"format": 1, "plan_id": "%s", "response": {"sha256": "%s", "size": true}, "log": null}',
+    ],
+)
+def test_invalid_manifest_means_uncommitted(store: PlanStore, root: Path, manifest: bytes) -> None:
+    pid = plan_id(11)
+    store.put(pid, b"{}", None)
+    if b"%s" in manifest:
+        manifest = manifest % (pid.encode(), hashlib.sha256(b"{}").hexdigest().encode())
+    paths(root, pid)["manifest"].write_bytes(manifest)
+    assert store.get_response(pid) is None
+
+
+def test_manifest_of_another_id_is_not_a_commit(store: PlanStore, root: Path) -> None:
+    a, b = plan_id(12), plan_id(13)
+    store.put(a, b"{}", None)
+    paths(root, b)["json"].parent.mkdir(parents=True, exist_ok=True)
+    paths(root, b)["json"].write_bytes(b"{}")
+    paths(root, b)["manifest"].write_bytes(paths(root, a)["manifest"].read_bytes())
+    assert store.get_response(b) is None
+
+
+def test_stray_temp_files_are_invisible_and_stale_ones_are_cleaned(
+    store: PlanStore, root: Path
+) -> None:
+    pid = plan_id(14)
+    shard = root / pid[:2]
+    shard.mkdir(parents=True)
+    stale = shard / f".{pid}.json.abc123.tmp"
+    fresh = shard / f".{pid}.manifest.def456.tmp"
+    stale.write_bytes(response_of(pid))
+    fresh.write_bytes(b"{}")
+    set_age(stale, STALE_TEMP_AGE_S + 60)
+    assert store.get_response(pid) is None
+    assert store.stats() == {"plans": 0, "bytes": 0}
+
+    store.put(plan_id(15), b"{}", None)  # any put runs an eviction scan
+    assert not stale.exists()
+    assert fresh.exists(), "a temp file of a live writer must survive the scan"
+    assert store.get_response(pid) is None
+
+
+def test_delete_removes_the_plan(store: PlanStore, root: Path) -> None:
+    pid, other = plan_id(16), plan_id(17)
+    store.put(pid, b"{}", b"log")
+    store.put(other, b"{}", b"log")
+    assert store.delete(pid)
+    assert store.get_response(pid) is None
+    assert not any(p.exists() for p in paths(root, pid).values())
+    assert not store.delete(pid)
+    assert store.get_log(other) == b"log"
+
+
+def test_delete_on_missing_root_creates_nothing(tmp_path: Path) -> None:
+    s = PlanStore(tmp_path / "store", max_bytes=BIG)
+    assert not s.delete(plan_id(18))
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- size bound ------------------------------------------------------------------------
+
+
+def plan_bytes(tmp_path: Path, pid: str) -> int:
+    """What one plan made by response_of/log_of counts against the bound."""
+    probe = PlanStore(tmp_path / "probe", max_bytes=BIG)
+    probe.put(pid, response_of(pid), log_of(pid))
+    return probe.stats()["bytes"]
+
+
+def test_stats_count_plans_and_bytes(store: PlanStore, root: Path) -> None:
+    pids = [plan_id(n) for n in range(3)]
+    for pid in pids:
+        store.put(pid, response_of(pid), log_of(pid))
+    expected = sum(p.stat().st_size for pid in pids for p in paths(root, pid).values())
+    assert store.stats() == {"plans": 3, "bytes": expected}
+
+
+def test_reading_refreshes_recency(store: PlanStore, root: Path) -> None:
+    pid = plan_id(19)
+    store.put(pid, b"{}", b"log")
+    manifest = paths(root, pid)["manifest"]
+    for read in (store.get_response, store.get_log):
+        set_age(manifest, 1000)
+        read(pid)
+        assert time.time() - manifest.stat().st_mtime < 60
+
+
+@pytest.mark.parametrize("touched", [0, 1])
+def test_eviction_is_least_recently_used(tmp_path: Path, root: Path, touched: int) -> None:
+    a, b, c = plan_id("a"), plan_id("b"), plan_id("c")
+    s = PlanStore(root, max_bytes=2 * plan_bytes(tmp_path, a) + 10)
+    s.put(a, response_of(a), log_of(a))
+    s.put(b, response_of(b), log_of(b))
+    set_age(paths(root, a)["manifest"], 200)
+    set_age(paths(root, b)["manifest"], 100)
+    read = [a, b][touched]
+    assert s.get_response(read) is not None  # now the most recently used
+    s.put(c, response_of(c), log_of(c))
+    evicted = [b, a][touched]
+    assert s.get_response(evicted) is None
+    assert not any(p.exists() for p in paths(root, evicted).values())
+    assert s.get_response(read) == response_of(read)
+    assert s.get_log(c) == log_of(c)
+    assert s.stats()["bytes"] <= s.max_bytes
+
+
+def test_total_stays_under_the_bound(tmp_path: Path, root: Path) -> None:
+    limit = 5 * plan_bytes(tmp_path, plan_id(0))
+    s = PlanStore(root, max_bytes=limit)
+    for n in range(40):
+        pid = plan_id(n)
+        s.put(pid, response_of(pid, size=n * 7 % 200), log_of(pid, size=n * 31 % 500))
+        stats = s.stats()
+        assert stats["bytes"] <= limit
+        assert s.get_response(pid) == response_of(pid, size=n * 7 % 200)  # never the new one
+    assert 2 <= stats["plans"] <= 40
+
+
+def test_plan_larger_than_the_bound_is_kept_and_evicts_the_rest(root: Path) -> None:
+    s = PlanStore(root, max_bytes=2000)
+    small, huge = plan_id("small"), plan_id("huge")
+    s.put(small, b"{}", b"log")
+    s.put(huge, b"{}", b"\0" * 5000)
+    assert s.get_log(huge) == b"\0" * 5000
+    assert s.get_response(small) is None
+    assert s.stats()["plans"] == 1
+
+
+def test_orphaned_artefacts_are_removed_by_eviction(tmp_path: Path, root: Path) -> None:
+    pid, orphan = plan_id(20), plan_id(21)
+    s = PlanStore(root, max_bytes=plan_bytes(tmp_path, pid) + 10)
+    s.put(orphan, response_of(orphan), log_of(orphan))
+    paths(root, orphan)["manifest"].unlink()  # as if its put was killed before committing
+    s.put(pid, response_of(pid), log_of(pid))
+    assert not paths(root, orphan)["json"].exists()
+    assert not paths(root, orphan)["mcap"].exists()
+    assert s.get_response(pid) == response_of(pid)
+
+
+# -- concurrency -----------------------------------------------------------------------
+
+WORKERS = 4
+PLANS_PER_WORKER = 20
+SHARED = 8
+"""Ids every worker puts (same deterministic bytes); the rest are the worker's own."""
+
+
+def worker_ids(worker: int) -> list[str]:
+    """The ids one worker puts: the shared ones, then its own."""
+    own = [plan_id(f"w{worker}-{n}") for n in range(PLANS_PER_WORKER - SHARED)]
+    return [plan_id(f"shared-{n}") for n in range(SHARED)] + own
+
+
+def all_ids() -> set[str]:
+    """Every id any worker puts."""
+    return {pid for w in range(WORKERS) for pid in worker_ids(w)}
+
+
+def run_worker(args: tuple[str, int, int]) -> int:
+    """Put this worker's plans, reading everyone's as it goes; how many reads were verified."""
+    root, max_bytes, worker = args
+    s = PlanStore(Path(root), max_bytes=max_bytes)
+    everyone = sorted(all_ids())
+    verified = 0
+    for n, pid in enumerate(worker_ids(worker)):
+        s.put(pid, response_of(pid, size=n * 13), log_of(pid, size=200 + n * 29))
+        for other in everyone[n::PLANS_PER_WORKER]:
+            response, log = s.get_response(other), s.get_log(other)
+            if response is not None:
+                assert json.loads(response)["plan_id"] == other
+                verified += 1
+            if log is not None:
+                assert log == log_of(other, size=len(log))
+    return verified
+
+
+def expected_response(pid: str) -> bytes:
+    """The response every worker writes for ``pid``."""
+    n = next(i for w in range(WORKERS) for i, p in enumerate(worker_ids(w)) if p == pid)
+    return response_of(pid, size=n * 13)
+
+
+@pytest.mark.parametrize("bounded", [False, True], ids=["unbounded", "evicting"])
+def test_concurrent_puts_from_several_processes(tmp_path: Path, root: Path, bounded: bool) -> None:
+    max_bytes = 12_000 if bounded else BIG
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(WORKERS) as pool:
+        verified = pool.map(run_worker, [(str(root), max_bytes, w) for w in range(WORKERS)])
+    assert all(v > 0 for v in verified)
+
+    s = PlanStore(root, max_bytes=max_bytes)
+    present = 0
+    for pid in all_ids():
+        response = s.get_response(pid)
+        if response is None:
+            assert bounded, f"{pid} lost without eviction"
+            assert not paths(root, pid)["manifest"].exists()
+            continue
+        present += 1
+        assert response == expected_response(pid)
+        log = s.get_log(pid)
+        assert log is not None and log == log_of(pid, size=len(log))
+    stats = s.stats()
+    assert stats["plans"] == present
+    assert temp_files(root) == set()
+    if bounded:
+        assert stats["bytes"] <= max_bytes
+        assert 0 < present < len(all_ids())
+    else:
+        assert present == len(all_ids()) == WORKERS * (PLANS_PER_WORKER - SHARED) + SHARED
+
+
+# -- full disk -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EDQUOT], ids=["ENOSPC", "EDQUOT"])
+@pytest.mark.parametrize(
+    ("function", "failing_call"),
+    [("write", 0), ("write", 1), ("write", 2), ("fsync", 0), ("fsync", 2)],
+    ids=["write-json", "write-mcap", "write-manifest", "fsync-json", "fsync-manifest"],
+)
+def test_full_disk_raises_and_leaves_the_store_consistent(
+    store: PlanStore,
+    root: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    code: int,
+    function: str,
+    failing_call: int,
+) -> None:
+    earlier = [plan_id(n) for n in range(3)]
+    for pid in earlier:
+        store.put(pid, response_of(pid), log_of(pid))
+    before = {p: p.read_bytes() for p in all_files(root) if p.name != ".lock"}
+    real = getattr(os, function)
+    calls = iter(range(1000))
+
+    def failing(*args: Any) -> Any:
+        if next(calls) == failing_call:
+            raise OSError(code, os.strerror(code))
+        return real(*args)
+
+    new = plan_id("new")
+    (root / new[:2]).mkdir(exist_ok=True)  # so the failing call is the one the id names
+    with monkeypatch.context() as m:
+        m.setattr(os, function, failing)
+        with pytest.raises(StoreFullError, match=new) as exc:
+            store.put(new, response_of(new), log_of(new))
+    assert isinstance(exc.value.__cause__, OSError) and exc.value.__cause__.errno == code
+    assert temp_files(root) == set()
+    assert {p: p.read_bytes() for p in all_files(root) if p.name != ".lock"} == before
+    assert store.get_response(new) is None
+    for pid in earlier:
+        assert store.get_response(pid) == response_of(pid)
+        assert store.get_log(pid) == log_of(pid)
+    store.put(new, response_of(new), log_of(new))  # recovers once space is back
+    assert store.get_log(new) == log_of(new)
+
+
+def test_other_os_errors_propagate_and_clean_up(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def failing(*args: Any) -> Any:
+        raise OSError(errno.EIO, "I/O error")
+
+    with monkeypatch.context() as m:
+        m.setattr(os, "write", failing)
+        with pytest.raises(OSError, match="I/O error") as exc:
+            store.put(plan_id(22), b"{}", b"log")
+    assert not isinstance(exc.value, StoreFullError)
+    assert temp_files(root) == set()
