@@ -46,3 +46,11 @@ class SingularOrientationError(PlannerError):
 
 class UnreachablePoseError(PlannerError):
     """A task-space pose cannot be reached by the arm."""
+
+
+class MotionUnreachableError(UnreachablePoseError):
+    """Some sample of the planned motion lies outside the arm's workspace."""
+
+
+class ArmSingularityError(UnreachablePoseError):
+    """The arm is (numerically) stretched or folded, |sin q2| ~ 0, where it must move."""

@@ -1,0 +1,347 @@
+"""Rest-to-rest motions of the 3-joint arm with a passive third joint (paper Section 4).
+
+The task pose ``chi = (x, y, theta)`` of link 3 (centre of percussion and orientation)
+maps to the chained form by (68); :func:`plan_arm` plans there with :func:`planner.plan`
+and maps back. :meth:`ArmPlan.evaluate` gives, at any times, the task, joint and
+chained states and the torques ``tau = M(q) q'' + c(q, q')`` of inverse dynamics, whose
+third component (the passive joint) must vanish: it is reported as a residual that
+checks the transform.
+
+Angles: the orientation chart of (68) needs ``|theta| < pi/2``. A pose given by joint
+angles uses ``theta = q1 + q2 + q3`` wrapped to ``(-pi, pi]``; the joint trajectory keeps
+the caller's multiples of ``2 pi`` so it starts exactly at the given ``q``. ``q1`` is
+continuous along the motion as long as it stays within ``pi`` of its start.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from planner.arguments import finite_scalar, finite_vector
+from planner.errors import (
+    ArmSingularityError,
+    InvalidInputError,
+    MotionUnreachableError,
+    SingularOrientationError,
+    UnreachablePoseError,
+)
+from planner.holonomy import DEFAULT_FORM
+from planner.manipulator import (
+    SINGULAR_MARGIN,
+    Arm,
+    Elbow,
+    inverse_dynamics,
+    joint_accelerations,
+    joint_angles,
+    joint_velocities,
+    task_pose,
+)
+from planner.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
+from planner.transform import chained_from_task, task_acceleration, task_from_chained
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_ELBOW: Elbow = "up"
+"""Branch used when the start is a task pose and the caller names none."""
+DEFAULT_THETA_MARGIN = 1e-2
+"""Smallest accepted pi/2 - |theta| at start and goal, rad: sec(theta) <= 100 there."""
+
+
+@dataclass(frozen=True)
+class TaskPose:
+    """Centre of percussion of link 3 (x, y), m, and its orientation theta, rad."""
+
+    x: float
+    y: float
+    theta: float
+
+    def as_array(self) -> FloatArray:
+        """(x, y, theta), shape (3,)."""
+        return np.array([self.x, self.y, self.theta], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class JointPose:
+    """Joint angles (q1, q2, q3), rad, relative."""
+
+    q: tuple[float, float, float]
+
+
+Pose = TaskPose | JointPose
+
+
+@dataclass(frozen=True, eq=False)
+class ArmTrajectory:
+    """The arm's motion at N times (every array has a leading axis of length N).
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,), s
+    xi, xi_dot : ndarray, shape (N, 3)
+        Chained-form state.
+    u : ndarray, shape (N, 2)
+        Chained-form input, per s^2.
+    chi, chi_dot, chi_ddot : ndarray, shape (N, 3)
+        Task pose (m, m, rad) and its derivatives.
+    q, q_dot, q_ddot : ndarray, shape (N, 3)
+        Joint angles (rad) and their derivatives.
+    tau : ndarray, shape (N, 3)
+        Inverse-dynamics torques, N m; ``tau[:, 2]`` is the passive-joint residual (~0).
+    """
+
+    t: FloatArray
+    xi: FloatArray
+    xi_dot: FloatArray
+    u: FloatArray
+    chi: FloatArray
+    chi_dot: FloatArray
+    chi_ddot: FloatArray
+    q: FloatArray
+    q_dot: FloatArray
+    q_ddot: FloatArray
+    tau: FloatArray
+
+
+def _wrap(angle: FloatArray | float) -> FloatArray:
+    """Angle(s) wrapped to [-pi, pi)."""
+    return np.asarray((np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi)
+
+
+@dataclass(frozen=True, eq=False)
+class ArmPlan:
+    """A planned rest-to-rest arm motion; build it with :func:`plan_arm`.
+
+    Attributes
+    ----------
+    arm : Arm
+    elbow : {"up", "down"}
+        IK branch of the whole motion.
+    chained : ChainedPlan
+        The plan in chained coordinates (68).
+    start_chi, goal_chi : ndarray, shape (3,)
+        Task poses at rest, theta in the chart (-pi/2, pi/2).
+    start_q : ndarray, shape (3,)
+        Joint angles at the start, exactly as given (or by IK for a task pose).
+    theta_margin : float
+        The margin start and goal were checked against, rad.
+    """
+
+    arm: Arm
+    elbow: Elbow
+    chained: ChainedPlan
+    start_chi: FloatArray
+    goal_chi: FloatArray
+    start_q: FloatArray
+    theta_margin: float
+    q_offset: FloatArray
+    """shape (3,): multiples of 2 pi added to the IK angles so the motion starts at start_q."""
+
+    @property
+    def duration(self) -> float:
+        """s."""
+        return self.chained.duration
+
+    @property
+    def goal_q(self) -> FloatArray:
+        """Joint angles at the end of the motion, rad, shape (3,)."""
+        final: FloatArray = self.evaluate(self.duration).q[0]
+        return final
+
+    def joint_path(self, chi: FloatArray) -> FloatArray:
+        """Joint angles along task poses ``chi`` (N, 3), continuous from ``start_q``.
+
+        Raises
+        ------
+        MotionUnreachableError, ArmSingularityError
+        """
+        try:
+            q = joint_angles(self.arm, chi, elbow=self.elbow)
+        except UnreachablePoseError as exc:
+            raise MotionUnreachableError(
+                f"the motion leaves the arm's workspace: {exc}", argument=None
+            ) from None
+        q1_ref = self.start_q[0] - self.q_offset[0]
+        q[:, 0] = q1_ref + _wrap(q[:, 0] - q1_ref)
+        q[:, 2] = chi[:, 2] - q[:, 0] - q[:, 1]
+        q += self.q_offset
+        return q
+
+    def evaluate(self, t: ArrayLike) -> ArmTrajectory:
+        """Exact task, joint and chained states and torques at times ``t`` (s).
+
+        Parameters
+        ----------
+        t : float or array_like, shape (N,)
+            Times within [0, duration].
+
+        Returns
+        -------
+        ArmTrajectory
+
+        Raises
+        ------
+        MotionUnreachableError
+            A pose along the motion is out of reach.
+        ArmSingularityError
+            The arm is singular (|sin q2| < 1e-9) at one of the times.
+        """
+        traj = self.chained.evaluate(t)
+        k = self.arm.percussion
+        chi, chi_dot = task_from_chained(traj.xi, traj.xi_dot, percussion=k)
+        chi_ddot = task_acceleration(traj.xi, traj.xi_dot, traj.u)
+        q = self.joint_path(chi)
+        margin = np.abs(np.sin(q[:, 1]))
+        if np.any(margin < SINGULAR_MARGIN):
+            when = float(traj.t[int(np.argmin(margin))])
+            raise ArmSingularityError(
+                f"the arm is stretched or folded (|sin q2| < {SINGULAR_MARGIN}) at t = {when} s",
+                argument=None,
+            )
+        q_dot = joint_velocities(self.arm, q, chi_dot)
+        q_ddot = joint_accelerations(self.arm, q, q_dot, chi_ddot)
+        tau = inverse_dynamics(self.arm, q, q_dot, q_ddot)
+        return ArmTrajectory(
+            traj.t, traj.xi, traj.xi_dot, traj.u, chi, chi_dot, chi_ddot, q, q_dot, q_ddot, tau
+        )
+
+
+def _check_orientation(theta: float, margin: float, which: str) -> None:
+    if not abs(theta) < math.pi / 2 - margin:
+        raise SingularOrientationError(
+            f"{which} orientation theta = {theta!r} rad: the plan needs "
+            f"|theta| < pi/2 - {margin!r} (transform (68) is singular at +-pi/2)",
+            argument=which,
+        )
+
+
+def _branch(q: FloatArray, which: str) -> Elbow:
+    s = math.sin(float(q[1]))
+    if abs(s) < SINGULAR_MARGIN:
+        raise ArmSingularityError(
+            f"{which} joint angles have sin(q2) = {s!r}: the arm is stretched or folded, "
+            "where the passive joint cannot be steered",
+            argument=which,
+        )
+    return "down" if s > 0 else "up"
+
+
+def _resolve(
+    arm: Arm, pose: Pose, which: str, margin: float
+) -> tuple[FloatArray, FloatArray | None]:
+    """(chi in the chart, given q or None) of a start or goal."""
+    if isinstance(pose, JointPose):
+        q = finite_vector(pose.q, which, 3)
+        chi = task_pose(arm, q)
+        chi[2] = float(_wrap(chi[2]))
+        _check_orientation(float(chi[2]), margin, which)
+        return chi, q
+    if isinstance(pose, TaskPose):
+        chi = finite_vector([pose.x, pose.y, pose.theta], which, 3)
+        _check_orientation(float(chi[2]), margin, which)
+        return chi, None
+    raise InvalidInputError(f"{which} must be a TaskPose or a JointPose", argument=which)
+
+
+def _ik(arm: Arm, chi: FloatArray, elbow: Elbow, which: str) -> FloatArray:
+    try:
+        return joint_angles(arm, chi, elbow=elbow)
+    except UnreachablePoseError as exc:
+        raise UnreachablePoseError(f"{which} pose is out of reach: {exc}", argument=which) from None
+
+
+def plan_arm(
+    arm: Arm,
+    start: Pose,
+    goal: Pose,
+    duration: float,
+    *,
+    elbow: Elbow | None = None,
+    form: str = DEFAULT_FORM,
+    sign: str = "upper",
+    ratio: float = 1.0,
+    phase_order: Sequence[str] = DEFAULT_PHASE_ORDER,
+    theta_margin: float = DEFAULT_THETA_MARGIN,
+) -> ArmPlan:
+    """Plan a rest-to-rest motion of the arm from ``start`` to ``goal``.
+
+    Parameters
+    ----------
+    arm : Arm
+    start, goal : TaskPose or JointPose
+        Rest poses. A joint pose fixes the elbow branch (sign of sin q2).
+    duration : float
+        s (> 0).
+    elbow : {"up", "down"}, optional
+        IK branch of the motion. Default: the branch of a joint-pose start, else
+        :data:`DEFAULT_ELBOW`. The branch cannot change during the motion.
+    form, sign, ratio, phase_order
+        As in :func:`planner.plan`.
+    theta_margin : float, default 1e-2
+        Start and goal need ``|theta| < pi/2 - theta_margin``, rad (>= 0).
+
+    Returns
+    -------
+    ArmPlan
+
+    Raises
+    ------
+    SingularOrientationError
+        ``|theta|`` of start or goal too close to pi/2 (argument names which).
+    UnreachablePoseError
+        Start or goal out of reach; ArmSingularityError if singular.
+    InvalidInputError
+        Malformed arguments, or an elbow that contradicts a joint-pose start or goal.
+    MotionUnreachableError, ArmSingularityError
+        The motion between them leaves the workspace or crosses a singularity.
+    """
+    if not isinstance(arm, Arm):
+        raise InvalidInputError("arm must be an Arm", argument="arm")
+    margin = finite_scalar(theta_margin, "theta_margin")
+    if not 0.0 <= margin < math.pi / 2:
+        raise InvalidInputError(
+            f"theta_margin must lie in [0, pi/2); got {margin}", argument="theta_margin"
+        )
+    chi0, q0 = _resolve(arm, start, "start", margin)
+    chi1, q1 = _resolve(arm, goal, "goal", margin)
+    if elbow is not None and elbow not in ("up", "down"):
+        raise InvalidInputError(f"elbow must be 'up' or 'down'; got {elbow!r}", argument="elbow")
+    start_branch = _branch(q0, "start") if q0 is not None else None
+    branch: Elbow = elbow or start_branch or DEFAULT_ELBOW
+    for which, q, b in (("start", q0, start_branch), ("goal", q1, None)):
+        if q is None:
+            continue
+        b = b or _branch(q, which)
+        if b != branch:
+            raise InvalidInputError(
+                f"{which} joint angles are on the {b!r} elbow branch but the motion runs on "
+                f"{branch!r}: the branch cannot change without crossing the singularity q2 = 0",
+                argument="elbow" if elbow is not None else which,
+            )
+    q0_ik = _ik(arm, chi0, branch, "start")
+    _ik(arm, chi1, branch, "goal")
+    if q0 is None:
+        q_start, offset = q0_ik, np.zeros(3)
+    else:
+        turns = np.round((q0 - q0_ik) / (2.0 * math.pi))
+        offset = turns * 2.0 * math.pi
+        q_start = q0
+    k = arm.percussion
+    xi0, _ = chained_from_task(chi0, np.zeros(3), percussion=k)
+    xi1, _ = chained_from_task(chi1, np.zeros(3), percussion=k)
+    chained = plan(xi0, xi1, duration, form=form, sign=sign, ratio=ratio, phase_order=phase_order)
+    result = ArmPlan(
+        arm=arm,
+        elbow=branch,
+        chained=chained,
+        start_chi=chi0,
+        goal_chi=chi1,
+        start_q=q_start,
+        theta_margin=margin,
+        q_offset=offset,
+    )
+    return result

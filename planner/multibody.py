@@ -1,0 +1,172 @@
+"""Independent check of an arm plan: integrate the full multibody dynamics (66).
+
+``M(q) q'' + c(q, q') = (tau1(t), tau2(t), 0)`` is integrated with DOP853 from the start
+configuration at rest, with the torques of the plan evaluated exactly at the
+integrator's own times (never interpolated from samples), restarting at every segment
+boundary where the inputs (and so the torques) may jump. The passive joint gets no
+torque at all, so landing on the goal checks the transforms (68)-(69), the kinematics
+and the dynamics together.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.integrate import solve_ivp
+
+from planner.arm_plan import ArmPlan
+from planner.manipulator import forward_dynamics, jacobian, task_pose
+from planner.simulate import DEFAULT_ATOL, DEFAULT_RTOL, tolerance
+from planner.trajectory import evaluation_times
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_MAX_NFEV = 100_000
+"""Right-hand-side evaluations after which the integration gives up (near-singular arms
+make the dynamics stiff and DOP853 would otherwise crawl for minutes)."""
+
+
+class _BudgetExceededError(Exception):
+    """Raised inside the right-hand side when the evaluation budget is spent."""
+
+
+@dataclass(frozen=True, eq=False)
+class ArmSimulationResult:
+    """Outcome of the full-dynamics integration under the planned torques.
+
+    Attributes
+    ----------
+    success : bool
+    message : str
+    t : ndarray, shape (N,)
+        Comparison times, s.
+    q, q_dot : ndarray, shape (N, 3)
+        Simulated joint angles (rad) and rates at ``t``.
+    final_error_chi, final_error_chi_dot : float
+        Max-norm of the simulated final task pose (theta difference wrapped) and task
+        velocity against the goal at rest.
+    final_error_q, final_error_q_dot : float
+        Max-norm against the plan's final joint angles and zero.
+    max_deviation_chi : float
+        Max over ``t`` of the max-norm between simulated and planned task pose.
+    max_passive_residual : float
+        Max over ``t`` of ``|tau3|`` from inverse dynamics along the plan, N m.
+    nfev : int
+    """
+
+    success: bool
+    message: str
+    t: FloatArray
+    q: FloatArray
+    q_dot: FloatArray
+    final_error_chi: float
+    final_error_chi_dot: float
+    final_error_q: float
+    final_error_q_dot: float
+    max_deviation_chi: float
+    max_passive_residual: float
+    nfev: int
+
+
+def _chi_error(a: FloatArray, b: FloatArray) -> FloatArray:
+    diff = a - b
+    diff[..., 2] = (diff[..., 2] + math.pi) % (2.0 * math.pi) - math.pi
+    return np.abs(diff)
+
+
+def simulate_arm(
+    plan: ArmPlan,
+    times: ArrayLike | None = None,
+    *,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+    max_nfev: int = DEFAULT_MAX_NFEV,
+) -> ArmSimulationResult:
+    """Integrate (66) under the plan's torques and compare with its claims.
+
+    Parameters
+    ----------
+    plan : ArmPlan
+    times : array_like, shape (N,), optional
+        Comparison times in [0, duration], s; default the segment boundaries.
+    rtol, atol : float
+        DOP853 tolerances.
+    max_nfev : int
+        Evaluation budget; when spent the result reports failure (``success=False``).
+
+    Returns
+    -------
+    ArmSimulationResult
+    """
+    rtol = tolerance(rtol, "rtol")
+    atol = tolerance(atol, "atol")
+    chained = plan.chained
+    t_out = np.sort(chained.boundaries if times is None else evaluation_times(times, plan.duration))
+    arm = plan.arm
+    tau = np.zeros(3)
+    calls = [0]
+
+    def rhs(t: float, y: FloatArray) -> FloatArray:
+        calls[0] += 1
+        if calls[0] > max_nfev:
+            raise _BudgetExceededError
+        tau[:2] = plan.evaluate(min(max(t, 0.0), plan.duration)).tau[0, :2]
+        return np.concatenate([y[3:], forward_dynamics(arm, y[:3], y[3:], tau)])
+
+    y = np.concatenate([plan.start_q, np.zeros(3)])
+    out = np.empty((t_out.size, 6))
+    out[t_out <= 0.0] = y
+    nfev, success, message = 0, True, "ok"
+    for seg in chained.segments:
+        inside = (t_out > seg.t_start) & (t_out <= seg.t_end)
+        try:
+            sol = solve_ivp(
+                rhs,
+                (seg.t_start, seg.t_end),
+                y,
+                method="DOP853",
+                rtol=rtol,
+                atol=atol,
+                t_eval=t_out[inside] if inside.any() else None,
+            )
+        except _BudgetExceededError:
+            success, message = False, f"{seg.name}: gave up after {max_nfev} evaluations"
+            nfev = max_nfev
+            break
+        nfev += int(sol.nfev)
+        if sol.status != 0:
+            success, message = False, f"{seg.name}: {sol.message}"
+            break
+        if inside.any():
+            out[inside] = sol.y.T
+        y = sol.y[:, -1]
+    if not chained.segments:
+        out[:] = y
+    planned = plan.evaluate(t_out)
+    passive = float(np.max(np.abs(planned.tau[:, 2])))
+    if not success:
+        inf = math.inf
+        return ArmSimulationResult(
+            False, message, t_out, out[:, :3], out[:, 3:], inf, inf, inf, inf, inf, passive, nfev
+        )
+    q_end, q_dot_end = y[:3], y[3:]
+    chi_end = task_pose(arm, q_end)
+    chi_dot_end = jacobian(arm, q_end) @ q_dot_end
+    final_q = planned.q[-1] if t_out[-1] == plan.duration else plan.goal_q
+    return ArmSimulationResult(
+        success=True,
+        message=message,
+        t=t_out,
+        q=out[:, :3],
+        q_dot=out[:, 3:],
+        final_error_chi=float(np.max(_chi_error(chi_end, plan.goal_chi))),
+        final_error_chi_dot=float(np.max(np.abs(chi_dot_end))),
+        final_error_q=float(np.max(np.abs(q_end - final_q))),
+        final_error_q_dot=float(np.max(np.abs(q_dot_end))),
+        max_deviation_chi=float(np.max(_chi_error(task_pose(arm, out[:, :3]), planned.chi))),
+        max_passive_residual=passive,
+        nfev=nfev,
+    )
