@@ -195,6 +195,7 @@ class ArmPlan:
         chi, chi_dot = task_from_chained(traj.xi, traj.xi_dot, percussion=k)
         chi_ddot = task_acceleration(traj.xi, traj.xi_dot, traj.u)
         q = self.joint_path(chi)
+        q[traj.t == 0.0] = self.start_q  # exactly as given, not an FK/IK round trip
         margin = np.abs(np.sin(q[:, 1]))
         if np.any(margin < SINGULAR_MARGIN):
             when = float(traj.t[int(np.argmin(margin))])

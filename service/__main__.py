@@ -1,0 +1,19 @@
+"""``python -m service``: serve the app with uvicorn using the HOLOPLAN_* settings."""
+
+from __future__ import annotations
+
+import uvicorn
+
+from service.settings import get_settings
+
+
+def main() -> None:
+    """Run uvicorn on the configured host, port and worker count."""
+    s = get_settings()
+    uvicorn.run(
+        "service.app:app", host=s.host, port=s.port, workers=s.workers, log_level=s.log_level
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,119 @@
+"""The FastAPI application: ``service.app:app``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from importlib.resources import files
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.middleware.cors import CORSMiddleware
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from service.errors import register_error_handlers
+from service.limits import BodySizeLimit
+from service.planning import holoplan_version
+from service.routes import router
+from service.settings import Settings, get_settings
+
+DOCS_STATIC = "/static/docs"
+"""Where the vendored Swagger UI assets are served (no CDN: the docs work offline)."""
+
+DESCRIPTION = """\
+Rest-to-rest motion planning for the second-order nonholonomic chained form
+`xi1'' = u1, xi2'' = u2, xi3'' = xi2 u1` by holonomy extraction (Electronics 2019, 8(11),
+1337), and for the planar 3-joint arm with a passive third joint that maps to it.
+
+Every plan is validated by an independent DOP853 simulation (and, for the arm, by the
+full multibody dynamics under the planned torques). Errors carry a stable `code`.
+"""
+
+
+class _PathCors:
+    """CORS per path: log downloads allow Foxglove's origins, the API only its own list."""
+
+    def __init__(self, app: ASGIApp, settings: Callable[[], Settings]) -> None:
+        self.app = app
+        self.settings = settings
+        self._built: tuple[ASGIApp, ASGIApp] | None = None
+
+    def _apps(self) -> tuple[ASGIApp, ASGIApp]:
+        if self._built is None:
+            s = self.settings()
+            api = CORSMiddleware(
+                self.app,
+                allow_origins=s.cors_origins,
+                allow_methods=["GET", "POST"],
+                allow_headers=["Content-Type"],
+            )
+            logs = CORSMiddleware(
+                self.app,
+                allow_origins=[*s.log_cors_origins, *s.cors_origins],
+                allow_methods=["GET", "HEAD"],
+                allow_headers=["Range", "If-None-Match"],
+                expose_headers=["Accept-Ranges", "Content-Range", "Content-Length", "ETag"],
+            )
+            self._built = (api, logs)
+        return self._built
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        api, logs = self._apps()
+        target = logs if str(scope.get("path", "")).endswith("/log.mcap") else api
+        await target(scope, receive, send)
+
+
+class _LazyBodyLimit:
+    """:class:`BodySizeLimit` with the limit read from the settings at the first request."""
+
+    def __init__(self, app: ASGIApp, settings: Callable[[], Settings]) -> None:
+        self.app = app
+        self.settings = settings
+        self._limited: BodySizeLimit | None = None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if self._limited is None:
+            self._limited = BodySizeLimit(self.app, max_bytes=self.settings().max_body_bytes)
+        await self._limited(scope, receive, send)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app; with ``settings`` given, they replace the environment's."""
+    app = FastAPI(
+        title="holoplan",
+        version=holoplan_version(),
+        description=DESCRIPTION,
+        docs_url=None,
+        redoc_url=None,
+    )
+    resolve: Callable[[], Settings] = get_settings
+    if settings is not None:
+        fixed = settings
+        app.dependency_overrides[get_settings] = lambda: fixed
+        resolve = lambda: fixed  # noqa: E731
+    register_error_handlers(app)
+    app.include_router(router)
+    static = Path(str(files("fastapi_offline") / "static"))
+    app.mount(DOCS_STATIC, StaticFiles(directory=static), name="docs-static")
+
+    @app.get("/docs", include_in_schema=False)
+    def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title="holoplan API",
+            swagger_js_url=f"{DOCS_STATIC}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_STATIC}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_STATIC}/favicon.png",
+        )
+
+    app.add_middleware(_PathCors, settings=resolve)
+    app.add_middleware(_LazyBodyLimit, settings=resolve)
+    return app
+
+
+app = create_app()

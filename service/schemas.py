@@ -1,0 +1,364 @@
+"""Request and response bodies of the HTTP API (the public contract: add, never rename)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from planner.holonomy import DEFAULT_FORM, HOLONOMY_FORMS
+from planner.manipulator import DEFAULT_BASE, DEFAULT_LINK, PAPER_LINK3
+from planner.plan import DEFAULT_PHASE_ORDER
+
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+"""A JSON number (not a string or bool), finite."""
+Positive = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
+Vector2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
+Vector3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+FormName = Literal["42", "43", "44", "45", "47", "48", "49", "50"]
+PhaseName = Literal["xi1", "xi2", "xi3"]
+assert set(FormName.__args__) == set(HOLONOMY_FORMS)  # type: ignore[attr-defined]
+assert DEFAULT_FORM == "42"
+
+_CLOSED = ConfigDict(extra="forbid")
+
+
+class Holonomy(BaseModel):
+    """Which holonomy form of the paper drives the xi3 phase."""
+
+    model_config = _CLOSED
+    form: FormName = Field("42", description="Paper equation number, (42)-(45), (47)-(50).")
+    sign: Literal["upper", "lower"] = Field(
+        "upper", description="Upper or lower sign of the paper's +-."
+    )
+
+
+class ValidationOptions(BaseModel):
+    """Settings of the independent DOP853 simulation that checks the plan."""
+
+    model_config = _CLOSED
+    rtol: Annotated[float, Field(strict=True, ge=1e-14, lt=1.0)] = 1e-12
+    atol: Annotated[float, Field(strict=True, ge=1e-14, lt=1.0)] = 1e-12
+    tolerance: Annotated[float, Field(strict=True, gt=0, lt=1.0)] = Field(
+        1e-6,
+        description="'passed' requires final error and deviation <= tolerance x move size.",
+    )
+
+
+class _PlanOptions(BaseModel):
+    model_config = _CLOSED
+    duration: Positive = Field(description="t_f - t_0, s.")
+    holonomy: Holonomy = Field(default_factory=Holonomy)
+    ratio: Positive = Field(1.0, description="|a/b| of the holonomy pair (paper Remark 3).")
+    phase_order: list[PhaseName] = Field(
+        default_factory=lambda: list(DEFAULT_PHASE_ORDER),
+        min_length=3,
+        max_length=3,
+        description="A permutation of xi1, xi2, xi3.",
+    )
+    sample_rate: Positive = Field(100.0, description="Samples per second of the trajectory, Hz.")
+    validation: ValidationOptions = Field(default_factory=ValidationOptions)
+
+    @field_validator("phase_order")
+    @classmethod
+    def _is_permutation(cls, value: list[str]) -> list[str]:
+        if sorted(value) != ["xi1", "xi2", "xi3"]:
+            raise ValueError("phase_order must be a permutation of xi1, xi2, xi3")
+        return value
+
+
+class ChainedFormRequest(_PlanOptions):
+    """Rest-to-rest motion of the chained form between two equilibria."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"system": "chained_form", "start": [0, 0, 0], "goal": [1, 1, 1], "duration": 4.0}
+            ]
+        },
+    )
+    system: Literal["chained_form"]
+    start: Vector3 = Field(description="xi(t_0), at rest.")
+    goal: Vector3 = Field(description="xi(t_f), at rest.")
+
+
+class LinkSpec(BaseModel):
+    """One rigid link."""
+
+    model_config = _CLOSED
+    length: Positive = Field(description="m")
+    mass: Positive = Field(description="kg")
+    com: Positive = Field(description="Joint-to-centre-of-mass distance, m.")
+    inertia: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)] = Field(
+        description="About the centre of mass, kg m^2."
+    )
+
+
+def _default_links() -> list[LinkSpec]:
+    return [
+        LinkSpec(length=k.length, mass=k.mass, com=k.com, inertia=k.inertia)
+        for k in (DEFAULT_LINK, DEFAULT_LINK, PAPER_LINK3)
+    ]
+
+
+class ArmSpec(BaseModel):
+    """The arm; defaults: the paper's link 3, 1 m / 1 kg rods for links 1-2, base (0.2, 0.6) m."""
+
+    model_config = _CLOSED
+    links: Annotated[list[LinkSpec], Field(min_length=3, max_length=3)] = Field(
+        default_factory=_default_links
+    )
+    base: Vector2 = Field(default_factory=lambda: list(DEFAULT_BASE), description="m")
+
+
+class TaskPose(BaseModel):
+    """Centre of percussion of link 3 (x, y) in m and link 3's orientation theta in rad."""
+
+    model_config = _CLOSED
+    x: Finite
+    y: Finite
+    theta: Finite
+
+
+class JointPose(BaseModel):
+    """Joint angles (q1, q2, q3), rad, relative."""
+
+    model_config = _CLOSED
+    q: Vector3
+
+
+class ManipulatorRequest(_PlanOptions):
+    """Rest-to-rest motion of the 3-joint arm with a passive third joint (paper Section 4)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "system": "manipulator",
+                    "start": {"x": 0, "y": 0, "theta": 0},
+                    "goal": {"x": 1, "y": 1, "theta": 0},
+                    "duration": 3.0,
+                    "holonomy": {"form": "48", "sign": "upper"},
+                }
+            ]
+        },
+    )
+    system: Literal["manipulator"]
+    arm: ArmSpec = Field(default_factory=ArmSpec)
+    start: TaskPose | JointPose
+    goal: TaskPose | JointPose
+    elbow: Literal["up", "down"] | None = Field(
+        None,
+        description="IK branch for the motion: 'down' q2 > 0, 'up' q2 < 0. Default: the branch "
+        "of a start given as q, else 'up'.",
+    )
+    theta_margin: Annotated[float, Field(strict=True, ge=0, lt=1.5707963267948966)] = Field(
+        1e-2, description="Start and goal need |theta| < pi/2 - theta_margin, rad."
+    )
+
+
+PlanRequest = Annotated[ChainedFormRequest | ManipulatorRequest, Field(discriminator="system")]
+
+
+# ---------------------------------------------------------------------------- responses
+
+
+class InputTerm(BaseModel):
+    """u(t) = sin * sin(omega tau) + cos * cos(omega tau), tau = t - t_start; per s^2."""
+
+    sin: float
+    cos: float
+
+
+class SchedulePhase(BaseModel):
+    """One period of the schedule, on which each input is a single sinusoid."""
+
+    name: str = Field(description="move_xi1, move_xi2, holonomy_1 or holonomy_2.")
+    phase: PhaseName
+    t_start: float
+    t_end: float
+    u1: InputTerm
+    u2: InputTerm
+
+
+class Amplitudes(BaseModel):
+    """The paper's parameters: a_P1, b_P2 and the holonomy pair's a_P3, b_P3."""
+
+    a_xi1: float
+    b_xi2: float
+    a_holonomy: float
+    b_holonomy: float
+    holonomy_displacement: float = Field(description="Delta xi3 produced by the pair.")
+
+
+class Schedule(BaseModel):
+    """The input schedule in closed form."""
+
+    omega: float = Field(description="rad/s")
+    period: float = Field(description="s")
+    form: FormName
+    sign: Literal["upper", "lower"]
+    ratio: float
+    phase_order: list[PhaseName]
+    amplitudes: Amplitudes
+    phases: list[SchedulePhase]
+
+
+class ChainedTrajectory(BaseModel):
+    """Exact predicted samples, one row per time."""
+
+    t: list[float]
+    xi: list[list[float]]
+    xi_dot: list[list[float]]
+    u: list[list[float]]
+
+
+class ManipulatorTrajectory(ChainedTrajectory):
+    """Chained samples plus the arm's task, joint and torque samples."""
+
+    chi: list[list[float]] = Field(description="(x, y, theta): m, m, rad.")
+    chi_dot: list[list[float]]
+    q: list[list[float]] = Field(description="rad")
+    q_dot: list[list[float]]
+    tau: list[list[float]] = Field(description="(tau1, tau2), N m.")
+
+
+class ChainedFinalState(BaseModel):
+    """Predicted state at t_f."""
+
+    xi: list[float]
+    xi_dot: list[float]
+
+
+class ManipulatorFinalState(ChainedFinalState):
+    """Predicted state at t_f in task and joint coordinates."""
+
+    chi: list[float]
+    chi_dot: list[float]
+    q: list[float]
+    q_dot: list[float]
+
+
+class SimulationReport(BaseModel):
+    """Independent DOP853 integration of the chained form under the planned inputs."""
+
+    success: bool
+    message: str
+    final_error: float = Field(description="Max-norm of final (xi, xi') - (goal, 0).")
+    max_deviation: float = Field(description="Max over samples of |simulated - closed form|.")
+    nfev: int
+    rtol: float
+    atol: float
+
+
+class FullDynamicsReport(BaseModel):
+    """Integration of M(q) q'' + c = (tau1, tau2, 0) under the planned torques."""
+
+    success: bool
+    message: str
+    final_error_chi: float
+    final_error_chi_dot: float
+    final_error_q: float
+    final_error_q_dot: float
+    max_deviation_chi: float = Field(description="Max over samples of |simulated chi - plan|.")
+    max_passive_residual: float = Field(description="Largest |tau3| of inverse dynamics, N m.")
+    nfev: int
+
+
+class ChainedValidation(SimulationReport):
+    """Validation of a chained-form plan."""
+
+    passed: bool
+    tolerance: float
+
+
+class ManipulatorValidation(ChainedValidation):
+    """Validation of an arm plan: chained form and full multibody dynamics."""
+
+    full_dynamics: FullDynamicsReport
+
+
+class ChainedSingularity(BaseModel):
+    """Orientation margin theta = arctan(xi2) would have under transform (68)."""
+
+    ok: bool
+    min_margin: float = Field(description="min over samples of pi/2 - |theta|, rad.")
+    min_margin_time: float
+    max_sec_theta: float
+
+
+class InputJump(BaseModel):
+    """A discontinuity of the inputs at a phase boundary."""
+
+    t: float
+    du1: float
+    du2: float
+
+
+class ManipulatorSingularity(ChainedSingularity):
+    """Orientation, reachability and arm-singularity checks over every sample."""
+
+    reachable: bool
+    min_arm_margin: float = Field(description="min over samples of |sin q2|.")
+    min_arm_margin_time: float
+    peak_tau: list[float] = Field(description="max |tau1|, max |tau2|, N m.")
+    input_jumps: list[InputJump]
+
+
+class Effort(BaseModel):
+    """Input effort of the plan (exact)."""
+
+    effort: float = Field(description="Integral of u1^2 + u2^2 dt, per s^3.")
+    peak_u: list[float] = Field(description="max |u1|, max |u2|, per s^2.")
+
+
+class _PlanResponse(BaseModel):
+    id: str = Field(description="sha256 of the canonical request, defaults filled.")
+    duration: float
+    period: float
+    schedule: Schedule
+    effort: Effort
+    log_url: str | None = Field(description="MCAP log; null if it could not be stored.")
+
+
+class ChainedPlanResponse(_PlanResponse):
+    """A validated chained-form plan."""
+
+    system: Literal["chained_form"]
+    trajectory: ChainedTrajectory
+    final_state: ChainedFinalState
+    validation: ChainedValidation
+    singularity: ChainedSingularity
+
+
+class ManipulatorPlanResponse(_PlanResponse):
+    """A validated arm plan."""
+
+    system: Literal["manipulator"]
+    elbow: Literal["up", "down"]
+    trajectory: ManipulatorTrajectory
+    final_state: ManipulatorFinalState
+    validation: ManipulatorValidation
+    singularity: ManipulatorSingularity
+
+
+PlanResponse = Annotated[
+    ChainedPlanResponse | ManipulatorPlanResponse, Field(discriminator="system")
+]
+
+
+class ErrorResponse(BaseModel):
+    """Every error: a stable machine-readable code and a human detail."""
+
+    code: str = Field(description="Stable identifier, e.g. 'singular_orientation'.")
+    detail: Any = Field(description="Human-readable text, or the list of schema errors.")
+    argument: str | None = Field(None, description="The request field at fault, if one.")
+
+
+class Health(BaseModel):
+    """Liveness."""
+
+    status: Literal["ok"]
+    version: str

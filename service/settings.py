@@ -1,0 +1,56 @@
+"""Service configuration from ``HOLOPLAN_*`` environment variables."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Every knob of the service; each can be set as ``HOLOPLAN_<NAME>``.
+
+    Lists (``cors_origins``, ``log_cors_origins``) are given as JSON arrays.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="HOLOPLAN_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="Interface to listen on.")
+    port: int = Field(8000, ge=1, le=65535, description="TCP port.")
+    workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes.")
+    log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+    store_path: Path = Field(Path("var/plans"), description="Directory of the plan store.")
+    store_max_bytes: int = Field(
+        512 * 1024 * 1024, ge=1024, description="Size bound of the store; LRU eviction beyond."
+    )
+    max_body_bytes: int = Field(
+        64 * 1024, ge=1024, description="Largest accepted request body; larger gives 413."
+    )
+    min_duration: float = Field(1e-3, gt=0, description="Shortest accepted duration, s.")
+    max_duration: float = Field(3600.0, gt=0, description="Longest accepted duration, s.")
+    max_sample_rate: float = Field(10_000.0, gt=0, description="Highest sample_rate, Hz.")
+    max_samples: int = Field(
+        100_001, ge=2, description="Most samples per plan (duration * sample_rate + 1)."
+    )
+    max_input: float = Field(
+        1e12, gt=0, description="Largest input amplitude |u| accepted (per s^2)."
+    )
+    request_timeout: float = Field(
+        30.0, gt=0, description="Seconds a plan request may take before it is refused (503)."
+    )
+    cors_origins: list[str] = Field(
+        default_factory=list, description="Origins allowed to call the API (none by default)."
+    )
+    log_cors_origins: list[str] = Field(
+        default_factory=lambda: ["https://app.foxglove.dev", "https://lichtblick-suite.github.io"],
+        description="Origins allowed to fetch logs (Foxglove's 'open remote file').",
+    )
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process's settings, read from the environment once."""
+    return Settings()

@@ -1,0 +1,213 @@
+"""Bad input gets a 4xx with a stable code, never a 500, never a silent clamp."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from service.settings import get_settings
+
+from .conftest import CHAINED, SECTION4, make_client
+
+ARM_FAST = SECTION4 | {"sample_rate": 5.0}
+
+
+def post_raw(client, body: bytes, content_type: str = "application/json"):
+    return client.post("/plan", content=body, headers={"Content-Type": content_type})
+
+
+@pytest.mark.parametrize(
+    ("body", "code"),
+    [
+        (
+            b'{"system":"chained_form","start":[NaN,0,0],"goal":[1,1,1],"duration":4}',
+            "request_invalid",
+        ),
+        (
+            b'{"system":"chained_form","start":[Infinity,0,0],"goal":[1,1,1],"duration":4}',
+            "request_invalid",
+        ),
+        (
+            b'{"system":"chained_form","start":[1e400,0,0],"goal":[1,1,1],"duration":4}',
+            "request_invalid",
+        ),
+        (
+            b'{"system":"chained_form","start":[0,0,0],"goal":[1,1,1],"duration":-Infinity}',
+            "request_invalid",
+        ),
+        (b'{"system":"chained_form","start":[0,0', "json_invalid"),
+        (b"", "body_missing"),
+        (b"[]", "request_invalid"),
+        (b"null", "request_invalid"),
+        (b'"plan"', "request_invalid"),
+    ],
+)
+def test_malformed_bodies(client, body: bytes, code: str) -> None:
+    response = post_raw(client, body)
+    assert response.status_code == 422
+    assert response.json()["code"] == code
+
+
+def test_non_json_content_type_is_refused(client) -> None:
+    response = post_raw(client, b"start=0", "application/x-www-form-urlencoded")
+    assert response.status_code == 422
+    assert response.json()["code"] in {"request_invalid", "body_missing"}
+
+
+@pytest.mark.parametrize(
+    ("change", "argument"),
+    [
+        ({"start": ["0", 0, 0]}, "start.0"),
+        ({"start": [True, 0, 0]}, "start.0"),
+        ({"start": [0, 0]}, "start"),
+        ({"goal": None}, "goal"),
+        ({"duration": "4"}, "duration"),
+        ({"duration": 0}, "duration"),
+        ({"ratio": -1}, "ratio"),
+        ({"holonomy": {"form": "46"}}, "holonomy.form"),
+        ({"holonomy": {"form": "42", "sign": "+"}}, "holonomy.sign"),
+        ({"phase_order": ["xi1", "xi1", "xi3"]}, "phase_order"),
+        ({"sample_rate": 0}, "sample_rate"),
+        ({"validation": {"rtol": 1e-20}}, "validation.rtol"),
+        ({"sampel_rate": 10}, "sampel_rate"),
+        ({"system": "unicycle"}, None),
+    ],
+)
+def test_schema_violations_name_the_field(client, change, argument) -> None:
+    response = client.post("/plan", json=CHAINED | change)
+    assert response.status_code == 422
+    body = response.json()
+    assert body["code"] == "request_invalid"
+    assert isinstance(body["detail"], list) and body["detail"]
+    if argument is not None:
+        assert body["argument"] == argument
+
+
+def test_missing_fields(client) -> None:
+    for field in ("start", "goal", "duration", "system"):
+        request = {k: v for k, v in CHAINED.items() if k != field}
+        response = client.post("/plan", json=request)
+        assert response.status_code == 422 and response.json()["code"] == "request_invalid"
+
+
+@pytest.mark.parametrize(
+    ("change", "code", "argument"),
+    [
+        ({"duration": 1e-6}, "duration_out_of_range", "duration"),
+        ({"duration": 1e9}, "duration_out_of_range", "duration"),
+        ({"sample_rate": 1e6}, "sample_rate_out_of_range", "sample_rate"),
+        ({"duration": 3000.0, "sample_rate": 1000.0}, "too_many_samples", "sample_rate"),
+        ({"goal": [1e6, 0, 0], "duration": 1e-3}, "input_overflow", "duration"),
+        ({"start": [-1e308, 0, 0], "goal": [1e308, 0, 0]}, "input_overflow", "goal"),
+    ],
+)
+def test_domain_limits(client, change, code, argument) -> None:
+    response = client.post("/plan", json=CHAINED | change)
+    assert response.status_code == 422, response.text
+    body = response.json()
+    assert (body["code"], body["argument"]) == (code, argument)
+    assert isinstance(body["detail"], str)
+
+
+@pytest.mark.parametrize("theta", [math.pi / 2, -math.pi / 2, math.pi / 2 - 1e-3])
+def test_singular_orientation_at_either_end(client, theta: float) -> None:
+    for which in ("start", "goal"):
+        pose = dict(ARM_FAST[which]) | {"theta": theta}
+        response = client.post("/plan", json=ARM_FAST | {which: pose})
+        assert response.status_code == 422
+        assert response.json()["code"] == "singular_orientation"
+        assert response.json()["argument"] == which
+
+
+def test_orientation_just_inside_a_requested_margin(client) -> None:
+    theta = math.pi / 2 - 2e-3
+    request = ARM_FAST | {
+        "start": {"x": 0.3, "y": 0.2, "theta": theta},
+        "goal": {"x": 0.3, "y": 0.25, "theta": theta},
+        "theta_margin": 1e-3,
+        "holonomy": {"form": "42", "sign": "upper"},
+    }
+    response = client.post("/plan", json=request)
+    assert response.status_code in (200, 422)
+    if response.status_code == 422:  # only a workspace problem may refuse it
+        assert response.json()["code"] in {"motion_unreachable", "arm_singular"}
+
+
+def test_unreachable_arm_pose(client) -> None:
+    response = client.post("/plan", json=ARM_FAST | {"goal": {"x": 9, "y": 9, "theta": 0}})
+    assert response.status_code == 422
+    assert (response.json()["code"], response.json()["argument"]) == ("unreachable_pose", "goal")
+
+
+def test_elbow_conflict_and_arm_validation(client) -> None:
+    q_up = [-1.1288530496498052, -2.3215465501935866, 3.450399599843392]
+    response = client.post("/plan", json=ARM_FAST | {"start": {"q": q_up}, "elbow": "down"})
+    assert response.status_code == 422 and response.json()["code"] == "invalid_input"
+    bad_link = {"length": 1, "mass": 0, "com": 0.5, "inertia": 0.1}
+    arm = {"links": [bad_link] * 3, "base": [0, 0]}
+    response = client.post("/plan", json=ARM_FAST | {"arm": arm})
+    assert response.status_code == 422 and response.json()["code"] == "request_invalid"
+
+
+@pytest.mark.parametrize(
+    ("plan_id", "status", "code"),
+    [
+        ("0" * 64, 404, "plan_not_found"),
+        ("A" * 64, 422, "invalid_plan_id"),
+        ("abc", 422, "invalid_plan_id"),
+        ("..%2F..%2Fetc%2Fpasswd", 404, "not_found"),  # decoded to a path no route has
+        ("%2E%2E", 422, "invalid_plan_id"),
+        ("0" * 63 + "%00", 422, "invalid_plan_id"),
+    ],
+)
+def test_plan_ids_are_checked(client, plan_id: str, status: int, code: str) -> None:
+    for suffix in ("", "/log.mcap"):
+        response = client.get(f"/plans/{plan_id}{suffix}")
+        assert response.status_code == status, (plan_id, suffix)
+        assert response.json()["code"] == code
+
+
+def test_traversal_paths_never_leave_the_store(client) -> None:
+    for path in ("/plans/../../etc/passwd", "/plans/%2e%2e/%2e%2e/etc/passwd/log.mcap"):
+        response = client.get(path)
+        assert response.status_code in (404, 422)
+        assert "root:" not in response.text
+        assert "code" in response.json()
+
+
+def test_oversized_body_is_413_and_store_is_untouched(tmp_path) -> None:
+    client = make_client(tmp_path / "store", max_body_bytes=2048)
+    ok = client.post("/plan", json=CHAINED)
+    big = (
+        b'{"system":"chained_form","start":[0,0,0],"goal":[1,1,1],"duration":4,"x":"'
+        + b"a" * 5000
+        + b'"}'
+    )
+    response = post_raw(client, big)
+    assert response.status_code == 413 and response.json()["code"] == "body_too_large"
+
+    def chunks():
+        yield big[:1000]
+        yield big[1000:]
+
+    streamed = client.post("/plan", content=chunks(), headers={"Content-Type": "application/json"})
+    assert streamed.status_code == 413
+    assert client.get(f"/plans/{ok.json()['id']}").content == ok.content
+
+
+def test_unknown_route_and_method(client) -> None:
+    assert client.get("/nope").json()["code"] == "not_found"
+    response = client.get("/plan")
+    assert response.status_code == 405 and response.json()["code"] == "method_not_allowed"
+
+
+def test_settings_come_from_the_environment(monkeypatch) -> None:
+    monkeypatch.setenv("HOLOPLAN_MAX_DURATION", "10")
+    monkeypatch.setenv("HOLOPLAN_LOG_CORS_ORIGINS", '["https://example.org"]')
+    get_settings.cache_clear()
+    try:
+        s = get_settings()
+        assert s.max_duration == 10.0 and s.log_cors_origins == ["https://example.org"]
+    finally:
+        get_settings.cache_clear()
