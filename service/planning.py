@@ -20,6 +20,7 @@ from planner import ChainedPlan, plan, simulate
 from planner.arm_plan import JointPose as ArmJointPose
 from planner.arm_plan import Pose, plan_arm
 from planner.arm_plan import TaskPose as ArmTaskPose
+from planner.checks import OrientationCheck, arm_check, input_jumps, orientation_check
 from planner.manipulator import Arm, Link
 from planner.multibody import simulate_arm
 from planner.sampling import sample_count
@@ -142,15 +143,12 @@ def schedule_body(chained: ChainedPlan) -> dict[str, Any]:
     }
 
 
-def theta_checks(xi2: FloatArray, t: FloatArray) -> dict[str, Any]:
-    """Orientation margin of theta = arctan(xi2) over the samples (transform (68))."""
-    margin = math.pi / 2 - np.abs(np.arctan(xi2))
-    k = int(np.argmin(margin))
+def _orientation(check: OrientationCheck) -> dict[str, Any]:
     return {
-        "ok": bool(margin[k] > 0.0),
-        "min_margin": float(margin[k]),
-        "min_margin_time": float(t[k]),
-        "max_sec_theta": float(np.max(np.hypot(1.0, xi2))),
+        "ok": check.ok,
+        "min_margin": check.min_margin,
+        "min_margin_time": check.min_margin_time,
+        "max_sec_theta": check.max_sec_theta,
     }
 
 
@@ -238,7 +236,7 @@ def plan_chained(request: ChainedFormRequest, settings: Settings) -> PlanOutcome
         },
         "final_state": {"xi": final[:3].tolist(), "xi_dot": final[3:].tolist()},
         "validation": _validation_body(chained, t, request),
-        "singularity": theta_checks(traj.xi[:, 1], t),
+        "singularity": _orientation(orientation_check(t, traj.xi[:, 1])),
         "effort": {"effort": chained.effort, "peak_u": list(chained.peak_input)},
         "log_url": f"/plans/{pid}/log.mcap",
     }
@@ -274,19 +272,6 @@ def _arm(spec: ArmSpec) -> Arm:
         Link(length=k.length, mass=k.mass, com=k.com, inertia=k.inertia) for k in spec.links
     )
     return Arm(links=(links[0], links[1], links[2]), base=(spec.base[0], spec.base[1]))
-
-
-def input_jumps(chained: ChainedPlan) -> list[dict[str, float]]:
-    """Jumps u(t+) - u(t-) of the inputs at t = 0, every boundary and t = duration."""
-    jumps = []
-    before = (0.0, 0.0)
-    ends = [(s.t_start, s.u_cos) for s in chained.segments] + [(chained.duration, (0.0, 0.0))]
-    for t, after in ends:
-        du1, du2 = after[0] - before[0], after[1] - before[1]
-        if du1 != 0.0 or du2 != 0.0:
-            jumps.append({"t": t, "du1": du1, "du2": du2})
-        before = after  # at the end of a full period, u = cos coefficient exactly
-    return jumps
 
 
 def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOutcome:
@@ -339,18 +324,15 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
         "max_passive_residual": full.max_passive_residual,
         "nfev": full.nfev,
     }
-    singularity = theta_checks(traj.xi[:, 1], t)
-    arm_margin = np.abs(np.sin(traj.q[:, 1]))
-    k = int(np.argmin(arm_margin))
-    singularity.update(
-        {
-            "reachable": True,
-            "min_arm_margin": float(arm_margin[k]),
-            "min_arm_margin_time": float(t[k]),
-            "peak_tau": np.max(np.abs(traj.tau[:, :2]), axis=0).tolist(),
-            "input_jumps": input_jumps(chained),
-        }
-    )
+    check = arm_check(traj)
+    singularity = _orientation(check.orientation) | {
+        "ok": check.ok,
+        "reachable": True,  # evaluate() raised motion_unreachable otherwise
+        "min_arm_margin": check.min_arm_margin,
+        "min_arm_margin_time": check.min_arm_margin_time,
+        "peak_tau": list(check.peak_tau),
+        "input_jumps": [{"t": j.t, "du1": j.du1, "du2": j.du2} for j in input_jumps(chained)],
+    }
     end = len(t) - 1
     body: dict[str, Any] = {
         "id": pid,
