@@ -1,0 +1,42 @@
+"""The response examples in the OpenAPI page are real, current responses."""
+
+from __future__ import annotations
+
+import json
+from importlib.resources import files
+
+import pytest
+
+from service.schemas import ChainedPlanResponse, ManipulatorPlanResponse
+
+CASES = {
+    "chained_response.json": (
+        ChainedPlanResponse,
+        {"system": "chained_form", "start": [0, 0, 0], "goal": [1, 1, 1], "duration": 4.0},
+    ),
+    "manipulator_response.json": (
+        ManipulatorPlanResponse,
+        {
+            "system": "manipulator",
+            "start": {"x": 0, "y": 0, "theta": 0},
+            "goal": {"x": 1, "y": 1, "theta": 0},
+            "duration": 3.0,
+            "holonomy": {"form": "48", "sign": "upper"},
+        },
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_example_is_what_the_service_returns_today(client, name: str) -> None:
+    model, request = CASES[name]
+    example = json.loads((files("service") / "examples" / name).read_text())
+    model.model_validate(example)
+    body = client.post("/plan", json=request | {"sample_rate": 1.0}).json()
+    assert body == example, f"service/examples/{name} is stale: regenerate it"
+
+
+def test_examples_are_in_the_openapi_page(client) -> None:
+    spec = client.get("/openapi.json").json()
+    content = spec["paths"]["/plan"]["post"]["responses"]["200"]["content"]["application/json"]
+    assert set(content["examples"]) == {"chained_form", "manipulator"}
