@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -39,3 +45,56 @@ def arm_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[TestClient, Any]:
     response = c.post("/plan", json=SECTION4)
     assert response.status_code == 200, response.text
     return c, response
+
+
+SERVER_START_S = 60.0
+"""Bound on a real server answering /healthz (it imports numpy and scipy first)."""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="session")
+def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """Base URL of ``python -m service`` (2 uvicorn workers) on a free loopback port."""
+    port = free_port()
+    tmp = tmp_path_factory.mktemp("live")
+    env = os.environ | {
+        "HOLOPLAN_STORE_PATH": str(tmp / "store"),
+        "HOLOPLAN_PORT": str(port),
+        "HOLOPLAN_WORKERS": "2",
+        "HOLOPLAN_LOG_LEVEL": "warning",
+    }
+    url = f"http://127.0.0.1:{port}"
+    with (tmp / "server.log").open("wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "service"],
+            env=env,
+            cwd=Path(__file__).parents[2],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
+    try:
+        deadline = time.monotonic() + SERVER_START_S
+        while True:
+            try:
+                with urllib.request.urlopen(f"{url}/healthz", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    output = (tmp / "server.log").read_text(errors="replace")[-2000:]
+                    pytest.fail(f"the server did not answer /healthz:\n{output}")
+                time.sleep(0.2)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=15)

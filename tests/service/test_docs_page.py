@@ -1,0 +1,133 @@
+"""The /docs page renders in a real browser from the app's own assets (no CDN).
+
+A real uvicorn process serves the app on loopback; headless Chromium loads /docs and
+dumps the DOM after Swagger UI has run. Swagger UI only renders operations if its
+bundle, served from /static/docs by the app, loaded and fetched /openapi.json; the
+machine's closed network would stop any CDN request.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import urllib.request
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+"""Debian's ``chromium`` package; CI installs it."""
+BROWSER_TIMEOUT_S = 120.0
+"""Bound on one Chromium run; it takes a few seconds here."""
+VIRTUAL_TIME_BUDGET_MS = 15_000
+"""Virtual time Chromium lets the page's scripts run before dumping the DOM."""
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",  # CI runs as root
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    # No background connections: this machine's network refuses them.
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+)
+HTTP_METHODS = {"get", "put", "post", "delete", "options", "head", "patch", "trace"}
+
+pytestmark = pytest.mark.skipif(
+    not CHROMIUM.exists(), reason=f"{CHROMIUM} is absent (Debian package 'chromium')"
+)
+
+
+class _RenderedOperations(HTMLParser):
+    """(METHOD, path) of each operation summary Swagger UI rendered, in page order."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.operations: list[tuple[str, str]] = []
+        self._method: list[str] | None = None
+        self._in_method = False
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        attributes = dict(attrs)
+        classes = (attributes.get("class") or "").split()
+        if "opblock-summary-method" in classes:
+            self._method, self._in_method = [], True
+        elif "opblock-summary-path" in classes and self._method is not None:
+            method = "".join(self._method).strip()
+            self.operations.append((method, attributes.get("data-path") or ""))
+            self._method = None
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag == "span":
+            self._in_method = False
+
+    def handle_data(self, data: str) -> None:
+        if self._in_method and self._method is not None:
+            self._method.append(data)
+
+
+class _AssetUrls(HTMLParser):
+    """Every ``src`` and ``href`` in a page."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.urls: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self.urls += [v for k, v in attrs if k in ("src", "href") and v]
+
+
+def _get(url: str) -> bytes:
+    with urllib.request.urlopen(url, timeout=30) as r:
+        assert r.status == 200, url
+        body: bytes = r.read()
+        return body
+
+
+def _rendered_dom(url: str, profile: Path) -> str:
+    result = subprocess.run(
+        [
+            str(CHROMIUM),
+            *CHROMIUM_FLAGS,
+            f"--user-data-dir={profile}",
+            f"--virtual-time-budget={VIRTUAL_TIME_BUDGET_MS}",
+            "--dump-dom",
+            url,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=BROWSER_TIMEOUT_S,
+        stdin=subprocess.DEVNULL,
+        check=False,
+    )
+    assert result.returncode == 0, f"chromium exited {result.returncode}:\n{result.stderr[-2000:]}"
+    return result.stdout
+
+
+def test_docs_page_assets_are_served_by_the_app(live_server: str) -> None:
+    page = _AssetUrls()
+    page.feed(_get(f"{live_server}/docs").decode())
+    assets = [u for u in page.urls if not u.startswith("#")]
+    assert any(u.endswith("swagger-ui-bundle.js") for u in assets), assets
+    for asset in assets:
+        assert asset.startswith("/"), f"{asset} is not served by the app"
+        _get(f"{live_server}{asset}")
+
+
+def test_docs_page_renders_every_operation_in_chromium(live_server: str, tmp_path: Path) -> None:
+    spec = json.loads(_get(f"{live_server}/openapi.json"))
+    expected = {
+        (method.upper(), path)
+        for path, item in spec["paths"].items()
+        for method in item
+        if method in HTTP_METHODS
+    }
+
+    dom = _rendered_dom(f"{live_server}/docs", tmp_path / "chromium-profile")
+
+    rendered = _RenderedOperations()
+    rendered.feed(dom)
+    assert ("POST", "/plan") in rendered.operations, dom[-2000:]
+    assert set(rendered.operations) == expected
