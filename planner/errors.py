@@ -54,3 +54,7 @@ class MotionUnreachableError(UnreachablePoseError):
 
 class ArmSingularityError(UnreachablePoseError):
     """The arm is (numerically) stretched or folded, |sin q2| ~ 0, where it must move."""
+
+
+class ValidationTimeoutError(PlannerError):
+    """The validation simulation did not finish before the caller's deadline."""

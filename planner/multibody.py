@@ -11,6 +11,7 @@ and the dynamics together.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
 from planner.arm_plan import ArmPlan
+from planner.errors import ValidationTimeoutError
 from planner.manipulator import forward_dynamics, jacobian, task_pose
 from planner.simulate import DEFAULT_ATOL, DEFAULT_RTOL, tolerance
 from planner.trajectory import evaluation_times
@@ -27,6 +29,10 @@ FloatArray = NDArray[np.float64]
 DEFAULT_MAX_NFEV = 100_000
 """Right-hand-side evaluations after which the integration gives up (near-singular arms
 make the dynamics stiff and DOP853 would otherwise crawl for minutes)."""
+
+
+DEADLINE_CHECK_EVERY = 64
+"""Right-hand-side evaluations between two looks at the clock."""
 
 
 class _BudgetExceededError(Exception):
@@ -84,6 +90,7 @@ def simulate_arm(
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
     max_nfev: int = DEFAULT_MAX_NFEV,
+    deadline: float | None = None,
 ) -> ArmSimulationResult:
     """Integrate (66) under the plan's torques and compare with its claims.
 
@@ -96,6 +103,10 @@ def simulate_arm(
         DOP853 tolerances.
     max_nfev : int
         Evaluation budget; when spent the result reports failure (``success=False``).
+    deadline : float, optional
+        A ``time.monotonic()`` instant; past it the integration stops and
+        :class:`ValidationTimeoutError` is raised (machine speed never changes a result:
+        it either completes or raises).
 
     Returns
     -------
@@ -113,6 +124,15 @@ def simulate_arm(
         calls[0] += 1
         if calls[0] > max_nfev:
             raise _BudgetExceededError
+        if (
+            deadline is not None
+            and calls[0] % DEADLINE_CHECK_EVERY == 0
+            and time.monotonic() > deadline
+        ):
+            raise ValidationTimeoutError(
+                f"the full-dynamics validation did not finish in time ({calls[0]} evaluations)",
+                argument=None,
+            )
         tau[:2] = plan.evaluate(min(max(t, 0.0), plan.duration)).tau[0, :2]
         return np.concatenate([y[3:], forward_dynamics(arm, y[:3], y[3:], tau)])
 

@@ -11,7 +11,13 @@ def main() -> None:
     """Run uvicorn on the configured host, port and worker count."""
     s = get_settings()
     uvicorn.run(
-        "service.app:app", host=s.host, port=s.port, workers=s.workers, log_level=s.log_level
+        "service.app:app",
+        host=s.host,
+        port=s.port,
+        workers=s.workers,
+        log_level=s.log_level,
+        limit_concurrency=s.max_concurrency,
+        timeout_keep_alive=int(max(1, round(s.keep_alive_timeout))),
     )
 
 

@@ -76,6 +76,12 @@ async def _service_error(_: Request, exc: Exception) -> JSONResponse:
 
 async def _planner_error(_: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, planner_errors.PlannerError)
+    if isinstance(exc, planner_errors.ValidationTimeoutError):
+        return JSONResponse(
+            error_body("plan_timeout", f"{exc}; retry later or lower sample_rate/duration"),
+            status_code=503,
+            headers={"Retry-After": "5"},
+        )
     return JSONResponse(
         error_body(planner_error_code(exc), str(exc), exc.argument), status_code=422
     )

@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import time
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -275,7 +276,12 @@ def _arm(spec: ArmSpec) -> Arm:
 
 
 def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOutcome:
-    """Plan, sample, validate (chained form and full dynamics) and log an arm request."""
+    """Plan, sample, validate (chained form and full dynamics) and log an arm request.
+
+    The full-dynamics validation must finish within ``settings.request_timeout`` s;
+    otherwise the planner raises ValidationTimeoutError (503, nothing stored).
+    """
+    deadline = time.monotonic() + settings.request_timeout
     check_limits(request, settings)
     arm = _arm(request.arm)
     arm_plan = plan_arm(
@@ -297,7 +303,7 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
     pid = plan_id(request)
     options = request.validation
     validation = _validation_body(chained, t, request)
-    full = simulate_arm(arm_plan, t, rtol=options.rtol, atol=options.atol)
+    full = simulate_arm(arm_plan, t, rtol=options.rtol, atol=options.atol, deadline=deadline)
     scale = max(1.0, float(np.max(np.abs(arm_plan.goal_chi - arm_plan.start_chi))))
     full_errors = (
         full.final_error_chi,

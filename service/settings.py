@@ -39,8 +39,12 @@ class Settings(BaseSettings):
         1e12, gt=0, description="Largest input amplitude |u| accepted (per s^2)."
     )
     request_timeout: float = Field(
-        30.0, gt=0, description="Seconds a plan request may take before it is refused (503)."
+        30.0, gt=0, description="Seconds an arm plan's validation may take; beyond, 503."
     )
+    max_concurrency: int | None = Field(
+        None, ge=1, description="Connections uvicorn serves at once; beyond, 503 (None: no cap)."
+    )
+    keep_alive_timeout: float = Field(5.0, gt=0, description="Idle keep-alive timeout, s.")
     cors_origins: list[str] = Field(
         default_factory=list, description="Origins allowed to call the API (none by default)."
     )

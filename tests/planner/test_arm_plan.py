@@ -189,3 +189,12 @@ def test_random_reachable_motions_land_under_full_dynamics(
     assert result.final_error_chi_dot <= 1e-6
     assert result.final_error_q_dot <= 1e-6
     assert result.max_passive_residual <= 1e-8
+
+
+def test_deadline_raises_instead_of_returning_a_partial_result() -> None:
+    import time
+
+    from planner.errors import ValidationTimeoutError
+
+    with pytest.raises(ValidationTimeoutError):
+        simulate_arm(section4("a=b"), deadline=time.monotonic() - 1.0)

@@ -211,3 +211,12 @@ def test_settings_come_from_the_environment(monkeypatch) -> None:
         assert s.max_duration == 10.0 and s.log_cors_origins == ["https://example.org"]
     finally:
         get_settings.cache_clear()
+
+
+def test_arm_validation_over_the_time_budget_is_503_and_not_stored(tmp_path) -> None:
+    client = make_client(tmp_path / "store", request_timeout=1e-6)
+    response = client.post("/plan", json=ARM_FAST)
+    assert response.status_code == 503
+    assert response.json()["code"] == "plan_timeout"
+    assert response.headers["retry-after"] == "5"
+    assert not list((tmp_path / "store").rglob("*.manifest.json"))
