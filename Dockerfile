@@ -17,11 +17,10 @@ RUN python3 -m venv /opt/venv
 
 WORKDIR /src
 
-# Dependencies first, in their own layer, so a code change does not reinstall them.
-COPY pyproject.toml README.md ./
-RUN python3 -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" > /tmp/requirements.txt \
-    && python3 -m pip install -r /tmp/requirements.txt \
-    && rm /tmp/requirements.txt
+# Dependencies first, pinned by the lock file, in their own layer, so a code change
+# does not reinstall them.
+COPY pyproject.toml README.md requirements.lock ./
+RUN python3 -m pip install -r requirements.lock
 
 COPY planner/ planner/
 COPY service/ service/
