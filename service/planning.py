@@ -214,6 +214,35 @@ def _metadata(body: dict[str, Any]) -> dict[str, str]:
     }
 
 
+def _body(
+    pid: str,
+    system: str,
+    chained: ChainedPlan,
+    t: FloatArray,
+    xi: FloatArray,
+    xi_dot: FloatArray,
+    u: FloatArray,
+) -> dict[str, Any]:
+    """The fields every response has; callers add validation, singularity, final state."""
+    return {
+        "id": pid,
+        "system": system,
+        "duration": chained.duration,
+        "period": chained.period,
+        "schedule": schedule_body(chained),
+        "trajectory": {"t": t.tolist(), "xi": _rows(xi), "xi_dot": _rows(xi_dot), "u": _rows(u)},
+        "effort": {"effort": chained.effort, "peak_u": list(chained.peak_input)},
+        "log_url": f"/plans/{pid}/log.mcap",
+    }
+
+
+def _chained_series(xi: FloatArray, xi_dot: FloatArray, u: FloatArray) -> dict[str, Any]:
+    return {
+        "/inputs": {"u1": u[:, 0], "u2": u[:, 1]},
+        "/chained_state": _state_fields(xi, xi_dot, "xi"),
+    }
+
+
 def plan_chained(request: ChainedFormRequest, settings: Settings) -> PlanOutcome:
     """Plan, sample, validate and log a chained-form request."""
     check_limits(request, settings)
@@ -223,32 +252,15 @@ def plan_chained(request: ChainedFormRequest, settings: Settings) -> PlanOutcome
     traj = chained.evaluate(t)
     pid = plan_id(request)
     final = chained.final_state
-    body: dict[str, Any] = {
-        "id": pid,
-        "system": "chained_form",
-        "duration": chained.duration,
-        "period": chained.period,
-        "schedule": schedule_body(chained),
-        "trajectory": {
-            "t": t.tolist(),
-            "xi": _rows(traj.xi),
-            "xi_dot": _rows(traj.xi_dot),
-            "u": _rows(traj.u),
-        },
-        "final_state": {"xi": final[:3].tolist(), "xi_dot": final[3:].tolist()},
-        "validation": _validation_body(chained, t, request),
-        "singularity": _orientation(orientation_check(t, traj.xi[:, 1])),
-        "effort": {"effort": chained.effort, "peak_u": list(chained.peak_input)},
-        "log_url": f"/plans/{pid}/log.mcap",
-    }
+    body = _body(pid, "chained_form", chained, t, traj.xi, traj.xi_dot, traj.u)
+    body["final_state"] = {"xi": final[:3].tolist(), "xi_dot": final[3:].tolist()}
+    body["validation"] = _validation_body(chained, t, request)
+    body["singularity"] = _orientation(orientation_check(t, traj.xi[:, 1]))
     log = write_plan_log(
         request=request.model_dump(mode="json"),
         metadata=_metadata(body),
         t=t,
-        series={
-            "/inputs": {"u1": traj.u[:, 0], "u2": traj.u[:, 1]},
-            "/chained_state": _state_fields(traj.xi, traj.xi_dot, "xi"),
-        },
+        series=_chained_series(traj.xi, traj.xi_dot, traj.u),
     )
     return PlanOutcome(pid, body, log)
 
@@ -340,40 +352,22 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
         "input_jumps": [{"t": j.t, "du1": j.du1, "du2": j.du2} for j in input_jumps(chained)],
     }
     end = len(t) - 1
-    body: dict[str, Any] = {
-        "id": pid,
-        "system": "manipulator",
-        "duration": chained.duration,
-        "period": chained.period,
-        "elbow": arm_plan.elbow,
-        "schedule": schedule_body(chained),
-        "trajectory": {
-            "t": t.tolist(),
-            "xi": _rows(traj.xi),
-            "xi_dot": _rows(traj.xi_dot),
-            "u": _rows(traj.u),
-            "chi": _rows(traj.chi),
-            "chi_dot": _rows(traj.chi_dot),
-            "q": _rows(traj.q),
-            "q_dot": _rows(traj.q_dot),
-            "tau": _rows(traj.tau[:, :2]),
-        },
-        "final_state": {
-            "xi": traj.xi[end].tolist(),
-            "xi_dot": traj.xi_dot[end].tolist(),
-            "chi": traj.chi[end].tolist(),
-            "chi_dot": traj.chi_dot[end].tolist(),
-            "q": traj.q[end].tolist(),
-            "q_dot": traj.q_dot[end].tolist(),
-        },
-        "validation": validation,
-        "singularity": singularity,
-        "effort": {"effort": chained.effort, "peak_u": list(chained.peak_input)},
-        "log_url": f"/plans/{pid}/log.mcap",
+    body = _body(pid, "manipulator", chained, t, traj.xi, traj.xi_dot, traj.u)
+    body["elbow"] = arm_plan.elbow
+    body["trajectory"] |= {
+        "chi": _rows(traj.chi),
+        "chi_dot": _rows(traj.chi_dot),
+        "q": _rows(traj.q),
+        "q_dot": _rows(traj.q_dot),
+        "tau": _rows(traj.tau[:, :2]),
     }
-    series = {
-        "/inputs": {"u1": traj.u[:, 0], "u2": traj.u[:, 1]},
-        "/chained_state": _state_fields(traj.xi, traj.xi_dot, "xi"),
+    body["final_state"] = {
+        key: getattr(traj, key)[end].tolist()
+        for key in ("xi", "xi_dot", "chi", "chi_dot", "q", "q_dot")
+    }
+    body["validation"] = validation
+    body["singularity"] = singularity
+    series = _chained_series(traj.xi, traj.xi_dot, traj.u) | {
         "/task_state": {
             "x": traj.chi[:, 0],
             "y": traj.chi[:, 1],
