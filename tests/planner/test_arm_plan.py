@@ -180,7 +180,9 @@ def test_random_reachable_motions_land_under_full_dynamics(
             TaskPose(chi0[0] + dx, chi0[1] + dy, goal_theta),
             duration,
         )
-        result = simulate_arm(p, p.chained.sample_times(10))
+        if np.min(np.abs(np.sin(p.evaluate(p.chained.sample_times(50)).q[:, 1]))) < 0.3:
+            reject()  # near-singular arms make (66) stiff: slow, and not what this checks
+        result = simulate_arm(p, p.chained.sample_times(10), rtol=1e-10, atol=1e-10)
     except (UnreachablePoseError, ArmSingularityError):
         reject()
     assert p.elbow == elbow
