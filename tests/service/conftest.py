@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -98,3 +100,23 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=15)
+
+
+def pymcap_cli() -> str | None:
+    """The ``pymcap-cli`` beside this Python (test extra), or on PATH, or None."""
+    beside_python = Path(sys.executable).parent / "pymcap-cli"
+    return str(beside_python) if beside_python.exists() else shutil.which("pymcap-cli")
+
+
+def mcap_doctor(tool: str, path: Path) -> dict[str, Any]:
+    """Run ``pymcap-cli doctor`` (an independent MCAP reader) on ``path``."""
+    run = subprocess.run(
+        [tool, "doctor", str(path), "--strict-message-order", "--format", "jsonl"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    lines = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
+    (summary,) = [line for line in lines if line.get("type") == "summary"]
+    return {"returncode": run.returncode, "summary": summary, "findings": lines}

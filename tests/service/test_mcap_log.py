@@ -10,7 +10,6 @@ import math
 import os
 import shutil
 import subprocess
-import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,8 @@ from mcap.records import Chunk, DataEnd, Message
 from mcap.stream_reader import StreamReader
 
 from service.mcap_log import write_plan_log
+
+from .conftest import mcap_doctor, pymcap_cli
 
 N = 57
 K = 4
@@ -411,33 +412,15 @@ def test_non_string_metadata_is_rejected() -> None:
 # --- independent readers --------------------------------------------------------------
 
 
-def _pymcap_cli() -> str | None:
-    beside_python = Path(sys.executable).parent / "pymcap-cli"
-    return str(beside_python) if beside_python.exists() else shutil.which("pymcap-cli")
-
-
-def _doctor(tool: str, path: Path) -> dict[str, Any]:
-    run = subprocess.run(
-        [tool, "doctor", str(path), "--strict-message-order", "--format", "jsonl"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    lines = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
-    (summary,) = [line for line in lines if line.get("type") == "summary"]
-    return {"returncode": run.returncode, "summary": summary, "findings": lines}
-
-
 def test_pymcap_cli_doctor_accepts_the_log_and_catches_corruption(
     log: bytes, tmp_path: Path
 ) -> None:
-    tool = _pymcap_cli()
+    tool = pymcap_cli()
     if tool is None:
         pytest.skip("pymcap-cli is not installed (test-only: pip install pymcap-cli)")
     good = tmp_path / "plan.mcap"
     good.write_bytes(log)
-    report = _doctor(tool, good)
+    report = mcap_doctor(tool, good)
     assert report["returncode"] == 0, report["findings"]
     assert report["summary"]["errors"] == 0 and report["summary"]["warnings"] == 0
     assert report["summary"]["messages"] == N * (len(TOPIC_FIELDS) + 1)
@@ -446,7 +429,7 @@ def test_pymcap_cli_doctor_accepts_the_log_and_catches_corruption(
     corrupt[corrupt.index(b"zstd") + 64] ^= 0xFF  # inside the first compressed chunk
     bad = tmp_path / "corrupt.mcap"
     bad.write_bytes(bytes(corrupt))
-    assert _doctor(tool, bad)["summary"]["errors"] > 0
+    assert mcap_doctor(tool, bad)["summary"]["errors"] > 0
 
 
 NODE_CHECK = r"""

@@ -4,16 +4,13 @@ from __future__ import annotations
 
 import io
 import json
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from .conftest import CHAINED
+from .conftest import CHAINED, mcap_doctor, pymcap_cli
 
 ARM_TOPICS = {"/inputs", "/chained_state", "/task_state", "/joints", "/torques", "/scene"}
 
@@ -64,19 +61,11 @@ def test_chained_log_and_independent_reader(client, tmp_path: Path) -> None:
     xi = np.array([[m["xi1"], m["xi2"], m["xi3"]] for m in messages["/chained_state"]])
     np.testing.assert_array_equal(xi, np.array(body["trajectory"]["xi"]))
     assert metadata["plan"]["validation_passed"] == "true"
-    tool = Path(sys.executable).parent / "pymcap-cli"
-    exe = str(tool) if tool.exists() else shutil.which("pymcap-cli")
-    if exe is None:
+    tool = pymcap_cli()
+    if tool is None:
         pytest.skip("pymcap-cli is not installed (it is in the test extra)")
     path = tmp_path / "plan.mcap"
     path.write_bytes(log)
-    run = subprocess.run(
-        [exe, "doctor", str(path), "--strict-message-order", "--format", "jsonl"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
-    lines = [json.loads(x) for x in run.stdout.splitlines() if x.startswith("{")]
-    (summary,) = [x for x in lines if x.get("type") == "summary"]
-    assert run.returncode == 0 and summary["errors"] == 0 and summary["warnings"] == 0
+    report = mcap_doctor(tool, path)
+    assert report["returncode"] == 0, report["findings"]
+    assert report["summary"]["errors"] == 0 and report["summary"]["warnings"] == 0
