@@ -48,7 +48,6 @@ PLANNER_CODES: tuple[tuple[type[planner_errors.PlannerError], str], ...] = (
 """Planner exception class -> code; all are 422 (the request cannot be planned)."""
 
 HTTP_CODES: dict[int, str] = {
-    400: "bad_request",
     404: "not_found",
     405: "method_not_allowed",
     413: "body_too_large",
@@ -127,6 +126,13 @@ def _finite_or_str(value: float) -> float | str:
 
 async def _http_error(_: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 400:
+        # FastAPI's only 400 here: a body it could not decode at all (e.g. not UTF-8).
+        # JSONDecodeError already arrives as json_invalid; the rest is the same failure.
+        return JSONResponse(
+            error_body("json_invalid", "the request body is not valid JSON text (UTF-8)"),
+            status_code=422,
+        )
     code = HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
     return JSONResponse(
         error_body(code, exc.detail), status_code=exc.status_code, headers=exc.headers

@@ -99,8 +99,12 @@ def _checked_id(plan_id: str) -> str:
 
 
 def _cached(store: PlanStore, pid: str) -> bytes | None:
+    """The stored body if the plan and its log are intact; a damaged entry is dropped."""
     try:
-        return store.get_response(pid)
+        body = store.get_response(pid)
+        if body is not None and store.has_log(pid):
+            store.get_log(pid)  # verifies its checksum too: a bad log is recomputed
+        return body
     except CorruptPlanError:
         logger.warning("stored plan %s failed its checksum; recomputing", pid)
         store.delete(pid)
@@ -114,6 +118,10 @@ def _cached(store: PlanStore, pid: str) -> bytes | None:
     responses={
         200: {"content": {"application/json": {"examples": PLAN_EXAMPLES}}},
         **_ERRORS,
+        503: {
+            "model": ErrorResponse,
+            "description": "An arm plan's validation ran out of time (code plan_timeout).",
+        },
     },
     summary="Plan a validated rest-to-rest motion",
 )

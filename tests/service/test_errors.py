@@ -220,3 +220,28 @@ def test_arm_validation_over_the_time_budget_is_503_and_not_stored(tmp_path) -> 
     assert response.json()["code"] == "plan_timeout"
     assert response.headers["retry-after"] == "5"
     assert not list((tmp_path / "store").rglob("*.manifest.json"))
+
+
+def test_body_that_is_not_utf8_is_json_invalid(client) -> None:
+    response = post_raw(client, b"\xff\x16")
+    assert response.status_code == 422
+    assert response.json()["code"] == "json_invalid"
+
+
+def test_corrupt_log_is_recomputed_by_posting_again(tmp_path) -> None:
+    client = make_client(tmp_path / "store")
+    body = client.post("/plan", json=CHAINED).json()
+    (log_path,) = (tmp_path / "store").rglob(f"{body['id']}.mcap")
+    data = bytearray(log_path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    log_path.write_bytes(bytes(data))
+    assert client.get(body["log_url"]).json()["code"] == "plan_corrupt"
+    again = client.post("/plan", json=CHAINED)
+    assert again.json() == body
+    log = client.get(body["log_url"])
+    assert log.status_code == 200 and log.content[:8] == b"\x89MCAP0\r\n"
+
+
+def test_plan_timeout_is_declared_in_openapi(client) -> None:
+    responses = client.get("/openapi.json").json()["paths"]["/plan"]["post"]["responses"]
+    assert "503" in responses
