@@ -158,6 +158,17 @@ class Arm:
                 f"base must be two finite numbers (m), got {base!r}", argument="base"
             )
         object.__setattr__(self, "base", (float(base[0]), float(base[1])))
+        with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
+            try:
+                k = self.percussion
+                scale = max(link.mass * link.length**2 + link.inertia for link in links)
+            except (OverflowError, ZeroDivisionError):
+                k, scale = math.inf, math.inf
+        if not (math.isfinite(k) and k > 0.0 and math.isfinite(scale)):
+            raise InvalidInputError(
+                "the links' lengths, masses and inertias overflow or underflow float64",
+                argument="links",
+            )
 
     @property
     def percussion(self) -> float:

@@ -83,16 +83,26 @@ class ChainedFormRequest(_PlanOptions):
     goal: Vector3 = Field(description="xi(t_f), at rest.")
 
 
+LINK_LENGTH_RANGE = (1e-4, 1e3)
+"""Accepted link lengths and centre-of-mass distances, m: wide, but far from overflow."""
+LINK_MASS_RANGE = (1e-6, 1e6)
+"""Accepted link masses, kg."""
+LINK_INERTIA_MAX = 1e9
+"""Largest accepted link inertia, kg m^2."""
+
+
+def _bounded(low: float, high: float, description: str) -> Any:
+    return Field(ge=low, le=high, description=f"{description}; within [{low:g}, {high:g}].")
+
+
 class LinkSpec(BaseModel):
     """One rigid link."""
 
     model_config = _CLOSED
-    length: Positive = Field(description="m")
-    mass: Positive = Field(description="kg")
-    com: Positive = Field(description="Joint-to-centre-of-mass distance, m.")
-    inertia: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)] = Field(
-        description="About the centre of mass, kg m^2."
-    )
+    length: Finite = _bounded(*LINK_LENGTH_RANGE, "m")
+    mass: Finite = _bounded(*LINK_MASS_RANGE, "kg")
+    com: Finite = _bounded(*LINK_LENGTH_RANGE, "Joint-to-centre-of-mass distance, m")
+    inertia: Finite = _bounded(0.0, LINK_INERTIA_MAX, "About the centre of mass, kg m^2")
 
 
 def _default_links() -> list[LinkSpec]:
@@ -109,7 +119,10 @@ class ArmSpec(BaseModel):
     links: Annotated[list[LinkSpec], Field(min_length=3, max_length=3)] = Field(
         default_factory=_default_links
     )
-    base: Vector2 = Field(default_factory=lambda: list(DEFAULT_BASE), description="m")
+    base: Annotated[
+        list[Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e4, le=1e4)]],
+        Field(min_length=2, max_length=2),
+    ] = Field(default_factory=lambda: list(DEFAULT_BASE), description="m, each within 1e4.")
 
 
 class TaskPose(BaseModel):

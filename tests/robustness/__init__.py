@@ -1,0 +1,1 @@
+"""Robustness: fuzzing, load and fault injection against the service."""
