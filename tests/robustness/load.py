@@ -23,11 +23,13 @@ import argparse
 import asyncio
 import collections
 import contextlib
+import ctypes
 import hashlib
 import io
 import json
 import os
 import random
+import signal
 import socket
 import subprocess
 import sys
@@ -52,6 +54,8 @@ CLIENT_KEEPALIVE_S = 2.0
 keep-alive timeout (HOLOPLAN_KEEP_ALIVE_TIMEOUT, 5 s). httpx's default expiry equals
 uvicorn's 5 s, and a request sent on a connection the server is closing at that very
 moment fails with ReadError (seen once in ~8 runs) - a client/server race, not a fault."""
+PR_SET_PDEATHSIG = 1
+"""prctl option: the signal a process gets when its parent dies (linux/prctl.h)."""
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ERROR_KEYS = {"code", "detail", "argument"}
 
@@ -103,6 +107,17 @@ def wait_healthy(url: str, proc: subprocess.Popen[bytes], log_path: Path) -> Non
         time.sleep(0.2)
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM it when the process that started it dies (Linux).
+
+    A test runner killed mid-run (SIGTERM, SIGKILL) then leaves no server behind; the
+    uvicorn supervisor stops its workers on SIGTERM.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 @contextlib.contextmanager
 def run_server(
     workdir: Path,
@@ -135,6 +150,7 @@ def run_server(
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
             start_new_session=True,  # its own process group: workers are stopped with it
+            preexec_fn=_die_with_parent,
         )
     try:
         wait_healthy(url, proc, log_path)
