@@ -52,3 +52,35 @@ def positive_scalar(
     if x <= 0.0:
         raise error(f"{name} must be > 0; got {x}", argument=name)
     return x
+
+
+def _float_array(value: Any, name: str) -> NDArray[np.float64]:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be an array of numbers", argument=name) from exc
+
+
+def _finite(array: NDArray[np.float64], name: str) -> NDArray[np.float64]:
+    if not np.all(np.isfinite(array)):
+        raise InvalidInputError(f"{name} must be finite", argument=name)
+    return array
+
+
+def finite_stack(value: Any, name: str, width: int) -> NDArray[np.float64]:
+    """One ``width``-vector, shape (width,), or a stack, shape (N, width); finite."""
+    array = _float_array(value, name)
+    if array.ndim not in (1, 2) or array.shape[-1] != width:
+        raise InvalidInputError(
+            f"{name} must have shape ({width},) or (N, {width}), got {array.shape}",
+            argument=name,
+        )
+    return _finite(array, name)
+
+
+def finite_array(value: Any, name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """A finite float array of exactly ``shape``."""
+    array = _float_array(value, name)
+    if array.shape != shape:
+        raise InvalidInputError(f"{name} must have shape {shape}, got {array.shape}", argument=name)
+    return _finite(array, name)

@@ -37,6 +37,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .arguments import finite_stack
 from .errors import ArmSingularityError, InvalidInputError, UnreachablePoseError
 
 FloatArray = NDArray[np.float64]
@@ -182,19 +183,7 @@ class Arm:
 
 def _states(value: ArrayLike, argument: str) -> FloatArray:
     """Validate one or a stack of 3-vectors and return it as a float64 array."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(
-            f"{argument} must be an array of numbers", argument=argument
-        ) from exc
-    if array.ndim not in (1, 2) or array.shape[-1] != 3:
-        raise InvalidInputError(
-            f"{argument} must have shape (3,) or (N, 3), got {array.shape}", argument=argument
-        )
-    if not np.all(np.isfinite(array)):
-        raise InvalidInputError(f"{argument} must be finite", argument=argument)
-    return array
+    return finite_stack(value, argument, 3)
 
 
 def _matching(value: ArrayLike, argument: str, like: FloatArray) -> FloatArray:

@@ -31,6 +31,7 @@ from numbers import Real
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .arguments import finite_array, finite_stack
 from .errors import InvalidInputError, SingularOrientationError
 
 FloatArray = NDArray[np.float64]
@@ -42,37 +43,12 @@ HALF_PI = 0.5 * math.pi
 
 def _vectors(value: ArrayLike, argument: str, width: int) -> FloatArray:
     """Validate one or a stack of ``width``-vectors and return it as a float64 array."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(
-            f"{argument} must be an array of numbers", argument=argument
-        ) from exc
-    if array.ndim not in (1, 2) or array.shape[-1] != width:
-        raise InvalidInputError(
-            f"{argument} must have shape ({width},) or (N, {width}), got {array.shape}",
-            argument=argument,
-        )
-    if not np.all(np.isfinite(array)):
-        raise InvalidInputError(f"{argument} must be finite", argument=argument)
-    return array
+    return finite_stack(value, argument, width)
 
 
 def _shaped(value: ArrayLike, argument: str, shape: tuple[int, ...]) -> FloatArray:
     """Validate a finite array that must have exactly ``shape``."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(
-            f"{argument} must be an array of numbers", argument=argument
-        ) from exc
-    if array.shape != shape:
-        raise InvalidInputError(
-            f"{argument} must have shape {shape}, got {array.shape}", argument=argument
-        )
-    if not np.all(np.isfinite(array)):
-        raise InvalidInputError(f"{argument} must be finite", argument=argument)
-    return array
+    return finite_array(value, argument, shape)
 
 
 def _percussion(value: float) -> float:
