@@ -16,17 +16,21 @@ continuous along the motion as long as it stays within ``pi`` of its start.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize_scalar
 
 from planner.arguments import finite_scalar, finite_vector
+from planner.charts import from_chart, rate_from_chart, to_chart, wrap_angle
 from planner.errors import (
     ArmSingularityError,
     InvalidInputError,
     MotionUnreachableError,
+    PlannerError,
     SingularOrientationError,
     UnreachablePoseError,
 )
@@ -50,6 +54,13 @@ DEFAULT_ELBOW: Elbow = "up"
 """Branch used when the start is a task pose and the caller names none."""
 DEFAULT_THETA_MARGIN = 1e-2
 """Smallest accepted pi/2 - |theta| at start and goal, rad: sec(theta) <= 100 there."""
+ChartRotation = float | Literal["auto"] | None
+"""A fixed chart rotation (rad), ``"auto"`` (maximise the theta margin), or ``None``
+(no rotation if the fixed chart can take start and goal, else ``"auto"``)."""
+CHART_SEARCH_POINTS = 49
+"""Rotations tried, evenly over pi, around the mean orientation of start and goal."""
+CHART_SEARCH_SAMPLES = 257
+"""Times at which each candidate's theta margin and reachability are checked."""
 
 
 @dataclass(frozen=True)
@@ -107,9 +118,7 @@ class ArmTrajectory:
     tau: FloatArray
 
 
-def _wrap(angle: FloatArray | float) -> FloatArray:
-    """Angle(s) wrapped to [-pi, pi)."""
-    return np.asarray((np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi)
+_wrap = wrap_angle
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,9 +131,10 @@ class ArmPlan:
     elbow : {"up", "down"}
         IK branch of the whole motion.
     chained : ChainedPlan
-        The plan in chained coordinates (68).
+        The plan in chained coordinates (68) of the task frame rotated by
+        ``chart_rotation``.
     start_chi, goal_chi : ndarray, shape (3,)
-        Task poses at rest, theta in the chart (-pi/2, pi/2).
+        Task poses at rest (task frame), theta within pi/2 of ``chart_rotation``.
     start_q : ndarray, shape (3,)
         Joint angles at the start, exactly as given (or by IK for a task pose).
     theta_margin : float
@@ -140,6 +150,8 @@ class ArmPlan:
     theta_margin: float
     q_offset: FloatArray
     """shape (3,): multiples of 2 pi added to the IK angles so the motion starts at start_q."""
+    chart_rotation: float = 0.0
+    """phi, rad: the chained coordinates are those of the task frame rotated by phi."""
 
     @property
     def duration(self) -> float:
@@ -194,6 +206,11 @@ class ArmPlan:
         k = self.arm.percussion
         chi, chi_dot = task_from_chained(traj.xi, traj.xi_dot, percussion=k)
         chi_ddot = task_acceleration(traj.xi, traj.xi_dot, traj.u)
+        phi = self.chart_rotation
+        if phi != 0.0:
+            chi = from_chart(chi, phi)
+            chi_dot = rate_from_chart(chi_dot, phi)
+            chi_ddot = rate_from_chart(chi_ddot, phi)
         q = self.joint_path(chi)
         q[traj.t == 0.0] = self.start_q  # exactly as given, not an FK/IK round trip
         margin = np.abs(np.sin(q[:, 1]))
@@ -211,11 +228,13 @@ class ArmPlan:
         )
 
 
-def _check_orientation(theta: float, margin: float, which: str) -> None:
+def _check_orientation(theta: float, margin: float, which: str, phi: float = 0.0) -> None:
     if not abs(theta) < math.pi / 2 - margin:
+        where = "" if phi == 0.0 else f" in the chart rotated by {phi!r} rad"
         raise SingularOrientationError(
-            f"{which} orientation theta = {theta!r} rad: the plan needs "
-            f"|theta| < pi/2 - {margin!r} (transform (68) is singular at +-pi/2)",
+            f"{which} orientation theta = {theta!r} rad{where}: the plan needs "
+            f"|theta| < pi/2 - {margin!r} (transform (68) is singular at +-pi/2); "
+            "chart_rotation 'auto' plans in a rotated chart",
             argument=which,
         )
 
@@ -231,20 +250,15 @@ def _branch(q: FloatArray, which: str) -> Elbow:
     return "down" if s > 0 else "up"
 
 
-def _resolve(
-    arm: Arm, pose: Pose, which: str, margin: float
-) -> tuple[FloatArray, FloatArray | None]:
-    """(chi in the chart, given q or None) of a start or goal."""
+def _resolve(arm: Arm, pose: Pose, which: str) -> tuple[FloatArray, FloatArray | None]:
+    """(chi in the task frame, given q or None) of a start or goal."""
     if isinstance(pose, JointPose):
         q = finite_vector(pose.q, which, 3)
         chi = task_pose(arm, q)
         chi[2] = float(_wrap(chi[2]))
-        _check_orientation(float(chi[2]), margin, which)
         return chi, q
     if isinstance(pose, TaskPose):
-        chi = finite_vector([pose.x, pose.y, pose.theta], which, 3)
-        _check_orientation(float(chi[2]), margin, which)
-        return chi, None
+        return finite_vector([pose.x, pose.y, pose.theta], which, 3), None
     raise InvalidInputError(f"{which} must be a TaskPose or a JointPose", argument=which)
 
 
@@ -253,6 +267,185 @@ def _ik(arm: Arm, chi: FloatArray, elbow: Elbow, which: str) -> FloatArray:
         return joint_angles(arm, chi, elbow=elbow)
     except UnreachablePoseError as exc:
         raise UnreachablePoseError(f"{which} pose is out of reach: {exc}", argument=which) from None
+
+
+@dataclass(frozen=True, eq=False)
+class ArmEndpoints:
+    """Start and goal of an arm motion, checked but not yet put in a chart.
+
+    Build it with :func:`arm_endpoints`; :func:`chained_endpoints` maps it to the chained
+    form in a chart and :func:`assemble` turns a chained plan between them into an
+    :class:`ArmPlan`.
+
+    Attributes
+    ----------
+    arm : Arm
+    elbow : {"up", "down"}
+    start_chi, goal_chi : ndarray, shape (3,)
+        Task poses (task frame; theta wrapped for joint poses, literal for task poses).
+    start_q : ndarray, shape (3,) or None
+        Joint angles of a joint-pose start.
+    theta_margin : float
+        rad.
+    """
+
+    arm: Arm
+    elbow: Elbow
+    start_chi: FloatArray
+    goal_chi: FloatArray
+    start_q: FloatArray | None
+    theta_margin: float
+
+    def fits_fixed_chart(self) -> bool:
+        """Whether both ends satisfy the margin in the unrotated chart (theta literal)."""
+        bound = math.pi / 2 - self.theta_margin
+        return bool(abs(self.start_chi[2]) < bound and abs(self.goal_chi[2]) < bound)
+
+
+def arm_endpoints(
+    arm: Arm,
+    start: Pose,
+    goal: Pose,
+    *,
+    elbow: Elbow | None = None,
+    theta_margin: float = DEFAULT_THETA_MARGIN,
+) -> ArmEndpoints:
+    """Check start and goal (reach, branch, margin argument) for :func:`plan_arm`."""
+    if not isinstance(arm, Arm):
+        raise InvalidInputError("arm must be an Arm", argument="arm")
+    margin = finite_scalar(theta_margin, "theta_margin")
+    if not 0.0 <= margin < math.pi / 2:
+        raise InvalidInputError(
+            f"theta_margin must lie in [0, pi/2); got {margin}", argument="theta_margin"
+        )
+    chi0, q0 = _resolve(arm, start, "start")
+    chi1, q1 = _resolve(arm, goal, "goal")
+    if elbow is not None and elbow not in ("up", "down"):
+        raise InvalidInputError(f"elbow must be 'up' or 'down'; got {elbow!r}", argument="elbow")
+    start_branch = _branch(q0, "start") if q0 is not None else None
+    branch: Elbow = elbow or start_branch or DEFAULT_ELBOW
+    for which, q, b in (("start", q0, start_branch), ("goal", q1, None)):
+        if q is None:
+            continue
+        b = b or _branch(q, which)
+        if b != branch:
+            raise InvalidInputError(
+                f"{which} joint angles are on the {b!r} elbow branch but the motion runs on "
+                f"{branch!r}: the branch cannot change without crossing the singularity q2 = 0",
+                argument="elbow" if elbow is not None else which,
+            )
+    _ik(arm, chi0, branch, "start")
+    _ik(arm, chi1, branch, "goal")
+    return ArmEndpoints(arm, branch, chi0, chi1, q0, margin)
+
+
+def chained_endpoints(ends: ArmEndpoints, phi: float) -> tuple[FloatArray, FloatArray]:
+    """Chained-form start and goal (68) in the chart rotated by ``phi`` rad, shape (3,) each.
+
+    Raises
+    ------
+    SingularOrientationError
+        An end lies within ``theta_margin`` of ``phi +- pi/2``.
+    """
+    out = []
+    for which, chi in (("start", ends.start_chi), ("goal", ends.goal_chi)):
+        chart = chi.copy() if phi == 0.0 else to_chart(chi, phi)
+        _check_orientation(float(chart[2]), ends.theta_margin, which, phi)
+        xi, _ = chained_from_task(chart, np.zeros(3), percussion=ends.arm.percussion)
+        out.append(xi)
+    return out[0], out[1]
+
+
+def assemble(ends: ArmEndpoints, phi: float, chained: ChainedPlan) -> ArmPlan:
+    """The :class:`ArmPlan` of a chained plan between :func:`chained_endpoints` (phi)."""
+    arm = ends.arm
+    if phi == 0.0:
+        chi0, chi1 = ends.start_chi, ends.goal_chi
+    else:  # as evaluate() will produce them, so the 2 pi offsets below match exactly
+        chi0 = from_chart(to_chart(ends.start_chi, phi), phi)
+        chi1 = from_chart(to_chart(ends.goal_chi, phi), phi)
+    q0_ik = _ik(arm, chi0, ends.elbow, "start")
+    if ends.start_q is None:
+        q_start, offset = q0_ik, np.zeros(3)
+    else:
+        turns = np.round((ends.start_q - q0_ik) / (2.0 * math.pi))
+        offset = turns * 2.0 * math.pi
+        q_start = ends.start_q
+    return ArmPlan(
+        arm=arm,
+        elbow=ends.elbow,
+        chained=chained,
+        start_chi=chi0,
+        goal_chi=chi1,
+        start_q=q_start,
+        theta_margin=ends.theta_margin,
+        q_offset=offset,
+        chart_rotation=float(phi),
+    )
+
+
+ChainedPlanner = Callable[[FloatArray, FloatArray], ChainedPlan]
+"""Plans the chained motion between two chained equilibria (start, goal), shape (3,)."""
+
+
+def _chart_margin(ends: ArmEndpoints, phi: float, planner: ChainedPlanner) -> float:
+    """Min theta margin of the motion planned in chart ``phi``; -inf if it cannot be used."""
+    try:
+        xi0, xi1 = chained_endpoints(ends, phi)
+        arm_plan = assemble(ends, phi, planner(xi0, xi1))
+        times = np.union1d(
+            np.linspace(0.0, arm_plan.duration, CHART_SEARCH_SAMPLES), arm_plan.chained.boundaries
+        )
+        traj = arm_plan.evaluate(times)
+    except PlannerError:
+        return -math.inf
+    return float(math.pi / 2 - np.max(np.abs(np.arctan(traj.xi[:, 1]))))
+
+
+def choose_chart(ends: ArmEndpoints, planner: ChainedPlanner) -> float:
+    """The chart rotation phi (rad) that maximises the motion's min theta margin.
+
+    Tries :data:`CHART_SEARCH_POINTS` rotations within pi/2 of the mean orientation of
+    start and goal, then refines the best with a bounded scalar search. Every candidate
+    must keep both ends inside the chart and the whole motion reachable and regular.
+
+    Raises
+    ------
+    SingularOrientationError
+        No rotation puts both ends inside the chart (they are pi apart, or nearly).
+    MotionUnreachableError
+        Every usable rotation's motion leaves the workspace or crosses a singularity.
+    """
+    theta0, theta1 = float(ends.start_chi[2]), float(ends.goal_chi[2])
+    mean = theta0 + 0.5 * float(_wrap(theta1 - theta0))
+    offsets = np.linspace(-math.pi / 2, math.pi / 2, CHART_SEARCH_POINTS)
+    candidates = [float(_wrap(mean + d)) for d in offsets]
+    margins = [_chart_margin(ends, phi, planner) for phi in candidates]
+    best = int(np.argmax(margins))
+    if not math.isfinite(margins[best]):
+        half = abs(float(_wrap(theta1 - theta0))) / 2
+        if half >= math.pi / 2 - ends.theta_margin:
+            raise SingularOrientationError(
+                f"start and goal orientations are {2 * half!r} rad apart: no chart holds both "
+                f"within pi/2 - {ends.theta_margin!r} of its centre",
+                argument="goal",
+            )
+        raise MotionUnreachableError(
+            "in every chart rotation tried the motion leaves the arm's workspace or crosses "
+            "its singularity",
+            argument=None,
+        )
+    step = math.pi / (CHART_SEARCH_POINTS - 1)
+    found = minimize_scalar(
+        lambda phi: -_chart_margin(ends, phi, planner),
+        bounds=(candidates[best] - step, candidates[best] + step),
+        method="bounded",
+        options={"xatol": 1e-6},
+    )
+    refined = float(found.x)
+    if math.isfinite(found.fun) and -float(found.fun) > margins[best]:
+        return refined
+    return candidates[best]
 
 
 def plan_arm(
@@ -267,6 +460,7 @@ def plan_arm(
     ratio: float = 1.0,
     phase_order: Sequence[str] = DEFAULT_PHASE_ORDER,
     theta_margin: float = DEFAULT_THETA_MARGIN,
+    chart_rotation: ChartRotation = None,
 ) -> ArmPlan:
     """Plan a rest-to-rest motion of the arm from ``start`` to ``goal``.
 
@@ -283,7 +477,12 @@ def plan_arm(
     form, sign, ratio, phase_order
         As in :func:`planner.plan`.
     theta_margin : float, default 1e-2
-        Start and goal need ``|theta| < pi/2 - theta_margin``, rad (>= 0).
+        Start and goal need ``|theta - phi| < pi/2 - theta_margin``, rad (>= 0).
+    chart_rotation : float, "auto" or None, default None
+        ``phi``, rad: plan in the task frame rotated by phi (see :mod:`planner.charts`).
+        ``"auto"`` picks the phi that maximises the motion's theta margin
+        (:func:`choose_chart`); ``None`` uses 0 when start and goal fit the unrotated
+        chart, else ``"auto"``.
 
     Returns
     -------
@@ -292,7 +491,7 @@ def plan_arm(
     Raises
     ------
     SingularOrientationError
-        ``|theta|`` of start or goal too close to pi/2 (argument names which).
+        Start or goal too close to the chart's singularity (argument names which).
     UnreachablePoseError
         Start or goal out of reach; ArmSingularityError if singular.
     InvalidInputError
@@ -300,49 +499,34 @@ def plan_arm(
     MotionUnreachableError, ArmSingularityError
         The motion between them leaves the workspace or crosses a singularity.
     """
-    if not isinstance(arm, Arm):
-        raise InvalidInputError("arm must be an Arm", argument="arm")
-    margin = finite_scalar(theta_margin, "theta_margin")
-    if not 0.0 <= margin < math.pi / 2:
-        raise InvalidInputError(
-            f"theta_margin must lie in [0, pi/2); got {margin}", argument="theta_margin"
-        )
-    chi0, q0 = _resolve(arm, start, "start", margin)
-    chi1, q1 = _resolve(arm, goal, "goal", margin)
-    if elbow is not None and elbow not in ("up", "down"):
-        raise InvalidInputError(f"elbow must be 'up' or 'down'; got {elbow!r}", argument="elbow")
-    start_branch = _branch(q0, "start") if q0 is not None else None
-    branch: Elbow = elbow or start_branch or DEFAULT_ELBOW
-    for which, q, b in (("start", q0, start_branch), ("goal", q1, None)):
-        if q is None:
-            continue
-        b = b or _branch(q, which)
-        if b != branch:
-            raise InvalidInputError(
-                f"{which} joint angles are on the {b!r} elbow branch but the motion runs on "
-                f"{branch!r}: the branch cannot change without crossing the singularity q2 = 0",
-                argument="elbow" if elbow is not None else which,
-            )
-    q0_ik = _ik(arm, chi0, branch, "start")
-    _ik(arm, chi1, branch, "goal")
-    if q0 is None:
-        q_start, offset = q0_ik, np.zeros(3)
-    else:
-        turns = np.round((q0 - q0_ik) / (2.0 * math.pi))
-        offset = turns * 2.0 * math.pi
-        q_start = q0
-    k = arm.percussion
-    xi0, _ = chained_from_task(chi0, np.zeros(3), percussion=k)
-    xi1, _ = chained_from_task(chi1, np.zeros(3), percussion=k)
-    chained = plan(xi0, xi1, duration, form=form, sign=sign, ratio=ratio, phase_order=phase_order)
-    result = ArmPlan(
-        arm=arm,
-        elbow=branch,
-        chained=chained,
-        start_chi=chi0,
-        goal_chi=chi1,
-        start_q=q_start,
-        theta_margin=margin,
-        q_offset=offset,
-    )
-    return result
+    ends = arm_endpoints(arm, start, goal, elbow=elbow, theta_margin=theta_margin)
+
+    def planner(xi0: FloatArray, xi1: FloatArray) -> ChainedPlan:
+        return plan(xi0, xi1, duration, form=form, sign=sign, ratio=ratio, phase_order=phase_order)
+
+    phi = resolve_chart(ends, chart_rotation, planner)
+    xi0, xi1 = chained_endpoints(ends, phi)
+    return assemble(ends, phi, planner(xi0, xi1))
+
+
+def resolve_chart(
+    ends: ArmEndpoints, chart_rotation: ChartRotation, planner: ChainedPlanner
+) -> float:
+    """phi (rad) for a ``chart_rotation`` argument of :func:`plan_arm`."""
+    if chart_rotation is None and ends.fits_fixed_chart():
+        return 0.0
+    if chart_rotation is None or chart_rotation == "auto":
+        planner(np.zeros(3), np.zeros(3))  # argument errors first, not as "no chart"
+        try:
+            return choose_chart(ends, planner)
+        except PlannerError as exc:
+            if chart_rotation == "auto":
+                raise
+            try:  # not asked for a rotation: the fixed chart's own complaint comes first
+                chained_endpoints(ends, 0.0)
+            except SingularOrientationError as fixed:
+                raise SingularOrientationError(
+                    f"{fixed}; no rotated chart helps either: {exc}", argument=fixed.argument
+                ) from None
+            raise
+    return finite_scalar(chart_rotation, "chart_rotation")

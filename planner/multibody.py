@@ -23,6 +23,7 @@ from planner.errors import ValidationTimeoutError
 from planner.manipulator import forward_dynamics, jacobian, task_pose
 from planner.simulate import DEFAULT_ATOL, DEFAULT_RTOL, tolerance
 from planner.trajectory import evaluation_times
+from planner.trajectory import with_end as _with_end
 
 FloatArray = NDArray[np.float64]
 
@@ -150,7 +151,7 @@ def simulate_arm(
                 method="DOP853",
                 rtol=rtol,
                 atol=atol,
-                t_eval=t_out[inside] if inside.any() else None,
+                t_eval=_with_end(t_out[inside], seg.t_end),
             )
         except _BudgetExceededError:
             success, message = False, f"{seg.name}: gave up after {max_nfev} evaluations"
@@ -161,8 +162,8 @@ def simulate_arm(
             success, message = False, f"{seg.name}: {sol.message}"
             break
         if inside.any():
-            out[inside] = sol.y.T
-        y = sol.y[:, -1]
+            out[inside] = sol.y.T[: int(inside.sum())]
+        y = sol.y[:, -1]  # t_eval ends at t_end: the restart state
     if not chained.segments:
         out[:] = y
     planned = plan.evaluate(t_out)

@@ -21,6 +21,7 @@ from planner.chained import dynamics
 from planner.errors import InvalidInputError
 from planner.plan import ChainedPlan, Segment
 from planner.trajectory import evaluation_times
+from planner.trajectory import with_end as _with_end
 
 FloatArray = NDArray[np.float64]
 
@@ -130,7 +131,7 @@ def simulate(
             method="DOP853",
             rtol=rtol,
             atol=atol,
-            t_eval=t_out[inside] if inside.any() else None,
+            t_eval=_with_end(t_out[inside], seg.t_end),
         )
         nfev += int(sol.nfev)
         if sol.status != 0:
@@ -138,8 +139,8 @@ def simulate(
             state[t_out > seg.t_start] = np.nan
             break
         if inside.any():
-            state[inside] = sol.y.T
-        z = sol.y[:, -1]
+            state[inside] = sol.y.T[: int(inside.sum())]
+        z = sol.y[:, -1]  # t_eval ends at t_end: the restart state
     if not plan.segments:
         state[:] = z
     final = z if success else np.full(6, np.nan)

@@ -54,3 +54,14 @@ def evaluation_times(t: ArrayLike, duration: float) -> FloatArray:
             f"t must lie in [0, {duration}]; got [{times.min()}, {times.max()}]", argument="t"
         )
     return times
+
+
+def with_end(times: FloatArray, t_end: float) -> FloatArray:
+    """``times`` (sorted, <= t_end) with ``t_end`` appended unless it is already last.
+
+    Integrators restart each segment from the state at the last output time, so the
+    segment's end must always be one of them.
+    """
+    if times.size and times[-1] == t_end:
+        return times
+    return np.append(times, t_end)

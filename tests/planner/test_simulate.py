@@ -49,3 +49,15 @@ def test_tolerances_are_checked(bad: float) -> None:
 def test_default_times_are_the_boundaries() -> None:
     p = plan([0, 0, 0], [1, 1, 1], 4.0)
     np.testing.assert_array_equal(simulate(p).t, p.boundaries)
+
+
+def test_comparison_times_off_the_boundaries_do_not_change_the_result() -> None:
+    # Regression: each segment used to restart from the state at its last comparison
+    # time instead of at its end, so times that skip a boundary broke the validation.
+    p = plan([0.2, 0.3, -0.1], [0.9, -0.4, 0.5], 4.0)
+    on = simulate(p, p.sample_times(10))
+    off = simulate(p, [0.1, 1.7, 2.9])
+    assert off.success
+    assert off.final_error < 1e-11
+    assert off.max_deviation < 1e-10
+    assert abs(off.final_error - on.final_error) < 1e-12
