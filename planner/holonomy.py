@@ -1,13 +1,14 @@
-"""The paper's two-period holonomy forms, (42)-(45) and (47)-(50), as a table.
+"""The paper's two-period holonomy forms, (42)-(45) and (47)-(50), and two smooth loops.
 
-Each form is a pair of periods. Over period ``k`` the inputs are::
+Each form is a sequence of periods (two for the paper's forms). Over period ``k`` the
+inputs are::
 
     u1 = sigma * a * omega^2 * (S1 sin(omega tau) + C1 cos(omega tau))
     u2 = sigma * b * omega^2 * (S2 sin(omega tau) + C2 cos(omega tau))
 
 where ``(S1, C1, S2, C2)`` are the entries of :attr:`HolonomyForm.periods`,
 ``sigma = +1`` for the upper and ``-1`` for the lower sign of the paper's ``+-``.
-Over the pair, xi1, xi2 and every velocity return to their starting values and::
+Over the form, xi1, xi2 and every velocity return to their starting values and::
 
     Delta xi3 = gain * a * b
 
@@ -15,6 +16,15 @@ whatever xi1, xi2 were at the start of the pair and whatever omega is. The lower
 is the upper one with ``(a, b) -> (-a, -b)``, so both signs have the same gain. The
 gains are derived in ``docs/errata.md`` (the paper states only 3*pi for (42) and
 (3/2)*pi for (47)) and checked by simulation in ``tests/planner/test_holonomy.py``.
+
+Every paper form has a cosine term in one input, so that input (and the arm's torques)
+jumps where the form starts, between its periods and where it ends. The form beyond
+the paper, ``"rectangle"`` (4 periods), drives one input at a time with sines only:
+``+xi1``, ``+xi2``, ``-xi1``, ``-xi2``, each period from rest to rest. Every input
+starts and ends each period at zero, so with it the whole plan's inputs are continuous
+(:attr:`HolonomyForm.smooth`). It traces a rectangle in the (xi1, xi2) plane and
+extracts ``-4 pi^2 a b``. (Moving both inputs at once on the way back, a triangle,
+does not return xi3' to zero: xi3' = xi2 xi1' - integral of xi1' xi2'.)
 """
 
 from __future__ import annotations
@@ -39,16 +49,21 @@ class HolonomyForm:
     Attributes
     ----------
     name : str
-        The paper's equation number, e.g. ``"42"``.
-    periods : tuple of two (S1, C1, S2, C2)
-        Input shape over the first and the second period, for the upper sign.
+        The paper's equation number, e.g. ``"42"``, or ``"rectangle"``.
+    periods : tuple of (S1, C1, S2, C2)
+        Input shape over each period, for the upper sign.
     gain : float
-        ``k`` in ``Delta xi3 = k * a * b`` over the pair (dimensionless).
+        ``k`` in ``Delta xi3 = k * a * b`` over the form (dimensionless).
     """
 
     name: str
-    periods: tuple[PeriodCoefficients, PeriodCoefficients]
+    periods: tuple[PeriodCoefficients, ...]
     gain: float
+
+    @property
+    def smooth(self) -> bool:
+        """True if no period has a cosine term: the inputs start and end every period at 0."""
+        return all(c1 == 0 and c2 == 0 for (_, c1, _, c2) in self.periods)
 
     def coefficients(
         self, a: float, b: float, omega: float, sign: Sign
@@ -65,7 +80,7 @@ class HolonomyForm:
 
         Returns
         -------
-        tuple of two ((A1, A2), (B1, B2))
+        tuple of ((A1, A2), (B1, B2)), one per period
             Per period, the sin coefficients ``(A1, A2)`` and cos coefficients
             ``(B1, B2)`` of ``(u1, u2)`` in per s^2.
         """
@@ -88,8 +103,17 @@ HOLONOMY_FORMS: dict[str, HolonomyForm] = {
     "48": HolonomyForm("48", ((0, 1, -1, 0), (0, 0, 1, 0)), 4.5 * _PI),
     "49": HolonomyForm("49", ((1, 0, 0, -1), (-1, 0, 0, 0)), -1.5 * _PI),
     "50": HolonomyForm("50", ((0, 1, 1, 0), (0, 0, -1, 0)), -4.5 * _PI),
+    # Beyond the paper: sines only, so the inputs never jump (docs/errata.md).
+    "rectangle": HolonomyForm(
+        "rectangle", ((1, 0, 0, 0), (0, 0, 1, 0), (-1, 0, 0, 0), (0, 0, -1, 0)), -4 * _PI**2
+    ),
 }
-"""Every holonomy form of the paper, keyed by its equation number."""
+"""Every holonomy form: the paper's, keyed by equation number, and the smooth loops."""
+
+PAPER_FORMS: tuple[str, ...] = ("42", "43", "44", "45", "47", "48", "49", "50")
+"""The forms of the paper, in its order."""
+SMOOTH_FORMS: tuple[str, ...] = tuple(n for n, f in HOLONOMY_FORMS.items() if f.smooth)
+"""Forms whose inputs are continuous (start and end every period at zero)."""
 
 DEFAULT_FORM = "42"
 """The form of the paper's Section 3.3 example."""

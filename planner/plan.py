@@ -1,14 +1,15 @@
 """Rest-to-rest planning for the chained form by holonomy extraction (paper Section 3.3).
 
-:func:`plan` is the entry point. The motion is made of phases, each one or two periods
+:func:`plan` is the entry point. The motion is made of phases, each one or more periods
 ``T`` long with ``omega = 2 pi / T``:
 
 * ``"xi1"`` (one period): ``u1 = a omega^2 sin(omega tau)``, ``u2 = 0``; moves xi1 by
   ``2 pi a`` and, because xi2 is constant meanwhile, xi3 by ``xi2 * 2 pi a``;
 * ``"xi2"`` (one period): ``u1 = 0``, ``u2 = b omega^2 sin(omega tau)``; moves xi2 by
   ``2 pi b`` and nothing else;
-* ``"xi3"`` (two periods): a holonomy form of :mod:`planner.holonomy`; moves xi3 by
-  ``gain * a * b`` and returns xi1, xi2 to where they were.
+* ``"xi3"`` (two periods, three or four for the smooth loops): a holonomy form of
+  :mod:`planner.holonomy`; moves xi3 by ``gain * a * b`` and returns xi1, xi2 to where
+  they were.
 
 The holonomy phase is sized after the other two, from the xi2 the xi1 phase really runs
 at (``start[1]`` if xi1 moves before xi2, else ``goal[1]``), so the plan lands on the
@@ -50,7 +51,7 @@ class Segment:
     Attributes
     ----------
     name : str
-        ``"move_xi1"``, ``"move_xi2"``, ``"holonomy_1"`` or ``"holonomy_2"``.
+        ``"move_xi1"``, ``"move_xi2"`` or ``"holonomy_k"`` (k = 1, 2, ... within the form).
     phase : {"xi1", "xi2", "xi3"}
         The phase the segment belongs to.
     t_start, t_end : float
@@ -285,7 +286,7 @@ def plan(
         )
     moves = {"xi1": d1, "xi2": d2, "xi3": d3}
     active = [p for p in order if moves[p] != 0.0]
-    n_periods = sum(2 if p == "xi3" else 1 for p in active)
+    n_periods = sum(len(hform.periods) if p == "xi3" else 1 for p in active)
     period = duration / n_periods if n_periods else duration
     omega = 2.0 * math.pi / period
 

@@ -15,7 +15,7 @@ Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Positive = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
 Vector2 = Annotated[list[Finite], Field(min_length=2, max_length=2)]
 Vector3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
-FormName = Literal["42", "43", "44", "45", "47", "48", "49", "50"]
+FormName = Literal["42", "43", "44", "45", "47", "48", "49", "50", "rectangle"]
 PhaseName = Literal["xi1", "xi2", "xi3"]
 assert set(FormName.__args__) == set(HOLONOMY_FORMS)  # type: ignore[attr-defined]
 assert DEFAULT_FORM == "42"
@@ -27,7 +27,11 @@ class Holonomy(BaseModel):
     """Which holonomy form of the paper drives the xi3 phase."""
 
     model_config = _CLOSED
-    form: FormName = Field("42", description="Paper equation number, (42)-(45), (47)-(50).")
+    form: FormName = Field(
+        "42",
+        description="Paper equation number, (42)-(45), (47)-(50), or 'rectangle': four "
+        "sine-only periods (+xi1, +xi2, -xi1, -xi2) whose inputs never jump.",
+    )
     sign: Literal["upper", "lower"] = Field(
         "upper", description="Upper or lower sign of the paper's +-."
     )
@@ -188,7 +192,7 @@ class InputTerm(BaseModel):
 class SchedulePhase(BaseModel):
     """One period of the schedule, on which each input is a single sinusoid."""
 
-    name: str = Field(description="move_xi1, move_xi2, holonomy_1 or holonomy_2.")
+    name: str = Field(description="move_xi1, move_xi2 or holonomy_k (k = 1.. periods of the form).")
     phase: PhaseName
     t_start: float
     t_end: float

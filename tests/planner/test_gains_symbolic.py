@@ -37,8 +37,9 @@ def _pair_response(periods):
 @pytest.mark.parametrize("name", sorted(HOLONOMY_FORMS))
 def test_gain_is_derived_exactly(name: str) -> None:
     form = HOLONOMY_FORMS[name]
-    (mid, end), (a, b, x2) = _pair_response(form.periods)
-    assert all(sp.simplify(v) == 0 for v in mid[3:])  # at rest between the two periods
+    (*mids, end), (a, b, x2) = _pair_response(form.periods)
+    for mid in mids:
+        assert all(sp.simplify(v) == 0 for v in mid[3:])  # at rest between periods
     assert [sp.simplify(e) for e in (end[0], end[1] - x2, *end[3:])] == [0] * 5
     gain = sp.simplify(end[2] / (a * b))
     assert not gain.free_symbols  # independent of x2 and of omega

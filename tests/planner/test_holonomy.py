@@ -8,13 +8,32 @@ import numpy as np
 import pytest
 
 from planner.errors import UnknownFormError
-from planner.holonomy import HOLONOMY_FORMS, SIGNS, check_sign, holonomy_form
+from planner.holonomy import (
+    HOLONOMY_FORMS,
+    PAPER_FORMS,
+    SIGNS,
+    SMOOTH_FORMS,
+    check_sign,
+    holonomy_form,
+)
 
 FORMS = sorted(HOLONOMY_FORMS)
 
 
-def test_table_holds_every_form_of_the_paper() -> None:
-    assert FORMS == ["42", "43", "44", "45", "47", "48", "49", "50"]
+def test_table_holds_every_form_of_the_paper_and_the_smooth_loops() -> None:
+    assert set(FORMS) == {"42", "43", "44", "45", "47", "48", "49", "50", "rectangle"}
+    assert PAPER_FORMS == ("42", "43", "44", "45", "47", "48", "49", "50")
+    assert SMOOTH_FORMS == ("rectangle",)
+    assert not any(HOLONOMY_FORMS[n].smooth for n in PAPER_FORMS)
+
+
+@pytest.mark.parametrize("name", ["rectangle"])
+def test_smooth_loops_start_and_end_every_period_at_zero_input(name) -> None:
+    form = HOLONOMY_FORMS[name]
+    omega = 2 * math.pi / 0.7
+    for sin_c, cos_c in form.coefficients(0.3, -0.2, omega, "upper"):
+        assert cos_c == (0.0, 0.0)  # u(tau) = A sin(omega tau): 0 at tau = 0 and at T
+        assert any(sin_c)
 
 
 @pytest.mark.parametrize("name", FORMS)
@@ -61,7 +80,7 @@ def test_paper_eq14_then_eq46_magnitude(integrate) -> None:
 
 
 def test_positive_and_negative_forms_as_the_paper_says() -> None:
-    positive = {n for n, f in HOLONOMY_FORMS.items() if f.gain > 0}
+    positive = {n for n in PAPER_FORMS if HOLONOMY_FORMS[n].gain > 0}
     assert positive == {"42", "43", "47", "48"}
 
 

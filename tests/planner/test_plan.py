@@ -20,6 +20,7 @@ from planner import (
     plan,
     simulate,
 )
+from planner.checks import input_jumps
 from planner.errors import AmplitudeOverflowError, TimeOutOfRangeError
 from planner.holonomy import SIGNS
 
@@ -95,9 +96,11 @@ def test_section4_plan_in_chained_coordinates(a_p: float, b_p: float) -> None:
 def test_every_form_sign_and_order_lands_from_nonzero_xi2(form, sign, order) -> None:
     p = plan([0.2, 0.3, -0.1], [0.9, -0.4, 0.5], 4.0, form=form, sign=sign, phase_order=order)
     assert [s.phase for s in p.segments] == [
-        ph for ph in order for _ in range(2 if ph == "xi3" else 1)
+        ph for ph in order for _ in range(len(p.form.periods) if ph == "xi3" else 1)
     ]
     assert_lands(p)
+    if p.form.smooth:  # sines only everywhere: the inputs never jump, at 0, T or between
+        assert input_jumps(p) == []
 
 
 def test_xi1_phase_runs_at_the_xi2_of_its_place_in_the_order() -> None:
