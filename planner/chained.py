@@ -7,15 +7,21 @@ The system (paper eq. (1)) is::
 with state ``z = (xi1, xi2, xi3, xi1', xi2', xi3')``. Over a segment on which each
 input is ``u_i(tau) = A_i sin(omega tau) + B_i cos(omega tau)`` (``tau`` the time since
 the segment started) the response is a finite sum of ``tau^k``, ``sin``/``cos`` of
-``omega tau`` and of ``2 omega tau``; :func:`propagate` evaluates it in closed form.
+``omega tau`` and of ``2 omega tau``; :func:`propagate` evaluates it in closed form, through
+:func:`response`, which also serves single samples as Python floats.
 """
 
 from __future__ import annotations
+
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+
+Value = TypeVar("Value", float, FloatArray)
+"""A Python float (one sample) or a float64 array (a stack of samples)."""
 
 STATE_DIM = 6
 """Length of the state z = (xi, xi')."""
@@ -95,12 +101,58 @@ def _response(
     c: FloatArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """:func:`propagate` given ``s = sin(omega tau)`` and ``c = cos(omega tau)``."""
+    xi1, xi2, xi3, xi1_dot, xi2_dot, xi3_dot, u1, u2 = response(
+        (xi0[:, 0], xi0[:, 1], xi0[:, 2], xi_dot0[:, 0], xi_dot0[:, 1], xi_dot0[:, 2]),
+        (sin_coef[:, 0], sin_coef[:, 1], cos_coef[:, 0], cos_coef[:, 1]),
+        omega,
+        tau,
+        s,
+        c,
+    )
+    xi = np.stack([xi1, xi2, xi3], axis=-1)
+    xi_dot = np.stack([xi1_dot, xi2_dot, xi3_dot], axis=-1)
+    u = np.stack([u1, u2], axis=-1)
+    return xi, xi_dot, u
+
+
+def response(
+    z0: tuple[Value, Value, Value, Value, Value, Value],
+    coefficients: tuple[Value, Value, Value, Value],
+    omega: float,
+    tau: Value,
+    s: Value,
+    c: Value,
+) -> tuple[Value, Value, Value, Value, Value, Value, Value, Value]:
+    """Closed-form state and input of a sinusoidal segment, on floats or on arrays.
+
+    The one implementation of the response: :func:`propagate` calls it on arrays (one
+    entry per sample) and :mod:`planner.pointwise` on Python floats. Only ``+ - * /``
+    are used, so either kind of value gives the same digits.
+
+    Parameters
+    ----------
+    z0 : tuple of six float or ndarray, shape (N,)
+        ``(xi1, xi2, xi3, xi1', xi2', xi3')`` at the start of the segment.
+    coefficients : tuple of four float or ndarray, shape (N,)
+        ``(A1, A2, B1, B2)`` of ``u_i = A_i sin(omega tau) + B_i cos(omega tau)``,
+        per s^2.
+    omega : float
+        Angular frequency, rad/s (> 0).
+    tau : float or ndarray, shape (N,)
+        Time since the start of the segment, s.
+    s, c : float or ndarray, shape (N,)
+        ``sin(omega tau)`` and ``cos(omega tau)`` (exactly 0 and 1 after one period in
+        :func:`propagate_period`).
+
+    Returns
+    -------
+    tuple of eight float or ndarray, shape (N,)
+        ``(xi1, xi2, xi3, xi1', xi2', xi3', u1, u2)`` at ``tau``.
+    """
+    x1, x2, x3, v1, v2, v3 = z0
+    a1, a2, b1, b2 = coefficients
     w = omega
     s2, c2 = 2.0 * s * c, 1.0 - 2.0 * s * s
-    a1, a2 = sin_coef[:, 0], sin_coef[:, 1]
-    b1, b2 = cos_coef[:, 0], cos_coef[:, 1]
-    x1, x2, x3 = xi0[:, 0], xi0[:, 1], xi0[:, 2]
-    v1, v2, v3 = xi_dot0[:, 0], xi_dot0[:, 1], xi_dot0[:, 2]
 
     # Single and double integrals from 0 of sin(w t) and cos(w t).
     i1_s, i2_s = (1.0 - c) / w, tau / w - s / w**2
@@ -149,12 +201,9 @@ def _response(
             + k_c * i2_c
             + k_ts * i2_ts
             + k_tc * i2_tc
-            + k_1 * 0.5 * tau**2
+            + k_1 * 0.5 * (tau * tau)
             + k_c2 * i2_c2
             + k_s2 * i2_s2
         )
     )
-    xi = np.stack([xi1, xi2, xi3], axis=-1)
-    xi_dot = np.stack([xi1_dot, xi2_dot, xi3_dot], axis=-1)
-    u = np.stack([u1, u2], axis=-1)
-    return xi, xi_dot, u
+    return xi1, xi2, xi3, xi1_dot, xi2_dot, xi3_dot, u1, u2
