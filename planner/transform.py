@@ -20,13 +20,17 @@ where ``K`` is the distance from joint 3 to the centre of percussion of link 3
 
 Units: x, y, xi1, xi3 in m; theta in rad; xi2 dimensionless; time in s. Every
 function accepts one state or a stack of ``N`` states (leading axis) and returns
-arrays with the matching leading shape.
+arrays with the matching leading shape. The formulas of the inverse of (68) and of the
+task acceleration are written once, as ``*_terms`` kernels that take Python floats
+(``xp = math``) or arrays (``xp = numpy``); the public functions validate, then call them.
 """
 
 from __future__ import annotations
 
 import math
 from numbers import Real
+from types import ModuleType
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,6 +40,9 @@ from .errors import InvalidInputError, SingularOrientationError
 
 FloatArray = NDArray[np.float64]
 """Array of float64 values."""
+
+Value = TypeVar("Value", float, FloatArray)
+"""A Python float (one state) or a float64 array (one entry per state)."""
 
 HALF_PI = 0.5 * math.pi
 """Orientation at which (68) and (69) are singular, rad."""
@@ -78,9 +85,56 @@ def _require_regular(theta: FloatArray, argument: str) -> None:
         )
 
 
-def _cos_squared(xi2: FloatArray) -> FloatArray:
+def _cos_squared(xp: ModuleType, xi2: Value) -> Value:
     """``cos(arctan(xi2))^2 = 1 / (1 + xi2^2)``, without overflow for huge ``xi2``."""
-    return np.asarray(np.hypot(1.0, xi2) ** -2, dtype=np.float64)
+    cos2: Value = xp.hypot(1.0, xi2) ** -2
+    return cos2
+
+
+def task_state_terms(
+    xp: ModuleType,
+    percussion: float,
+    xi: tuple[Value, Value, Value],
+    xi_dot: tuple[Value, Value, Value],
+) -> tuple[Value, Value, Value, Value, Value, Value]:
+    """Inverse of (68) and of its derivative, componentwise on floats or on arrays.
+
+    The one implementation behind :func:`task_from_chained` (arrays, ``xp = numpy``) and
+    :mod:`planner.pointwise` (Python floats, ``xp = math``). Nothing is validated.
+
+    Parameters
+    ----------
+    xp : module
+        ``math`` or ``numpy``: supplies ``atan`` and ``hypot``.
+    percussion : float, m
+        K.
+    xi, xi_dot : tuple of three float or ndarray, shape (N,)
+        ``(xi1, xi2, xi3)`` in m, 1, m and their rates in m/s, 1/s, m/s.
+
+    Returns
+    -------
+    tuple of six float or ndarray, shape (N,)
+        ``(x, y, theta, x', y', theta')``: m, m, rad, m/s, m/s, rad/s.
+    """
+    xi1, xi2, xi3 = xi
+    theta: Value = xp.atan(xi2)
+    theta_dot = xi_dot[1] * _cos_squared(xp, xi2)
+    return xi1 + percussion, xi3, theta, xi_dot[0], xi_dot[2], theta_dot
+
+
+def task_acceleration_terms(
+    xp: ModuleType, xi2: Value, xi2_dot: Value, u1: Value, u2: Value
+) -> tuple[Value, Value, Value]:
+    """:func:`task_acceleration` componentwise on floats or arrays (``xp``: ``math`` or ``numpy``).
+
+    Returns
+    -------
+    tuple of three float or ndarray, shape (N,)
+        ``(x'', y'', theta'')`` in m/s^2, m/s^2, rad/s^2.
+    """
+    cos2 = _cos_squared(xp, xi2)
+    theta_ddot = u2 * cos2 - 2.0 * xi2 * xi2_dot * xi2_dot * cos2 * cos2
+    return u1, xi2 * u1, theta_ddot
 
 
 def chained_from_task(
@@ -154,11 +208,14 @@ def task_from_chained(
     xi = _vectors(xi, "xi", 3)
     xi_dot = _shaped(xi_dot, "xi_dot", xi.shape)
     k = _percussion(percussion)
-    xi2 = xi[..., 1]
-    chi = np.stack([xi[..., 0] + k, xi[..., 2], np.arctan(xi2)], axis=-1)
-    chi_dot = np.stack(
-        [xi_dot[..., 0], xi_dot[..., 2], xi_dot[..., 1] * _cos_squared(xi2)], axis=-1
+    x, y, theta, x_dot, y_dot, theta_dot = task_state_terms(
+        np,
+        k,
+        (xi[..., 0], xi[..., 1], xi[..., 2]),
+        (xi_dot[..., 0], xi_dot[..., 1], xi_dot[..., 2]),
     )
+    chi = np.stack([x, y, theta], axis=-1)
+    chi_dot = np.stack([x_dot, y_dot, theta_dot], axis=-1)
     return chi, chi_dot
 
 
@@ -194,12 +251,8 @@ def task_acceleration(xi: ArrayLike, xi_dot: ArrayLike, u: ArrayLike) -> FloatAr
     xi = _vectors(xi, "xi", 3)
     xi_dot = _shaped(xi_dot, "xi_dot", xi.shape)
     u = _shaped(u, "u", (*xi.shape[:-1], 2))
-    xi2 = xi[..., 1]
-    xi2_dot = xi_dot[..., 1]
-    cos2 = _cos_squared(xi2)
-    u1 = u[..., 0]
-    theta_ddot = u[..., 1] * cos2 - 2.0 * xi2 * xi2_dot * xi2_dot * cos2 * cos2
-    return np.stack([u1, xi2 * u1, theta_ddot], axis=-1)
+    terms = task_acceleration_terms(np, xi[..., 1], xi_dot[..., 1], u[..., 0], u[..., 1])
+    return np.stack(terms, axis=-1)
 
 
 def _inputs(
