@@ -19,6 +19,13 @@ here instead of the mcap default that embeds the mcap version, metadata keys are
 sorted, and chunks are compressed with zstd, which has no timestamps or randomness
 (the bytes can change only with the zstandard library's version).
 
+Speed: the file is laid out here, byte for byte as ``mcap.writer.Writer`` lays out the
+same records (the tests replay a log through that writer and compare), but without its
+per-message Python calls: message records and message indexes are packed with numpy,
+each message's JSON is one ``%`` formatting of a template, and each float of the arm's
+points is written once though the scene shows it twice. What remains is mostly
+``float.__repr__`` itself and zstd.
+
 ``service/foxglove_schemas/SceneUpdate.json`` is the official schema of npm
 ``@foxglove/schemas`` 2.1.0 (``require("@foxglove/schemas/jsonschema").SceneUpdate``
 written as ``JSON.stringify(schema, null, 2)``: this release ships the schemas as
@@ -30,25 +37,49 @@ from __future__ import annotations
 
 import functools
 import importlib.resources
-import io
+import itertools
 import json
 import re
+import struct
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.writer import MCAP0_MAGIC
 from numpy.typing import NDArray
 
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 LIBRARY = "holoplan"
 """MCAP header ``library``: fixed, so the file does not change with the mcap version."""
-COMPRESSION = CompressionType.ZSTD
+MCAP_MAGIC = bytes(MCAP0_MAGIC)
+"""The bytes that open and close every MCAP file."""
+COMPRESSION_NAME = "zstd"
 """Chunk compression: deterministic, the MCAP default, and read by every MCAP reader."""
+COMPRESSION_LEVEL = 1
+"""zstd level of the chunks. On plan logs it is faster than the library default 3 and
+compresses as well or better (benchmarks/storage.py measures the trade-off)."""
 CHUNK_SIZE = 1024 * 1024
-"""Bytes of uncompressed records per chunk (the mcap default)."""
+"""Bytes of uncompressed records after which a chunk is closed (the mcap default)."""
 
 SCENE_TOPIC = "/scene"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
@@ -81,10 +112,13 @@ _TIMESTAMP_FIELD = "timestamp"
 # Message templates are the json.dumps text of a message whose values are these
 # markers, with each marker's quoted form swapped for a printf conversion: %d for
 # integers, %r for floats (float.__repr__, the shortest text that round-trips and
-# exactly what json.dumps writes). No other '%' can occur: names are restricted above.
+# exactly what json.dumps writes), %s for a float already written by float.__repr__
+# (one that appears twice in a message is formatted once). No other '%' can occur:
+# names are restricted above.
 _INT = "\x00int\x00"
 _FLOAT = "\x00float\x00"
-_MARKERS = {json.dumps(_INT): "%d", json.dumps(_FLOAT): "%r"}
+_FLOAT_TEXT = "\x00float text\x00"
+_MARKERS = {json.dumps(_INT): "%d", json.dumps(_FLOAT): "%r", json.dumps(_FLOAT_TEXT): "%s"}
 
 _TIME_SCHEMA: dict[str, Any] = {
     "type": "object",
@@ -153,67 +187,30 @@ def write_plan_log(
     plan_metadata = _metadata(metadata)
 
     ns = np.rint(times * NS_PER_S).astype(np.uint64)
-    log_times: list[int] = ns.tolist()
     secs: list[int] = (ns // NS_PER_S).tolist()
     nsecs: list[int] = (ns % NS_PER_S).tolist()
 
-    stream = io.BytesIO()
-    writer = Writer(
-        stream,
-        chunk_size=CHUNK_SIZE,
-        compression=COMPRESSION,
-        enable_crcs=True,
-        enable_data_crcs=True,
+    payloads = [channel.messages(secs, nsecs) for channel in channels]
+    return _encode(
+        request=request_bytes,
+        metadata=plan_metadata,
+        channels=channels,
+        payloads=payloads,
+        log_times=ns,
     )
-    writer.start(profile="", library=LIBRARY)
-    writer.add_attachment(
-        create_time=0,
-        log_time=0,
-        name=REQUEST_ATTACHMENT,
-        media_type=REQUEST_MEDIA_TYPE,
-        data=request_bytes,
-    )
-    writer.add_metadata(METADATA_NAME, plan_metadata)
-    payloads: list[list[bytes]] = []
-    ids: list[int] = []
-    for channel in channels:
-        schema_id = writer.register_schema(
-            name=channel.schema_name, encoding=SCHEMA_ENCODING, data=channel.schema
-        )
-        ids.append(
-            writer.register_channel(
-                topic=channel.topic,
-                message_encoding=MESSAGE_ENCODING,
-                schema_id=schema_id,
-                metadata={},
-            )
-        )
-        payloads.append(channel.messages(secs, nsecs))
-    # Samples in time order, channels in registration order within a sample, so that
-    # streaming readers see the file in log-time order.
-    for i, log_time in enumerate(log_times):
-        for channel_id, data in zip(ids, payloads, strict=True):
-            writer.add_message(
-                channel_id=channel_id,
-                log_time=log_time,
-                data=data[i],
-                publish_time=log_time,
-                sequence=i,
-            )
-    writer.finish()  # type: ignore[no-untyped-call]
-    return stream.getvalue()
 
 
 @dataclass(frozen=True)
 class _Channel:
     """One channel to write: its topic, schema, and its messages as a printf template
-    (``timestamp`` sec and nsec first, then the floats) with one column per float."""
+    (``timestamp`` sec and nsec first, then the floats) with one column per float, of
+    floats or of their ``float.__repr__`` text."""
 
     topic: str
     schema_name: str
     schema: bytes
     template: str
-    columns: Sequence[list[float]]
+    columns: Sequence[list[float] | list[str]]
 
     def messages(self, secs: list[int], nsecs: list[int]) -> list[bytes]:
         """Every sample's JSON message, encoded."""
@@ -276,7 +273,7 @@ def _scene_channel(arm_points: NDArray[np.float64], n: int) -> _Channel:
         raise ValueError(f"arm_points: expected shape ({n}, K, 2) with K >= 1, got {points.shape}")
     _check_finite(points, "arm_points")
     k = points.shape[1]
-    position = {"x": _FLOAT, "y": _FLOAT, "z": 0.0}
+    position = {"x": _FLOAT_TEXT, "y": _FLOAT_TEXT, "z": 0.0}
     line = {
         "type": 0,  # LINE_STRIP
         "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": IDENTITY_ORIENTATION},
@@ -309,9 +306,10 @@ def _scene_channel(arm_points: NDArray[np.float64], n: int) -> _Channel:
         "models": [],
     }
     message = {"deletions": [], "entities": [entity]}
-    # Each sample's (x, y) pairs, flattened, once for the line and once for the spheres.
-    flat = points.reshape(n, 2 * k)
-    columns = np.concatenate([flat, flat], axis=1).T.tolist()
+    # Each sample's (x, y) pairs, flattened, written once and used twice: for the
+    # spheres, then for the line.
+    texts = [list(map(float.__repr__, column)) for column in points.reshape(n, 2 * k).T.tolist()]
+    columns = texts + texts
     return _Channel(
         topic=SCENE_TOPIC,
         schema_name=SCENE_SCHEMA_NAME,
@@ -352,3 +350,279 @@ def _metadata(metadata: Mapping[str, str]) -> dict[str, str]:
 def _check_finite(array: NDArray[np.float64], where: str) -> None:
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{where}: NaN or infinite values cannot be written as JSON")
+
+
+# -- the MCAP container ----------------------------------------------------------------
+#
+# The layout is exactly what ``mcap.writer.Writer(chunk_size=CHUNK_SIZE, enable_crcs=True,
+# enable_data_crcs=True)`` writes for the calls start, add_attachment, add_metadata,
+# (register_schema, register_channel) per channel, then add_message in file order, with
+# chunks at COMPRESSION_LEVEL: magic, header, attachment, metadata, chunks (the first
+# opening with every schema and channel), each followed by its message indexes, data
+# end, then the summary (schemas, channels, statistics, chunk, attachment and metadata
+# indexes, summary offsets), footer and magic. The per-message work, most of the time
+# of a log with thousands of messages, is done in numpy instead of one Python call per
+# field: message records and message indexes are packed as structured arrays. The rare
+# records are encoded by ``mcap.records``.
+
+_MESSAGE_HEADER = np.dtype(
+    [
+        ("opcode", "u1"),
+        ("length", "<u8"),
+        ("channel_id", "<u2"),
+        ("sequence", "<u4"),
+        ("log_time", "<u8"),
+        ("publish_time", "<u8"),
+    ]
+)
+"""A Message record up to its data: opcode, record length, then the message fields."""
+_MESSAGE_FIELDS_SIZE = _MESSAGE_HEADER.itemsize - 9
+"""Bytes of a Message record's fields before its data (channel id to publish time)."""
+_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+"""One entry of a MessageIndex record: a message's log time and offset in its chunk."""
+_MESSAGE_INDEX_START = struct.Struct("<BQHI")
+"""A MessageIndex record up to its entries: opcode, length, channel id, entries' bytes."""
+_FOOTER_START = struct.Struct("<BQQQ")
+"""A Footer record up to its CRC, which covers these bytes too."""
+_FOOTER_FIELDS_SIZE = 8 + 8 + 4
+"""Bytes of a Footer record's fields: summary start, summary offset start, CRC."""
+
+
+def _encode(
+    *,
+    request: bytes,
+    metadata: dict[str, str],
+    channels: Sequence[_Channel],
+    payloads: Sequence[list[bytes]],
+    log_times: NDArray[np.uint64],
+) -> bytes:
+    """The MCAP file: one message per channel and sample, samples in time order.
+
+    ``payloads[c][i]`` is the message of channel ``c`` (id ``c + 1``, schema id
+    ``c + 1``) at sample ``i``, logged and published at ``log_times[i]`` ns with
+    sequence number ``i``.
+    """
+    out = _Output()
+    out.add(MCAP_MAGIC)
+    out.add(_record(Header(profile="", library=LIBRARY)))
+    attachment = _record(
+        Attachment(
+            create_time=0,
+            log_time=0,
+            name=REQUEST_ATTACHMENT,
+            media_type=REQUEST_MEDIA_TYPE,
+            data=request,
+        )
+    )
+    attachment_index = AttachmentIndex(
+        offset=out.add(attachment),
+        length=len(attachment),
+        create_time=0,
+        log_time=0,
+        data_size=len(request),
+        name=REQUEST_ATTACHMENT,
+        media_type=REQUEST_MEDIA_TYPE,
+    )
+    metadata_record = _record(Metadata(name=METADATA_NAME, metadata=metadata))
+    metadata_index = MetadataIndex(
+        offset=out.add(metadata_record), length=len(metadata_record), name=METADATA_NAME
+    )
+    schemas, channel_records = [], []
+    definitions = bytearray()
+    for number, channel in enumerate(channels, start=1):
+        schemas.append(
+            Schema(
+                id=number, name=channel.schema_name, encoding=SCHEMA_ENCODING, data=channel.schema
+            )
+        )
+        channel_records.append(
+            Channel(
+                id=number,
+                topic=channel.topic,
+                message_encoding=MESSAGE_ENCODING,
+                schema_id=number,
+                metadata={},
+            )
+        )
+        definitions += _record(schemas[-1]) + _record(channel_records[-1])
+
+    messages = _Messages(payloads, log_times)
+    chunk_indexes = [
+        _write_chunk(out, messages, start, stop, bytes(definitions) if start == 0 else b"")
+        for start, stop in messages.chunks(len(definitions))
+    ]
+    out.add(_record(DataEnd(data_section_crc=out.crc)))
+
+    statistics = Statistics(
+        message_count=messages.count,
+        schema_count=len(schemas),
+        channel_count=len(channel_records),
+        attachment_count=1,
+        metadata_count=1,
+        chunk_count=len(chunk_indexes),
+        message_start_time=int(log_times.min()),
+        message_end_time=int(log_times.max()),
+        channel_message_counts=dict.fromkeys(range(1, len(channels) + 1), log_times.size),
+    )
+    summary_start = out.offset
+    summary = bytearray()
+    offsets: list[SummaryOffset] = []
+    for opcode, records in (
+        (Opcode.SCHEMA, schemas),
+        (Opcode.CHANNEL, channel_records),
+        (Opcode.STATISTICS, [statistics]),
+        (Opcode.CHUNK_INDEX, chunk_indexes),
+        (Opcode.ATTACHMENT_INDEX, [attachment_index]),
+        (Opcode.METADATA_INDEX, [metadata_index]),
+    ):
+        group = b"".join(_record(record) for record in records)
+        offsets.append(
+            SummaryOffset(
+                group_opcode=opcode,
+                group_start=summary_start + len(summary),
+                group_length=len(group),
+            )
+        )
+        summary += group
+    summary_offset_start = summary_start + len(summary)
+    summary += b"".join(_record(offset) for offset in offsets)
+    footer_start = _FOOTER_START.pack(
+        Opcode.FOOTER, _FOOTER_FIELDS_SIZE, summary_start, summary_offset_start
+    )
+    summary_crc = zlib.crc32(footer_start, zlib.crc32(summary))
+    out.add(bytes(summary))
+    out.add(footer_start + struct.pack("<I", summary_crc))
+    out.add(MCAP_MAGIC)
+    return out.getvalue()
+
+
+class _Output:
+    """The file being written, its length and the CRC of what was added so far."""
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = []
+        self.offset = 0
+        """Bytes written so far, B."""
+        self.crc = 0
+        """CRC-32 of the bytes written so far (the data section's, before DataEnd)."""
+
+    def add(self, data: bytes) -> int:
+        """Append ``data``; its offset in the file."""
+        offset = self.offset
+        self._parts.append(data)
+        self.offset += len(data)
+        self.crc = zlib.crc32(data, self.crc)
+        return offset
+
+    def getvalue(self) -> bytes:
+        """The whole file."""
+        return b"".join(self._parts)
+
+
+class _Messages:
+    """Every message record of the file, in file order (sample-major, channel-minor).
+
+    Offsets (``starts``, ``ends``) are in bytes from the first record, as if all the
+    records were written back to back.
+    """
+
+    def __init__(self, payloads: Sequence[list[bytes]], log_times: NDArray[np.uint64]) -> None:
+        self.n_channels = len(payloads)
+        self.data: list[bytes] = list(itertools.chain.from_iterable(zip(*payloads, strict=True)))
+        self.count = len(self.data)
+        sizes = np.fromiter(map(len, self.data), dtype=np.uint64, count=self.count)
+        header = np.empty(self.count, dtype=_MESSAGE_HEADER)
+        header["opcode"] = Opcode.MESSAGE
+        header["length"] = sizes + _MESSAGE_FIELDS_SIZE
+        header["channel_id"] = np.tile(
+            np.arange(1, self.n_channels + 1, dtype=np.uint16), log_times.size
+        )
+        header["sequence"] = np.repeat(np.arange(log_times.size, dtype=np.uint32), self.n_channels)
+        header["log_time"] = np.repeat(log_times, self.n_channels)
+        header["publish_time"] = header["log_time"]
+        self.header = header
+        record_sizes = sizes + np.uint64(_MESSAGE_HEADER.itemsize)
+        self.ends: NDArray[np.uint64] = np.cumsum(record_sizes, dtype=np.uint64)
+        self.starts: NDArray[np.uint64] = self.ends - record_sizes
+
+    def chunks(self, definitions_size: int) -> list[tuple[int, int]]:
+        """Record ranges ``(start, stop)`` of the chunks, cut where mcap's writer cuts them.
+
+        The writer closes a chunk after the message that takes its uncompressed size
+        past CHUNK_SIZE; the first chunk also holds the schemas and channels
+        (``definitions_size`` bytes, before the first message).
+        """
+        ranges: list[tuple[int, int]] = []
+        start, opening = 0, definitions_size
+        while start < self.count:
+            limit = int(self.starts[start]) + CHUNK_SIZE - opening
+            last = max(start, int(np.searchsorted(self.ends, limit, side="right")))
+            stop = min(last + 1, self.count)
+            ranges.append((start, stop))
+            start, opening = stop, 0
+        return ranges
+
+    def records(self, start: int, stop: int) -> bytes:
+        """Records ``start:stop``, concatenated."""
+        size = _MESSAGE_HEADER.itemsize
+        headers = self.header[start:stop].tobytes()
+        parts: list[bytes] = [b""] * (2 * (stop - start))
+        parts[0::2] = [headers[i : i + size] for i in range(0, len(headers), size)]
+        parts[1::2] = self.data[start:stop]
+        return b"".join(parts)
+
+
+def _write_chunk(
+    out: _Output, messages: _Messages, start: int, stop: int, opening: bytes
+) -> ChunkIndex:
+    """Write one chunk (``opening``, then records ``start:stop``) and its message indexes."""
+    records = opening + messages.records(start, stop)
+    # A compressor per chunk: ZstdCompressor objects must not be shared between threads.
+    compressed = zstandard.ZstdCompressor(level=COMPRESSION_LEVEL).compress(records)
+    times = messages.header["log_time"][start:stop]
+    chunk = _record(
+        Chunk(
+            compression=COMPRESSION_NAME,
+            data=compressed,
+            message_start_time=int(times.min()),
+            message_end_time=int(times.max()),
+            uncompressed_crc=zlib.crc32(records),
+            uncompressed_size=len(records),
+        )
+    )
+    chunk_start = out.add(chunk)
+    # Message offsets are relative to the chunk's records; the opening comes first.
+    offsets = messages.starts[start:stop] - messages.starts[start] + np.uint64(len(opening))
+    ids = messages.header["channel_id"][start:stop]
+    index_offsets: dict[int, int] = {}
+    index_start = out.offset
+    for channel_id in dict.fromkeys(ids[: messages.n_channels].tolist()):
+        mine = ids == channel_id
+        entries = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
+        entries["log_time"] = times[mine]
+        entries["offset"] = offsets[mine]
+        body = entries.tobytes()
+        index_offsets[channel_id] = out.add(
+            _MESSAGE_INDEX_START.pack(
+                Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)
+            )
+            + body
+        )
+    return ChunkIndex(
+        message_start_time=int(times.min()),
+        message_end_time=int(times.max()),
+        chunk_start_offset=chunk_start,
+        chunk_length=len(chunk),
+        message_index_offsets=index_offsets,
+        message_index_length=out.offset - index_start,
+        compression=COMPRESSION_NAME,
+        compressed_size=len(compressed),
+        uncompressed_size=len(records),
+    )
+
+
+def _record(record: Any) -> bytes:
+    """The bytes of one ``mcap.records`` record."""
+    builder = RecordBuilder()
+    record.write(builder)
+    return bytes(builder.end())  # type: ignore[no-untyped-call]

@@ -14,15 +14,28 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import mcap.writer
 import numpy as np
 import pytest
+import zstandard
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
-from mcap.records import Chunk, DataEnd, Message
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    DataEnd,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
 
-from service.mcap_log import write_plan_log
+from service.mcap_log import CHUNK_SIZE, COMPRESSION_LEVEL, write_plan_log
 
 from .conftest import mcap_doctor, pymcap_cli
 
@@ -314,6 +327,67 @@ def test_any_finite_floats_round_trip(values: list[float], dt: float) -> None:
     assert [m.log_time for m, _ in by_topic["/x"]] == expected_ns(t)
     lines = [d["entities"][0]["lines"][0]["points"][0]["x"] for _, d in by_topic["/scene"]]
     assert lines == values
+
+
+# --- the container is mcap's own ---------------------------------------------------------
+
+
+def rewritten_by_mcap(data: bytes, monkeypatch: pytest.MonkeyPatch) -> bytes:
+    """The records of ``data`` replayed, in file order, through ``mcap.writer.Writer``
+    (the writer this module used to call), with chunks at our zstd level."""
+
+    def compress(chunk: bytes) -> bytes:
+        return zstandard.ZstdCompressor(level=COMPRESSION_LEVEL).compress(chunk)
+
+    monkeypatch.setattr(mcap.writer, "zstandard", type("Zstd", (), {"compress": compress}))
+    stream = io.BytesIO()
+    writer = Writer(stream, chunk_size=CHUNK_SIZE, enable_crcs=True, enable_data_crcs=True)
+    for record in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+        if isinstance(record, Header):
+            writer.start(profile=record.profile, library=record.library)
+        elif isinstance(record, Attachment):
+            writer.add_attachment(
+                record.create_time, record.log_time, record.name, record.media_type, record.data
+            )
+        elif isinstance(record, Metadata):
+            writer.add_metadata(record.name, record.metadata)
+        elif isinstance(record, Schema):
+            assert writer.register_schema(record.name, record.encoding, record.data) == record.id
+        elif isinstance(record, Channel):
+            channel_id = writer.register_channel(
+                record.topic, record.message_encoding, record.schema_id, record.metadata
+            )
+            assert channel_id == record.id
+        elif isinstance(record, Message):
+            writer.add_message(
+                record.channel_id,
+                record.log_time,
+                record.data,
+                record.publish_time,
+                record.sequence,
+            )
+        elif isinstance(record, DataEnd):
+            break
+    writer.finish()
+    return stream.getvalue()
+
+
+@pytest.mark.parametrize("n", [1, N, 3001], ids=["one sample", "one chunk", "several chunks"])
+def test_file_is_byte_for_byte_what_the_mcap_writer_writes(
+    n: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = write_plan_log(**make_inputs(n=n, seed=n))
+    per_chunk: list[int] = []  # messages in each chunk, from the message indexes after it
+    for record in StreamReader(io.BytesIO(data), emit_chunks=True).records:
+        if isinstance(record, Chunk):
+            per_chunk.append(0)
+        elif isinstance(record, MessageIndex):
+            per_chunk[-1] += len(record.records)
+    assert sum(per_chunk) == n * (len(TOPIC_FIELDS) + 1)
+    if n > N:  # several chunks, cut inside a sample too
+        assert len(per_chunk) > 2
+        assert any(count % (len(TOPIC_FIELDS) + 1) for count in per_chunk)
+    assert rewritten_by_mcap(data, monkeypatch) == data
 
 
 # --- determinism ----------------------------------------------------------------------
