@@ -58,3 +58,11 @@ class ArmSingularityError(UnreachablePoseError):
 
 class ValidationTimeoutError(PlannerError):
     """The validation simulation did not finish before the caller's deadline."""
+
+
+class RefinementError(PlannerError):
+    """The effort-optimal refinement found no polynomial inputs that land on the goal."""
+
+
+class CollisionError(PlannerError):
+    """No candidate plan keeps the arm's links clear of the obstacles."""

@@ -3,7 +3,8 @@
 The closed form of :mod:`planner.chained` is not used here: the ODE of
 :func:`planner.chained.dynamics` is integrated with scipy's DOP853 (an 8th-order
 Dormand-Prince method, as the paper's GSL ``rk8pd``), restarted at every segment
-boundary where the inputs may jump.
+boundary where the inputs may jump. A :class:`~planner.refine.RefinedPlan` is one
+polynomial piece over the whole motion, integrated in one go from its inputs alone.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from planner.arguments import positive_scalar
 from planner.chained import dynamics
 from planner.errors import InvalidInputError
 from planner.plan import ChainedPlan, Segment
+from planner.refine import RefinedPlan
 from planner.trajectory import evaluation_times
 from planner.trajectory import with_end as _with_end
 
@@ -92,8 +94,31 @@ def _segment_inputs(segment: Segment, omega: float) -> Callable[[float, FloatArr
     return rhs
 
 
+_Piece = tuple[str, float, float, Callable[[float, FloatArray], FloatArray]]
+"""(name, t_start, t_end, right-hand side): an interval on which the inputs are smooth."""
+
+
+def _refined_inputs(plan: RefinedPlan) -> Callable[[float, FloatArray], FloatArray]:
+    """The ODE right-hand side under a refined plan's polynomial inputs."""
+    inputs_at = plan.inputs_at
+
+    def rhs(t: float, z: FloatArray) -> FloatArray:
+        return dynamics(z, np.array(inputs_at(t)))
+
+    return rhs
+
+
+def _pieces(plan: ChainedPlan | RefinedPlan) -> list[_Piece]:
+    if isinstance(plan, RefinedPlan):
+        return [("refined", 0.0, plan.duration, _refined_inputs(plan))]
+    return [
+        (seg.name, seg.t_start, seg.t_end, _segment_inputs(seg, plan.omega))
+        for seg in plan.segments
+    ]
+
+
 def simulate(
-    plan: ChainedPlan,
+    plan: ChainedPlan | RefinedPlan,
     times: ArrayLike | None = None,
     *,
     rtol: float = DEFAULT_RTOL,
@@ -103,7 +128,7 @@ def simulate(
 
     Parameters
     ----------
-    plan : ChainedPlan
+    plan : ChainedPlan or RefinedPlan
     times : array_like, shape (N,), optional
         Sorted times in [0, duration] at which to compare simulation and closed form,
         s; default the segment boundaries.
@@ -122,26 +147,27 @@ def simulate(
     state[t_out <= 0.0] = z
     nfev = 0
     success, message = True, "ok"
-    for seg in plan.segments:
-        inside = (t_out > seg.t_start) & (t_out <= seg.t_end)
+    pieces = _pieces(plan)
+    for name, t_start, t_end, rhs in pieces:
+        inside = (t_out > t_start) & (t_out <= t_end)
         sol = solve_ivp(
-            _segment_inputs(seg, plan.omega),
-            (seg.t_start, seg.t_end),
+            rhs,
+            (t_start, t_end),
             z,
             method="DOP853",
             rtol=rtol,
             atol=atol,
-            t_eval=_with_end(t_out[inside], seg.t_end),
+            t_eval=_with_end(t_out[inside], t_end),
         )
         nfev += int(sol.nfev)
         if sol.status != 0:
-            success, message = False, f"{seg.name}: {sol.message}"
-            state[t_out > seg.t_start] = np.nan
+            success, message = False, f"{name}: {sol.message}"
+            state[t_out > t_start] = np.nan
             break
         if inside.any():
             state[inside] = sol.y.T[: int(inside.sum())]
         z = sol.y[:, -1]  # t_eval ends at t_end: the restart state
-    if not plan.segments:
+    if not pieces:
         state[:] = z
     final = z if success else np.full(6, np.nan)
     goal = np.concatenate([plan.goal, np.zeros(3)])
