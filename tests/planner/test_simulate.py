@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from planner import InvalidInputError, plan, simulate
+from planner.refine import refine
 
 
 def test_reports_work_and_tolerances() -> None:
@@ -61,3 +62,35 @@ def test_comparison_times_off_the_boundaries_do_not_change_the_result() -> None:
     assert off.final_error < 1e-11
     assert off.max_deviation < 1e-10
     assert abs(off.final_error - on.final_error) < 1e-12
+
+
+# -- refined plans: one polynomial piece over the whole motion -----------------------------
+
+
+def test_validates_a_refined_plan() -> None:
+    r = refine(plan([0.2, 0.3, -0.1], [0.9, -0.4, 0.5], 4.0))
+    result = simulate(r, r.sample_times(10))
+    assert result.success and result.message == "ok"
+    assert result.final_error < 1e-11
+    assert result.max_deviation < 1e-10
+    np.testing.assert_array_equal(simulate(r).t, [0.0, 4.0])
+    off = simulate(r, [0.1, 1.7, 2.9])
+    assert abs(off.final_error - result.final_error) < 1e-12
+
+
+def test_detects_a_refined_plan_that_does_not_land() -> None:
+    r = refine(plan([0, 0, 0], [1, 1, 1], 4.0))
+    coefficients = r.input_coefficients.copy()
+    coefficients[0, 3] *= 1.01
+    broken = dataclasses.replace(r, input_coefficients=coefficients)
+    assert simulate(broken, broken.sample_times(10)).final_error > 1e-4
+
+
+def test_refined_simulation_does_not_use_the_closed_form_states() -> None:
+    r = refine(plan([0, 0, 0], [1, 1, 1], 4.0))
+    positions = r.position_coefficients.copy()
+    positions[:, 0] += 0.5
+    lying = dataclasses.replace(r, position_coefficients=positions)
+    result = simulate(lying, lying.sample_times(10))
+    assert result.final_error < 1e-11
+    assert result.max_deviation > 0.4
