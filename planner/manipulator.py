@@ -610,7 +610,7 @@ def inverse_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, q_ddot: ArrayLike
     q = _states(q, "q")
     q_dot = _matching(q_dot, "q_dot", q)
     q_ddot = _matching(q_ddot, "q_ddot", q)
-    inertia, bias = _dynamics_terms_of(arm, q, q_dot)
+    inertia, bias = dynamics_terms(np, arm.constants, _rates_of(q), _rates_of(q_dot))
     return np.stack(inverse_dynamics_terms(inertia, bias, _rates_of(q_ddot)), axis=-1)
 
 
@@ -642,7 +642,7 @@ def forward_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, tau: ArrayLike) -
     q = _states(q, "q")
     q_dot = _matching(q_dot, "q_dot", q)
     tau = _matching(tau, "tau", q)
-    inertia, bias = _dynamics_terms_of(arm, q, q_dot)
+    inertia, bias = dynamics_terms(np, arm.constants, _rates_of(q), _rates_of(q_dot))
     return np.stack(forward_dynamics_terms(inertia, bias, _rates_of(tau)), axis=-1)
 
 
@@ -857,15 +857,14 @@ def bias_terms(arm: ArmConstants, sines: Triple[Value], q_dot: Triple[Value]) ->
     return c1, c2, c3
 
 
-def _dynamics_terms_of(
-    arm: Arm, q: FloatArray, q_dot: FloatArray
-) -> tuple[MassTerms[FloatArray], Triple[FloatArray]]:
-    """:func:`mass_matrix_terms` and :func:`bias_terms` of a state (stack)."""
-    q2, q3 = q[..., 1], q[..., 2]
+def dynamics_terms(
+    xp: ModuleType, arm: ArmConstants, q: Triple[Value], q_dot: Triple[Value]
+) -> tuple[MassTerms[Value], Triple[Value]]:
+    """:func:`mass_matrix_terms` and :func:`bias_terms` at a state ``(q, q')`` (rad, rad/s)."""
+    q2, q3 = q[1], q[2]
     q23 = q2 + q3
-    constants = arm.constants
-    inertia = mass_matrix_terms(constants, np.cos(q2), np.cos(q3), np.cos(q23))
-    bias = bias_terms(constants, (np.sin(q2), np.sin(q3), np.sin(q23)), _rates_of(q_dot))
+    inertia = mass_matrix_terms(arm, xp.cos(q2), xp.cos(q3), xp.cos(q23))
+    bias = bias_terms(arm, (xp.sin(q2), xp.sin(q3), xp.sin(q23)), q_dot)
     return inertia, bias
 
 

@@ -6,12 +6,19 @@ integrator's own times (never interpolated from samples), restarting at every se
 boundary where the inputs (and so the torques) may jump. The passive joint gets no
 torque at all, so landing on the goal checks the transforms (68)-(69), the kinematics
 and the dynamics together.
+
+The right-hand side runs in Python floats: the torques of a :class:`ChainedPlan`-based
+plan come from :class:`planner.pointwise.PointwiseArmPlan` (the same kernels as
+:meth:`ArmPlan.evaluate`, without numpy's per-call overhead), any other chained plan is
+evaluated through ``plan.evaluate(t)``; the dynamics (66) through
+:func:`planner.pointwise.joint_accelerations`.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,8 +26,11 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
 from planner.arm_plan import ArmPlan
-from planner.errors import ValidationTimeoutError
-from planner.manipulator import forward_dynamics, jacobian, task_pose
+from planner.errors import PlannerError, ValidationTimeoutError
+from planner.manipulator import jacobian, task_pose
+from planner.plan import ChainedPlan
+from planner.pointwise import PointwiseArmPlan, joint_accelerations
+from planner.refine import RefinedPlan
 from planner.simulate import DEFAULT_ATOL, DEFAULT_RTOL, tolerance
 from planner.trajectory import evaluation_times
 from planner.trajectory import with_end as _with_end
@@ -84,6 +94,39 @@ def _chi_error(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.abs(diff)
 
 
+def _pieces(chained: ChainedPlan | RefinedPlan) -> list[tuple[str, float, float]]:
+    """(name, t_start, t_end) of the intervals on which the inputs are smooth, s."""
+    if isinstance(chained, ChainedPlan):
+        return [(seg.name, seg.t_start, seg.t_end) for seg in chained.segments]
+    return [("refined", 0.0, float(chained.duration))]
+
+
+def _torques(plan: ArmPlan) -> Callable[[float], tuple[float, float]]:
+    """``t -> (tau1, tau2)`` of the plan (N m), pointwise in floats when the plan allows.
+
+    A time at which the pointwise path raises is re-evaluated by ``plan.evaluate`` so
+    the caller sees the plan's own error (or its value, should rounding have tipped a
+    check).
+    """
+
+    def generic(t: float) -> tuple[float, float]:
+        tau = plan.evaluate(t).tau[0]
+        return float(tau[0]), float(tau[1])
+
+    if not isinstance(plan.chained, ChainedPlan):
+        return generic
+    evaluate = PointwiseArmPlan(plan).evaluate
+
+    def pointwise(t: float) -> tuple[float, float]:
+        try:
+            tau = evaluate(t).tau
+        except PlannerError:
+            return generic(t)
+        return tau[0], tau[1]
+
+    return pointwise
+
+
 def simulate_arm(
     plan: ArmPlan,
     times: ArrayLike | None = None,
@@ -118,7 +161,9 @@ def simulate_arm(
     chained = plan.chained
     t_out = np.sort(chained.boundaries if times is None else evaluation_times(times, plan.duration))
     arm = plan.arm
-    tau = np.zeros(3)
+    constants = arm.constants
+    duration = plan.duration
+    torques = _torques(plan)
     calls = [0]
 
     def rhs(t: float, y: FloatArray) -> FloatArray:
@@ -134,37 +179,40 @@ def simulate_arm(
                 f"the full-dynamics validation did not finish in time ({calls[0]} evaluations)",
                 argument=None,
             )
-        tau[:2] = plan.evaluate(min(max(t, 0.0), plan.duration)).tau[0, :2]
-        return np.concatenate([y[3:], forward_dynamics(arm, y[:3], y[3:], tau)])
+        tau1, tau2 = torques(min(max(t, 0.0), duration))
+        q1, q2, q3, w1, w2, w3 = y.tolist()
+        a1, a2, a3 = joint_accelerations(constants, (q1, q2, q3), (w1, w2, w3), (tau1, tau2, 0.0))
+        return np.array([w1, w2, w3, a1, a2, a3])
 
     y = np.concatenate([plan.start_q, np.zeros(3)])
     out = np.empty((t_out.size, 6))
     out[t_out <= 0.0] = y
     nfev, success, message = 0, True, "ok"
-    for seg in chained.segments:
-        inside = (t_out > seg.t_start) & (t_out <= seg.t_end)
+    pieces = _pieces(chained)
+    for name, t_start, t_end in pieces:
+        inside = (t_out > t_start) & (t_out <= t_end)
         try:
             sol = solve_ivp(
                 rhs,
-                (seg.t_start, seg.t_end),
+                (t_start, t_end),
                 y,
                 method="DOP853",
                 rtol=rtol,
                 atol=atol,
-                t_eval=_with_end(t_out[inside], seg.t_end),
+                t_eval=_with_end(t_out[inside], t_end),
             )
         except _BudgetExceededError:
-            success, message = False, f"{seg.name}: gave up after {max_nfev} evaluations"
+            success, message = False, f"{name}: gave up after {max_nfev} evaluations"
             nfev = max_nfev
             break
         nfev += int(sol.nfev)
         if sol.status != 0:
-            success, message = False, f"{seg.name}: {sol.message}"
+            success, message = False, f"{name}: {sol.message}"
             break
         if inside.any():
             out[inside] = sol.y.T[: int(inside.sum())]
         y = sol.y[:, -1]  # t_eval ends at t_end: the restart state
-    if not chained.segments:
+    if not pieces:
         out[:] = y
     planned = plan.evaluate(t_out)
     passive = float(np.max(np.abs(planned.tau[:, 2])))
