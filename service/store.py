@@ -2,16 +2,51 @@
 
 Layout, sharded by the first two hex characters of the plan id::
 
-    root/.lock                      flock: shared while committing, exclusive while deleting
+    root/.lock                      flock: held exclusively to commit, delete or evict
+    root/.usage                     running total of the store's bytes (a cache, see below)
     root/ab/<id>.json               the response
     root/ab/<id>.mcap               the log (absent for a plan stored without one)
     root/ab/<id>.manifest.json      sha256 and size of each artefact: the commit marker
 
-Every file is written to a temp file in its shard (``.<id>.<kind>.<random>.tmp``),
-fsynced and ``os.replace``d into place; the manifest goes last, so a plan without a
-valid manifest does not exist for readers, and a reader never sees a partial file.
-Readers take no lock; they verify every artefact against the manifest and retry when
-a concurrent put or eviction replaced the manifest under them.
+A put writes every file of the plan to a temp file in its shard
+(``.<id>.<kind>.<random>.tmp``), then flushes their data (``fdatasync``), then, holding
+the lock, ``os.replace``s them into place, manifest last, and then fsyncs the shard
+directory once. A plan without a valid manifest does not exist for readers, and a reader
+never sees a partial file. Readers take no lock; they verify every artefact against the
+manifest and retry when a concurrent put or eviction replaced the manifest under them.
+
+Durability: a put returns only after (1) the data of all three files reached the disk
+and (2) the directory holding their names did: once it returns, the plan survives a
+crash. Four syncs per put (three data, one directory; there used to be five: each temp
+fsynced as it was written, and the directory fsynced after the artefacts and again after
+the manifest). Giving up the directory fsync between the artefacts' renames and the
+manifest's loses nothing that was promised: before the single directory fsync returns
+the put is not acknowledged, and a crash in that window can at worst leave the manifest
+durable without the new artefacts' names, which readers detect (size and sha256 differ
+or the file is missing): the plan is reported corrupt, never served, and a re-POST
+replaces it. Puts of the same id carry identical bytes, so an old artefact left in place
+verifies anyway. The data syncs still precede every rename, so no durable name ever
+points to unsynced data. Deletion and eviction unlink a plan's manifest and fsync the
+directory before unlinking its artefacts, so a durable manifest never outlives them.
+
+Size bound, in O(1) per put: ``root/.usage`` holds the bytes of every plan file
+(artefacts and manifests of committed plans and leftovers of killed puts; not temp
+files). Every change to the store's files happens under the exclusive lock and updates
+the total there, from the sizes of the few files it touches. The total is a cache,
+rebuilt by a full scan of the store ("reconciling": the scan also removes stale temp
+files and the artefacts of killed puts, and orders the plans by recency) when the file
+is missing or unreadable, every ``RECONCILE_PUTS`` puts, on the first put of each
+PlanStore object (so a restarted service starts from the truth), and when eviction has
+run out of candidates from the last scan. It is rewritten in place and never fsynced: a
+crash of the machine restarts the service, and its first put rescans; a writer killed in
+a put leaves at most that one put miscounted, until the next scan. Commits hold the lock
+exclusively, but only for the renames and the total's update (microseconds); the data
+syncs before and the directory fsync after run outside it, concurrently with other puts.
+When a put takes the total over ``max_bytes``
+it evicts least-recently-used plans (recency: the manifest's mtime, which reads
+refresh) from the candidates of the last scan, each one checked with a stat to be
+unchanged since (a plan read since is newer than every unchanged one, and one gone is
+skipped), so eviction too costs O(1) per victim in the steady state of a full store.
 
 Puts of the same id must carry identical bytes (plans are deterministic): the last
 replace wins. The store holds at most ``max_bytes`` (artefacts plus manifests) after
@@ -29,6 +64,7 @@ import os
 import re
 import tempfile
 import time
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,12 +82,30 @@ MANIFEST_FORMAT = 1
 LOCK_NAME = ".lock"
 """Name of the lock file in the store root."""
 
+USAGE_NAME = ".usage"
+"""Name of the file in the store root that holds the running total of its bytes."""
+
+RECONCILE_PUTS = 4096
+"""Puts after which the running total is rebuilt by a full scan, bounding any drift."""
+
+_USAGE_FORMAT = b"holoplan-store-usage 1 bytes=%020d puts=%010d "
+"""The usage file up to its CRC: fixed width, so it is rewritten in place."""
+_USAGE_CRC_FORMAT = b"crc=%08x\n"
+"""The end of the usage file: the CRC-32 of what precedes it."""
+_USAGE_PATTERN = re.compile(
+    rb"^holoplan-store-usage 1 bytes=(\d{20}) puts=(\d{10}) crc=([0-9a-f]{8})\n$"
+)
+
 _READ_ATTEMPTS = 3
 """Reads retried when a concurrent put or eviction replaces the manifest under them."""
 
 _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
 """errno values meaning the disk or the quota is full."""
 
+_SUFFIXES = ("json", "mcap", "manifest.json")
+"""A plan's files, ``<id>.<suffix>``, in the order they are replaced: manifest last."""
+_TEMP_KINDS = {"json": "json", "mcap": "mcap", "manifest.json": "manifest"}
+"""The kind in a temp file's name (``.<id>.<kind>.<random>.tmp``) for each suffix."""
 _SHARD_PATTERN = re.compile(r"^[0-9a-f]{2}$")
 _FILE_PATTERN = re.compile(r"^(?P<id>[0-9a-f]{64})\.(?P<kind>json|mcap|manifest\.json)$")
 _TEMP_PATTERN = re.compile(r"^\.[0-9a-f]{64}\.(?:json|mcap|manifest)\.\w+\.tmp$")
@@ -189,6 +243,14 @@ def _write_all(fd: int, data: bytes) -> None:
         view = view[written:]
 
 
+def _sync_data(fd: int) -> None:
+    """Flush a file's data and the metadata needed to read it back (its size) to disk."""
+    if hasattr(os, "fdatasync"):
+        os.fdatasync(fd)
+    else:  # pragma: no cover - macOS has no fdatasync
+        os.fsync(fd)
+
+
 def _fsync_dir(path: Path) -> None:
     """fsync a directory, making the renames and unlinks in it durable."""
     fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
@@ -218,6 +280,72 @@ def _unlink(path: Path) -> None:
     path.unlink(missing_ok=True)
 
 
+def _size(path: Path) -> int:
+    """Bytes of the file at ``path``; 0 if there is none."""
+    try:
+        return os.stat(path).st_size
+    except FileNotFoundError:
+        return 0
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """A committed plan seen by the last full scan, as eviction considers it."""
+
+    mtime_ns: int
+    """Its manifest's mtime at the scan, ns: its recency then."""
+    plan_id: str
+
+
+@dataclass
+class _Usage:
+    """The running total kept in ``root/.usage``."""
+
+    total: int
+    """Bytes of every plan file (artefacts, manifests, leftovers of killed puts), B."""
+    puts: int
+    """Puts since the total was last rebuilt by a full scan."""
+
+    def encode(self) -> bytes:
+        """The usage file's content (fixed width)."""
+        body = _USAGE_FORMAT % (self.total, self.puts)
+        return body + _USAGE_CRC_FORMAT % zlib.crc32(body)
+
+    @classmethod
+    def decode(cls, content: bytes) -> _Usage | None:
+        """The usage in ``content``, or None if it is not a valid usage file."""
+        match = _USAGE_PATTERN.fullmatch(content)
+        if match is None or zlib.crc32(content[: match.start(3) - 4]) != int(match[3], 16):
+            return None
+        return cls(total=int(match[1]), puts=int(match[2]))
+
+
+class _Locked:
+    """What a holder of the exclusive lock may do: read and write the running total."""
+
+    def __init__(self, usage_fd: int) -> None:
+        self._fd = usage_fd
+
+    def read_usage(self) -> _Usage | None:
+        """The running total, or None if the file is missing, empty or damaged."""
+        return _Usage.decode(os.pread(self._fd, 2 * _USAGE_SIZE, 0))
+
+    def write_usage(self, usage: _Usage) -> None:
+        """Rewrite the running total in place (not fsynced: it is a cache, see module)."""
+        data = usage.encode()
+        if os.pwrite(self._fd, data, 0) != len(data):
+            raise OSError(errno.EIO, "short write of the store's usage file")
+        os.ftruncate(self._fd, len(data))
+
+    def invalidate(self) -> None:
+        """Make the next holder rebuild the total by a full scan."""
+        os.ftruncate(self._fd, 0)
+
+
+_USAGE_SIZE = len(_Usage(0, 0).encode())
+"""Bytes of the usage file."""
+
+
 class PlanStore:
     """Plans on disk, committed atomically and durably, bounded by LRU eviction.
 
@@ -238,6 +366,10 @@ class PlanStore:
             raise ValueError(f"max_bytes must be a positive int; got {max_bytes!r}")
         self._root = Path(root)
         self._max_bytes = max_bytes
+        self._reconciled = False
+        """Whether this object has rebuilt the total by a full scan yet."""
+        self._candidates: list[_Candidate] = []
+        """Eviction candidates from the last full scan, most recently used first."""
 
     @property
     def root(self) -> Path:
@@ -263,36 +395,37 @@ class PlanStore:
             response=_Artefact.of(response_json),
             log=None if log_mcap is None else _Artefact.of(log_mcap),
         )
-        temps: list[Path] = []
+        contents = {"json": response_json}
+        if log_mcap is not None:
+            contents["mcap"] = log_mcap
+        contents["manifest.json"] = manifest.encode(plan_id)
+        temps: dict[str, Path] = {}
         try:
             _make_dir(shard)
-            staged = [(self._write_temp(shard, plan_id, "json", response_json, temps), "json")]
-            if log_mcap is not None:
-                staged.append((self._write_temp(shard, plan_id, "mcap", log_mcap, temps), "mcap"))
-            manifest_temp = self._write_temp(
-                shard, plan_id, "manifest", manifest.encode(plan_id), temps
-            )
-            # Shared: other puts may commit alongside, but no eviction or delete runs
-            # between an artefact's replace and its manifest's.
-            with self._locked(exclusive=False):
-                for temp, suffix in staged:
-                    os.replace(temp, self._path(plan_id, suffix))
-                    temps.remove(temp)
-                _fsync_dir(shard)
-                os.replace(manifest_temp, self._path(plan_id, "manifest.json"))
-                temps.remove(manifest_temp)
-                _fsync_dir(shard)
-                if log_mcap is None:
-                    _unlink(self._path(plan_id, "mcap"))
+            fds = {}
+            try:
+                for suffix, data in contents.items():
+                    fds[suffix] = self._write_temp(shard, plan_id, suffix, data, temps)
+                # All the data is written before the first sync, so the file system
+                # can flush the three files together.
+                for fd in fds.values():
+                    _sync_data(fd)
+            finally:
+                for fd in fds.values():
+                    os.close(fd)
+            with self._locked() as locked:
+                self._commit(locked, plan_id, contents, temps)
+            # One directory fsync makes the three renames (and an old log's unlink)
+            # durable; the put is acknowledged only after it.
+            _fsync_dir(shard)
         except OSError as exc:
             if exc.errno in _FULL_ERRNOS:
                 raise StoreFullError(f"no space to store plan {plan_id}: {exc}") from exc
             raise
         finally:
-            for temp in temps:
+            for temp in temps.values():
                 with contextlib.suppress(OSError):
                     _unlink(temp)
-        self._enforce_bound(keep=plan_id)
 
     def get_response(self, plan_id: str) -> bytes | None:
         """The plan's response JSON, or None if no such plan is committed.
@@ -325,8 +458,10 @@ class PlanStore:
         _check_plan_id(plan_id)
         if not self._root.is_dir():
             return False
-        with self._locked(exclusive=True):
+        with self._locked() as locked:
+            usage = locked.read_usage()
             manifest_path = self._path(plan_id, "manifest.json")
+            freed = sum(_size(self._path(plan_id, s)) for s in _SUFFIXES)
             try:
                 manifest_path.unlink()
             except FileNotFoundError:
@@ -336,10 +471,15 @@ class PlanStore:
                 _fsync_dir(manifest_path.parent)
             _unlink(self._path(plan_id, "json"))
             _unlink(self._path(plan_id, "mcap"))
+            if usage is not None:
+                locked.write_usage(_Usage(total=max(0, usage.total - freed), puts=usage.puts))
         return existed
 
     def stats(self) -> dict[str, int]:
-        """``plans``: committed plans; ``bytes``: bytes the store counts against the bound."""
+        """``plans``: committed plans; ``bytes``: bytes the store counts against the bound.
+
+        From a full scan (the ground truth, not the running total).
+        """
         files = self._scan(remove_stale_temps=False)
         plans = sum(1 for f in files.values() if f.manifest_mtime_ns is not None)
         return {"plans": plans, "bytes": sum(f.size for f in files.values())}
@@ -357,25 +497,67 @@ class PlanStore:
     # -- writing -----------------------------------------------------------------------
 
     @staticmethod
-    def _write_temp(shard: Path, plan_id: str, kind: str, data: bytes, temps: list[Path]) -> Path:
-        """Write ``data`` to a new fsynced temp file in ``shard``, recorded in ``temps``."""
+    def _write_temp(
+        shard: Path, plan_id: str, suffix: str, data: bytes, temps: dict[str, Path]
+    ) -> int:
+        """Write ``data`` to a new temp file in ``shard``, recorded in ``temps``; its fd.
+
+        The data is not synced yet; the caller syncs and closes the returned fd.
+        """
+        kind = _TEMP_KINDS[suffix]
         fd, name = tempfile.mkstemp(prefix=f".{plan_id}.{kind}.", suffix=".tmp", dir=shard)
-        path = Path(name)
-        temps.append(path)
+        temps[suffix] = Path(name)
         try:
             _write_all(fd, data)
-            os.fsync(fd)
-        finally:
+        except BaseException:
             os.close(fd)
-        return path
+            raise
+        return fd
+
+    def _commit(
+        self, locked: _Locked, plan_id: str, contents: dict[str, bytes], temps: dict[str, Path]
+    ) -> None:
+        """Replace the plan's files by the temps, manifest last; account; evict if over.
+
+        The running total is updated before the renames, so a writer killed among them
+        leaves it counting files that are there (its leftovers are removed by the next
+        full scan) rather than missing them.
+        """
+        old = sum(_size(self._path(plan_id, s)) for s in _SUFFIXES)
+        new = sum(len(data) for data in contents.values())
+        usage = locked.read_usage()
+        due = usage is None or not self._reconciled or usage.puts + 1 >= RECONCILE_PUTS
+        if usage is not None and not due:
+            usage = _Usage(total=max(0, usage.total + new - old), puts=usage.puts + 1)
+            locked.write_usage(usage)
+        try:
+            for suffix in _SUFFIXES:
+                if suffix in temps:
+                    os.replace(temps.pop(suffix), self._path(plan_id, suffix))
+            if "mcap" not in contents:
+                _unlink(self._path(plan_id, "mcap"))
+        except BaseException:
+            with contextlib.suppress(OSError):
+                locked.invalidate()
+            raise
+        if usage is None or due:
+            usage = self._reconcile(locked)
+        if usage.total > self._max_bytes:
+            self._evict(locked, usage, keep=plan_id)
 
     @contextlib.contextmanager
-    def _locked(self, *, exclusive: bool) -> Iterator[None]:
-        """Hold ``root/.lock``: shared while committing, exclusive while deleting."""
+    def _locked(self) -> Iterator[_Locked]:
+        """Hold ``root/.lock`` exclusively, with the usage file open."""
         fd = os.open(self._root / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
-            yield
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            usage_fd = os.open(
+                self._root / USAGE_NAME, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644
+            )
+            try:
+                yield _Locked(usage_fd)
+            finally:
+                os.close(usage_fd)
         finally:
             os.close(fd)
 
@@ -460,28 +642,81 @@ class PlanStore:
                     plan.manifest_mtime_ns = st.st_mtime_ns
         return found
 
-    def _enforce_bound(self, *, keep: str) -> None:
-        """Evict least-recently-used plans other than ``keep`` until under the bound."""
-        if sum(f.size for f in self._scan(remove_stale_temps=True).values()) <= self._max_bytes:
-            return
-        with self._locked(exclusive=True):
-            files = self._scan(remove_stale_temps=True)
-            # No put is between its first replace and its manifest's while we hold the
-            # lock exclusively, so artefacts without a manifest are a killed put's leftovers.
-            orphans = [f for f in files.values() if f.manifest_mtime_ns is None]
-            committed = {i: f for i, f in files.items() if f.manifest_mtime_ns is not None}
-            total = sum(f.size for f in committed.values())
-            candidates = sorted(
-                (i for i in committed if i != keep),
-                key=lambda i: (committed[i].manifest_mtime_ns, i),
+    def _reconcile(self, locked: _Locked) -> _Usage:
+        """Rebuild the total by a full scan (under the lock); refresh eviction candidates.
+
+        Stale temp files and artefacts without a manifest are removed: with the lock
+        held no put is between its first replace and its manifest's, so the latter are a
+        killed put's leftovers.
+        """
+        files = self._scan(remove_stale_temps=True)
+        orphans = [f for f in files.values() if f.manifest_mtime_ns is None]
+        self._remove([], orphans)
+        committed = {i: f for i, f in files.items() if f.manifest_mtime_ns is not None}
+        self._candidates = sorted(
+            (
+                _Candidate(mtime_ns=f.manifest_mtime_ns or 0, plan_id=i)
+                for i, f in committed.items()
+            ),
+            key=lambda c: (c.mtime_ns, c.plan_id),
+            reverse=True,
+        )
+        usage = _Usage(total=sum(f.size for f in committed.values()), puts=0)
+        locked.write_usage(usage)
+        self._reconciled = True
+        return usage
+
+    def _evict(self, locked: _Locked, usage: _Usage, *, keep: str) -> None:
+        """Evict least-recently-used plans other than ``keep`` until under the bound.
+
+        Candidates come from the last full scan; when they run out while the store is
+        still over the bound, one more scan finds the plans committed since.
+        """
+        total, puts = usage.total, usage.puts
+        victims: list[_PlanFiles] = []
+        rescanned = False
+        while total > self._max_bytes:
+            victim = self._next_victim(keep)
+            if victim is not None:
+                victims.append(victim)
+                total -= victim.size
+                continue
+            if rescanned:
+                break  # only ``keep`` is left, and it is larger than the bound
+            self._remove(victims, [])
+            victims = []
+            total, puts = self._reconcile(locked).total, 0
+            rescanned = True
+        self._remove(victims, [])
+        locked.write_usage(_Usage(total=max(0, total), puts=puts))
+
+    def _next_victim(self, keep: str) -> _PlanFiles | None:
+        """The least recently used plan other than ``keep``, still as the scan saw it.
+
+        A candidate whose manifest is gone was deleted or evicted since; one whose
+        mtime changed was read (or re-put) since, so it is newer than every unchanged
+        candidate and is left for the next scan to place.
+        """
+        while self._candidates:
+            candidate = self._candidates.pop()
+            if candidate.plan_id == keep:
+                continue
+            try:
+                st = os.stat(self._path(candidate.plan_id, "manifest.json"))
+            except FileNotFoundError:
+                continue
+            if st.st_mtime_ns != candidate.mtime_ns:
+                continue
+            plan = _PlanFiles(
+                shard=self._shard(candidate.plan_id), manifest_mtime_ns=st.st_mtime_ns
             )
-            victims: list[_PlanFiles] = []
-            for plan_id in candidates:
-                if total <= self._max_bytes:
-                    break
-                victims.append(committed[plan_id])
-                total -= committed[plan_id].size
-            self._remove(victims, orphans)
+            for suffix in ("json", "mcap"):
+                path = self._path(candidate.plan_id, suffix)
+                with contextlib.suppress(FileNotFoundError):
+                    plan.sizes[path.name] = os.stat(path).st_size
+            plan.sizes[f"{candidate.plan_id}.manifest.json"] = st.st_size
+            return plan
+        return None
 
     @staticmethod
     def _remove(victims: list[_PlanFiles], orphans: list[_PlanFiles]) -> None:

@@ -7,6 +7,7 @@ import hashlib
 import json
 import multiprocessing
 import os
+import re
 import tempfile
 import time
 from collections.abc import Callable
@@ -18,7 +19,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from service.store import (
+    RECONCILE_PUTS,
     STALE_TEMP_AGE_S,
+    USAGE_NAME,
     CorruptPlanError,
     InvalidPlanIdError,
     PlanStore,
@@ -65,6 +68,25 @@ def all_files(top: Path) -> set[Path]:
 def temp_files(root: Path) -> set[Path]:
     """Every temp file a writer leaves in the store."""
     return {p for p in all_files(root) if p.name.startswith(".") and p.name.endswith(".tmp")}
+
+
+def usage_total(root: Path) -> int | None:
+    """The running total in the store's usage file; None if it holds none."""
+    match = re.search(rb"bytes=(\d+) ", (root / USAGE_NAME).read_bytes())
+    return None if match is None else int(match[1])
+
+
+def count_scans(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """A one-item list counting full scans of any store from now on."""
+    scans = [0]
+    real = PlanStore._scan
+
+    def scan(self: PlanStore, *, remove_stale_temps: bool) -> Any:
+        scans[0] += 1
+        return real(self, remove_stale_temps=remove_stale_temps)
+
+    monkeypatch.setattr(PlanStore, "_scan", scan)
+    return scans
 
 
 def set_age(path: Path, seconds_ago: float) -> None:
@@ -159,16 +181,23 @@ def test_unknown_id_is_none_and_reading_creates_nothing(store: PlanStore, root: 
     assert store.get_response(pid) is None
 
 
-def test_put_writes_every_file_durably_and_the_manifest_last(
+def test_put_syncs_the_files_then_renames_manifest_last_then_fsyncs_the_directory_once(
     store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     if not Path("/proc/self/fd").is_dir():
         pytest.skip("needs /proc/self/fd to name fsynced descriptors")
     events: list[tuple[str, ...]] = []
-    real_fsync, real_replace = os.fsync, os.replace
+    real_fdatasync, real_fsync, real_replace = os.fdatasync, os.fsync, os.replace
+
+    def named(fd: int) -> str:
+        return os.path.realpath(os.readlink(f"/proc/self/fd/{fd}"))
+
+    def fdatasync(fd: int) -> None:
+        events.append(("fdatasync", named(fd)))
+        real_fdatasync(fd)
 
     def fsync(fd: int) -> None:
-        events.append(("fsync", os.path.realpath(os.readlink(f"/proc/self/fd/{fd}"))))
+        events.append(("fsync", named(fd)))
         real_fsync(fd)
 
     def replace(src: Any, dst: Any) -> None:
@@ -176,7 +205,8 @@ def test_put_writes_every_file_durably_and_the_manifest_last(
         real_replace(src, dst)
 
     pid = plan_id(5)
-    root.mkdir()
+    (root / pid[:2]).mkdir(parents=True)
+    monkeypatch.setattr(os, "fdatasync", fdatasync)
     monkeypatch.setattr(os, "fsync", fsync)
     monkeypatch.setattr(os, "replace", replace)
     store.put(pid, b"{}", b"log")
@@ -184,14 +214,15 @@ def test_put_writes_every_file_durably_and_the_manifest_last(
 
     final = {k: os.path.realpath(p) for k, p in paths(root, pid).items()}
     shard = os.path.realpath(root / pid[:2])
-    replaces = [i for i, e in enumerate(events) if e[0] == "replace"]
-    assert [events[i][2] for i in replaces] == [final["json"], final["mcap"], final["manifest"]]
-    for i in replaces:
-        assert ("fsync", events[i][1]) in events[:i], "temp file replaced before fsync"
-        assert Path(events[i][1]).name.startswith(".")
-    manifest_at = replaces[-1]
-    assert ("fsync", shard) in events[replaces[1] : manifest_at], "artefact renames not durable"
-    assert ("fsync", shard) in events[manifest_at:], "manifest rename not durable"
+    replaces = [e for e in events if e[0] == "replace"]
+    assert [e[2] for e in replaces] == [final["json"], final["mcap"], final["manifest"]]
+    assert all(Path(e[1]).name.startswith(".") for e in replaces)
+    # Every temp's data is on disk before the first rename; then one directory fsync.
+    first = events.index(replaces[0])
+    assert sorted(events[:first]) == sorted(("fdatasync", e[1]) for e in replaces)
+    assert events[first : first + 3] == replaces
+    assert events[first + 3 :] == [("fsync", shard)]
+    assert store.get_log(pid) == b"log"
 
 
 # -- ids -------------------------------------------------------------------------------
@@ -355,7 +386,7 @@ def test_stray_temp_files_are_invisible_and_stale_ones_are_cleaned(
     assert store.get_response(pid) is None
     assert store.stats() == {"plans": 0, "bytes": 0}
 
-    store.put(plan_id(15), b"{}", None)  # any put runs an eviction scan
+    store.put(plan_id(15), b"{}", None)  # a store's first put rebuilds its total by a scan
     assert not stale.exists()
     assert fresh.exists(), "a temp file of a live writer must survive the scan"
     assert store.get_response(pid) is None
@@ -458,6 +489,127 @@ def test_orphaned_artefacts_are_removed_by_eviction(tmp_path: Path, root: Path) 
     assert s.get_response(pid) == response_of(pid)
 
 
+# -- running total ---------------------------------------------------------------------
+
+
+def test_puts_after_the_first_do_not_scan_the_store(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    scans = count_scans(monkeypatch)
+    store.put(plan_id(30), b"{}", b"log")
+    assert scans == [1]  # the first put of a store object rebuilds the total
+    for n in range(31, 60):
+        store.put(plan_id(n), response_of(plan_id(n)), log_of(plan_id(n)) if n % 3 else None)
+    store.delete(plan_id(31))
+    assert scans == [1]
+    assert usage_total(root) == store.stats()["bytes"]
+
+
+def test_eviction_at_the_bound_scans_once_per_store_turnover(
+    tmp_path: Path, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    plans_at_bound = 10
+    s = PlanStore(root, max_bytes=plans_at_bound * plan_bytes(tmp_path, plan_id(0)))
+    scans = count_scans(monkeypatch)
+    puts = 100
+    for n in range(puts):
+        pid = plan_id(n)
+        s.put(pid, response_of(pid), log_of(pid))
+        assert s.stats()["bytes"] == usage_total(root) <= s.max_bytes
+    assert s.stats()["plans"] == plans_at_bound
+    # stats() scans too: 2 per put are the test's own; the store's are one per put
+    # of a whole store's worth of plans (candidates from one scan last that long).
+    assert scans[0] - puts <= 2 + puts // (plans_at_bound - 1)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    ops=st.lists(
+        st.tuples(
+            st.sampled_from(["put", "put_without_log", "delete", "read", "new_store"]),
+            st.integers(0, 7),
+            st.integers(0, 600),
+        ),
+        max_size=40,
+    )
+)
+def test_running_total_agrees_with_a_full_scan(ops: list[tuple[str, int, int]]) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        s = PlanStore(root, max_bytes=2500)
+        for op, n, size in ops:
+            pid = plan_id(n)
+            if op == "put":
+                s.put(pid, response_of(pid, size=size), log_of(pid, size=size))
+            elif op == "put_without_log":
+                s.put(pid, response_of(pid, size=size), None)
+            elif op == "delete":
+                s.delete(pid)
+            elif op == "read":
+                s.get_response(pid)
+            else:
+                s = PlanStore(root, max_bytes=2500)
+            running = usage_total(root) if (root / USAGE_NAME).exists() else None
+            stats = s.stats()
+            if op.startswith("put"):
+                assert running is not None
+                assert stats["bytes"] <= s.max_bytes or stats["plans"] == 1
+            if running is not None:  # a delete before any put leaves no total
+                assert running == stats["bytes"]
+
+
+@pytest.mark.parametrize("damage", ["missing", "empty", "garbage", "flipped digit", "too low"])
+def test_a_damaged_or_wrong_usage_file_is_rebuilt_by_a_scan(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch, damage: str
+) -> None:
+    store.put(plan_id(0), response_of(plan_id(0)), log_of(plan_id(0)))
+    usage = root / USAGE_NAME
+    stale = usage.read_bytes()
+    for n in range(1, 3):
+        store.put(plan_id(n), response_of(plan_id(n)), log_of(plan_id(n)))
+    content = usage.read_bytes()
+    if damage == "missing":
+        usage.unlink()
+    elif damage == "empty":
+        usage.write_bytes(b"")
+    elif damage == "garbage":
+        usage.write_bytes(b"\0" * len(content))
+    elif damage == "flipped digit":
+        i = content.index(b"bytes=") + 20
+        usage.write_bytes(content[:i] + bytes([content[i] ^ 1]) + content[i + 1 :])
+    else:  # a valid file that undercounts (left by a killed writer): a restart rescans
+        usage.write_bytes(stale)
+        store = PlanStore(root, max_bytes=BIG)
+    scans = count_scans(monkeypatch)
+    store.put(plan_id(9), b"{}", None)
+    assert scans == [1]
+    assert usage_total(root) == store.stats()["bytes"]
+
+
+def test_the_total_is_rebuilt_every_reconcile_puts(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("service.store.RECONCILE_PUTS", 4)
+    scans = count_scans(monkeypatch)
+    for n in range(13):
+        store.put(plan_id(n), b"{}", None)
+    assert scans == [4]  # puts 1, 5, 9 and 13: one in every 4
+    assert RECONCILE_PUTS >= 1000  # the real period: rare next to the puts
+
+
+def test_files_removed_behind_the_stores_back_are_found_by_the_next_store(
+    root: Path,
+) -> None:
+    s = PlanStore(root, max_bytes=BIG)
+    for n in range(4):
+        s.put(plan_id(n), response_of(plan_id(n)), log_of(plan_id(n)))
+    for p in paths(root, plan_id(0)).values():
+        p.unlink()
+    restarted = PlanStore(root, max_bytes=BIG)  # a restarted worker
+    restarted.put(plan_id(5), b"{}", None)
+    assert usage_total(root) == restarted.stats()["bytes"]
+
+
 # -- concurrency -----------------------------------------------------------------------
 
 WORKERS = 4
@@ -523,6 +675,7 @@ def test_concurrent_puts_from_several_processes(tmp_path: Path, root: Path, boun
         assert log is not None and log == log_of(pid, size=len(log))
     stats = s.stats()
     assert stats["plans"] == present
+    assert usage_total(root) == stats["bytes"], "the running total drifted"
     assert temp_files(root) == set()
     if bounded:
         assert stats["bytes"] <= max_bytes
@@ -537,8 +690,15 @@ def test_concurrent_puts_from_several_processes(tmp_path: Path, root: Path, boun
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EDQUOT], ids=["ENOSPC", "EDQUOT"])
 @pytest.mark.parametrize(
     ("function", "failing_call"),
-    [("write", 0), ("write", 1), ("write", 2), ("fsync", 0), ("fsync", 2)],
-    ids=["write-json", "write-mcap", "write-manifest", "fsync-json", "fsync-manifest"],
+    [
+        ("write", 0),
+        ("write", 1),
+        ("write", 2),
+        ("fdatasync", 0),
+        ("fdatasync", 1),
+        ("fdatasync", 2),
+    ],
+    ids=["write-json", "write-mcap", "write-manifest", "sync-json", "sync-mcap", "sync-manifest"],
 )
 def test_full_disk_raises_and_leaves_the_store_consistent(
     store: PlanStore,
