@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 import sympy as sp  # type: ignore[import-untyped]
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
@@ -27,17 +27,28 @@ from planner.manipulator import (
     Arm,
     Elbow,
     Link,
+    angle_terms,
     bias_forces,
+    dynamics_terms,
+    elbow_terms,
     forward_dynamics,
+    forward_dynamics_terms,
     inverse_dynamics,
+    inverse_dynamics_terms,
     jacobian,
     jacobian_dot,
+    jacobian_dot_terms,
+    jacobian_terms,
+    joint_acceleration_terms,
     joint_accelerations,
     joint_angles,
+    joint_rate_terms,
     joint_velocities,
     mass_matrix,
     singularity_margin,
     task_pose,
+    unreachable,
+    wrist_terms,
 )
 
 Vector = NDArray[np.float64]
@@ -646,3 +657,77 @@ def test_unforced_motion_conserves_kinetic_energy(q: Vector, q_dot: Vector) -> N
     solution = solve_ivp(rhs, (0.0, 2.0), start, method="DOP853", rtol=1e-12, atol=1e-12)
     assert solution.success
     assert energy(solution.y[:, -1]) == pytest.approx(energy(start), rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("arm_choice", ARMS, ids=ARM_IDS)
+@given(q=joint_vectors, q_dot=rate_vectors, v=rate_vectors)
+def test_closed_form_solves_match_lapack(
+    arm_choice: Arm, q: Vector, q_dot: Vector, v: Vector
+) -> None:
+    """J^-1 (closed form, det l1 l2 sin q2) and M^-1 (unpivoted LDL^T) against LAPACK."""
+    margin = abs(math.sin(q[1]))
+    assume(margin > 0.1)
+    jac = jacobian(arm_choice, q)
+    expected = np.linalg.solve(jac, v)
+    scale = np.linalg.cond(jac) * (1 + np.max(np.abs(expected)))
+    np.testing.assert_allclose(
+        joint_velocities(arm_choice, q, v), expected, rtol=0, atol=1e-14 * scale
+    )
+    drift = jacobian_dot(arm_choice, q, q_dot) @ q_dot
+    np.testing.assert_allclose(
+        joint_accelerations(arm_choice, q, q_dot, v),
+        np.linalg.solve(jac, v - drift),
+        rtol=0,
+        atol=1e-14 * np.linalg.cond(jac) * (1 + np.max(np.abs(v - drift))),
+    )
+    inertia = mass_matrix(arm_choice, q)
+    rhs = v - bias_forces(arm_choice, q, q_dot)
+    expected = np.linalg.solve(inertia, rhs)
+    np.testing.assert_allclose(
+        forward_dynamics(arm_choice, q, q_dot, v),
+        expected,
+        rtol=0,
+        atol=1e-14 * np.linalg.cond(inertia) * (1 + np.max(np.abs(expected))),
+    )
+
+
+@pytest.mark.parametrize("arm_choice", ARMS, ids=ARM_IDS)
+@given(q=joint_vectors, q_dot=rate_vectors, v=rate_vectors, elbow=st.sampled_from(["up", "down"]))
+def test_kernels_on_floats_match_the_vectorised_functions(
+    arm_choice: Arm, q: Vector, q_dot: Vector, v: Vector, elbow: Elbow
+) -> None:
+    """The *_terms kernels with xp = math (planner.pointwise) against the public functions."""
+    assume(abs(math.sin(q[1])) > 0.1)
+    constants = arm_choice.constants
+    qf, wf, vf = tuple(q.tolist()), tuple(q_dot.tolist()), tuple(v.tolist())
+    angles = angle_terms(math, *qf)
+    assert all(isinstance(a, float) for a in angles)
+
+    def close(got: Any, expected: Vector, tol: float = 1e-13) -> None:
+        scale = 1 + float(np.max(np.abs(expected)))
+        np.testing.assert_allclose(np.asarray(got, dtype=float), expected, rtol=0, atol=tol * scale)
+
+    x_row, y_row = jacobian_terms(constants, angles)
+    close([x_row, y_row], jacobian(arm_choice, q)[:2])
+    dx_row, dy_row = jacobian_dot_terms(constants, angles, wf)
+    close([dx_row, dy_row], jacobian_dot(arm_choice, q, q_dot)[:2])
+    close(joint_rate_terms(constants, angles, vf), joint_velocities(arm_choice, q, v))
+    close(
+        joint_acceleration_terms(constants, angles, wf, vf),
+        joint_accelerations(arm_choice, q, q_dot, v),
+    )
+    inertia, bias = dynamics_terms(math, constants, qf, wf)
+    m11, m12, m13, m22, m23, m33 = inertia
+    close([[m11, m12, m13], [m12, m22, m23], [m13, m23, m33]], mass_matrix(arm_choice, q))
+    close(bias, bias_forces(arm_choice, q, q_dot))
+    close(inverse_dynamics_terms(inertia, bias, vf), inverse_dynamics(arm_choice, q, q_dot, v))
+    close(forward_dynamics_terms(inertia, bias, vf), forward_dynamics(arm_choice, q, q_dot, v))
+    chi = task_pose(arm_choice, q)
+    try:
+        expected_q = joint_angles(arm_choice, chi, elbow=elbow)
+    except UnreachablePoseError:
+        return
+    px, py, r = wrist_terms(math, constants, *chi.tolist())
+    assert not unreachable(constants, r)
+    sign = 1.0 if elbow == "down" else -1.0
+    close(elbow_terms(math, constants, sign, px, py, r, float(chi[2])), expected_q)

@@ -18,7 +18,9 @@ from planner.transform import (
     alpha_from_u,
     chained_from_task,
     task_acceleration,
+    task_acceleration_terms,
     task_from_chained,
+    task_state_terms,
     u_from_alpha,
 )
 
@@ -230,3 +232,20 @@ def test_malformed_input_raises_naming_argument(call: Callable[[], object], argu
     with pytest.raises(InvalidInputError) as info:
         call()
     assert info.value.argument == argument
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    xi=st.tuples(*[st.floats(-5, 5)] * 3),
+    xi_dot=st.tuples(*[st.floats(-5, 5)] * 3),
+    u=st.tuples(*[st.floats(-5, 5)] * 2),
+)
+def test_kernels_on_floats_match_the_vectorised_functions(xi, xi_dot, u) -> None:
+    """task_state_terms / task_acceleration_terms with xp = math, as planner.pointwise runs them."""
+    chi, chi_dot = task_from_chained(xi, xi_dot, percussion=K)
+    chi_ddot = task_acceleration(xi, xi_dot, u)
+    terms = task_state_terms(math, K, xi, xi_dot)
+    accel = task_acceleration_terms(math, xi[1], xi_dot[1], *u)
+    assert all(isinstance(v, float) for v in (*terms, *accel))
+    np.testing.assert_allclose(terms, np.concatenate([chi, chi_dot]), rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(accel, chi_ddot, rtol=1e-14, atol=1e-14)
