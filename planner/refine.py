@@ -19,7 +19,7 @@ The linear conditions are met exactly by a null-space parameterisation
 ``c_i = p_i + N y_i`` (``N`` orthonormal in the effort's Gram metric, ``p_i`` the
 minimum-effort particular solution), so the effort is ``const + |y|^2``; the bilinear
 ones are constant matrices (Gauss-Legendre quadrature with enough nodes to be exact on
-these polynomials). The problem is non-convex: SLSQP from four deterministic starts
+these polynomials). The problem is non-convex: SLSQP from up to four deterministic starts
 (the least-squares projection of the seed's inputs, the minimum-effort solution of the
 linear conditions alone, and +- the strongest coupling of the xi3 condition), each
 finished by exact-Hessian Newton steps on the KKT conditions and kept only if it is a
@@ -348,7 +348,9 @@ def _starts(problem: _Problem, basis: _Basis, seed: ChainedPlan) -> list[FloatAr
     """The seed's projection, y = 0, then +- the strongest coupling of the xi3 condition.
 
     On 120 random moves these four reached the best of them and of 15 random starts
-    every time (each alone: 77-89%).
+    every time (each alone: 77-89%). When the conditions have no linear terms (xi1 and
+    xi2 return, xi2(0) = 0) they are even in y: y = 0 is then a stationary point of them
+    and -pair the mirror of +pair, so both are left out.
     """
     T = seed.duration
     t = 0.5 * (basis.nodes + 1.0) * T
@@ -356,14 +358,16 @@ def _starts(problem: _Problem, basis: _Basis, seed: ChainedPlan) -> list[FloatAr
     projected = linalg.solve(basis.gram, basis.vander.T @ (basis.weights[:, None] * v))
     whitened = basis.null.T @ basis.gram @ projected  # N^T G c: the null-space part
     starts = [np.concatenate([whitened[:, 0], whitened[:, 1]]) / problem.scale]
-    starts.append(np.zeros_like(starts[0]))
+    symmetric = not np.any(problem.linear)  # h(-y) = h(y): y = 0 is stationary for h
+    if not symmetric:
+        starts.append(np.zeros_like(starts[0]))
     m = basis.null.shape[1]
     left, sigma, right_t = linalg.svd(problem.hessians[1, m:, :m])
     remaining = -problem.constant[1]
     if sigma[0] > 0.0 and remaining != 0.0:
         amp = math.sqrt(abs(remaining) / sigma[0])
         pair = np.concatenate([right_t[0] * amp, left[:, 0] * math.copysign(amp, remaining)])
-        starts += [pair, -pair]
+        starts += [pair] if symmetric else [pair, -pair]
     return starts
 
 

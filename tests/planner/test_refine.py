@@ -68,7 +68,7 @@ def test_effort_is_below_the_seed_and_the_best_start(
     r = refined[name]
     assert r.effort < r.seed_effort == plan(*CASES[name], DURATION).effort
     assert r.effort == pytest.approx(min(r.start_efforts), rel=1e-12)
-    assert len(r.start_efforts) == 4
+    assert len(r.start_efforts) == (2 if name == "B" else 4)  # B: even in y, see _starts
 
 
 @pytest.mark.parametrize("name", CASES)
