@@ -254,6 +254,7 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
         "cpus": os.cpu_count(),
         "load_average_at_end": os.getloadavg(),
         "python": platform.python_version(),
+        "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
         "versions": _versions(),
         "git": _git(),
         "config": {k: v for k, v in cfg.__dict__.items()},

@@ -1,9 +1,10 @@
 """holoplan in-process, interleaved round by round with the IPOPT peer on the same case.
 
 Per case and round: plan computation, exact sampling at 100 Hz and 1 kHz, the
-validation simulation(s), the whole validated plan, and one IPOPT solve. Fast steps are
-timed in batches (seconds per call); the ratios are taken per round (paired), so drift
-of a shared machine between rounds cancels.
+validation simulation(s), the whole validated plan, the effort-optimal refinement
+(chained-form cases: ``refine(plan)``, free and smooth) and one IPOPT solve. Fast steps
+are timed in batches (seconds per call); the ratios are taken per round (paired), so
+drift of a shared machine between rounds cancels.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from benchmarks.timing import inner_count, summarize, time_batch, time_once
 from planner import ChainedPlan, simulate
 from planner.arm_plan import ArmPlan
 from planner.multibody import simulate_arm
+from planner.refine import RefinedPlan, refine
 
 SERVICE_RATE = 100.0
 """Hz: the service's default sample_rate, used for the validated plan."""
@@ -83,8 +85,33 @@ def _steps(
             _Step("validate_full_dynamics", lambda: simulate_arm(p, t_service), False, heavy=True)
         )
     steps.append(_Step("validated_plan", lambda: validated_plan(case), False, heavy=arm))
+    if isinstance(p, ChainedPlan):
+        seed = p
+        steps.append(_Step("refine", lambda: refine(seed), False))
+        steps.append(_Step("refine_smooth", lambda: refine(seed, smooth=True), False))
     steps.append(_Step("ipopt_solve", solve, False))
     return steps
+
+
+def _refined(r: RefinedPlan, ipopt_effort: float, ipopt_peak: float) -> dict[str, Any]:
+    """Effort, peak and landing (closed form and DOP853) of one refined plan."""
+    target = np.concatenate([r.goal, np.zeros(3)])
+    sim = simulate(r, r.sample_times(SERVICE_RATE))
+    return {
+        "degree": r.degree,
+        "smooth": r.smooth,
+        "effort": r.effort,
+        "seed_effort": r.seed_effort,
+        "start_efforts": list(r.start_efforts),
+        "peak_input": list(r.peak_input),
+        "effort_over_ipopt": r.effort / ipopt_effort if ipopt_effort > 0 else float("nan"),
+        "peak_over_ipopt": max(r.peak_input) / ipopt_peak if ipopt_peak > 0 else float("nan"),
+        "seed_over_effort": r.seed_effort / r.effort if r.effort > 0 else float("nan"),
+        "closed_form_final_error": float(np.max(np.abs(r.final_state - target))),
+        "final_error": sim.final_error,
+        "max_deviation": sim.max_deviation,
+        "nfev": sim.nfev,
+    }
 
 
 def measure_case(
@@ -122,9 +149,24 @@ def measure_case(
     validated_vs_ipopt = [
         v / i for v, i in zip(samples["validated_plan"], samples["ipopt_solve"], strict=True)
     ]
+    ratios = {
+        "ipopt_over_plan": summarize(plan_vs_ipopt).as_dict(),
+        "validated_over_ipopt": summarize(validated_vs_ipopt).as_dict(),
+    }
+    for name in ("refine", "refine_smooth"):
+        if name in samples:
+            paired = [r / i for r, i in zip(samples[name], samples["ipopt_solve"], strict=True)]
+            ratios[f"{name}_over_ipopt"] = summarize(paired).as_dict()
 
     peer = shooting.solve(start, goal, case.duration, guess)
     resim = resimulation.piecewise_constant(start, goal, case.duration, peer.controls)
+    refined = None
+    if isinstance(p, ChainedPlan):
+        peak = max(peer.peak_input)
+        refined = {
+            "free": _refined(refine(p), peer.effort, peak),
+            "smooth": _refined(refine(p, smooth=True), peer.effort, peak),
+        }
     return {
         "case": case.name,
         "duration": case.duration,
@@ -134,10 +176,7 @@ def measure_case(
         "inner": {s.name: s.inner for s in steps if s.batched},
         "samples": {k: v for k, v in samples.items()},
         "summary": {k: summarize(v).as_dict() for k, v in samples.items()},
-        "ratios": {
-            "ipopt_over_plan": summarize(plan_vs_ipopt).as_dict(),
-            "validated_over_ipopt": summarize(validated_vs_ipopt).as_dict(),
-        },
+        "ratios": ratios,
         "sample_counts": {f"{r:g}": int(chained.sample_times(r).size) for r in RATES},
         "holoplan": {
             "effort": chained.effort,
@@ -152,6 +191,7 @@ def measure_case(
             "peak_input": list(peer.peak_input),
             "resim": dict(resim.__dict__),
         },
+        "refined": refined,
     }
 
 

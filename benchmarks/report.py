@@ -82,6 +82,7 @@ def render(r: dict[str, Any]) -> str:
     _targets(r, w)
     _inprocess(r, w)
     _peers(r, w)
+    _refinement(r, w)
     _http(r, w)
     _memory(r, w)
     _scaling(r, w)
@@ -214,6 +215,48 @@ def _peers(r: dict[str, Any], w: Any) -> None:
         + ", ".join(f"{_case_label(k)} {ratio(v)}" for k, v in effort.items())
         + " (the holonomy schedule is exact and closed-form, not effort-optimal)."
     )
+    w("")
+
+
+def _refinement(r: dict[str, Any], w: Any) -> None:
+    cases = [c for c in r["cases"] if c.get("refined")]
+    if not cases:
+        return
+    w("## Effort-optimal refinement")
+    w("")
+    free = cases[0]["refined"]["free"]
+    w(
+        "`planner.refine.refine(plan(start, goal, T))`: Chebyshev-series inputs of degree "
+        f"{free['degree']} minimising the integral of u1^2 + u2^2 under the exact "
+        "rest-to-rest conditions (linear ones by a null space, the two xi3 ones bilinear), "
+        "SLSQP from up to four deterministic starts finished by Newton steps on the KKT "
+        "conditions, then polished so the closed form lands; *smooth* adds u(0) = u(T) = 0. "
+        "Times are paired per round with one IPOPT solve of the same case (IPOPT's own "
+        "effort is for piecewise-constant controls on its grid, so a smooth optimum sits "
+        "slightly below it). Landing: max-norm of the final (xi, xi') minus (goal, 0), by "
+        "the closed form and by DOP853 (rtol = atol = 1e-12) on the 100 Hz samples. "
+        "OpenBLAS threads: "
+        f"{r['meta'].get('openblas_num_threads', 'default')} (the refinement is many small "
+        "LAPACK calls inside SLSQP; on a loaded 2-CPU machine OpenBLAS's default threading "
+        "can make them an order of magnitude slower, `OPENBLAS_NUM_THREADS=1` avoids it)."
+    )
+    w("")
+    w(
+        "| case | variant | refine | refine / IPOPT solve | effort | / IPOPT | seed / refined "
+        "| peak abs(u) | / IPOPT | landing (closed form) | landing (DOP853) |"
+    )
+    w("|---|---|---|---|---|---|---|---|---|---|---|")
+    for c in cases:
+        for variant, step in (("free", "refine"), ("smooth", "refine_smooth")):
+            x = c["refined"][variant]
+            q = c["ratios"][f"{step}_over_ipopt"]
+            w(
+                f"| {_case_label(c['case'])} | {variant} | {spread(c['summary'][step])} | "
+                f"{q['median']:.3g} [{q['q1']:.3g}, {q['q3']:.3g}] | {x['effort']:.6g} | "
+                f"{x['effort_over_ipopt']:.4f} | {ratio(x['seed_over_effort'])} | "
+                f"{sci(max(x['peak_input']))} | {x['peak_over_ipopt']:.3g} | "
+                f"{sci(x['closed_form_final_error'])} | {sci(x['final_error'])} |"
+            )
     w("")
 
 

@@ -12,6 +12,10 @@ HTTP_OVER_IN_PROCESS = 1.5
 """POST /plan median latency may be at most this multiple of the in-process validated plan."""
 THROUGHPUT_SHARE = 0.25
 """POST /plan (validation on) throughput must be at least this share of GET /healthz."""
+REFINED_EFFORT_OVER_IPOPT = 1.05
+"""The refined plan's effort may exceed IPOPT's minimum by at most 5%."""
+REFINE_OVER_IPOPT = 1.0
+"""One refinement may take at most one IPOPT solve."""
 
 
 def _runs(http: dict[str, Any], workload: str) -> list[dict[str, Any]]:
@@ -44,6 +48,31 @@ def judge(results: dict[str, Any]) -> list[dict[str, Any]]:
             "met": all(v <= VALIDATED_OVER_IPOPT for v in slowdowns.values()),
         }
     )
+    refined = [c for c in cases if c.get("refined")]
+    if refined:
+        efforts = {c["case"]: c["refined"]["free"]["effort_over_ipopt"] for c in refined}
+        worst = max(efforts, key=lambda k: efforts[k])
+        out.append(
+            {
+                "id": "refined_effort",
+                "target": f"refined effort <= {REFINED_EFFORT_OVER_IPOPT}x IPOPT's minimum "
+                "(same case, same run)",
+                "ratios": efforts,
+                "worst": {"case": worst, "ratio": efforts[worst]},
+                "met": all(v <= REFINED_EFFORT_OVER_IPOPT for v in efforts.values()),
+            }
+        )
+        times = {c["case"]: c["ratios"]["refine_over_ipopt"]["median"] for c in refined}
+        worst = max(times, key=lambda k: times[k])
+        out.append(
+            {
+                "id": "refine_vs_ipopt",
+                "target": "refinement no slower than one IPOPT solve (refine / IPOPT <= 1)",
+                "ratios": times,
+                "worst": {"case": worst, "ratio": times[worst]},
+                "met": all(v <= REFINE_OVER_IPOPT for v in times.values()),
+            }
+        )
     paired = results["paired_latency"]["ratio_http_over_in_process"]["median"]
     out.append(
         {
