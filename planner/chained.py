@@ -152,11 +152,12 @@ def response(
     x1, x2, x3, v1, v2, v3 = z0
     a1, a2, b1, b2 = coefficients
     w = omega
+    w_2, w_3 = w**2, w**3  # the same floats as spelled out in each term
     s2, c2 = 2.0 * s * c, 1.0 - 2.0 * s * s
 
     # Single and double integrals from 0 of sin(w t) and cos(w t).
-    i1_s, i2_s = (1.0 - c) / w, tau / w - s / w**2
-    i1_c, i2_c = s / w, (1.0 - c) / w**2
+    i1_s, i2_s = (1.0 - c) / w, tau / w - s / w_2
+    i1_c, i2_c = s / w, (1.0 - c) / w_2
 
     u1 = a1 * s + b1 * c
     u2 = a2 * s + b2 * c
@@ -166,10 +167,10 @@ def response(
     xi2 = x2 + v2 * tau + a2 * i2_s + b2 * i2_c
 
     # xi2 = p0 + p1 tau + ps sin + pc cos, so xi2*u1 is a sum of the terms below.
-    p0 = x2 + b2 / w**2
+    p0 = x2 + b2 / w_2
     p1 = v2 + a2 / w
-    ps = -a2 / w**2
-    pc = -b2 / w**2
+    ps = -a2 / w_2
+    pc = -b2 / w_2
     k_s = p0 * a1  # sin(w t)
     k_c = p0 * b1  # cos(w t)
     k_ts = p1 * a1  # t sin(w t)
@@ -178,11 +179,11 @@ def response(
     k_c2 = 0.5 * (pc * b1 - ps * a1)  # cos(2 w t)
     k_s2 = 0.5 * (ps * b1 + pc * a1)  # sin(2 w t)
 
-    i1_ts, i2_ts = -tau * c / w + s / w**2, -tau * s / w**2 + 2.0 * (1.0 - c) / w**3
-    i1_tc = tau * s / w + (c - 1.0) / w**2
-    i2_tc = -tau * c / w**2 + 2.0 * s / w**3 - tau / w**2
-    i1_c2, i2_c2 = s2 / (2.0 * w), (1.0 - c2) / (4.0 * w**2)
-    i1_s2, i2_s2 = (1.0 - c2) / (2.0 * w), tau / (2.0 * w) - s2 / (4.0 * w**2)
+    i1_ts, i2_ts = -tau * c / w + s / w_2, -tau * s / w_2 + 2.0 * (1.0 - c) / w_3
+    i1_tc = tau * s / w + (c - 1.0) / w_2
+    i2_tc = -tau * c / w_2 + 2.0 * s / w_3 - tau / w_2
+    i1_c2, i2_c2 = s2 / (2.0 * w), (1.0 - c2) / (4.0 * w_2)
+    i1_s2, i2_s2 = (1.0 - c2) / (2.0 * w), tau / (2.0 * w) - s2 / (4.0 * w_2)
 
     xi3_dot = v3 + (
         k_s * i1_s
