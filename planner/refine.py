@@ -389,8 +389,8 @@ def _newton_kkt(problem: _Problem, y: FloatArray) -> tuple[FloatArray, bool]:
         kkt[:dim, dim:] = -jac.T
         kkt[dim:, :dim] = jac
         try:
-            step = linalg.solve(kkt, -f)
-        except linalg.LinAlgError:
+            step = np.linalg.solve(kkt, -f)  # no conditioning warning: checked below
+        except np.linalg.LinAlgError:
             return y, False
         y = y + step[:dim]
         lam = lam + step[dim:]
@@ -434,10 +434,12 @@ def _closed_form(
         pos[i, : n + 3] = cheb.chebint(u[i], m=2, lbnd=-1.0, scl=half)
         pos[i, 0] += start[i]
         vel[i, : n + 2] = cheb.chebint(u[i], lbnd=-1.0, scl=half)
-    accel3 = cheb.chebmul(pos[1, : n + 3], u[0])
-    pos[2] = cheb.chebint(accel3, m=2, lbnd=-1.0, scl=half)
+    accel3 = cheb.chebmul(pos[1, : n + 3], u[0])  # trailing zeros may be trimmed
+    x3 = cheb.chebint(accel3, m=2, lbnd=-1.0, scl=half)
+    v3 = cheb.chebint(accel3, lbnd=-1.0, scl=half)
+    pos[2, : x3.size] = x3
     pos[2, 0] += start[2]
-    vel[2] = cheb.chebint(accel3, lbnd=-1.0, scl=half)
+    vel[2, : v3.size] = v3
     return u, pos, vel
 
 

@@ -108,6 +108,24 @@ def test_nothing_to_do_gives_zero_inputs() -> None:
     np.testing.assert_array_equal(r.final_state, [0.3, -0.2, 0.1, 0, 0, 0])
 
 
+@pytest.mark.parametrize(("start", "goal"), [((0, 0, 0), (0, 1, 0)), ((0, 0, 2), (-1.5, 0, 2))])
+def test_single_axis_moves_meet_the_double_integrator_optimum(
+    start: tuple[float, ...], goal: tuple[float, ...]
+) -> None:
+    """Only xi1 (with xi2 = 0) or only xi2 moves: the optimum is 12 d^2 / T^3, linear u."""
+    T = 2.5
+    r = refine(plan(start, goal, T))
+    d = float(np.max(np.abs(np.subtract(goal, start))))
+    assert r.effort == pytest.approx(12.0 * d**2 / T**3, rel=1e-12)
+
+
+def test_an_input_that_vanishes_keeps_the_coefficient_shapes() -> None:
+    # Regression (found by hypothesis): chebmul trims trailing zeros when u1 = 0.
+    r = refine(plan([0.0, 4e-118, 0.0], [0.0, 0.0, 0.0], 1.0))
+    assert r.position_coefficients.shape == (3, 2 * r.degree + 5)
+    assert np.max(np.abs(r.final_state - np.concatenate([r.goal, np.zeros(3)]))) < 1e-100
+
+
 # -- the closed form ---------------------------------------------------------------------
 
 
