@@ -46,6 +46,7 @@ from planner.manipulator import (
     task_pose,
 )
 from planner.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
+from planner.refine import RefinedPlan
 from planner.transform import chained_from_task, task_acceleration, task_from_chained
 
 FloatArray = NDArray[np.float64]
@@ -130,7 +131,7 @@ class ArmPlan:
     arm : Arm
     elbow : {"up", "down"}
         IK branch of the whole motion.
-    chained : ChainedPlan
+    chained : ChainedPlan or RefinedPlan
         The plan in chained coordinates (68) of the task frame rotated by
         ``chart_rotation``.
     start_chi, goal_chi : ndarray, shape (3,)
@@ -143,7 +144,7 @@ class ArmPlan:
 
     arm: Arm
     elbow: Elbow
-    chained: ChainedPlan
+    chained: ChainedPlan | RefinedPlan
     start_chi: FloatArray
     goal_chi: FloatArray
     start_q: FloatArray
@@ -356,7 +357,7 @@ def chained_endpoints(ends: ArmEndpoints, phi: float) -> tuple[FloatArray, Float
     return out[0], out[1]
 
 
-def assemble(ends: ArmEndpoints, phi: float, chained: ChainedPlan) -> ArmPlan:
+def assemble(ends: ArmEndpoints, phi: float, chained: ChainedPlan | RefinedPlan) -> ArmPlan:
     """The :class:`ArmPlan` of a chained plan between :func:`chained_endpoints` (phi)."""
     arm = ends.arm
     if phi == 0.0:

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from planner.arm_plan import ArmTrajectory
 from planner.plan import ChainedPlan
+from planner.refine import RefinedPlan
 
 FloatArray = NDArray[np.float64]
 
@@ -106,12 +107,18 @@ def arm_check(traj: ArmTrajectory) -> ArmCheck:
     )
 
 
-def input_jumps(plan: ChainedPlan) -> list[InputJump]:
+def input_jumps(plan: ChainedPlan | RefinedPlan) -> list[InputJump]:
     """Jumps of the inputs at t = 0, at every boundary and at t = duration.
 
     At the end of a full period ``u = cos`` coefficient exactly and at its start too, so
-    the jump at a boundary is the difference of the two segments' cos coefficients.
+    the jump at a boundary is the difference of the two segments' cos coefficients. A
+    refined plan's inputs are one polynomial: they can jump only at 0 and ``duration``.
     """
+    if isinstance(plan, RefinedPlan):
+        ends = plan.evaluate(np.array([0.0, plan.duration])).u
+        found = [InputJump(0.0, float(ends[0, 0]), float(ends[0, 1]))]
+        found.append(InputJump(plan.duration, -float(ends[1, 0]), -float(ends[1, 1])))
+        return [j for j in found if j.du1 != 0.0 or j.du2 != 0.0]
     jumps = []
     before = (0.0, 0.0)
     starts = [(s.t_start, s.u_cos) for s in plan.segments] + [(plan.duration, (0.0, 0.0))]

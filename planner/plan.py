@@ -183,9 +183,10 @@ class ChainedPlan:
         xi, xi_dot, u = propagate(
             state0[:, :3], state0[:, 3:], sin_coef, cos_coef, self.omega, times - starts[idx]
         )
-        at_end = times == self.duration
+        at_end = times == self.duration  # a full period: sin = 0 and cos = 1 exactly there
         xi[at_end] = self.segment_states[-1, :3]
         xi_dot[at_end] = self.segment_states[-1, 3:]
+        u[at_end] = self.segments[-1].u_cos
         return Trajectory(times, xi, xi_dot, u)
 
     def sample_times(self, rate: float) -> FloatArray:

@@ -40,6 +40,8 @@ PLANNER_CODES: tuple[tuple[type[planner_errors.PlannerError], str], ...] = (
     (planner_errors.InvalidInputError, "invalid_input"),
     (planner_errors.AmplitudeOverflowError, "input_overflow"),
     (planner_errors.SingularOrientationError, "singular_orientation"),
+    (planner_errors.CollisionError, "collision"),
+    (planner_errors.RefinementError, "refinement_failed"),
     (planner_errors.MotionUnreachableError, "motion_unreachable"),
     (planner_errors.ArmSingularityError, "arm_singular"),
     (planner_errors.UnreachablePoseError, "unreachable_pose"),

@@ -10,33 +10,52 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner import ChainedPlan, plan, simulate
+from planner.arm_plan import (
+    ArmEndpoints,
+    ArmPlan,
+    Pose,
+    arm_endpoints,
+    assemble,
+    chained_endpoints,
+    resolve_chart,
+)
 from planner.arm_plan import JointPose as ArmJointPose
-from planner.arm_plan import Pose, plan_arm
 from planner.arm_plan import TaskPose as ArmTaskPose
+from planner.avoidance import CONFIRM_SAMPLES, Avoidance, avoid_obstacles
 from planner.checks import OrientationCheck, arm_check, input_jumps, orientation_check
+from planner.errors import CollisionError
+from planner.holonomy import HOLONOMY_FORMS, SMOOTH_FORMS
+from planner.limits import LimitReport, arm_limits, chained_limits
 from planner.manipulator import Arm, Link
 from planner.multibody import simulate_arm
+from planner.obstacles import Circle, ConvexPolygon, Obstacle, clearance
+from planner.refine import RefinedPlan, refine
 from planner.sampling import sample_count
+from planner.selection import PHASE_ORDERS, Candidate, Selection, select_plan
 from service.errors import ServiceError
 from service.mcap_log import write_plan_log
 from service.schemas import (
     ArmSpec,
     ChainedFormRequest,
+    CircleObstacle,
     JointPose,
     ManipulatorRequest,
+    PolygonObstacle,
     TaskPose,
 )
 from service.settings import Settings
 
 FloatArray = NDArray[np.float64]
+HOLONOMY_NAMES: tuple[str, ...] = tuple(HOLONOMY_FORMS)
 
 
 def holoplan_version() -> str:
@@ -69,14 +88,16 @@ class PlanOutcome:
     log: bytes
 
 
-def check_limits(request: ChainedFormRequest | ManipulatorRequest, settings: Settings) -> None:
+def check_limits(
+    request: ChainedFormRequest | ManipulatorRequest, settings: Settings, duration: float
+) -> None:
     """Refuse requests outside the configured limits, naming the field (422)."""
-    if not settings.min_duration <= request.duration <= settings.max_duration:
+    if not settings.min_duration <= duration <= settings.max_duration:
         raise ServiceError(
             422,
             "duration_out_of_range",
             f"duration must lie in [{settings.min_duration}, {settings.max_duration}] s; "
-            f"got {request.duration}",
+            f"got {duration}",
             argument="duration",
         )
     if request.sample_rate > settings.max_sample_rate:
@@ -86,7 +107,7 @@ def check_limits(request: ChainedFormRequest | ManipulatorRequest, settings: Set
             f"sample_rate must be <= {settings.max_sample_rate} Hz; got {request.sample_rate}",
             argument="sample_rate",
         )
-    n = sample_count(request.duration, request.sample_rate)
+    n = sample_count(duration, request.sample_rate)
     if n > settings.max_samples:
         raise ServiceError(
             422,
@@ -96,7 +117,158 @@ def check_limits(request: ChainedFormRequest | ManipulatorRequest, settings: Set
         )
 
 
-def _check_inputs(chained: ChainedPlan, settings: Settings) -> None:
+def _conflict(detail: str, argument: str) -> ServiceError:
+    return ServiceError(422, "conflicting_options", detail, argument=argument)
+
+
+def check_options(request: ChainedFormRequest | ManipulatorRequest) -> None:
+    """Refuse option combinations that contradict each other (422 conflicting_options).
+
+    Only refusals depend on which fields were sent; what is planned depends on the
+    request with its defaults filled, so equal plan ids always mean equal plans.
+    """
+    sent = request.model_fields_set
+    if request.select is not None:
+        for name in ("holonomy", "ratio", "phase_order"):
+            if name in sent:
+                raise _conflict(
+                    f"'select' chooses {name} itself: leave '{name}' out of the request", name
+                )
+    elif (
+        request.smooth
+        and not request.refine
+        and "holonomy" in sent
+        and request.holonomy.form not in SMOOTH_FORMS
+    ):
+        raise _conflict(
+            f"form {request.holonomy.form!r} has input jumps; 'smooth' needs one of "
+            f"{list(SMOOTH_FORMS)} (or 'select', or 'refine')",
+            "holonomy",
+        )
+    if request.duration is None and request.limits is None:
+        raise ServiceError(
+            422,
+            "duration_required",
+            "give a duration, or limits from which the shortest duration is computed",
+            argument="duration",
+        )
+
+
+def _form(request: ChainedFormRequest | ManipulatorRequest) -> str:
+    """The holonomy form to plan with when nothing is selected."""
+    sent = "holonomy" in request.model_fields_set
+    if request.smooth and not request.refine and not sent:
+        return SMOOTH_FORMS[0]
+    return request.holonomy.form
+
+
+@dataclass(frozen=True, eq=False)
+class _Built:
+    """A plan built for one duration: the holonomy seed, the final plan, how chosen."""
+
+    seed: ChainedPlan
+    final: ChainedPlan | RefinedPlan
+    selection: dict[str, Any] | None
+
+
+def _candidate_body(c: Candidate, distance: float | None = None) -> dict[str, Any]:
+    return {
+        "form": c.form,
+        "sign": c.sign,
+        "phase_order": list(c.phase_order),
+        "ratio": c.ratio,
+        "effort": c.effort,
+        "peak_u": list(c.peak_input),
+        "feasible": c.feasible,
+        "clearance": distance,
+    }
+
+
+def _selection_body(selection: Selection) -> dict[str, Any]:
+    return {
+        "criterion": selection.criterion,
+        "chosen": selection.chosen,
+        "candidates": [_candidate_body(c) for c in selection.candidates],
+    }
+
+
+def _finish(
+    request: ChainedFormRequest | ManipulatorRequest,
+    seed: ChainedPlan,
+    selection: dict[str, Any] | None,
+) -> _Built:
+    final: ChainedPlan | RefinedPlan = (
+        refine(seed, smooth=request.smooth) if request.refine else seed
+    )
+    return _Built(seed, final, selection)
+
+
+def _build_chained(
+    request: ChainedFormRequest | ManipulatorRequest,
+    start: Any,
+    goal: Any,
+    duration: float,
+    feasible: Callable[[ChainedPlan], bool] | None = None,
+) -> _Built:
+    """Seed by selection or by the request's parameters, then refine if asked."""
+    if request.select is not None:
+        forms = SMOOTH_FORMS if request.smooth and not request.refine else None
+        selection = select_plan(
+            start, goal, duration, request.select, forms=forms, feasible=feasible
+        )
+        return _finish(request, selection.plan, _selection_body(selection))
+    seed = plan(
+        start,
+        goal,
+        duration,
+        form=_form(request),
+        sign=request.holonomy.sign,
+        ratio=request.ratio,
+        phase_order=request.phase_order,
+    )
+    return _finish(request, seed, None)
+
+
+def _limits_body(report: LimitReport, open_duration: bool) -> dict[str, Any]:
+    return {
+        "satisfied": report.satisfied,
+        "shortest_duration": report.shortest_duration,
+        "binding": report.binding,
+        "duration_from_limits": open_duration,
+        "bounds": [
+            {
+                "name": b.name,
+                "limit": b.limit,
+                "peak": b.peak,
+                "peak_time": b.peak_time,
+                "utilization": b.utilization,
+                "satisfied": b.satisfied,
+            }
+            for b in report.bounds
+        ],
+    }
+
+
+SCOUT_DURATION = 1.0
+"""s: duration of the first plan when the duration is left to the limits (any would do:
+the path does not depend on it, and the peaks scale exactly)."""
+
+
+def _duration_from(report: LimitReport, settings: Settings) -> float:
+    """The shortest duration meeting ``report``'s bounds that the service accepts, s."""
+    shortest = report.shortest_duration
+    if shortest > settings.max_duration:
+        raise ServiceError(
+            422,
+            "limits_unreachable",
+            f"meeting the limits takes {shortest:.6g} s ({report.binding} binds), longer than "
+            f"the longest duration served, {settings.max_duration} s",
+            argument="limits",
+        )
+    return max(shortest, settings.min_duration)
+
+
+def _check_inputs(chained: ChainedPlan | RefinedPlan, settings: Settings) -> None:
     peak = max(chained.peak_input)
     if not peak <= settings.max_input:
         raise ServiceError(
@@ -113,10 +285,22 @@ def _rows(array: FloatArray) -> list[list[float]]:
     return rows
 
 
-def schedule_body(chained: ChainedPlan) -> dict[str, Any]:
-    """The closed-form schedule: per segment, u_i = sin*sin(omega tau) + cos*cos(omega tau)."""
+def schedule_body(chained: ChainedPlan, refined: RefinedPlan | None = None) -> dict[str, Any]:
+    """The closed-form schedule: per segment, u_i = sin*sin(omega tau) + cos*cos(omega tau).
+
+    With a refined plan the inputs are its Chebyshev series and ``phases`` is empty; the
+    other fields describe ``chained``, the holonomy plan it started from.
+    """
     amp = chained.amplitudes
+    chebyshev = None
+    if refined is not None:
+        chebyshev = {
+            "degree": refined.degree,
+            "u1": refined.input_coefficients[0].tolist(),
+            "u2": refined.input_coefficients[1].tolist(),
+        }
     return {
+        "chebyshev": chebyshev,
         "omega": chained.omega,
         "period": chained.period,
         "form": chained.form.name,
@@ -139,7 +323,7 @@ def schedule_body(chained: ChainedPlan) -> dict[str, Any]:
                 "u1": {"sin": s.u_sin[0], "cos": s.u_cos[0]},
                 "u2": {"sin": s.u_sin[1], "cos": s.u_cos[1]},
             }
-            for s in chained.segments
+            for s in (chained.segments if refined is None else ())
         ],
     }
 
@@ -154,7 +338,9 @@ def _orientation(check: OrientationCheck) -> dict[str, Any]:
 
 
 def _validation_body(
-    chained: ChainedPlan, t: FloatArray, request: ChainedFormRequest | ManipulatorRequest
+    chained: ChainedPlan | RefinedPlan,
+    t: FloatArray,
+    request: ChainedFormRequest | ManipulatorRequest,
 ) -> dict[str, Any]:
     options = request.validation
     sim = simulate(chained, t, rtol=options.rtol, atol=options.atol)
@@ -182,20 +368,6 @@ def _finite(value: float) -> float:
     return value if math.isfinite(value) else float(np.finfo(np.float64).max)
 
 
-def _chained_plan(
-    request: ChainedFormRequest | ManipulatorRequest, start: Any, goal: Any
-) -> ChainedPlan:
-    return plan(
-        start,
-        goal,
-        request.duration,
-        form=request.holonomy.form,
-        sign=request.holonomy.sign,
-        ratio=request.ratio,
-        phase_order=request.phase_order,
-    )
-
-
 def _metadata(body: dict[str, Any]) -> dict[str, str]:
     schedule = body["schedule"]
     validation = body["validation"]
@@ -209,30 +381,57 @@ def _metadata(body: dict[str, Any]) -> dict[str, str]:
         "ratio": repr(schedule["ratio"]),
         "phase_order": ",".join(schedule["phase_order"]),
         "final_error": repr(validation["final_error"]),
+        "select": str(body["selection"]["criterion"]) if body["selection"] else "none",
+        "refined": str(body["refinement"] is not None).lower(),
+        "continuous_inputs": str(body["smoothness"]["continuous"]).lower(),
+        "effort": repr(body["effort"]["effort"]),
         "validation_passed": str(validation["passed"]).lower(),
         "holoplan_version": holoplan_version(),
     }
 
 
+def _jumps(final: ChainedPlan | RefinedPlan) -> list[dict[str, float]]:
+    return [{"t": j.t, "du1": j.du1, "du2": j.du2} for j in input_jumps(final)]
+
+
 def _body(
     pid: str,
     system: str,
-    chained: ChainedPlan,
+    built: _Built,
+    limits: dict[str, Any] | None,
     t: FloatArray,
     xi: FloatArray,
     xi_dot: FloatArray,
     u: FloatArray,
 ) -> dict[str, Any]:
     """The fields every response has; callers add validation, singularity, final state."""
+    seed, final = built.seed, built.final
+    refined = final if isinstance(final, RefinedPlan) else None
+    jumps = _jumps(final)
     return {
         "id": pid,
         "system": system,
-        "duration": chained.duration,
-        "period": chained.period,
-        "schedule": schedule_body(chained),
+        "duration": final.duration,
+        "period": seed.period,
+        "schedule": schedule_body(seed, refined),
         "trajectory": {"t": t.tolist(), "xi": _rows(xi), "xi_dot": _rows(xi_dot), "u": _rows(u)},
-        "effort": {"effort": chained.effort, "peak_u": list(chained.peak_input)},
+        "effort": {"effort": final.effort, "peak_u": list(final.peak_input)},
         "log_url": f"/plans/{pid}/log.mcap",
+        "smoothness": {"continuous": not jumps, "input_jumps": jumps},
+        "selection": built.selection,
+        "limits": limits,
+        "refinement": None
+        if refined is None
+        else {
+            "seed_effort": refined.seed_effort,
+            "effort": refined.effort,
+            "effort_ratio": refined.effort / refined.seed_effort
+            if refined.seed_effort > 0
+            else 1.0,
+            "seed_peak_u": list(seed.peak_input),
+            "degree": refined.degree,
+            "smooth": refined.smooth,
+        },
     }
 
 
@@ -245,16 +444,24 @@ def _chained_series(xi: FloatArray, xi_dot: FloatArray, u: FloatArray) -> dict[s
 
 def plan_chained(request: ChainedFormRequest, settings: Settings) -> PlanOutcome:
     """Plan, sample, validate and log a chained-form request."""
-    check_limits(request, settings)
-    chained = _chained_plan(request, request.start, request.goal)
-    _check_inputs(chained, settings)
-    t = chained.sample_times(request.sample_rate)
-    traj = chained.evaluate(t)
+    check_options(request)
+    u_max = (request.limits.u1_max, request.limits.u2_max) if request.limits is not None else None
+
+    def build(duration: float) -> tuple[_Built, LimitReport | None]:
+        built = _build_chained(request, request.start, request.goal, duration)
+        return built, None if u_max is None else chained_limits(built.final, u_max)
+
+    built, report, _ = _with_duration(request, settings, build)
+    final = built.final
+    _check_inputs(final, settings)
+    t = final.sample_times(request.sample_rate)
+    traj = final.evaluate(t)
     pid = plan_id(request)
-    final = chained.final_state
-    body = _body(pid, "chained_form", chained, t, traj.xi, traj.xi_dot, traj.u)
-    body["final_state"] = {"xi": final[:3].tolist(), "xi_dot": final[3:].tolist()}
-    body["validation"] = _validation_body(chained, t, request)
+    limits = None if report is None else _limits_body(report, request.duration is None)
+    body = _body(pid, "chained_form", built, limits, t, traj.xi, traj.xi_dot, traj.u)
+    end = final.final_state
+    body["final_state"] = {"xi": end[:3].tolist(), "xi_dot": end[3:].tolist()}
+    body["validation"] = _validation_body(final, t, request)
     body["singularity"] = _orientation(orientation_check(t, traj.xi[:, 1]))
     log = write_plan_log(
         request=request.model_dump(mode="json"),
@@ -263,6 +470,31 @@ def plan_chained(request: ChainedFormRequest, settings: Settings) -> PlanOutcome
         series=_chained_series(traj.xi, traj.xi_dot, traj.u),
     )
     return PlanOutcome(pid, body, log)
+
+
+Report = TypeVar("Report")
+
+
+def _with_duration(
+    request: ChainedFormRequest | ManipulatorRequest,
+    settings: Settings,
+    build: Callable[[float], tuple[Report, LimitReport | None]],
+) -> tuple[Report, LimitReport | None, float]:
+    """Build at the request's duration or, left open, at the shortest one the limits allow.
+
+    The open case builds once at :data:`SCOUT_DURATION`, computes the shortest duration
+    in closed form and builds again there; the limits are then checked on that plan.
+    """
+    if request.duration is not None:
+        check_limits(request, settings, request.duration)
+        built, report = build(request.duration)
+        return built, report, request.duration
+    _, scout = build(SCOUT_DURATION)
+    assert scout is not None  # check_options: an open duration comes with limits
+    duration = _duration_from(scout, settings)
+    check_limits(request, settings, duration)
+    built, report = build(duration)
+    return built, report, duration
 
 
 def _state_fields(x: FloatArray, x_dot: FloatArray, prefix: str) -> dict[str, FloatArray]:
@@ -287,6 +519,62 @@ def _arm(spec: ArmSpec) -> Arm:
     return Arm(links=(links[0], links[1], links[2]), base=(spec.base[0], spec.base[1]))
 
 
+def _obstacle(spec: CircleObstacle | PolygonObstacle) -> Obstacle:
+    if isinstance(spec, CircleObstacle):
+        return Circle(center=(spec.center[0], spec.center[1]), radius=spec.radius)
+    return ConvexPolygon(vertices=tuple((v[0], v[1]) for v in spec.vertices))
+
+
+FEASIBILITY_SAMPLES = 129
+"""Times at which a selection candidate is checked to be reachable and regular."""
+
+
+def _arm_feasible(ends: ArmEndpoints, phi: float) -> Callable[[ChainedPlan], bool]:
+    def feasible(chained: ChainedPlan) -> bool:
+        arm_plan = assemble(ends, phi, chained)
+        arm_plan.evaluate(np.linspace(0.0, chained.duration, FEASIBILITY_SAMPLES))
+        return True  # evaluate() raised otherwise
+
+    return feasible
+
+
+def _avoidance_selection(avoidance: Avoidance) -> dict[str, Any]:
+    return {
+        "criterion": "clearance",
+        "chosen": avoidance.chosen,
+        "candidates": [
+            _candidate_body(c, d)
+            for c, d in zip(avoidance.candidates, avoidance.clearances, strict=True)
+        ],
+    }
+
+
+def _clearance_body(
+    arm_plan: ArmPlan, obstacles: list[Obstacle], t: FloatArray, *, refined: bool
+) -> dict[str, Any] | None:
+    """Clearance of the final plan on its samples and the confirmation grid; 422 if 0."""
+    if not obstacles:
+        return None
+    times = np.union1d(t, np.linspace(0.0, arm_plan.duration, CONFIRM_SAMPLES))
+    result = clearance(arm_plan.arm, arm_plan.evaluate(times).q, obstacles)
+    if not result.collision_free:
+        assert result.sample is not None
+        raise CollisionError(
+            f"the plan's link {result.link} touches obstacle {result.obstacle} at "
+            f"t = {float(times[result.sample])} s"
+            + (" (the refinement ignores obstacles: plan without 'refine')" if refined else ""),
+            argument="obstacles",
+        )
+    assert result.sample is not None and result.link is not None
+    assert result.obstacle is not None
+    return {
+        "distance": result.distance,
+        "time": float(times[result.sample]),
+        "link": result.link,
+        "obstacle": result.obstacle,
+    }
+
+
 def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOutcome:
     """Plan, sample, validate (chained form and full dynamics) and log an arm request.
 
@@ -294,24 +582,68 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
     otherwise the planner raises ValidationTimeoutError (503, nothing stored).
     """
     deadline = time.monotonic() + settings.request_timeout
-    check_limits(request, settings)
+    check_options(request)
     arm = _arm(request.arm)
-    arm_plan = plan_arm(
+    ends = arm_endpoints(
         arm,
         _pose(request.start),
         _pose(request.goal),
-        request.duration,
         elbow=request.elbow,
-        form=request.holonomy.form,
-        sign=request.holonomy.sign,
-        ratio=request.ratio,
-        phase_order=request.phase_order,
         theta_margin=request.theta_margin,
     )
+    obstacles = [_obstacle(o) for o in request.obstacles]
+    limits = request.limits
+    tau_max = (None, None) if limits is None else (limits.tau1_max, limits.tau2_max)
+    speed_max = (
+        (None, None, None)
+        if limits is None
+        else (limits.q1_dot_max, limits.q2_dot_max, limits.q3_dot_max)
+    )
+    chart: list[float] = []
+
+    def build(duration: float) -> tuple[tuple[_Built, ArmPlan], LimitReport | None]:
+        if not chart:  # the path, so the best chart, does not depend on the duration
+
+            def seed_planner(xi0: FloatArray, xi1: FloatArray) -> ChainedPlan:
+                return plan(
+                    xi0,
+                    xi1,
+                    duration,
+                    form=_form(request),
+                    sign=request.holonomy.sign,
+                    ratio=request.ratio,
+                    phase_order=request.phase_order,
+                )
+
+            chart.append(resolve_chart(ends, request.chart_rotation, seed_planner))
+        phi = chart[0]
+        if obstacles:
+            free = request.select is not None
+            avoidance = avoid_obstacles(
+                ends,
+                phi,
+                duration,
+                obstacles,
+                forms=(SMOOTH_FORMS if request.smooth and not request.refine else HOLONOMY_NAMES)
+                if free
+                else (_form(request),),
+                orders=PHASE_ORDERS if free else (tuple(request.phase_order),),
+            )
+            built = _finish(request, avoidance.chained, _avoidance_selection(avoidance))
+        else:
+            xi0, xi1 = chained_endpoints(ends, phi)
+            feasible = _arm_feasible(ends, phi) if request.select is not None else None
+            built = _build_chained(request, xi0, xi1, duration, feasible)
+        arm_plan = assemble(ends, phi, built.final)
+        report = None if limits is None else arm_limits(arm_plan, tau_max, speed_max)
+        return (built, arm_plan), report
+
+    (built, arm_plan), report, _ = _with_duration(request, settings, build)
     chained = arm_plan.chained
     _check_inputs(chained, settings)
     t = chained.sample_times(request.sample_rate)
     traj = arm_plan.evaluate(t)
+    clearance_body = _clearance_body(arm_plan, obstacles, t, refined=request.refine)
     pid = plan_id(request)
     options = request.validation
     validation = _validation_body(chained, t, request)
@@ -349,11 +681,14 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
         "min_arm_margin": check.min_arm_margin,
         "min_arm_margin_time": check.min_arm_margin_time,
         "peak_tau": list(check.peak_tau),
-        "input_jumps": [{"t": j.t, "du1": j.du1, "du2": j.du2} for j in input_jumps(chained)],
+        "input_jumps": _jumps(chained),
     }
     end = len(t) - 1
-    body = _body(pid, "manipulator", chained, t, traj.xi, traj.xi_dot, traj.u)
+    limits_body = None if report is None else _limits_body(report, request.duration is None)
+    body = _body(pid, "manipulator", built, limits_body, t, traj.xi, traj.xi_dot, traj.u)
     body["elbow"] = arm_plan.elbow
+    body["chart_rotation"] = arm_plan.chart_rotation
+    body["clearance"] = clearance_body
     body["trajectory"] |= {
         "chi": _rows(traj.chi),
         "chi_dot": _rows(traj.chi_dot),
@@ -385,7 +720,8 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
     }
     log = write_plan_log(
         request=request.model_dump(mode="json"),
-        metadata=_metadata(body) | {"elbow": arm_plan.elbow},
+        metadata=_metadata(body)
+        | {"elbow": arm_plan.elbow, "chart_rotation": repr(arm_plan.chart_rotation)},
         t=t,
         series=series,
         arm_points=arm_points(arm, traj.q),

@@ -17,6 +17,7 @@ from service.errors import ServiceError
 from service.planning import (
     PlanOutcome,
     canonical_json,
+    check_options,
     holoplan_version,
     plan_chained,
     plan_id,
@@ -132,6 +133,7 @@ def create_plan(
 
     The same request (after defaults are filled) always gives the same id, body and log.
     """
+    check_options(request)  # before the cache: refusals depend on the fields sent
     pid = plan_id(request)
     cached = _cached(store, pid)
     if cached is not None:

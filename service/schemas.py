@@ -51,7 +51,11 @@ class ValidationOptions(BaseModel):
 
 class _PlanOptions(BaseModel):
     model_config = _CLOSED
-    duration: Positive = Field(description="t_f - t_0, s.")
+    duration: Positive | None = Field(
+        None,
+        description="t_f - t_0, s. May be null (or left out) only when 'limits' are given: "
+        "the plan then takes the shortest duration that meets every limit.",
+    )
     holonomy: Holonomy = Field(default_factory=Holonomy)
     ratio: Positive = Field(1.0, description="|a/b| of the holonomy pair (paper Remark 3).")
     phase_order: list[PhaseName] = Field(
@@ -62,6 +66,25 @@ class _PlanOptions(BaseModel):
     )
     sample_rate: Positive = Field(100.0, description="Samples per second of the trajectory, Hz.")
     validation: ValidationOptions = Field(default_factory=ValidationOptions)
+    select: Literal["effort", "peak"] | None = Field(
+        None,
+        description="Choose form, sign, phase order and ratio automatically: the candidate "
+        "with the least effort (integral of u1^2 + u2^2) or the least peak input "
+        "(max of max|u1|, max|u2|). Then 'holonomy', 'ratio' and 'phase_order' must be "
+        "left out. Every candidate is reported in 'selection'.",
+    )
+    smooth: bool = Field(
+        False,
+        description="Inputs with no jumps: restricts 'select' to smooth forms, makes "
+        "'refine' start and end at zero input, and without either uses the smooth form "
+        "'rectangle' (an explicit non-smooth form is refused).",
+    )
+    refine: bool = Field(
+        False,
+        description="Effort-optimal refinement: starting from the holonomy plan, minimise "
+        "the integral of u1^2 + u2^2 over Chebyshev-polynomial inputs that land exactly "
+        "on the goal. The schedule is then 'schedule.chebyshev'.",
+    )
 
     @field_validator("phase_order")
     @classmethod
@@ -69,6 +92,25 @@ class _PlanOptions(BaseModel):
         if sorted(value) != ["xi1", "xi2", "xi3"]:
             raise ValueError("phase_order must be a permutation of xi1, xi2, xi3")
         return value
+
+
+class ChainedLimits(BaseModel):
+    """Bounds on the chained inputs, per s^2; null = unbounded."""
+
+    model_config = _CLOSED
+    u1_max: Positive | None = None
+    u2_max: Positive | None = None
+
+
+class ArmLimits(BaseModel):
+    """Bounds on the arm's active torques (N m) and joint speeds (rad/s); null = unbounded."""
+
+    model_config = _CLOSED
+    tau1_max: Positive | None = None
+    tau2_max: Positive | None = None
+    q1_dot_max: Positive | None = None
+    q2_dot_max: Positive | None = None
+    q3_dot_max: Positive | None = None
 
 
 class ChainedFormRequest(_PlanOptions):
@@ -85,6 +127,9 @@ class ChainedFormRequest(_PlanOptions):
     system: Literal["chained_form"]
     start: Vector3 = Field(description="xi(t_0), at rest.")
     goal: Vector3 = Field(description="xi(t_f), at rest.")
+    limits: ChainedLimits | None = Field(
+        None, description="Input bounds: checked against the plan, or sets the duration."
+    )
 
 
 LINK_LENGTH_RANGE = (1e-4, 1e3)
@@ -127,6 +172,33 @@ class ArmSpec(BaseModel):
         list[Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e4, le=1e4)]],
         Field(min_length=2, max_length=2),
     ] = Field(default_factory=lambda: list(DEFAULT_BASE), description="m, each within 1e4.")
+
+
+Point = Annotated[
+    list[Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e4, le=1e4)]],
+    Field(min_length=2, max_length=2),
+]
+"""(x, y) in m, each within 1e4."""
+
+
+class CircleObstacle(BaseModel):
+    """A disc in the task plane."""
+
+    model_config = _CLOSED
+    type: Literal["circle"]
+    center: Point
+    radius: Annotated[float, Field(strict=True, gt=0, le=1e4)] = Field(description="m")
+
+
+class PolygonObstacle(BaseModel):
+    """A convex polygon in the task plane (vertices in either orientation)."""
+
+    model_config = _CLOSED
+    type: Literal["polygon"]
+    vertices: Annotated[list[Point], Field(min_length=3, max_length=64)]
+
+
+Obstacle = Annotated[CircleObstacle | PolygonObstacle, Field(discriminator="type")]
 
 
 class TaskPose(BaseModel):
@@ -172,7 +244,22 @@ class ManipulatorRequest(_PlanOptions):
         "of a start given as q, else 'up'.",
     )
     theta_margin: Annotated[float, Field(strict=True, ge=0, lt=1.5707963267948966)] = Field(
-        1e-2, description="Start and goal need |theta| < pi/2 - theta_margin, rad."
+        1e-2, description="Start and goal need |theta - chart_rotation| < pi/2 - theta_margin, rad."
+    )
+    chart_rotation: Finite | Literal["auto"] | None = Field(
+        None,
+        description="Plan in the task frame rotated by phi (rad) about its origin, where (68) "
+        "is singular at phi +- pi/2 instead of +-pi/2. 'auto' picks the phi that maximises "
+        "the motion's theta margin; null uses 0 when start and goal fit the unrotated chart, "
+        "else 'auto'.",
+    )
+    limits: ArmLimits | None = Field(
+        None, description="Torque and joint-speed bounds: checked, or set the duration."
+    )
+    obstacles: Annotated[list[Obstacle], Field(max_length=64)] = Field(
+        default_factory=list,
+        description="Circles and convex polygons in the task plane. The ratio a/b (and, with "
+        "'select', form, sign and order) is chosen to maximise the links' minimum clearance.",
     )
 
 
@@ -210,8 +297,24 @@ class Amplitudes(BaseModel):
     holonomy_displacement: float = Field(description="Delta xi3 produced by the pair.")
 
 
+class ChebyshevSchedule(BaseModel):
+    """Refined inputs: u_i(t) = sum_k c_ik T_k(2 t / duration - 1), per s^2, 0 <= t <= duration.
+
+    T_k is the Chebyshev polynomial of the first kind, T_k(cos x) = cos(k x)
+    (numpy.polynomial.chebyshev.chebval(2 t / duration - 1, u1)).
+    """
+
+    degree: int
+    u1: list[float]
+    u2: list[float]
+
+
 class Schedule(BaseModel):
-    """The input schedule in closed form."""
+    """The input schedule in closed form.
+
+    With 'refine' the inputs are 'chebyshev' and 'phases' is empty; the other fields then
+    describe the holonomy plan the refinement started from.
+    """
 
     omega: float = Field(description="rad/s")
     period: float = Field(description="s")
@@ -221,6 +324,7 @@ class Schedule(BaseModel):
     phase_order: list[PhaseName]
     amplitudes: Amplitudes
     phases: list[SchedulePhase]
+    chebyshev: ChebyshevSchedule | None = Field(None, description="Set when refined.")
 
 
 class ChainedTrajectory(BaseModel):
@@ -331,6 +435,66 @@ class Effort(BaseModel):
     peak_u: list[float] = Field(description="max |u1|, max |u2|, per s^2.")
 
 
+class CandidateReport(BaseModel):
+    """One candidate of 'select' or of the obstacle search."""
+
+    form: FormName
+    sign: Literal["upper", "lower"]
+    phase_order: list[PhaseName]
+    ratio: float
+    effort: float = Field(description="Integral of u1^2 + u2^2 dt, per s^3.")
+    peak_u: list[float] = Field(description="max |u1|, max |u2|, per s^2.")
+    feasible: bool = Field(description="The arm can follow it (and it clears the obstacles).")
+    clearance: float | None = Field(None, description="Min link-obstacle distance, m.")
+
+
+class SelectionReport(BaseModel):
+    """How form, sign, phase order and ratio were chosen."""
+
+    criterion: Literal["effort", "peak", "clearance"]
+    chosen: int = Field(description="Index of the chosen plan in 'candidates'.")
+    candidates: list[CandidateReport]
+
+
+class BoundReport(BaseModel):
+    """One bound against the plan."""
+
+    name: str = Field(description="u1, u2, tau1, tau2, q1_dot, q2_dot or q3_dot.")
+    limit: float
+    peak: float = Field(description="Largest |value| over the plan (supremum), same units.")
+    peak_time: float = Field(description="s")
+    utilization: float = Field(description="peak / limit: above 1 violates the bound.")
+    satisfied: bool
+
+
+class LimitsReport(BaseModel):
+    """Limits against the plan, and the shortest duration that meets them."""
+
+    satisfied: bool
+    shortest_duration: float = Field(description="s; peaks scale with 1/T^2 (speeds 1/T).")
+    binding: str | None = Field(description="The bound that sets shortest_duration.")
+    duration_from_limits: bool = Field(description="The duration was left open and chosen.")
+    bounds: list[BoundReport]
+
+
+class RefinementReport(BaseModel):
+    """The effort-optimal refinement against the holonomy plan it started from."""
+
+    seed_effort: float = Field(description="Effort of the holonomy plan, per s^3.")
+    effort: float = Field(description="Effort of the refined plan, per s^3.")
+    effort_ratio: float = Field(description="effort / seed_effort.")
+    seed_peak_u: list[float]
+    degree: int
+    smooth: bool
+
+
+class Smoothness(BaseModel):
+    """Jumps of the inputs (and so of the arm's torques) at t = 0, boundaries and t_f."""
+
+    continuous: bool
+    input_jumps: list[InputJump]
+
+
 class _PlanResponse(BaseModel):
     id: str = Field(description="sha256 of the canonical request, defaults filled.")
     duration: float
@@ -338,6 +502,10 @@ class _PlanResponse(BaseModel):
     schedule: Schedule
     effort: Effort
     log_url: str | None = Field(description="MCAP log; null if it could not be stored.")
+    smoothness: Smoothness
+    selection: SelectionReport | None = Field(description="Set with 'select' or obstacles.")
+    limits: LimitsReport | None = Field(description="Set with 'limits'.")
+    refinement: RefinementReport | None = Field(description="Set with 'refine'.")
 
 
 class ChainedPlanResponse(_PlanResponse):
@@ -350,11 +518,25 @@ class ChainedPlanResponse(_PlanResponse):
     singularity: ChainedSingularity
 
 
+class ClearanceReport(BaseModel):
+    """Minimum distance between the arm's links and the obstacles over the samples."""
+
+    distance: float = Field(description="m; > 0 means collision-free at every sample.")
+    time: float = Field(description="s")
+    link: int = Field(description="1, 2 or 3.")
+    obstacle: int = Field(description="Index in the request's 'obstacles'.")
+
+
 class ManipulatorPlanResponse(_PlanResponse):
     """A validated arm plan."""
 
     system: Literal["manipulator"]
     elbow: Literal["up", "down"]
+    chart_rotation: float = Field(
+        description="phi, rad: 'schedule' and 'xi' are in the chained coordinates of the task "
+        "frame rotated by phi (x' = cos x + sin y, y' = -sin x + cos y, theta' = theta - phi)."
+    )
+    clearance: ClearanceReport | None = Field(description="Set when obstacles are given.")
     trajectory: ManipulatorTrajectory
     final_state: ManipulatorFinalState
     validation: ManipulatorValidation

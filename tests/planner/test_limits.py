@@ -54,6 +54,9 @@ def test_chained_shortest_duration_is_exactly_where_the_binding_bound_is_met(
     bounds = (u1_max, u2_max)
     report = chained_limits(plan(start, goal, duration), bounds)
     shortest = report.shortest_duration
+    if shortest == 0.0:  # the bounded inputs are not used at all (e.g. only xi2 moves)
+        assert all(b.peak == 0.0 for b in report.bounds)
+        return
     again = chained_limits(plan(start, goal, shortest), bounds)
     assert again.satisfied
     assert max(b.utilization for b in again.bounds) == pytest.approx(1.0, rel=1e-9)

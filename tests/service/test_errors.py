@@ -85,10 +85,14 @@ def test_schema_violations_name_the_field(client, change, argument) -> None:
 
 
 def test_missing_fields(client) -> None:
-    for field in ("start", "goal", "duration", "system"):
+    for field in ("start", "goal", "system"):
         request = {k: v for k, v in CHAINED.items() if k != field}
         response = client.post("/plan", json=request)
         assert response.status_code == 422 and response.json()["code"] == "request_invalid"
+    # duration may be left open, but only with limits to derive it from
+    request = {k: v for k, v in CHAINED.items() if k != "duration"}
+    response = client.post("/plan", json=request)
+    assert response.status_code == 422 and response.json()["code"] == "duration_required"
 
 
 @pytest.mark.parametrize(
@@ -114,7 +118,8 @@ def test_domain_limits(client, change, code, argument) -> None:
 def test_singular_orientation_at_either_end(client, theta: float) -> None:
     for which in ("start", "goal"):
         pose = dict(ARM_FAST[which]) | {"theta": theta}
-        response = client.post("/plan", json=ARM_FAST | {which: pose})
+        request = ARM_FAST | {which: pose, "chart_rotation": 0.0}  # the fixed chart
+        response = client.post("/plan", json=request)
         assert response.status_code == 422
         assert response.json()["code"] == "singular_orientation"
         assert response.json()["argument"] == which
