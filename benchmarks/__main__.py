@@ -24,6 +24,10 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
+# As the service does (service/__main__.py): one OpenBLAS thread, set before numpy loads;
+# the environment can override it, and the report records the value used.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from benchmarks import figure, flatness, inprocess, profiling, report, service_load, targets
 from benchmarks.cases import CASES
 from benchmarks.multiple_shooting import MultipleShooting

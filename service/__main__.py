@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
+# The planner's linear algebra is on tiny matrices (the refinement's SLSQP, 3x3 solves):
+# OpenBLAS threads only add contention, measured 2-49x slower under load. Set before any
+# worker imports numpy; an explicit setting in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import uvicorn
 
 from service.settings import get_settings
