@@ -139,7 +139,7 @@ class RefinedPlan:
         """Exact xi, xi' and u at times ``t`` (s, within [0, duration]).
 
         The state at t = 0 is exactly (start, 0); at ``duration`` it is the series'
-        value, :attr:`final_state`.
+        value, :attr:`final_state`. A smooth plan's input is exactly 0 at both ends.
 
         Parameters
         ----------
@@ -163,6 +163,8 @@ class RefinedPlan:
         at_start = times == 0.0  # the series start at rest on ``start`` up to rounding
         xi[at_start] = self.start
         xi_dot[at_start] = 0.0
+        if self.smooth:  # constrained to 0 there; the series gives 0 up to rounding
+            u[at_start | (times == self.duration)] = 0.0
         return Trajectory(times, xi, xi_dot, u)
 
     def inputs_at(self, t: float) -> tuple[float, float]:

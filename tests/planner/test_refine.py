@@ -13,6 +13,7 @@ from scipy import optimize
 
 import planner.refine as refine_module
 from planner import ChainedPlan, InvalidInputError, plan, simulate
+from planner.checks import input_jumps
 from planner.errors import RefinementError
 from planner.refine import RefinedPlan, refine
 
@@ -76,7 +77,10 @@ def test_smooth_inputs_start_and_end_at_zero(refined: dict[str, RefinedPlan], na
     r = refined[name]
     ends = r.evaluate([0.0, r.duration]).u
     if r.smooth:
-        np.testing.assert_allclose(ends, 0.0, rtol=0, atol=1e-12 * max(r.peak_input))
+        assert np.all(ends == 0.0)  # reported exactly, as constrained
+        series = [r.inputs_at(0.0), r.inputs_at(r.duration)]  # the polynomial itself
+        np.testing.assert_allclose(series, 0.0, rtol=0, atol=1e-12 * max(r.peak_input))
+        assert input_jumps(r) == []
     else:
         assert np.max(np.abs(ends)) > 1e-3 * max(r.peak_input)
 
