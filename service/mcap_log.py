@@ -520,7 +520,8 @@ class _Output:
 
 
 class _Messages:
-    """Every message record of the file, in file order (sample-major, channel-minor).
+    """Every message record of the file, in file order: sample-major, channel-minor, so
+    that streaming readers see the messages in log-time order.
 
     Offsets (``starts``, ``ends``) are in bytes from the first record, as if all the
     records were written back to back.

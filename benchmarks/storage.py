@@ -1,0 +1,315 @@
+"""What POST /plan spends after planning: writing the MCAP log and storing the plan.
+
+``python -m benchmarks.storage [--against REV] [--rounds N] [--full] [--dir DIR]``
+
+Prints (writes nothing under docs/) the time of ``service.mcap_log.write_plan_log`` on
+the service's own inputs (captured from ``service.planning`` for the Section 4 arm at
+100 Hz and case A at 100 Hz and 1 kHz), the zstd level trade-off, and the time of one
+``PlanStore.put`` of a case-A-sized plan into stores already holding 0, 1000 and 5000
+plans, unbounded and at the bound (every put evicts). With ``--against REV`` the same is
+measured, interleaved round by round, for ``service/mcap_log.py`` and
+``service/store.py`` as they were at git revision REV, and the per-round ratios'
+medians are reported (the machine is shared: only same-run ratios mean much).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import functools
+import hashlib
+import importlib.util
+import io
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from benchmarks.cases import CASES
+from benchmarks.timing import inner_count, summarize, time_batch
+
+REPO = Path(__file__).resolve().parent.parent
+
+LOG_CASES = (("arm", 100.0), ("A", 100.0), ("A", 1000.0))
+"""(case, sample rate Hz) of the logs timed."""
+ZSTD_LEVELS = (-1, 1, 3, 6)
+"""zstd levels compared (3 is the zstandard library's default, used before)."""
+STORE_SIZES = (0, 1000, 5000)
+"""Plans already in the store when the timed puts run."""
+RESPONSE_BYTES = 52_000
+LOG_BYTES = 38_000
+"""Sizes of a case A plan at the default 100 Hz (docs/benchmarks.md, scaling table), B."""
+FILLER_BYTES = 200
+"""Size of each artefact of the plans that fill an unbounded store, B: a scan's cost
+depends on the number of files, not their size."""
+BATCH_SECONDS = 0.05
+"""Target length of one timed batch of log writes, s."""
+
+
+def _module_at(revision: str, path: str, name: str) -> ModuleType:
+    """The module in ``path`` as it was at git ``revision``, loaded as ``name``."""
+    source = subprocess.run(
+        ["git", "show", f"{revision}:{path}"], cwd=REPO, capture_output=True, check=True
+    ).stdout
+    directory = Path(tempfile.mkdtemp(prefix="holoplan-baseline-"))
+    file = directory / Path(path).name
+    file.write_bytes(source)
+    spec = importlib.util.spec_from_file_location(name, file)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses look their module up while it loads
+    spec.loader.exec_module(module)
+    return module
+
+
+def _log_inputs(case_name: str, rate: float) -> dict[str, Any]:
+    """The arguments ``service.planning`` passes to write_plan_log for this case."""
+    from service import planning
+    from service.mcap_log import write_plan_log
+    from service.schemas import ChainedFormRequest, ManipulatorRequest
+    from service.settings import Settings
+
+    case = {c.name: c for c in CASES}[case_name]
+    captured: dict[str, Any] = {}
+    real = getattr(planning, "write_plan_log")  # noqa: B009 - not re-exported by planning
+
+    def capture(**arguments: Any) -> bytes:
+        captured.update(arguments)
+        return write_plan_log(**arguments)
+
+    setattr(planning, "write_plan_log", capture)  # noqa: B010
+    try:
+        body = case.request(sample_rate=rate)
+        if case.is_arm:
+            planning.plan_manipulator(ManipulatorRequest.model_validate(body), Settings())
+        else:
+            planning.plan_chained(ChainedFormRequest.model_validate(body), Settings())
+    finally:
+        setattr(planning, "write_plan_log", real)  # noqa: B010
+    return captured
+
+
+def _compression(log: bytes) -> tuple[int, int]:
+    """(uncompressed, compressed) bytes of the log's chunks."""
+    from mcap.reader import make_reader
+
+    summary = make_reader(io.BytesIO(log)).get_summary()
+    assert summary is not None
+    chunks = summary.chunk_indexes
+    return sum(c.uncompressed_size for c in chunks), sum(c.compressed_size for c in chunks)
+
+
+def _paired(
+    new: Callable[[], object], old: Callable[[], object] | None, rounds: int
+) -> dict[str, Any]:
+    """Seconds per call of ``new`` (and ``old``), interleaved; per-round ratio old/new."""
+    inner = inner_count(new, BATCH_SECONDS)
+    times: list[float] = []
+    before: list[float] = []
+    for _ in range(rounds):
+        if old is not None:
+            before.append(time_batch(old, inner))
+        times.append(time_batch(new, inner))
+    out: dict[str, Any] = {"new": summarize(times)}
+    if old is not None:
+        out["old"] = summarize(before)
+        out["ratio"] = summarize([b / a for a, b in zip(times, before, strict=True)])
+    return out
+
+
+def bench_logs(baseline: ModuleType | None, rounds: int) -> None:
+    """Time write_plan_log per case, and the zstd levels' trade-off."""
+    from service import mcap_log
+
+    print("## write_plan_log (median per call; ratio = before/after, per round)\n")
+    print("| log | samples | messages | before | after | speed-up | file bytes (before, after) |")
+    print("|---|---|---|---|---|---|---|")
+    inputs = {(name, rate): _log_inputs(name, rate) for name, rate in LOG_CASES}
+    for (name, rate), arguments in inputs.items():
+        log = mcap_log.write_plan_log(**arguments)
+        assert mcap_log.write_plan_log(**arguments) == log, "not deterministic"
+        new = functools.partial(mcap_log.write_plan_log, **arguments)
+        old = None if baseline is None else functools.partial(baseline.write_plan_log, **arguments)
+        result = _paired(new, old, rounds)
+        n = len(arguments["t"])
+        messages = n * (len(arguments["series"]) + (arguments.get("arm_points") is not None))
+        before = "-" if "old" not in result else _ms(result["old"].median)
+        ratio = "-" if "ratio" not in result else f"{result['ratio'].median:.2f}x"
+        old_size = "-" if baseline is None else str(len(baseline.write_plan_log(**arguments)))
+        print(
+            f"| {name} {rate:g} Hz | {n} | {messages} | {before} | {_ms(result['new'].median)} "
+            f"| {ratio} | {old_size}, {len(log)} |"
+        )
+    print("\n## zstd level of the chunks (after; levels interleaved round by round)\n")
+    print("| log | level | time (median) | time / level 3 | file bytes | chunk compression ratio |")
+    print("|---|---|---|---|---|---|")
+    chosen = mcap_log.COMPRESSION_LEVEL
+    try:
+        for (name, rate), arguments in inputs.items():
+            write = functools.partial(mcap_log.write_plan_log, **arguments)
+            inner = inner_count(write, BATCH_SECONDS)
+            times: dict[int, list[float]] = {level: [] for level in ZSTD_LEVELS}
+            for _ in range(rounds):
+                for level in ZSTD_LEVELS:
+                    mcap_log.COMPRESSION_LEVEL = level
+                    times[level].append(time_batch(write, inner))
+            for level in ZSTD_LEVELS:
+                mcap_log.COMPRESSION_LEVEL = level
+                log = write()
+                raw, packed = _compression(log)
+                relative = summarize([a / b for a, b in zip(times[level], times[3], strict=True)])
+                mark = " (chosen)" if level == chosen else ""
+                print(
+                    f"| {name} {rate:g} Hz | {level}{mark} | {_ms(summarize(times[level]).median)} "
+                    f"| {relative.median:.2f} | {len(log)} | {raw / packed:.2f} |"
+                )
+    finally:
+        mcap_log.COMPRESSION_LEVEL = chosen
+
+
+def _payload(pid: str, size: int) -> bytes:
+    """Deterministic bytes of ``size`` for plan ``pid``."""
+    seed = hashlib.sha256(pid.encode()).hexdigest().encode()
+    return (seed * (size // len(seed) + 1))[:size]
+
+
+def _fill(root: Path, count: int, size: int) -> int:
+    """Write ``count`` committed plans straight into the documented layout; their bytes.
+
+    No fsync per file: the filler only has to be there, and fast to make (the caller
+    flushes it all at once).
+    """
+    total = 0
+    for i in range(count):
+        pid = hashlib.sha256(f"filler-{i}".encode()).hexdigest()
+        shard = root / pid[:2]
+        shard.mkdir(parents=True, exist_ok=True)
+        response, log = _payload(pid, size), _payload(pid[::-1], size)
+        manifest = json.dumps(
+            {
+                "format": 1,
+                "plan_id": pid,
+                "response": {"sha256": hashlib.sha256(response).hexdigest(), "size": size},
+                "log": {"sha256": hashlib.sha256(log).hexdigest(), "size": size},
+            },
+            sort_keys=True,
+            separators=(",", ":"),
+        ).encode()
+        (shard / f"{pid}.json").write_bytes(response)
+        (shard / f"{pid}.mcap").write_bytes(log)
+        (shard / f"{pid}.manifest.json").write_bytes(manifest)
+        total += 2 * size + len(manifest)
+    return total
+
+
+@contextlib.contextmanager
+def _counting_syncs() -> Iterator[dict[str, int]]:
+    """Count os.fsync and os.fdatasync calls in the block."""
+    counts = {"fsync": 0, "fdatasync": 0}
+    real = {name: getattr(os, name) for name in counts}
+
+    def counter(name: str) -> Callable[[int], None]:
+        def call(fd: int) -> None:
+            counts[name] += 1
+            real[name](fd)
+
+        return call
+
+    for name in counts:
+        setattr(os, name, counter(name))
+    try:
+        yield counts
+    finally:
+        for name, function in real.items():
+            setattr(os, name, function)
+
+
+def bench_store(baseline: ModuleType | None, rounds: int, *, full: bool, where: Path) -> None:
+    """Time one put into stores of several sizes, unbounded and at the bound."""
+    from service import store as store_module
+
+    versions: dict[str, Any] = {"after": store_module.PlanStore}
+    if baseline is not None:
+        versions = {"before": baseline.PlanStore, **versions}
+    print("\n## PlanStore.put of a case A plan (52 kB response, 38 kB log)\n")
+    print("| plans in store | bound | version | first put | put median [q1, q3] | syncs per put |")
+    print("|---|---|---|---|---|---|")
+    setups = [(n, False) for n in STORE_SIZES] + [(1000, True)] + ([(5000, True)] * full)
+    for count, bounded in setups:
+        filler = RESPONSE_BYTES if bounded else FILLER_BYTES
+        stores: dict[str, Any] = {}
+        with contextlib.ExitStack() as stack:
+            for version, cls in versions.items():
+                root = Path(stack.enter_context(tempfile.TemporaryDirectory(dir=where))) / "s"
+                total = _fill(root, count, filler)
+                # Flush the filler's dirty pages now, so that they are not written back
+                # during (and charged to) the timed puts' syncs.
+                os.sync()
+                bound = total if bounded else 10**12
+                stores[version] = cls(root, max_bytes=max(bound, 1))
+            first: dict[str, float] = {}
+            syncs: dict[str, dict[str, int]] = {}
+            times: dict[str, list[float]] = {v: [] for v in stores}
+            for k in range(rounds + 1):
+                for version, store in stores.items():
+                    pid = hashlib.sha256(f"{version}-{k}".encode()).hexdigest()
+                    response, log = _payload(pid, RESPONSE_BYTES), _payload(pid, LOG_BYTES)
+                    with _counting_syncs() as counts:
+                        t0 = time.perf_counter()
+                        store.put(pid, response, log)
+                        elapsed = time.perf_counter() - t0
+                    if k == 0:
+                        first[version] = elapsed
+                    else:
+                        times[version].append(elapsed)
+                        syncs[version] = counts
+            for version in stores:
+                s = summarize(times[version])
+                c = syncs[version]
+                print(
+                    f"| {count} | {'at bound' if bounded else 'none'} | {version} "
+                    f"| {_ms(first[version])} | {_ms(s.median)} [{_ms(s.q1)}, {_ms(s.q3)}] "
+                    f"| {c['fdatasync']} fdatasync + {c['fsync']} fsync |"
+                )
+            if baseline is not None:
+                ratio = summarize(
+                    [b / a for a, b in zip(times["after"], times["before"], strict=True)]
+                )
+                print(
+                    f"| {count} | | speed-up (before/after, per round) | | {ratio.median:.2f}x | |"
+                )
+
+
+def _ms(seconds: float) -> str:
+    """Seconds as milliseconds, 3 significant digits."""
+    return f"{seconds * 1e3:.3g} ms"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Parse arguments and run both benchmarks."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--against", metavar="REV", help="git revision to compare with")
+    parser.add_argument("--rounds", type=int, default=15, help="timed rounds per cell")
+    parser.add_argument("--full", action="store_true", help="also a full store of 5000 plans")
+    parser.add_argument("--dir", type=Path, default=None, help="where to make the stores")
+    parser.add_argument("--only", choices=["logs", "store"], default=None)
+    args = parser.parse_args(argv)
+    old_log = old_store = None
+    if args.against:
+        old_log = _module_at(args.against, "service/mcap_log.py", "baseline_mcap_log")
+        old_store = _module_at(args.against, "service/store.py", "baseline_store")
+    if args.only in (None, "logs"):
+        bench_logs(old_log, args.rounds)
+    if args.only in (None, "store"):
+        where = args.dir or Path(tempfile.gettempdir())
+        bench_store(old_store, args.rounds, full=args.full, where=where)
+
+
+if __name__ == "__main__":
+    main()
