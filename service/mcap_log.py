@@ -91,6 +91,8 @@ JOINT_DIAMETER = 0.05
 """Diameter of the spheres drawn at the arm's points, m."""
 LINK_COLOR = {"r": 0.2, "g": 0.45, "b": 0.85, "a": 1.0}
 JOINT_COLOR = {"r": 0.95, "g": 0.55, "b": 0.1, "a": 1.0}
+OBSTACLE_COLOR = {"r": 0.85, "g": 0.15, "b": 0.15, "a": 1.0}
+OBSTACLE_ENTITY_ID = "obstacles"
 IDENTITY_ORIENTATION = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 
 METADATA_NAME = "plan"
@@ -138,6 +140,7 @@ def write_plan_log(
     t: NDArray[np.float64],
     series: Mapping[str, Mapping[str, NDArray[np.float64]]],
     arm_points: NDArray[np.float64] | None = None,
+    outlines: Sequence[NDArray[np.float64]] = (),
 ) -> bytes:
     """Encode sampled plan signals as an MCAP file.
 
@@ -158,6 +161,9 @@ def write_plan_log(
     arm_points : ndarray, shape (N, K, 2), m, optional
         Planar points of the arm at each sample (base, joints, link-3 tip, ...); when
         given, channel ``/scene`` carries one ``foxglove.SceneUpdate`` per sample.
+    outlines : sequence of ndarray, shape (M_j, 2), m, optional
+        Closed outlines drawn in every scene message (obstacles), as LINE_LOOPs of
+        entity ``obstacles``; only with ``arm_points``.
 
     Returns
     -------
@@ -182,7 +188,9 @@ def write_plan_log(
     if arm_points is not None:
         if SCENE_TOPIC in series:
             raise ValueError(f"series: topic {SCENE_TOPIC!r} is reserved for arm_points")
-        channels.append(_scene_channel(arm_points, n))
+        channels.append(_scene_channel(arm_points, n, outlines))
+    elif outlines:
+        raise ValueError("outlines: drawn in the scene, which needs arm_points")
     request_bytes = _canonical_json(request, "request").encode()
     plan_metadata = _metadata(metadata)
 
@@ -267,7 +275,9 @@ def _series_channel(topic: str, fields: Mapping[str, NDArray[np.float64]], n: in
     )
 
 
-def _scene_channel(arm_points: NDArray[np.float64], n: int) -> _Channel:
+def _scene_channel(
+    arm_points: NDArray[np.float64], n: int, outlines: Sequence[NDArray[np.float64]] = ()
+) -> _Channel:
     points = np.asarray(arm_points, dtype=np.float64)
     if points.ndim != 3 or points.shape[0] != n or points.shape[1] < 1 or points.shape[2] != 2:
         raise ValueError(f"arm_points: expected shape ({n}, K, 2) with K >= 1, got {points.shape}")
@@ -305,7 +315,10 @@ def _scene_channel(arm_points: NDArray[np.float64], n: int) -> _Channel:
         "texts": [],
         "models": [],
     }
-    message = {"deletions": [], "entities": [entity]}
+    entities = [entity]
+    if outlines:
+        entities.append(_outline_entity(outlines))
+    message = {"deletions": [], "entities": entities}
     # Each sample's (x, y) pairs, flattened, written once and used twice: for the
     # spheres, then for the line.
     texts = [list(map(float.__repr__, column)) for column in points.reshape(n, 2 * k).T.tolist()]
@@ -317,6 +330,51 @@ def _scene_channel(arm_points: NDArray[np.float64], n: int) -> _Channel:
         template=_template(message),
         columns=columns,
     )
+
+
+def _outline_entity(outlines: Sequence[NDArray[np.float64]]) -> dict[str, Any]:
+    """Entity ``obstacles``: one LINE_LOOP per outline, the same in every message.
+
+    Its timestamp is fixed at 0: the entity does not move, and the template's markers
+    (the arm's values) must stay in the arm entity.
+    """
+    lines = []
+    for k, outline in enumerate(outlines):
+        points = np.asarray(outline, dtype=np.float64)
+        if points.ndim != 2 or points.shape[0] < 3 or points.shape[1] != 2:
+            raise ValueError(f"outlines[{k}]: expected shape (M, 2) with M >= 3")
+        _check_finite(points, f"outlines[{k}]")
+        lines.append(
+            {
+                "type": 1,  # LINE_LOOP
+                "pose": {
+                    "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                    "orientation": IDENTITY_ORIENTATION,
+                },
+                "thickness": LINE_THICKNESS,
+                "scale_invariant": False,
+                "points": [{"x": x, "y": y, "z": 0.0} for x, y in points.tolist()],
+                "color": OBSTACLE_COLOR,
+                "colors": [],
+                "indices": [],
+            }
+        )
+    return {
+        "timestamp": {"sec": 0, "nsec": 0},
+        "frame_id": SCENE_FRAME_ID,
+        "id": OBSTACLE_ENTITY_ID,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [],
+        "arrows": [],
+        "cubes": [],
+        "spheres": [],
+        "cylinders": [],
+        "lines": lines,
+        "triangles": [],
+        "texts": [],
+        "models": [],
+    }
 
 
 @functools.cache

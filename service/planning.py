@@ -525,6 +525,19 @@ def _obstacle(spec: CircleObstacle | PolygonObstacle) -> Obstacle:
     return ConvexPolygon(vertices=tuple((v[0], v[1]) for v in spec.vertices))
 
 
+CIRCLE_OUTLINE_POINTS = 48
+"""Vertices of the polygon that draws a circular obstacle in the log's 3D scene."""
+
+
+def _outline(obstacle: Obstacle) -> FloatArray:
+    """The obstacle's outline in the task plane, shape (M, 2), m (for the log)."""
+    if isinstance(obstacle, Circle):
+        angle = np.linspace(0.0, 2.0 * np.pi, CIRCLE_OUTLINE_POINTS, endpoint=False)
+        centre = np.array(obstacle.center)
+        return centre + obstacle.radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return np.array(obstacle.vertices, dtype=np.float64)
+
+
 FEASIBILITY_SAMPLES = 129
 """Times at which a selection candidate is checked to be reachable and regular."""
 
@@ -721,10 +734,16 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
     log = write_plan_log(
         request=request.model_dump(mode="json"),
         metadata=_metadata(body)
-        | {"elbow": arm_plan.elbow, "chart_rotation": repr(arm_plan.chart_rotation)},
+        | {
+            "elbow": arm_plan.elbow,
+            "chart_rotation": repr(arm_plan.chart_rotation),
+            "obstacles": str(len(obstacles)),
+            "clearance": "none" if clearance_body is None else repr(clearance_body["distance"]),
+        },
         t=t,
         series=series,
         arm_points=arm_points(arm, traj.q),
+        outlines=[_outline(o) for o in obstacles],
     )
     return PlanOutcome(pid, body, log)
 

@@ -14,7 +14,8 @@ import pytest
 from pydantic import TypeAdapter
 
 from service.schemas import PlanResponse
-from tests.service.conftest import CHAINED, SECTION4
+from tests.service.conftest import CHAINED, SECTION4, mcap_doctor, pymcap_cli
+from tests.service.test_plan_logs import read_log
 
 RESPONSE = TypeAdapter(PlanResponse)
 
@@ -180,3 +181,26 @@ def test_obstacles_that_block_everything_or_the_start_are_refused(client) -> Non
         status=422,
     )
     assert bad["code"] == "invalid_input"
+
+
+def test_the_log_records_the_choices_and_draws_the_obstacles(client, tmp_path) -> None:
+    data = _post(client, SECTION4 | {"obstacles": [OBSTACLE]})
+    log = client.get(data["log_url"]).content
+    _, messages, _, metadata, _ = read_log(log)
+    plan = metadata["plan"]
+    assert plan["obstacles"] == "1" and plan["select"] == "clearance"
+    assert float(plan["clearance"]) == data["clearance"]["distance"]
+    assert plan["chart_rotation"] == "0.0" and plan["continuous_inputs"] == "false"
+    for scene in messages["/scene"]:
+        arm, obstacles = scene["entities"]
+        assert arm["id"] == "arm" and obstacles["id"] == "obstacles"
+        (outline,) = obstacles["lines"]
+        xy = np.array([[p["x"], p["y"]] for p in outline["points"]])
+        np.testing.assert_allclose(np.hypot(*(xy - OBSTACLE["center"]).T), OBSTACLE["radius"])
+    tool = pymcap_cli()
+    if tool is not None:
+        path = tmp_path / "plan.mcap"
+        path.write_bytes(log)
+        report = mcap_doctor(tool, path)
+        assert report["returncode"] == 0, report["findings"]
+        assert report["summary"]["errors"] == 0 and report["summary"]["warnings"] == 0

@@ -606,3 +606,25 @@ def test_typescript_mcap_reader_agrees(log: bytes, inputs: dict[str, Any], tmp_p
     (attachment,) = seen["attachments"]
     assert (attachment["name"], attachment["mediaType"]) == ("request.json", "application/json")
     assert json.loads(attachment["data"]) == REQUEST
+
+
+def test_obstacle_outlines_are_drawn_in_every_scene_message(inputs: dict[str, Any]) -> None:
+    square = np.array([[0.5, 0.5], [0.7, 0.5], [0.7, 0.7], [0.5, 0.7]])
+    triangle = np.array([[-1.0, 0.0], [-0.8, 0.0], [-0.9, 0.2]])
+    data = write_plan_log(**inputs, outlines=[square, triangle])
+    records = messages_by_topic(data)["/scene"]
+    assert len(records) == N
+    for _, scene in records:
+        assert schema_errors(scene, SCENE_SCHEMA) == []
+        arm, obstacles = scene["entities"]
+        assert arm["id"] == "arm" and obstacles["id"] == "obstacles"
+        assert [line["type"] for line in obstacles["lines"]] == [1, 1]  # LINE_LOOP
+        drawn = [[[p["x"], p["y"]] for p in line["points"]] for line in obstacles["lines"]]
+        assert drawn == [square.tolist(), triangle.tolist()]
+    assert write_plan_log(**inputs, outlines=[square]) == write_plan_log(
+        **inputs, outlines=[square]
+    )
+    with pytest.raises(ValueError, match="needs arm_points"):
+        write_plan_log(**{**inputs, "arm_points": None}, outlines=[square])
+    with pytest.raises(ValueError, match="outlines"):
+        write_plan_log(**inputs, outlines=[square[:2]])
