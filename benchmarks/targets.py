@@ -22,56 +22,64 @@ def _runs(http: dict[str, Any], workload: str) -> list[dict[str, Any]]:
     return [r for r in http["runs"] if r["workload"] == workload]
 
 
+def _judged(
+    target_id: str, target: str, ratios: dict[str, float], bound: float, *, at_least: bool
+) -> dict[str, Any]:
+    """A target whose every ratio must be >= bound (``at_least``) or <= bound."""
+    if at_least:
+        worst = min(ratios, key=lambda k: ratios[k])
+        met = all(v >= bound for v in ratios.values())
+    else:
+        worst = max(ratios, key=lambda k: ratios[k])
+        met = all(v <= bound for v in ratios.values())
+    return {
+        "id": target_id,
+        "target": target,
+        "ratios": ratios,
+        "worst": {"case": worst, "ratio": ratios[worst]},
+        "met": met,
+    }
+
+
 def judge(results: dict[str, Any]) -> list[dict[str, Any]]:
     """One entry per target: name, per-item ratios, the worst one, and met/missed."""
-    out = []
     cases = results["cases"]
-    speedups = {c["case"]: c["ratios"]["ipopt_over_plan"]["median"] for c in cases}
-    worst = min(speedups, key=lambda k: speedups[k])
-    out.append(
-        {
-            "id": "plan_vs_ipopt",
-            "target": f"plan computation >= {PLAN_SPEEDUP:.0e}x faster than one IPOPT solve",
-            "ratios": speedups,
-            "worst": {"case": worst, "ratio": speedups[worst]},
-            "met": all(v >= PLAN_SPEEDUP for v in speedups.values()),
-        }
-    )
-    slowdowns = {c["case"]: c["ratios"]["validated_over_ipopt"]["median"] for c in cases}
-    worst = max(slowdowns, key=lambda k: slowdowns[k])
-    out.append(
-        {
-            "id": "validated_vs_ipopt",
-            "target": "validated plan no slower than one IPOPT solve (validated / IPOPT <= 1)",
-            "ratios": slowdowns,
-            "worst": {"case": worst, "ratio": slowdowns[worst]},
-            "met": all(v <= VALIDATED_OVER_IPOPT for v in slowdowns.values()),
-        }
-    )
+    out = [
+        _judged(
+            "plan_vs_ipopt",
+            f"plan computation >= {PLAN_SPEEDUP:.0e}x faster than one IPOPT solve",
+            {c["case"]: c["ratios"]["ipopt_over_plan"]["median"] for c in cases},
+            PLAN_SPEEDUP,
+            at_least=True,
+        ),
+        _judged(
+            "validated_vs_ipopt",
+            "validated plan no slower than one IPOPT solve (validated / IPOPT <= 1)",
+            {c["case"]: c["ratios"]["validated_over_ipopt"]["median"] for c in cases},
+            VALIDATED_OVER_IPOPT,
+            at_least=False,
+        ),
+    ]
     refined = [c for c in cases if c.get("refined")]
     if refined:
-        efforts = {c["case"]: c["refined"]["free"]["effort_over_ipopt"] for c in refined}
-        worst = max(efforts, key=lambda k: efforts[k])
         out.append(
-            {
-                "id": "refined_effort",
-                "target": f"refined effort <= {REFINED_EFFORT_OVER_IPOPT}x IPOPT's minimum "
+            _judged(
+                "refined_effort",
+                f"refined effort <= {REFINED_EFFORT_OVER_IPOPT}x IPOPT's minimum "
                 "(same case, same run)",
-                "ratios": efforts,
-                "worst": {"case": worst, "ratio": efforts[worst]},
-                "met": all(v <= REFINED_EFFORT_OVER_IPOPT for v in efforts.values()),
-            }
+                {c["case"]: c["refined"]["free"]["effort_over_ipopt"] for c in refined},
+                REFINED_EFFORT_OVER_IPOPT,
+                at_least=False,
+            )
         )
-        times = {c["case"]: c["ratios"]["refine_over_ipopt"]["median"] for c in refined}
-        worst = max(times, key=lambda k: times[k])
         out.append(
-            {
-                "id": "refine_vs_ipopt",
-                "target": "refinement no slower than one IPOPT solve (refine / IPOPT <= 1)",
-                "ratios": times,
-                "worst": {"case": worst, "ratio": times[worst]},
-                "met": all(v <= REFINE_OVER_IPOPT for v in times.values()),
-            }
+            _judged(
+                "refine_vs_ipopt",
+                "refinement no slower than one IPOPT solve (refine / IPOPT <= 1)",
+                {c["case"]: c["ratios"]["refine_over_ipopt"]["median"] for c in refined},
+                REFINE_OVER_IPOPT,
+                at_least=False,
+            )
         )
     paired = results["paired_latency"]["ratio_http_over_in_process"]["median"]
     out.append(
