@@ -113,7 +113,7 @@ def _torques(plan: ArmPlan) -> Callable[[float], tuple[float, float]]:
         tau = plan.evaluate(t).tau[0]
         return float(tau[0]), float(tau[1])
 
-    if not isinstance(plan.chained, ChainedPlan):
+    if not isinstance(plan.chained, ChainedPlan | RefinedPlan):
         return generic
     evaluate = PointwiseArmPlan(plan).evaluate
 

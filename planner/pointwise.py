@@ -47,6 +47,7 @@ from planner.manipulator import (
     wrist_terms,
 )
 from planner.plan import ChainedPlan
+from planner.refine import RefinedPlan
 from planner.transform import task_acceleration_terms, task_state_terms
 
 Vector = tuple[float, float, float]
@@ -92,36 +93,52 @@ def _wrap(angle: float) -> float:
     return (angle + math.pi) % _TWO_PI - math.pi
 
 
+State = tuple[float, float, float, float, float, float]
+"""(xi1, xi2, xi3, xi1', xi2', xi3') in floats."""
+
+
 class PointwiseArmPlan:
-    """An :class:`ArmPlan` whose chained plan is a :class:`ChainedPlan`, evaluated per time.
+    """An :class:`ArmPlan` evaluated per time in Python floats.
 
     Parameters
     ----------
     plan : ArmPlan
-        ``plan.chained`` must be a :class:`ChainedPlan` (sinusoidal segments).
+        ``plan.chained`` must be a :class:`ChainedPlan` (sinusoidal segments) or a
+        :class:`planner.refine.RefinedPlan` (Chebyshev series).
 
     Raises
     ------
     InvalidInputError
-        If ``plan.chained`` is not a :class:`ChainedPlan`.
+        If ``plan.chained`` is neither.
     """
 
     def __init__(self, plan: ArmPlan) -> None:
         chained = plan.chained
-        if not isinstance(chained, ChainedPlan):
+        if not isinstance(chained, ChainedPlan | RefinedPlan):
             raise InvalidInputError(
-                f"pointwise evaluation needs a ChainedPlan, got {type(chained).__name__}",
+                "pointwise evaluation needs a ChainedPlan or a RefinedPlan, got "
+                f"{type(chained).__name__}",
                 argument="plan",
             )
         self.plan = plan
         self.duration = float(chained.duration)
-        self._omega = float(chained.omega)
-        self._starts = [float(s.t_start) for s in chained.segments]
-        self._coefficients = [(*s.u_sin, *s.u_cos) for s in chained.segments]
-        states = chained.segment_states.tolist()
-        self._states = [tuple(z) for z in states]
-        self._final = tuple(states[-1]) if chained.segments else None
         self._start_xi = tuple(chained.start.tolist())
+        self._refined: RefinedPlan | None = None
+        self._omega = 0.0
+        self._starts: list[float] = []
+        self._coefficients: list[tuple[float, float, float, float]] = []
+        self._states: list[State] = []
+        self._final: State | None = None
+        if isinstance(chained, RefinedPlan):
+            self._refined = chained  # its own state_at gives the chained state
+        else:
+            self._omega = float(chained.omega)
+            self._starts = [float(s.t_start) for s in chained.segments]
+            self._coefficients = [(*s.u_sin, *s.u_cos) for s in chained.segments]
+            self._states = [
+                (z[0], z[1], z[2], z[3], z[4], z[5]) for z in chained.segment_states.tolist()
+            ]
+            self._final = self._states[-1] if chained.segments else None
         self.constants: ArmConstants = plan.arm.constants
         self._sign = _ELBOW_SIGNS[plan.elbow]
         self._start_q: Vector = tuple(plan.start_q.tolist())
@@ -137,6 +154,8 @@ class PointwiseArmPlan:
         At a boundary the input is that of the segment starting there, except at
         ``duration``, where the state is the plan's final state.
         """
+        if self._refined is not None:
+            return self._refined.state_at(t)
         if not self._starts:
             return self._start_xi, (0.0, 0.0, 0.0), (0.0, 0.0)
         index = min(max(bisect_right(self._starts, t) - 1, 0), len(self._starts) - 1)
@@ -150,8 +169,9 @@ class PointwiseArmPlan:
             math.sin(wt),
             math.cos(wt),
         )
-        if t == self.duration and self._final is not None:
+        if t == self.duration and self._final is not None:  # sin = 0, cos = 1 exactly
             x1, x2, x3, v1, v2, v3 = self._final
+            u1, u2 = self._coefficients[-1][2:]
         return (x1, x2, x3), (v1, v2, v3), (u1, u2)
 
     def evaluate(self, t: float) -> ArmPoint:

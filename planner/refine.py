@@ -167,6 +167,28 @@ class RefinedPlan:
             u[at_start | (times == self.duration)] = 0.0
         return Trajectory(times, xi, xi_dot, u)
 
+    def state_at(
+        self, t: float
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float]]:
+        """``(xi, xi', u)`` at one time ``t`` (s) in Python floats, as :meth:`evaluate`.
+
+        Clenshaw on floats, for integrators' right-hand sides (no argument checks).
+        """
+        if t == 0.0:
+            u = (0.0, 0.0) if self.smooth else self.inputs_at(0.0)
+            x1, x2, x3 = self.start.tolist()
+            return (x1, x2, x3), (0.0, 0.0, 0.0), u
+        x = 2.0 * t / self.duration - 1.0
+        p, v = self._state_lists
+        xi = (_clenshaw(p[0], x), _clenshaw(p[1], x), _clenshaw(p[2], x))
+        xi_dot = (_clenshaw(v[0], x), _clenshaw(v[1], x), _clenshaw(v[2], x))
+        u = (0.0, 0.0) if self.smooth and t == self.duration else self.inputs_at(t)
+        return xi, xi_dot, u
+
+    @functools.cached_property
+    def _state_lists(self) -> tuple[list[list[float]], list[list[float]]]:
+        return (self.position_coefficients.tolist(), self.velocity_coefficients.tolist())
+
     def inputs_at(self, t: float) -> tuple[float, float]:
         """``(u1, u2)`` at one time ``t`` (s), per s^2; Clenshaw on Python floats.
 

@@ -174,9 +174,16 @@ def test_out_of_range_and_unsupported_plans_are_refused() -> None:
     with pytest.raises(TimeOutOfRangeError):
         fast.evaluate(3.5)
     p = section4()
-    refined = dataclasses.replace(p, chained=refine(p.chained, degree=8))
-    with pytest.raises(InvalidInputError, match="ChainedPlan"):
-        PointwiseArmPlan(refined)
+    other = dataclasses.replace(p, chained=object())
+    with pytest.raises(InvalidInputError, match="ChainedPlan or a RefinedPlan"):
+        PointwiseArmPlan(other)
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_refined_plans_pointwise_match_vectorised(smooth: bool) -> None:
+    p = section4()
+    refined = dataclasses.replace(p, chained=refine(p.chained, degree=10, smooth=smooth))
+    assert_paths_agree(refined, np.union1d(np.linspace(0.0, 3.0, 257), [0.0, 3.0]))
 
 
 def test_unreachable_times_raise_in_both_paths() -> None:
@@ -256,7 +263,7 @@ def test_generic_path_for_other_chained_plans_agrees(section4_fast) -> None:
     assert slow.final_error_chi < 1e-7
 
 
-def test_refined_plan_is_validated_through_plan_evaluate() -> None:
+def test_refined_plan_is_validated_pointwise_and_lands() -> None:
     p = section4()
     refined = dataclasses.replace(p, chained=refine(p.chained, degree=8))
     result = simulate_arm(refined, refined.chained.sample_times(10))
