@@ -217,7 +217,14 @@ def _build_chained(
             start, goal, duration, request.select, forms=forms, feasible=feasible
         )
         return _finish(request, selection.plan, _selection_body(selection))
-    seed = plan(
+    return _finish(request, _requested_plan(request, start, goal, duration), None)
+
+
+def _requested_plan(
+    request: ChainedFormRequest | ManipulatorRequest, start: Any, goal: Any, duration: float
+) -> ChainedPlan:
+    """The holonomy plan with the request's own form, sign, ratio and phase order."""
+    return plan(
         start,
         goal,
         duration,
@@ -226,7 +233,6 @@ def _build_chained(
         ratio=request.ratio,
         phase_order=request.phase_order,
     )
-    return _finish(request, seed, None)
 
 
 def _limits_body(report: LimitReport, open_duration: bool) -> dict[str, Any]:
@@ -618,15 +624,7 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
         if not chart:  # the path, so the best chart, does not depend on the duration
 
             def seed_planner(xi0: FloatArray, xi1: FloatArray) -> ChainedPlan:
-                return plan(
-                    xi0,
-                    xi1,
-                    duration,
-                    form=_form(request),
-                    sign=request.holonomy.sign,
-                    ratio=request.ratio,
-                    phase_order=request.phase_order,
-                )
+                return _requested_plan(request, xi0, xi1, duration)
 
             chart.append(resolve_chart(ends, request.chart_rotation, seed_planner))
         phi = chart[0]
