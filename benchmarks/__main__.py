@@ -319,16 +319,19 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
         prof = profiling.profile(lambda: inprocess.validated_plan(case), calls=calls)
         prof["title"] = f"validated plan, case {worst}"
         if case.is_arm:
-            evaluate, n_eval = profiling.cumulative(prof, "arm_plan.py")
+            rhs, n_eval = profiling.cumulative(prof, "(rhs)")
             ivp, _ = profiling.cumulative(prof, "solve_ivp")
             prof["explanation"] = (
-                f"The full-dynamics check calls `ArmPlan.evaluate` (IK, Jacobians, inverse "
-                f"dynamics on one sample) inside every right-hand-side evaluation of DOP853 at "
-                f"1e-12: {n_eval / calls:.0f} calls per plan, {report.t(evaluate / calls)} of "
-                f"the {report.t(prof['seconds_per_call_profiled'])} (solve_ivp in total "
-                f"{report.t(ivp / calls)}), i.e. about {report.t(evaluate / max(n_eval, 1))} "
-                "of Python per evaluation. The chained-form plan and its own validation are "
-                "a few ms of it."
+                "The full-dynamics check evaluates the planned torques (chained closed form, "
+                "IK, joint rates and accelerations, inverse dynamics) and the forward "
+                "dynamics in Python floats (`planner.pointwise`) inside every right-hand-side "
+                f"evaluation of DOP853 at 1e-12: {n_eval / calls:.0f} evaluations per plan, "
+                f"{report.t(rhs / calls)} of the {report.t(prof['seconds_per_call_profiled'])} "
+                f"(solve_ivp in total {report.t(ivp / calls)}), i.e. about "
+                f"{report.t(rhs / max(n_eval, 1))} per evaluation under the profiler; the "
+                "rest is scipy's own stepper. It needs that many evaluations because the "
+                "arm's dynamics at 1e-12 take ~400 steps of 12 stages; compiled code (or a "
+                "looser tolerance) is what would close the remaining gap."
             )
         else:
             ivp, _ = profiling.cumulative(prof, "solve_ivp")
@@ -355,7 +358,7 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
         parts = {
             "planning + sampling + validation": profiling.cumulative(prof, "simulate.py")[0],
             "MCAP log": profiling.cumulative(prof, "write_plan_log")[0],
-            "store put (fsyncs, size scan)": profiling.cumulative(prof, "store.py:254(put)")[0],
+            "store put (syncs)": profiling.cumulative(prof, "store.py")[0],
             "JSON body": profiling.cumulative(prof, "canonical_json")[0],
         }
         route, _ = profiling.cumulative(prof, "create_plan")
@@ -371,10 +374,10 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
         prof["title"] = "POST /plan route (case A, distinct), called in-process"
         prof["explanation"] = (
             f"The route costs {report.t(route / calls)} per request under the profiler, of "
-            f"which {share}. Validation is the one simulate call; the "
-            "MCAP writer adds one message per sample and channel; the store fsyncs three "
-            "files and the shard directory twice per plan and re-scans the whole store for "
-            "its size bound after every put (so a put gets slower as the store fills). "
+            f"which {share}. Validation is the one simulate call (scipy's DOP853 stepper "
+            "in Python, ~2000 right-hand sides at 1e-12); the MCAP log is packed in bulk; "
+            "the store fdatasyncs three files and fsyncs the shard directory once per plan "
+            "(its size is a running total, not a rescan). "
             f"Server CPU per request measured under load (lowest over concurrency): "
             f"{cpu_text}: a plan is that many /healthz requests of work, which bounds the "
             "throughput share whatever the worker count."
