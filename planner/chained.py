@@ -41,7 +41,16 @@ def dynamics(z: FloatArray, u: FloatArray) -> FloatArray:
     -------
     ndarray, shape (6,)
     """
-    return np.array([z[3], z[4], z[5], u[0], u[1], z[1] * u[0]])
+    _, x2, _, v1, v2, v3 = z.tolist()
+    u1, u2 = u.tolist()
+    return np.array(dynamics_terms(x2, v1, v2, v3, u1, u2))
+
+
+def dynamics_terms(
+    xi2: float, v1: float, v2: float, v3: float, u1: float, u2: float
+) -> tuple[float, float, float, float, float, float]:
+    """:func:`dynamics` on floats: ``(xi1', xi2', xi3', u1, u2, xi2 u1)`` from xi2, xi', u."""
+    return (v1, v2, v3, u1, u2, xi2 * u1)
 
 
 def propagate(

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
 from planner.arguments import positive_scalar
-from planner.chained import dynamics
+from planner.chained import dynamics, dynamics_terms
 from planner.errors import InvalidInputError
 from planner.plan import ChainedPlan, Segment
 from planner.refine import RefinedPlan
@@ -83,13 +83,15 @@ def tolerance(value: float, name: str) -> float:
 
 def _segment_inputs(segment: Segment, omega: float) -> Callable[[float, FloatArray], FloatArray]:
     """The ODE right-hand side with the segment's inputs, as solve_ivp wants it."""
-    a = np.array(segment.u_sin)
-    b = np.array(segment.u_cos)
+    a1, a2 = segment.u_sin
+    b1, b2 = segment.u_cos
     t0 = segment.t_start
 
-    def rhs(t: float, z: FloatArray) -> FloatArray:
+    def rhs(t: float, z: FloatArray) -> FloatArray:  # floats: no per-call array arithmetic
         wt = omega * (t - t0)
-        return dynamics(z, a * math.sin(wt) + b * math.cos(wt))
+        s, c = math.sin(wt), math.cos(wt)
+        _, x2, _, v1, v2, v3 = z.tolist()
+        return np.array(dynamics_terms(x2, v1, v2, v3, a1 * s + b1 * c, a2 * s + b2 * c))
 
     return rhs
 

@@ -6,6 +6,7 @@ limits, assembles the JSON body, and samples the signals for the MCAP log.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -58,8 +59,9 @@ FloatArray = NDArray[np.float64]
 HOLONOMY_NAMES: tuple[str, ...] = tuple(HOLONOMY_FORMS)
 
 
+@functools.cache
 def holoplan_version() -> str:
-    """Installed distribution version (part of every plan id)."""
+    """Installed distribution version (part of every plan id); read once per process."""
     try:
         return version("holoplan")
     except PackageNotFoundError:  # pragma: no cover - running from a bare checkout
