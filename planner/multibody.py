@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.integrate import solve_ivp
 
 from planner.arm_plan import ArmPlan
 from planner.errors import PlannerError, ValidationTimeoutError
@@ -31,9 +30,14 @@ from planner.manipulator import jacobian, task_pose
 from planner.plan import ChainedPlan
 from planner.pointwise import PointwiseArmPlan, joint_accelerations
 from planner.refine import RefinedPlan
-from planner.simulate import DEFAULT_ATOL, DEFAULT_RTOL, tolerance
+from planner.simulate import (
+    DEFAULT_ATOL,
+    DEFAULT_RTOL,
+    IntegrationStoppedError,
+    integrate_pieces,
+    tolerance,
+)
 from planner.trajectory import evaluation_times
-from planner.trajectory import with_end as _with_end
 
 FloatArray = NDArray[np.float64]
 
@@ -44,10 +48,6 @@ make the dynamics stiff and DOP853 would otherwise crawl for minutes)."""
 
 DEADLINE_CHECK_EVERY = 64
 """Right-hand-side evaluations between two looks at the clock."""
-
-
-class _BudgetExceededError(Exception):
-    """Raised inside the right-hand side when the evaluation budget is spent."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,7 +169,7 @@ def simulate_arm(
     def rhs(t: float, y: FloatArray) -> FloatArray:
         calls[0] += 1
         if calls[0] > max_nfev:
-            raise _BudgetExceededError
+            raise IntegrationStoppedError(f"gave up after {max_nfev} evaluations")
         if (
             deadline is not None
             and calls[0] % DEADLINE_CHECK_EVERY == 0
@@ -184,36 +184,17 @@ def simulate_arm(
         a1, a2, a3 = joint_accelerations(constants, (q1, q2, q3), (w1, w2, w3), (tau1, tau2, 0.0))
         return np.array([w1, w2, w3, a1, a2, a3])
 
-    y = np.concatenate([plan.start_q, np.zeros(3)])
-    out = np.empty((t_out.size, 6))
-    out[t_out <= 0.0] = y
-    nfev, success, message = 0, True, "ok"
-    pieces = _pieces(chained)
-    for name, t_start, t_end in pieces:
-        inside = (t_out > t_start) & (t_out <= t_end)
-        try:
-            sol = solve_ivp(
-                rhs,
-                (t_start, t_end),
-                y,
-                method="DOP853",
-                rtol=rtol,
-                atol=atol,
-                t_eval=_with_end(t_out[inside], t_end),
-            )
-        except _BudgetExceededError:
-            success, message = False, f"{name}: gave up after {max_nfev} evaluations"
-            nfev = max_nfev
-            break
-        nfev += int(sol.nfev)
-        if sol.status != 0:
-            success, message = False, f"{name}: {sol.message}"
-            break
-        if inside.any():
-            out[inside] = sol.y.T[: int(inside.sum())]
-        y = sol.y[:, -1]  # t_eval ends at t_end: the restart state
-    if not pieces:
-        out[:] = y
+    run = integrate_pieces(
+        [(name, t_start, t_end, rhs) for name, t_start, t_end in _pieces(chained)],
+        np.concatenate([plan.start_q, np.zeros(3)]),
+        t_out,
+        rtol=rtol,
+        atol=atol,
+    )
+    success = run.failure is None
+    message = run.failure or "ok"
+    out, y = run.states, run.final
+    nfev = max_nfev if calls[0] > max_nfev else run.nfev  # a budget stop: all of it
     planned = plan.evaluate(t_out)
     passive = float(np.max(np.abs(planned.tau[:, 2])))
     if not success:

@@ -10,7 +10,7 @@ polynomial piece over the whole motion, integrated in one go from its inputs alo
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,6 +119,71 @@ def _pieces(plan: ChainedPlan | RefinedPlan) -> list[_Piece]:
     ]
 
 
+class IntegrationStoppedError(Exception):
+    """Raised by a right-hand side to end :func:`integrate_pieces` with a failure.
+
+    Its message becomes the run's failure text (prefixed by the piece's name).
+    """
+
+
+@dataclass(frozen=True, eq=False)
+class PiecewiseRun:
+    """Outcome of :func:`integrate_pieces`.
+
+    Attributes
+    ----------
+    states : ndarray, shape (N, n)
+        The state at each output time; NaN at times after a failure.
+    final : ndarray, shape (n,)
+        The state at the end of the last piece integrated in full.
+    nfev : int
+        Right-hand-side evaluations of the pieces that finished (or failed in scipy).
+    failure : str or None
+        ``"<piece>: <message>"`` of the first failure, or None.
+    """
+
+    states: FloatArray
+    final: FloatArray
+    nfev: int
+    failure: str | None
+
+
+def integrate_pieces(
+    pieces: Sequence[_Piece], y0: FloatArray, t_out: FloatArray, *, rtol: float, atol: float
+) -> PiecewiseRun:
+    """DOP853 over consecutive pieces, restarting at every boundary.
+
+    Each piece ``(name, t_start, t_end, rhs)`` is integrated from the state at the end
+    of the previous one (never from its last output time), and the state is recorded at
+    the sorted ``t_out`` (N,) that fall in ``(t_start, t_end]`` (times <= 0: ``y0``).
+    """
+    states = np.full((t_out.size, y0.size), np.nan)
+    states[t_out <= 0.0] = y0
+    y, nfev = y0, 0
+    for name, t_start, t_end, rhs in pieces:
+        inside = (t_out > t_start) & (t_out <= t_end)
+        try:
+            sol = solve_ivp(
+                rhs,
+                (t_start, t_end),
+                y,
+                method="DOP853",
+                rtol=rtol,
+                atol=atol,
+                t_eval=_with_end(t_out[inside], t_end),
+            )
+        except IntegrationStoppedError as stop:
+            return PiecewiseRun(states, y, nfev, f"{name}: {stop}")
+        nfev += int(sol.nfev)
+        if sol.status != 0:
+            return PiecewiseRun(states, y, nfev, f"{name}: {sol.message}")
+        states[inside] = sol.y.T[: int(inside.sum())]
+        y = sol.y[:, -1]  # t_eval ends at t_end: the restart state
+    if not pieces:
+        states[:] = y
+    return PiecewiseRun(states, y, nfev, None)
+
+
 def simulate(
     plan: ChainedPlan | RefinedPlan,
     times: ArrayLike | None = None,
@@ -144,33 +209,12 @@ def simulate(
     rtol = tolerance(rtol, "rtol")
     atol = tolerance(atol, "atol")
     t_out = np.sort(plan.boundaries if times is None else evaluation_times(times, plan.duration))
-    z = np.concatenate([plan.start, np.zeros(3)])
-    state = np.empty((t_out.size, 6))
-    state[t_out <= 0.0] = z
-    nfev = 0
-    success, message = True, "ok"
-    pieces = _pieces(plan)
-    for name, t_start, t_end, rhs in pieces:
-        inside = (t_out > t_start) & (t_out <= t_end)
-        sol = solve_ivp(
-            rhs,
-            (t_start, t_end),
-            z,
-            method="DOP853",
-            rtol=rtol,
-            atol=atol,
-            t_eval=_with_end(t_out[inside], t_end),
-        )
-        nfev += int(sol.nfev)
-        if sol.status != 0:
-            success, message = False, f"{name}: {sol.message}"
-            state[t_out > t_start] = np.nan
-            break
-        if inside.any():
-            state[inside] = sol.y.T[: int(inside.sum())]
-        z = sol.y[:, -1]  # t_eval ends at t_end: the restart state
-    if not pieces:
-        state[:] = z
+    run = integrate_pieces(
+        _pieces(plan), np.concatenate([plan.start, np.zeros(3)]), t_out, rtol=rtol, atol=atol
+    )
+    success = run.failure is None
+    message = run.failure or "ok"
+    state, z, nfev = run.states, run.final, run.nfev
     final = z if success else np.full(6, np.nan)
     goal = np.concatenate([plan.goal, np.zeros(3)])
     final_error = float(np.max(np.abs(final - goal))) if success else math.inf
