@@ -10,11 +10,12 @@ checks the transform.
 Angles: the orientation chart of (68) needs ``|theta| < pi/2``. A pose given by joint
 angles uses ``theta = q1 + q2 + q3`` wrapped to ``(-pi, pi]``; the joint trajectory keeps
 the caller's multiples of ``2 pi`` so it starts exactly at the given ``q``. ``q1`` is
-continuous along the motion as long as it stays within ``pi`` of its start.
+continuous along the whole motion (:attr:`ArmPlan.q1_track`), however far it turns.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -47,6 +48,7 @@ from planner.manipulator import (
 )
 from planner.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
 from planner.refine import RefinedPlan
+from planner.trajectory import Trajectory
 from planner.transform import chained_from_task, task_acceleration, task_from_chained
 
 FloatArray = NDArray[np.float64]
@@ -58,6 +60,10 @@ DEFAULT_THETA_MARGIN = 1e-2
 ChartRotation = float | Literal["auto"] | None
 """A fixed chart rotation (rad), ``"auto"`` (maximise the theta margin), or ``None``
 (no rotation if the fixed chart can take start and goal, else ``"auto"``)."""
+Q1_TRACK_SAMPLES = 4097
+"""Times on which q1 is tracked to pick its 2 pi branch (it must turn less than pi
+between neighbours: ~770 rad over the motion)."""
+TWO_PI = 2.0 * math.pi
 CHART_SEARCH_POINTS = 49
 """Rotations tried, evenly over pi, around the mean orientation of start and goal."""
 CHART_SEARCH_SAMPLES = 257
@@ -165,24 +171,61 @@ class ArmPlan:
         final: FloatArray = self.evaluate(self.duration).q[0]
         return final
 
-    def joint_path(self, chi: FloatArray) -> FloatArray:
-        """Joint angles along task poses ``chi`` (N, 3), continuous from ``start_q``.
+    def _ik(self, chi: FloatArray) -> FloatArray:
+        try:
+            return joint_angles(self.arm, chi, elbow=self.elbow)
+        except UnreachablePoseError as exc:
+            raise MotionUnreachableError(
+                f"the motion leaves the arm's workspace: {exc}", argument=None
+            ) from None
+
+    @functools.cached_property
+    def q1_track(self) -> tuple[FloatArray, FloatArray]:
+        """(t, q1): q1 along the motion on a grid of :data:`Q1_TRACK_SAMPLES` times plus
+        the boundaries, unwrapped from ``start_q`` (IK angles, before ``q_offset``).
+
+        IK gives q1 modulo 2 pi; at any time the branch used is the one nearest this
+        track, so q1 is continuous however far it turns.
+
+        Raises
+        ------
+        MotionUnreachableError
+            The motion leaves the workspace somewhere.
+        """
+        t = np.union1d(np.linspace(0.0, self.duration, Q1_TRACK_SAMPLES), self.chained.boundaries)
+        q1 = self._ik(self._task(t)[0])[:, 0]
+        q1_start = self.start_q[0] - self.q_offset[0]
+        q1[0] = q1[0] + TWO_PI * round((q1_start - q1[0]) / TWO_PI)
+        return t, np.unwrap(q1)
+
+    def joint_path(self, t: FloatArray, chi: FloatArray) -> FloatArray:
+        """Joint angles at times ``t`` (N,) on task poses ``chi`` (N, 3), continuous from
+        ``start_q`` (q1 on the branch nearest :attr:`q1_track`).
 
         Raises
         ------
         MotionUnreachableError, ArmSingularityError
         """
-        try:
-            q = joint_angles(self.arm, chi, elbow=self.elbow)
-        except UnreachablePoseError as exc:
-            raise MotionUnreachableError(
-                f"the motion leaves the arm's workspace: {exc}", argument=None
-            ) from None
-        q1_ref = self.start_q[0] - self.q_offset[0]
-        q[:, 0] = q1_ref + _wrap(q[:, 0] - q1_ref)
+        q = self._ik(chi)
+        track_t, track_q1 = self.q1_track
+        reference = np.interp(t, track_t, track_q1)
+        q[:, 0] += TWO_PI * np.round((reference - q[:, 0]) / TWO_PI)
         q[:, 2] = chi[:, 2] - q[:, 0] - q[:, 1]
         q += self.q_offset
         return q
+
+    def _task(self, t: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, Trajectory]:
+        """(chi, chi', chi'', chained trajectory) at times ``t``, task frame."""
+        traj = self.chained.evaluate(t)
+        k = self.arm.percussion
+        chi, chi_dot = task_from_chained(traj.xi, traj.xi_dot, percussion=k)
+        chi_ddot = task_acceleration(traj.xi, traj.xi_dot, traj.u)
+        phi = self.chart_rotation
+        if phi != 0.0:
+            chi = from_chart(chi, phi)
+            chi_dot = rate_from_chart(chi_dot, phi)
+            chi_ddot = rate_from_chart(chi_ddot, phi)
+        return chi, chi_dot, chi_ddot, traj
 
     def evaluate(self, t: ArrayLike) -> ArmTrajectory:
         """Exact task, joint and chained states and torques at times ``t`` (s).
@@ -203,16 +246,8 @@ class ArmPlan:
         ArmSingularityError
             The arm is singular (|sin q2| < 1e-9) at one of the times.
         """
-        traj = self.chained.evaluate(t)
-        k = self.arm.percussion
-        chi, chi_dot = task_from_chained(traj.xi, traj.xi_dot, percussion=k)
-        chi_ddot = task_acceleration(traj.xi, traj.xi_dot, traj.u)
-        phi = self.chart_rotation
-        if phi != 0.0:
-            chi = from_chart(chi, phi)
-            chi_dot = rate_from_chart(chi_dot, phi)
-            chi_ddot = rate_from_chart(chi_ddot, phi)
-        q = self.joint_path(chi)
+        chi, chi_dot, chi_ddot, traj = self._task(t)
+        q = self.joint_path(traj.t, chi)
         q[traj.t == 0.0] = self.start_q  # exactly as given, not an FK/IK round trip
         margin = np.abs(np.sin(q[:, 1]))
         if np.any(margin < SINGULAR_MARGIN):

@@ -88,11 +88,6 @@ class ArmPoint(NamedTuple):
     tau: Vector
 
 
-def _wrap(angle: float) -> float:
-    """:func:`planner.charts.wrap_angle` of one float: to [-pi, pi), rad."""
-    return (angle + math.pi) % _TWO_PI - math.pi
-
-
 State = tuple[float, float, float, float, float, float]
 """(xi1, xi2, xi3, xi1', xi2', xi3') in floats."""
 
@@ -143,7 +138,9 @@ class PointwiseArmPlan:
         self._sign = _ELBOW_SIGNS[plan.elbow]
         self._start_q: Vector = tuple(plan.start_q.tolist())
         self._offset: Vector = tuple(plan.q_offset.tolist())
-        self._q1_ref = float(plan.start_q[0] - plan.q_offset[0])
+        track_t, track_q1 = plan.q1_track
+        self._track_t: list[float] = track_t.tolist()
+        self._track_q1: list[float] = track_q1.tolist()
         phi = float(plan.chart_rotation)
         self._phi = phi
         self._cos_phi, self._sin_phi = math.cos(phi), math.sin(phi)
@@ -199,7 +196,7 @@ class PointwiseArmPlan:
             x_ddot, y_ddot = c * x_ddot - s * y_ddot, s * x_ddot + c * y_ddot
         chi_dot = (x_dot, y_dot, theta_dot)
         chi_ddot = (x_ddot, y_ddot, theta_ddot)
-        q = self._start_q if t == 0.0 else self._joint_path(x, y, theta)
+        q = self._start_q if t == 0.0 else self._joint_path(t, x, y, theta)
         angles = angle_terms(math, *q)
         if abs(angles[6]) < SINGULAR_MARGIN:
             raise ArmSingularityError(
@@ -212,7 +209,13 @@ class PointwiseArmPlan:
         tau = inverse_dynamics_terms(inertia, bias, q_ddot)
         return ArmPoint(t, xi, xi_dot, u, (x, y, theta), chi_dot, chi_ddot, q, q_dot, q_ddot, tau)
 
-    def _joint_path(self, x: float, y: float, theta: float) -> Vector:
+    def _q1_reference(self, t: float) -> float:
+        """:attr:`ArmPlan.q1_track` interpolated at ``t`` (as ``numpy.interp``)."""
+        ts, qs = self._track_t, self._track_q1
+        k = min(max(bisect_right(ts, t) - 1, 0), len(ts) - 2)
+        return qs[k] + (qs[k + 1] - qs[k]) * (t - ts[k]) / (ts[k + 1] - ts[k])
+
+    def _joint_path(self, t: float, x: float, y: float, theta: float) -> Vector:
         """:meth:`ArmPlan.joint_path` of one task pose: IK, q1 unwrapped, 2 pi offsets."""
         arm = self.constants
         px, py, r = wrist_terms(math, arm, x, y, theta)
@@ -222,7 +225,7 @@ class PointwiseArmPlan:
                 argument=None,
             )
         q1, q2, _ = elbow_terms(math, arm, self._sign, px, py, r, theta)
-        q1 = self._q1_ref + _wrap(q1 - self._q1_ref)
+        q1 += _TWO_PI * round((self._q1_reference(t) - q1) / _TWO_PI)
         q3 = theta - q1 - q2
         o1, o2, o3 = self._offset
         return q1 + o1, q2 + o2, q3 + o3

@@ -200,3 +200,19 @@ def test_deadline_raises_instead_of_returning_a_partial_result() -> None:
 
     with pytest.raises(ValidationTimeoutError):
         simulate_arm(section4("a=b"), deadline=time.monotonic() - 1.0)
+
+
+def test_q1_stays_continuous_when_it_turns_past_pi() -> None:
+    # Regression: q1 used to be kept within pi of its start, so a motion whose q1 swings
+    # further jumped by 2 pi in q1 and q3 (and the validation ended 2 pi away).
+    p = plan_arm(ARM, TaskPose(0, 0, 0), TaskPose(1, 1, 0), 3.0, form="43")
+    t = np.linspace(0.0, 3.0, 3001)
+    traj = p.evaluate(t)
+    assert np.ptp(traj.q[:, 0]) > math.pi  # it does turn that far
+    steps = np.abs(np.diff(traj.q, axis=0))
+    assert np.max(steps) < 0.05  # 1 ms apart: no jump
+    np.testing.assert_allclose(
+        np.diff(traj.q, axis=0), 0.5 * (traj.q_dot[1:] + traj.q_dot[:-1]) * 1e-3, atol=1e-4
+    )
+    result = simulate_arm(p, p.chained.sample_times(20))
+    assert result.success and result.final_error_q < 1e-8

@@ -186,21 +186,15 @@ def test_refined_plans_pointwise_match_vectorised(smooth: bool) -> None:
     assert_paths_agree(refined, np.union1d(np.linspace(0.0, 3.0, 257), [0.0, 3.0]))
 
 
-def test_unreachable_times_raise_in_both_paths() -> None:
-    """Where ArmPlan.evaluate raises, so does the pointwise path, with the same error."""
+def test_unreachable_motions_raise_in_both_paths() -> None:
+    """A motion that leaves the workspace somewhere has no continuous q1 track: both paths
+    refuse it, at every time, with the same error."""
     p = plan_arm(ARM, TaskPose(0, 0, 0), TaskPose(1, 1, 0), 3.0, form="48", ratio=1e4)
-    fast = PointwiseArmPlan(p)
-    raised = 0
-    for t in np.linspace(0, 3, 61).tolist():
-        try:
+    with pytest.raises(MotionUnreachableError, match="leaves the arm's workspace"):
+        PointwiseArmPlan(p)
+    for t in (0.0, 1.5, 3.0):
+        with pytest.raises(MotionUnreachableError, match="leaves the arm's workspace"):
             p.evaluate(t)
-        except MotionUnreachableError:
-            raised += 1
-            with pytest.raises(MotionUnreachableError, match="leaves the arm's workspace"):
-                fast.evaluate(t)
-        else:
-            fast.evaluate(t)
-    assert raised > 0
 
 
 @given(
