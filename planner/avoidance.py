@@ -28,7 +28,7 @@ from planner.holonomy import SIGNS
 from planner.manipulator import joint_angles
 from planner.obstacles import Clearance, Obstacle, clearance
 from planner.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
-from planner.selection import Candidate
+from planner.selection import TIE_RTOL, Candidate, first_of_best
 
 FloatArray = NDArray[np.float64]
 
@@ -75,6 +75,22 @@ def _times(p: ArmPlan, n: int) -> FloatArray:
 
 def _clearance(p: ArmPlan, obstacles: Sequence[Obstacle], n: int) -> Clearance:
     return clearance(p.arm, p.evaluate(_times(p, n)).q, obstacles)
+
+
+def _ranked(usable: list[int], screened: list[float], found: list[Candidate]) -> list[int]:
+    """Candidates by clearance (largest first), ties within TIE_RTOL by effort, then index.
+
+    Tolerant ties keep the order independent of the duration (rounding changes with it).
+    """
+    if not usable:
+        return []
+    best = max(screened[k] for k in usable)
+    tied = [k for k in usable if screened[k] >= best - TIE_RTOL * abs(best)]
+    first = first_of_best([found[k].effort for k in tied], tied)
+    rest = sorted(
+        (k for k in usable if k != first), key=lambda k: (-screened[k], found[k].effort, k)
+    )
+    return [first, *rest]
 
 
 def avoid_obstacles(
@@ -145,10 +161,7 @@ def avoid_obstacles(
         screened.append(float(distance))
         plans.append(arm_plan)
         seeds.append(chained)
-    ranked = sorted(
-        (k for k, c in enumerate(found) if c.feasible),
-        key=lambda k: (-screened[k], found[k].effort, k),
-    )
+    ranked = _ranked([k for k, c in enumerate(found) if c.feasible], screened, found)
     for k in ranked:
         chosen_plan = plans[k]
         assert chosen_plan is not None

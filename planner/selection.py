@@ -166,5 +166,21 @@ def select_plan(
         raise MotionUnreachableError(
             f"none of the {len(found)} candidate plans can be followed", argument="select"
         )
-    chosen = min(usable, key=lambda k: (found[k].cost(rule), k))
+    chosen = first_of_best([found[k].cost(rule) for k in usable], usable)
     return Selection(plans[chosen], rule, tuple(found), chosen)
+
+
+TIE_RTOL = 1e-9
+"""Costs within this relative distance of the best count as tied (then the first wins).
+
+Tied candidates (both signs, several orders) differ only by rounding, and rounding
+changes with the duration; without the band the choice could change between the scout
+plan of an open duration and the final one, whose path would then not be the one the
+duration was computed for."""
+
+
+def first_of_best(costs: Sequence[float], indices: Sequence[int]) -> int:
+    """The first of ``indices`` whose cost is within :data:`TIE_RTOL` of the least."""
+    best = min(costs)
+    band = best + TIE_RTOL * abs(best)
+    return next(k for k, c in zip(indices, costs, strict=True) if c <= band)

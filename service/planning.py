@@ -139,7 +139,7 @@ def check_options(request: ChainedFormRequest | ManipulatorRequest) -> None:
     elif (
         request.smooth
         and not request.refine
-        and "holonomy" in sent
+        and _form_sent(request)
         and request.holonomy.form not in SMOOTH_FORMS
     ):
         raise _conflict(
@@ -147,19 +147,35 @@ def check_options(request: ChainedFormRequest | ManipulatorRequest) -> None:
             f"{list(SMOOTH_FORMS)} (or 'select', or 'refine')",
             "holonomy",
         )
-    if request.duration is None and request.limits is None:
+    if isinstance(request, ManipulatorRequest) and request.obstacles:
+        sign_sent = "holonomy" in sent and "sign" in request.holonomy.model_fields_set
+        for name, given in (("ratio", "ratio" in sent), ("holonomy", sign_sent)):
+            if given:
+                raise _conflict(
+                    "with obstacles the ratio and the sign are chosen for clearance: leave "
+                    f"'{'holonomy.sign' if name == 'holonomy' else name}' out of the request",
+                    name,
+                )
+    bounded = request.limits is not None and any(
+        v is not None for v in request.limits.model_dump().values()
+    )
+    if request.duration is None and not bounded:
         raise ServiceError(
             422,
             "duration_required",
-            "give a duration, or limits from which the shortest duration is computed",
+            "give a duration, or limits (at least one bound) from which the shortest "
+            "duration is computed",
             argument="duration",
         )
 
 
+def _form_sent(request: ChainedFormRequest | ManipulatorRequest) -> bool:
+    return "holonomy" in request.model_fields_set and "form" in request.holonomy.model_fields_set
+
+
 def _form(request: ChainedFormRequest | ManipulatorRequest) -> str:
     """The holonomy form to plan with when nothing is selected."""
-    sent = "holonomy" in request.model_fields_set
-    if request.smooth and not request.refine and not sent:
+    if request.smooth and not request.refine and not _form_sent(request):
         return SMOOTH_FORMS[0]
     return request.holonomy.form
 

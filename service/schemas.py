@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
 
 from planner.holonomy import DEFAULT_FORM, HOLONOMY_FORMS
 from planner.manipulator import DEFAULT_BASE, DEFAULT_LINK, PAPER_LINK3
@@ -73,13 +73,13 @@ class _PlanOptions(BaseModel):
         "(max of max|u1|, max|u2|). Then 'holonomy', 'ratio' and 'phase_order' must be "
         "left out. Every candidate is reported in 'selection'.",
     )
-    smooth: bool = Field(
+    smooth: StrictBool = Field(
         False,
         description="Inputs with no jumps: restricts 'select' to smooth forms, makes "
         "'refine' start and end at zero input, and without either uses the smooth form "
         "'rectangle' (an explicit non-smooth form is refused).",
     )
-    refine: bool = Field(
+    refine: StrictBool = Field(
         False,
         description="Effort-optimal refinement: starting from the holonomy plan, minimise "
         "the integral of u1^2 + u2^2 over Chebyshev-polynomial inputs that land exactly "

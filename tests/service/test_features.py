@@ -138,10 +138,11 @@ def test_rotated_chart_plans_80_to_100_degrees(client) -> None:
 
 
 OBSTACLE = {"type": "circle", "center": [1.6, 0.1], "radius": 0.08}
+AROUND = SECTION4 | {"holonomy": {"form": "48"}}  # the sign is chosen with obstacles
 
 
 def test_obstacles_choose_a_collision_free_ratio(client) -> None:
-    data = _post(client, SECTION4 | {"obstacles": [OBSTACLE]})
+    data = _post(client, AROUND | {"obstacles": [OBSTACLE]})
     sel = data["selection"]
     assert sel["criterion"] == "clearance"
     default = [c for c in sel["candidates"] if c["ratio"] == 1.0 and c["sign"] == "upper"]
@@ -168,23 +169,23 @@ def test_obstacles_choose_a_collision_free_ratio(client) -> None:
 def test_obstacles_that_block_everything_or_the_start_are_refused(client) -> None:
     start = _post(
         client,
-        SECTION4 | {"obstacles": [{"type": "circle", "center": [0, 0], "radius": 0.1}]},
+        AROUND | {"obstacles": [{"type": "circle", "center": [0, 0], "radius": 0.1}]},
         status=422,
     )
     assert start["code"] == "collision" and start["argument"] == "start"
     wall = {"type": "polygon", "vertices": [[0.5, -0.02], [0.54, -0.02], [0.54, 0.02], [0.5, 0.02]]}
-    blocked = _post(client, SECTION4 | {"obstacles": [wall]}, status=422)
+    blocked = _post(client, AROUND | {"obstacles": [wall]}, status=422)
     assert (blocked["code"], blocked["argument"]) == ("collision", "obstacles")
     bad = _post(
         client,
-        SECTION4 | {"obstacles": [{"type": "polygon", "vertices": [[0, 0], [1, 0], [2, 0]]}]},
+        AROUND | {"obstacles": [{"type": "polygon", "vertices": [[0, 0], [1, 0], [2, 0]]}]},
         status=422,
     )
     assert bad["code"] == "invalid_input"
 
 
 def test_the_log_records_the_choices_and_draws_the_obstacles(client, tmp_path) -> None:
-    data = _post(client, SECTION4 | {"obstacles": [OBSTACLE]})
+    data = _post(client, AROUND | {"obstacles": [OBSTACLE]})
     log = client.get(data["log_url"]).content
     _, messages, _, metadata, _ = read_log(log)
     plan = metadata["plan"]
@@ -204,3 +205,41 @@ def test_the_log_records_the_choices_and_draws_the_obstacles(client, tmp_path) -
         report = mcap_doctor(tool, path)
         assert report["returncode"] == 0, report["findings"]
         assert report["summary"]["errors"] == 0 and report["summary"]["warnings"] == 0
+
+
+def test_obstacles_refuse_an_explicit_ratio_or_sign(client) -> None:
+    for extra, argument in (
+        ({"ratio": 2.0}, "ratio"),
+        ({"holonomy": {"form": "48", "sign": "upper"}}, "holonomy"),
+    ):
+        data = _post(client, AROUND | {"obstacles": [OBSTACLE]} | extra, status=422)
+        assert (data["code"], data["argument"]) == ("conflicting_options", argument)
+
+
+def test_review_findings_on_option_handling(client) -> None:
+    # smooth with a holonomy object that names only the sign: the smooth form is used
+    data = _post(client, CHAINED | {"smooth": True, "holonomy": {"sign": "lower"}})
+    assert data["schedule"]["form"] == "rectangle" and data["schedule"]["sign"] == "lower"
+    # an open duration with no bound at all has nothing to be derived from
+    body = {k: v for k, v in CHAINED.items() if k != "duration"}
+    assert _post(client, body | {"limits": {}}, status=422)["code"] == "duration_required"
+    # booleans are strict, like numbers
+    for field in ("smooth", "refine"):
+        assert _post(client, CHAINED | {field: 1}, status=422)["code"] == "request_invalid"
+
+
+@pytest.mark.parametrize(
+    ("goal", "limits"),
+    [
+        ({"x": 0.5, "y": 1.2, "theta": 0.3}, {"tau1_max": 20.0}),
+        ({"x": 1, "y": 1, "theta": 0}, {"q1_dot_max": 1.5}),
+    ],
+)
+def test_select_with_an_open_duration_keeps_its_choice(client, goal, limits) -> None:
+    # Regression: candidates tied to the last bit used to be ranked on rounding, which
+    # changes with the duration, so the final plan was not the one the duration was for.
+    body = {k: v for k, v in SECTION4.items() if k not in ("duration", "holonomy")}
+    data = _post(client, body | {"goal": goal, "select": "effort", "limits": limits})
+    report = data["limits"]
+    assert report["satisfied"] and report["duration_from_limits"]
+    assert max(b["utilization"] for b in report["bounds"]) == pytest.approx(1.0, rel=1e-8)
