@@ -7,10 +7,11 @@ clearance between the arm's links and the obstacles along the whole motion, and 
 the candidate with the largest clearance (ties: the least effort).
 
 Candidates are screened on :data:`SCREEN_SAMPLES` times plus every boundary; the best
-is then confirmed on a grid of :data:`CONFIRM_SAMPLES` times and, if a collision shows
-up there, the next best is tried. The caller checks the final plan again at its own
-sample times. Clearance is invariant under time scaling (the path does not change), so
-the choice does not depend on the duration.
+is then confirmed by :func:`certified_clearance` (a grid of :data:`CONFIRM_SAMPLES`
+times or finer, and a bound on how far the links move between its samples) and, unless
+that certifies it clear for all times, the next best is tried. The caller checks the
+final plan again at its own sample times. Clearance is invariant under time scaling
+(the path does not change), so the choice does not depend on the duration.
 """
 
 from __future__ import annotations
@@ -57,8 +58,8 @@ class Avoidance:
         Screening clearance of each candidate, m (0 for infeasible ones).
     chosen : int
         Index of the chosen candidate.
-    clearance : Clearance
-        The chosen plan's clearance on the confirmation grid.
+    clearance : CertifiedClearance
+        The chosen plan's clearance on the confirmation grid, with its lower bound.
     """
 
     plan: ArmPlan
@@ -66,7 +67,7 @@ class Avoidance:
     candidates: tuple[Candidate, ...]
     clearances: tuple[float, ...]
     chosen: int
-    clearance: Clearance
+    clearance: CertifiedClearance
 
 
 def _times(p: ArmPlan, n: int) -> FloatArray:
@@ -75,6 +76,54 @@ def _times(p: ArmPlan, n: int) -> FloatArray:
 
 def _clearance(p: ArmPlan, obstacles: Sequence[Obstacle], n: int) -> Clearance:
     return clearance(p.arm, p.evaluate(_times(p, n)).q, obstacles)
+
+
+MAX_CONFIRM_SAMPLES = 32769
+"""Finest grid :func:`certified_clearance` refines to (x4 per step from CONFIRM_SAMPLES)."""
+SPEED_SLACK = 1.05
+"""Factor on the sampled peak link-point speed: the speed between samples may be higher."""
+
+
+@dataclass(frozen=True, eq=False)
+class CertifiedClearance:
+    """Clearance on a grid, and a lower bound for every time in between.
+
+    Attributes
+    ----------
+    clearance : Clearance
+        On the grid ``times``.
+    times : ndarray, shape (N,)
+        s.
+    lower_bound : float
+        ``clearance.distance - SPEED_SLACK * v * dt / 2``, m: ``v`` bounds the speed of
+        every point of the links (``l1 |a1'| + l2 |a2'| + l3 |a3'|`` with ``a_k`` the
+        absolute link angles, at their sampled peaks) and ``dt`` is the largest grid
+        step, so no point is farther than ``v dt / 2`` from where a sample saw it.
+        ``> 0`` certifies the whole motion collision-free.
+    """
+
+    clearance: Clearance
+    times: FloatArray
+    lower_bound: float
+
+
+def certified_clearance(
+    p: ArmPlan, obstacles: Sequence[Obstacle], times: FloatArray | None = None
+) -> CertifiedClearance:
+    """Clearance of ``p`` on a grid (plus ``times``), refined until its lower bound is
+    positive, the grid touches an obstacle, or MAX_CONFIRM_SAMPLES is reached."""
+    lengths = np.array([link.length for link in p.arm.links])
+    n = CONFIRM_SAMPLES
+    while True:
+        grid = _times(p, n) if times is None else np.union1d(_times(p, n), times)
+        traj = p.evaluate(grid)
+        found = clearance(p.arm, traj.q, obstacles)
+        rates = np.max(np.abs(np.cumsum(traj.q_dot, axis=1)), axis=0)  # absolute link rates
+        speed = SPEED_SLACK * float(lengths @ rates)
+        lower = found.distance - 0.5 * speed * float(np.max(np.diff(grid)))
+        if lower > 0.0 or not found.collision_free or n >= MAX_CONFIRM_SAMPLES:
+            return CertifiedClearance(found, grid, lower)
+        n = 4 * (n - 1) + 1
 
 
 def _ranked(usable: list[int], screened: list[float], found: list[Candidate]) -> list[int]:
@@ -165,8 +214,8 @@ def avoid_obstacles(
     for k in ranked:
         chosen_plan = plans[k]
         assert chosen_plan is not None
-        confirmed = _clearance(chosen_plan, obstacles, CONFIRM_SAMPLES)
-        if confirmed.collision_free:
+        confirmed = certified_clearance(chosen_plan, obstacles)
+        if confirmed.lower_bound > 0.0:
             return Avoidance(chosen_plan, seeds[k], tuple(found), tuple(screened), k, confirmed)
         found[k] = replace(found[k], feasible=False)
     raise CollisionError(

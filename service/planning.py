@@ -31,14 +31,14 @@ from planner.arm_plan import (
 )
 from planner.arm_plan import JointPose as ArmJointPose
 from planner.arm_plan import TaskPose as ArmTaskPose
-from planner.avoidance import CONFIRM_SAMPLES, Avoidance, avoid_obstacles
+from planner.avoidance import Avoidance, avoid_obstacles, certified_clearance
 from planner.checks import OrientationCheck, arm_check, input_jumps, orientation_check
 from planner.errors import CollisionError
 from planner.holonomy import HOLONOMY_FORMS, SMOOTH_FORMS
 from planner.limits import LimitReport, arm_limits, chained_limits
 from planner.manipulator import Arm, Link
 from planner.multibody import simulate_arm
-from planner.obstacles import Circle, ConvexPolygon, Obstacle, clearance
+from planner.obstacles import Circle, ConvexPolygon, Obstacle
 from planner.refine import RefinedPlan, refine
 from planner.sampling import sample_count
 from planner.selection import PHASE_ORDERS, Candidate, Selection, select_plan
@@ -589,24 +589,25 @@ def _avoidance_selection(avoidance: Avoidance) -> dict[str, Any]:
 def _clearance_body(
     arm_plan: ArmPlan, obstacles: list[Obstacle], t: FloatArray, *, refined: bool
 ) -> dict[str, Any] | None:
-    """Clearance of the final plan on its samples and the confirmation grid; 422 if 0."""
+    """The final plan's certified clearance (samples plus a fine grid); 422 unless > 0."""
     if not obstacles:
         return None
-    times = np.union1d(t, np.linspace(0.0, arm_plan.duration, CONFIRM_SAMPLES))
-    result = clearance(arm_plan.arm, arm_plan.evaluate(times).q, obstacles)
-    if not result.collision_free:
-        assert result.sample is not None
+    certified = certified_clearance(arm_plan, obstacles, t)
+    result, times = certified.clearance, certified.times
+    assert result.sample is not None and result.link is not None
+    assert result.obstacle is not None
+    when = float(times[result.sample])
+    if certified.lower_bound <= 0.0:
+        what = "touches" if not result.collision_free else "cannot be certified clear of"
         raise CollisionError(
-            f"the plan's link {result.link} touches obstacle {result.obstacle} at "
-            f"t = {float(times[result.sample])} s"
+            f"the plan's link {result.link} {what} obstacle {result.obstacle} near t = {when} s"
             + (" (the refinement ignores obstacles: plan without 'refine')" if refined else ""),
             argument="obstacles",
         )
-    assert result.sample is not None and result.link is not None
-    assert result.obstacle is not None
     return {
         "distance": result.distance,
-        "time": float(times[result.sample]),
+        "lower_bound": certified.lower_bound,
+        "time": when,
         "link": result.link,
         "obstacle": result.obstacle,
     }

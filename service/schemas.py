@@ -521,7 +521,11 @@ class ChainedPlanResponse(_PlanResponse):
 class ClearanceReport(BaseModel):
     """Minimum distance between the arm's links and the obstacles over the samples."""
 
-    distance: float = Field(description="m; > 0 means collision-free at every sample.")
+    distance: float = Field(description="m, the minimum over the samples and a fine grid.")
+    lower_bound: float = Field(
+        description="m, > 0: certified for all times (distance minus the most any point of "
+        "the links can move between grid samples, from their peak speeds)."
+    )
     time: float = Field(description="s")
     link: int = Field(description="1, 2 or 3.")
     obstacle: int = Field(description="Index in the request's 'obstacles'.")

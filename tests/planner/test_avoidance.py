@@ -30,11 +30,12 @@ def test_the_paper_choice_collides_and_the_chosen_one_clears_and_lands() -> None
     result = avoid_obstacles(ENDS, 0.0, 3.0, [DISC], forms=("48",))
     assert len(result.candidates) == 2 * len(RATIOS)
     chosen = result.candidates[result.chosen]
-    assert chosen.feasible and result.clearance.distance > 0.0
-    # the confirmation grid is fine enough: a 3x denser one agrees to a millimetre
-    assert _dense_clearance(result.plan, [DISC]) == pytest.approx(
-        result.clearance.distance, abs=1e-3
-    )
+    confirmed = result.clearance
+    assert chosen.feasible and confirmed.lower_bound > 0.0
+    assert confirmed.lower_bound < confirmed.clearance.distance
+    # the bound holds: a 3x denser grid never finds less than it
+    dense = _dense_clearance(result.plan, [DISC])
+    assert confirmed.lower_bound <= dense <= confirmed.clearance.distance + 1e-12
     # the best screened clearance among feasible candidates was chosen
     feasible = [d for c, d in zip(result.candidates, result.clearances, strict=True) if c.feasible]
     assert result.clearances[result.chosen] == max(feasible)
@@ -61,3 +62,15 @@ def test_choice_does_not_depend_on_the_duration() -> None:
     fast = avoid_obstacles(ENDS, 0.0, 1.5, [DISC], forms=("48",))
     assert slow.chosen == fast.chosen
     assert slow.clearances == pytest.approx(fast.clearances, abs=1e-12)
+
+
+def test_a_small_obstacle_between_samples_is_not_passed_through() -> None:
+    # Review finding: a 3 mm disc that link 1 must sweep over looked clear on the grid.
+    # Link 1 turns from q1 = -1.13 to 2.01 rad and is 1 m long: it crosses this point.
+    tiny = Circle(center=(1.1075696646693256, 0.8807441963282727), radius=0.003)
+    xi0, xi1 = chained_endpoints(ENDS, 0.0)
+    p = assemble(ENDS, 0.0, plan(xi0, xi1, 3.0, form="48"))
+    sampled = clearance(ARM, p.evaluate(np.linspace(0, 3, 61)).q, [tiny])
+    assert sampled.distance > 0.0  # what a sampled check would have believed
+    with pytest.raises(CollisionError):
+        avoid_obstacles(ENDS, 0.0, 3.0, [tiny], forms=("48",))

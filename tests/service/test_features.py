@@ -243,3 +243,12 @@ def test_select_with_an_open_duration_keeps_its_choice(client, goal, limits) -> 
     report = data["limits"]
     assert report["satisfied"] and report["duration_from_limits"]
     assert max(b["utilization"] for b in report["bounds"]) == pytest.approx(1.0, rel=1e-8)
+
+
+def test_clearance_is_certified_between_samples(client) -> None:
+    data = _post(client, AROUND | {"obstacles": [OBSTACLE]})
+    c = data["clearance"]
+    assert 0.0 < c["lower_bound"] < c["distance"]
+    tiny = {"type": "circle", "center": [1.1075696646693256, 0.8807441963282727], "radius": 0.003}
+    refused = _post(client, AROUND | {"sample_rate": 20.0, "obstacles": [tiny]}, status=422)
+    assert (refused["code"], refused["argument"]) == ("collision", "obstacles")
