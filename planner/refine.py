@@ -68,7 +68,9 @@ POLISH_STEPS = 4
 """Most minimum-norm Newton steps on the closed-form final state."""
 LANDING_RTOL = 1e-12
 """Largest closed-form landing error accepted, relative to the size of the problem
-(largest of |start|, |goal|, |xi2(0) * d1|; velocities count times the duration)."""
+(largest of |start|, |goal|, |xi2(0) * d1|, |d1 * d2| and 1; velocities count times the
+duration): tiny moves near the origin are held to 1e-12 absolute, not to 1e-12 of
+themselves, which rounding cannot always meet."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -591,8 +593,12 @@ def refine(seed: ChainedPlan, *, degree: int = DEFAULT_DEGREE, smooth: bool = Fa
         efforts = [0.0]
 
     v, error = _polish(v, basis, start, goal, duration, smooth)
-    size = max(
-        float(np.max(np.abs(start))), float(np.max(np.abs(goal))), abs(start[1] * move[0]), 1e-300
+    size = max(  # the landing conditions' own scales; 1 at least, as the validation's
+        float(np.max(np.abs(start))),
+        float(np.max(np.abs(goal))),
+        abs(start[1] * move[0]),
+        abs(move[0] * move[1]),
+        1.0,
     )
     if not error <= LANDING_RTOL * size:
         raise RefinementError(

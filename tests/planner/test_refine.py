@@ -392,3 +392,15 @@ def test_a_plan_that_misses_is_never_returned(monkeypatch: pytest.MonkeyPatch) -
     monkeypatch.setattr(refine_module, "_polish", lambda *args: (polish(*args)[0] * 1.001, 1e-6))
     with pytest.raises(RefinementError, match="miss the goal"):
         refine(plan(*CASES["A"], DURATION))
+
+
+@pytest.mark.parametrize(
+    ("goal", "smooth"),
+    [([0, 0, 1e-3], True), ([0, 0, 1e-6], True), ([1e-6] * 3, True), ([0, 0, 1e-9], False)],
+)
+def test_tiny_moves_refine_and_land(goal, smooth) -> None:
+    # Review finding: the landing tolerance was relative to |start|, |goal| only, so a
+    # 1 mm move from the origin failed on a 1.6e-15 miss.
+    r = refine(plan([0, 0, 0], goal, 4.0), smooth=smooth)
+    assert np.max(np.abs(r.final_state - np.r_[goal, 0, 0, 0])) < 1e-14
+    assert r.effort < r.seed_effort
