@@ -548,13 +548,18 @@ def plan_arm(
 def resolve_chart(
     ends: ArmEndpoints, chart_rotation: ChartRotation, planner: ChainedPlanner
 ) -> float:
-    """phi (rad) for a ``chart_rotation`` argument of :func:`plan_arm`."""
+    """phi (rad) for a ``chart_rotation`` argument of :func:`plan_arm`.
+
+    A nonzero phi is returned as the representative modulo 2 pi that keeps the start's
+    orientation as given: ``theta(0) = (theta0 - phi) wrapped + phi = theta0``, so the
+    joint angles and chi do not depend on which multiple of 2 pi was asked for.
+    """
     if chart_rotation is None and ends.fits_fixed_chart():
         return 0.0
     if chart_rotation is None or chart_rotation == "auto":
         planner(np.zeros(3), np.zeros(3))  # argument errors first, not as "no chart"
         try:
-            return choose_chart(ends, planner)
+            return _keeping_start(ends, choose_chart(ends, planner))
         except PlannerError as exc:
             if chart_rotation == "auto":
                 raise
@@ -565,4 +570,11 @@ def resolve_chart(
                     f"{fixed}; no rotated chart helps either: {exc}", argument=fixed.argument
                 ) from None
             raise
-    return finite_scalar(chart_rotation, "chart_rotation")
+    phi = finite_scalar(chart_rotation, "chart_rotation")
+    return _keeping_start(ends, phi) if phi != 0.0 else 0.0
+
+
+def _keeping_start(ends: ArmEndpoints, phi: float) -> float:
+    """``phi`` plus the multiple of 2 pi that puts the start's theta' + phi on theta0."""
+    offset = float(ends.start_chi[2]) - phi
+    return phi + TWO_PI * round((offset - float(_wrap(offset))) / TWO_PI)

@@ -98,3 +98,20 @@ def test_any_fixed_rotation_lands_and_reports_chart_coordinates(phi) -> None:
     assert xi0 == pytest.approx([chart[0] - ARM.percussion, math.tan(chart[2]), chart[1]])
     assert np.array_equal(p.evaluate(0.0).q[0], np.array(q0))
     _lands(p)
+
+
+@pytest.mark.parametrize("turns", [0, 1, -2])
+def test_a_chart_2pi_away_is_the_same_chart(turns: int) -> None:
+    # Review finding: phi + 2 pi used to shift theta (and q3) by 2 pi.
+    start, goal = TaskPose(0.5, 0.3, 1.3963), TaskPose(0.8, 0.6, 1.7453)
+    ref = plan_arm(ARM, start, goal, 3.0, form="48", chart_rotation=1.0)
+    other = plan_arm(ARM, start, goal, 3.0, form="48", chart_rotation=1.0 + 2 * math.pi * turns)
+    t = np.linspace(0, 3, 31)
+    np.testing.assert_allclose(other.evaluate(t).q, ref.evaluate(t).q, atol=1e-12)
+    assert other.evaluate(0.0).chi[0, 2] == pytest.approx(start.theta, abs=1e-15)
+
+
+def test_auto_chart_keeps_a_task_start_orientation_as_given() -> None:
+    p = plan_arm(ARM, TaskPose(0.3, 0.5, 3.0), TaskPose(0.4, 0.6, 3.1), 3.0, form="48")
+    assert p.chart_rotation != 0.0
+    assert p.evaluate(0.0).chi[0, 2] == pytest.approx(3.0, abs=1e-15)
