@@ -368,7 +368,15 @@ def _validation_body(
 ) -> dict[str, Any]:
     options = request.validation
     sim = simulate(chained, t, rtol=options.rtol, atol=options.atol)
-    scale = max(1.0, float(np.max(np.abs(chained.goal - chained.start))))
+    move = chained.goal - chained.start
+    # xi3 moves by xi2 * d1 while xi1 moves, and by ~d1 d2 in the holonomy loop: a large
+    # xi2 or a large move makes xi3 (and the integrator's error on it) that large too
+    scale = max(
+        1.0,
+        float(np.max(np.abs(move))),
+        abs(float(chained.start[1] * move[0])),
+        abs(float(move[0] * move[1])),
+    )
     passed = (
         sim.success
         and sim.final_error <= options.tolerance * scale

@@ -13,7 +13,7 @@ from scipy.optimize import minimize_scalar
 from planner import plan, simulate
 from planner.errors import InvalidInputError, MotionUnreachableError
 from planner.holonomy import HOLONOMY_FORMS, SMOOTH_FORMS
-from planner.selection import PHASE_ORDERS, best_ratio, select_plan
+from planner.selection import PHASE_ORDERS, TIE_RTOL, best_ratio, select_plan
 
 CASES = [
     ([0, 0, 0], [1, 1, 1]),
@@ -43,7 +43,8 @@ def test_the_choice_is_the_best_candidate_and_it_lands(start, goal, criterion) -
     sel = select_plan(start, goal, 4.0, criterion)
     assert len(sel.candidates) == len(HOLONOMY_FORMS) * 2 * len(PHASE_ORDERS)
     costs = [c.cost(criterion) for c in sel.candidates]
-    assert sel.candidates[sel.chosen].cost(criterion) == min(costs)
+    band = min(costs) * (1 + TIE_RTOL)  # ties within rounding: the first one wins
+    assert sel.chosen == next(k for k, c in enumerate(costs) if c <= band)
     chosen = sel.candidates[sel.chosen]
     assert (sel.plan.form.name, sel.plan.sign, sel.plan.ratio) == (
         chosen.form,

@@ -47,7 +47,7 @@ def test_select_finds_a_cheaper_plan_and_reports_every_candidate(client, criteri
     assert sel["criterion"] == criterion and len(sel["candidates"]) == 9 * 2 * 6
     key = (lambda c: c["effort"]) if criterion == "effort" else (lambda c: max(c["peak_u"]))
     chosen = sel["candidates"][sel["chosen"]]
-    assert key(chosen) == min(key(c) for c in sel["candidates"])
+    assert key(chosen) <= min(key(c) for c in sel["candidates"]) * (1 + 1e-9)  # ties: first
     assert data["effort"]["effort"] == chosen["effort"]
     assert key(chosen) < key(default["effort"] | {"peak_u": default["effort"]["peak_u"]})
 
