@@ -87,9 +87,11 @@ def _log_inputs(case_name: str, rate: float) -> dict[str, Any]:
     try:
         body = case.request(sample_rate=rate)
         if case.is_arm:
-            planning.plan_manipulator(ManipulatorRequest.model_validate(body), Settings())
+            arm = ManipulatorRequest.model_validate(body)
+            planning.plan_manipulator(arm, Settings(), planning.plan_id(arm))
         else:
-            planning.plan_chained(ChainedFormRequest.model_validate(body), Settings())
+            chained = ChainedFormRequest.model_validate(body)
+            planning.plan_chained(chained, Settings(), planning.plan_id(chained))
     finally:
         setattr(planning, "write_plan_log", real)  # noqa: B010
     return captured

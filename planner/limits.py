@@ -13,7 +13,7 @@ times the speed (the holonomy amplitudes depend on the displacements only, and
 
 So a bound ``|f| <= f_max`` on a quantity with peak ``p`` at ``T0`` and exponent ``k``
 (1 or 2) holds exactly when ``T >= T0 * (p / f_max)^(1/k)``, and the shortest duration
-meeting every bound is the largest of these. :func:`shortest_duration` uses it;
+meeting every bound is the largest of these (:attr:`LimitReport.shortest_duration`);
 callers re-plan at that duration and check (:func:`chained_limits`, :func:`arm_limits`).
 """
 
@@ -222,8 +222,3 @@ def arm_limits(
         peak, where = _sup(value, grid, samples, edges)
         bounds.append(Bound(name, limit, peak, where, exponent))
     return LimitReport(plan.duration, tuple(bounds))
-
-
-def shortest_duration(report: LimitReport, minimum: float = 0.0) -> float:
-    """The shortest duration meeting every bound of ``report``, at least ``minimum``, s."""
-    return max(report.shortest_duration, minimum)

@@ -56,7 +56,6 @@ from service.schemas import (
 from service.settings import Settings
 
 FloatArray = NDArray[np.float64]
-HOLONOMY_NAMES: tuple[str, ...] = tuple(HOLONOMY_FORMS)
 
 
 @functools.cache
@@ -173,6 +172,11 @@ def _form_sent(request: ChainedFormRequest | ManipulatorRequest) -> bool:
     return "holonomy" in request.model_fields_set and "form" in request.holonomy.model_fields_set
 
 
+def _selectable(request: ChainedFormRequest | ManipulatorRequest) -> tuple[str, ...]:
+    """The forms 'select' (and the obstacle search with it) may choose from."""
+    return SMOOTH_FORMS if request.smooth and not request.refine else tuple(HOLONOMY_FORMS)
+
+
 def _form(request: ChainedFormRequest | ManipulatorRequest) -> str:
     """The holonomy form to plan with when nothing is selected."""
     if request.smooth and not request.refine and not _form_sent(request):
@@ -230,9 +234,8 @@ def _build_chained(
 ) -> _Built:
     """Seed by selection or by the request's parameters, then refine if asked."""
     if request.select is not None:
-        forms = SMOOTH_FORMS if request.smooth and not request.refine else None
         selection = select_plan(
-            start, goal, duration, request.select, forms=forms, feasible=feasible
+            start, goal, duration, request.select, forms=_selectable(request), feasible=feasible
         )
         return _finish(request, selection.plan, _selection_body(selection))
     return _finish(request, _requested_plan(request, start, goal, duration), None)
@@ -474,9 +477,11 @@ def _chained_series(xi: FloatArray, xi_dot: FloatArray, u: FloatArray) -> dict[s
     }
 
 
-def plan_chained(request: ChainedFormRequest, settings: Settings) -> PlanOutcome:
-    """Plan, sample, validate and log a chained-form request."""
-    check_options(request)
+def plan_chained(request: ChainedFormRequest, settings: Settings, pid: str) -> PlanOutcome:
+    """Plan, sample, validate and log a chained-form request.
+
+    The caller has run :func:`check_options` and computed ``pid`` (:func:`plan_id`).
+    """
     u_max = (request.limits.u1_max, request.limits.u2_max) if request.limits is not None else None
 
     def build(duration: float) -> tuple[_Built, LimitReport | None]:
@@ -488,7 +493,6 @@ def plan_chained(request: ChainedFormRequest, settings: Settings) -> PlanOutcome
     _check_inputs(final, settings)
     t = final.sample_times(request.sample_rate)
     traj = final.evaluate(t)
-    pid = plan_id(request)
     limits = None if report is None else _limits_body(report, request.duration is None)
     body = _body(pid, "chained_form", built, limits, t, traj.xi, traj.xi_dot, traj.u)
     end = final.final_state
@@ -621,14 +625,15 @@ def _clearance_body(
     }
 
 
-def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOutcome:
+def plan_manipulator(request: ManipulatorRequest, settings: Settings, pid: str) -> PlanOutcome:
     """Plan, sample, validate (chained form and full dynamics) and log an arm request.
+
+    The caller has run :func:`check_options` and computed ``pid`` (:func:`plan_id`).
 
     The full-dynamics validation must finish within ``settings.request_timeout`` s;
     otherwise the planner raises ValidationTimeoutError (503, nothing stored).
     """
     deadline = time.monotonic() + settings.request_timeout
-    check_options(request)
     arm = _arm(request.arm)
     ends = arm_endpoints(
         arm,
@@ -662,9 +667,7 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
                 phi,
                 duration,
                 obstacles,
-                forms=(SMOOTH_FORMS if request.smooth and not request.refine else HOLONOMY_NAMES)
-                if free
-                else (_form(request),),
+                forms=_selectable(request) if free else (_form(request),),
                 orders=PHASE_ORDERS if free else (tuple(request.phase_order),),
             )
             built = _finish(request, avoidance.chained, _avoidance_selection(avoidance))
@@ -682,7 +685,6 @@ def plan_manipulator(request: ManipulatorRequest, settings: Settings) -> PlanOut
     t = chained.sample_times(request.sample_rate)
     traj = arm_plan.evaluate(t)
     clearance_body = _clearance_body(arm_plan, obstacles, t, refined=request.refine)
-    pid = plan_id(request)
     options = request.validation
     validation = _validation_body(chained, t, request)
     full = simulate_arm(arm_plan, t, rtol=options.rtol, atol=options.atol, deadline=deadline)

@@ -140,10 +140,10 @@ def create_plan(
         return _json(cached)
     outcome: PlanOutcome
     if isinstance(request, ChainedFormRequest):
-        outcome = plan_chained(request, settings)
+        outcome = plan_chained(request, settings, pid)
     else:
         assert isinstance(request, ManipulatorRequest)
-        outcome = plan_manipulator(request, settings)
+        outcome = plan_manipulator(request, settings, pid)
     body = canonical_json(outcome.body)
     try:
         store.put(pid, body, outcome.log)
