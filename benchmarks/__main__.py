@@ -324,7 +324,7 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             prof["explanation"] = (
                 "The full-dynamics check evaluates the planned torques (chained closed form, "
                 "IK, joint rates and accelerations, inverse dynamics) and the forward "
-                "dynamics in Python floats (`planner.pointwise`) inside every right-hand-side "
+                "dynamics in Python floats (`planner.arm.pointwise`) inside every right-hand-side "
                 f"evaluation of DOP853 at 1e-12: {n_eval / calls:.0f} evaluations per plan, "
                 f"{report.t(rhs / calls)} of the {report.t(prof['seconds_per_call_profiled'])} "
                 f"(solve_ivp in total {report.t(ivp / calls)}), i.e. about "

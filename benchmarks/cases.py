@@ -9,8 +9,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner import ChainedPlan, plan
-from planner.arm_plan import ArmPlan, TaskPose, plan_arm
-from planner.manipulator import Arm
+from planner.arm.arm_plan import ArmPlan, TaskPose, plan_arm
+from planner.arm.manipulator import Arm
 
 FloatArray = NDArray[np.float64]
 

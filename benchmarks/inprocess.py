@@ -20,9 +20,9 @@ from benchmarks.cases import Case
 from benchmarks.multiple_shooting import MultipleShooting
 from benchmarks.timing import inner_count, summarize, time_batch, time_once
 from planner import ChainedPlan, simulate
-from planner.arm_plan import ArmPlan
-from planner.multibody import simulate_arm
-from planner.refine import RefinedPlan, refine
+from planner.arm.arm_plan import ArmPlan
+from planner.arm.multibody import simulate_arm
+from planner.options.refine import RefinedPlan, refine
 
 SERVICE_RATE = 100.0
 """Hz: the service's default sample_rate, used for the validated plan."""

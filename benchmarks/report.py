@@ -226,7 +226,7 @@ def _refinement(r: dict[str, Any], w: Any) -> None:
     w("")
     free = cases[0]["refined"]["free"]
     w(
-        "`planner.refine.refine(plan(start, goal, T))`: Chebyshev-series inputs of degree "
+        "`planner.options.refine.refine(plan(start, goal, T))`: Chebyshev-series inputs of degree "
         f"{free['degree']} minimising the integral of u1^2 + u2^2 under the exact "
         "rest-to-rest conditions (linear ones by a null space, the two xi3 ones bilinear), "
         "SLSQP from up to four deterministic starts finished by Newton steps on the KKT "

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
-from planner.simulate import DEFAULT_ATOL, DEFAULT_RTOL
+from planner.core.simulate import DEFAULT_ATOL, DEFAULT_RTOL
 
 FloatArray = NDArray[np.float64]
 

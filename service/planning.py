@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner import ChainedPlan, plan, simulate
-from planner.arm_plan import (
+from planner.arm.arm_plan import (
     ArmEndpoints,
     ArmPlan,
     Pose,
@@ -29,19 +29,19 @@ from planner.arm_plan import (
     chained_endpoints,
     resolve_chart,
 )
-from planner.arm_plan import JointPose as ArmJointPose
-from planner.arm_plan import TaskPose as ArmTaskPose
-from planner.avoidance import Avoidance, avoid_obstacles, certified_clearance
-from planner.checks import OrientationCheck, arm_check, input_jumps, orientation_check
+from planner.arm.arm_plan import JointPose as ArmJointPose
+from planner.arm.arm_plan import TaskPose as ArmTaskPose
+from planner.options.avoidance import Avoidance, avoid_obstacles, certified_clearance
+from planner.options.checks import OrientationCheck, arm_check, input_jumps, orientation_check
 from planner.errors import CollisionError
-from planner.holonomy import HOLONOMY_FORMS, SMOOTH_FORMS
-from planner.limits import LimitReport, arm_limits, chained_limits
-from planner.manipulator import Arm, Link
-from planner.multibody import simulate_arm
-from planner.obstacles import Circle, ConvexPolygon, Obstacle
-from planner.refine import RefinedPlan, refine
-from planner.sampling import sample_count
-from planner.selection import PHASE_ORDERS, Candidate, Selection, select_plan
+from planner.core.holonomy import HOLONOMY_FORMS, SMOOTH_FORMS
+from planner.options.limits import LimitReport, arm_limits, chained_limits
+from planner.arm.manipulator import Arm, Link
+from planner.arm.multibody import simulate_arm
+from planner.options.obstacles import Circle, ConvexPolygon, Obstacle
+from planner.options.refine import RefinedPlan, refine
+from planner.core.sampling import sample_count
+from planner.options.selection import PHASE_ORDERS, Candidate, Selection, select_plan
 from service.errors import ServiceError
 from service.mcap_log import write_plan_log
 from service.schemas import (

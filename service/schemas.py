@@ -6,9 +6,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
 
-from planner.holonomy import DEFAULT_FORM, HOLONOMY_FORMS
-from planner.manipulator import DEFAULT_BASE, DEFAULT_LINK, PAPER_LINK3
-from planner.plan import DEFAULT_PHASE_ORDER
+from planner.core.holonomy import DEFAULT_FORM, HOLONOMY_FORMS
+from planner.arm.manipulator import DEFAULT_BASE, DEFAULT_LINK, PAPER_LINK3
+from planner.core.plan import DEFAULT_PHASE_ORDER
 
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A JSON number (not a string or bool), finite."""

@@ -1,4 +1,4 @@
-"""Shared fixtures: an integrator written independently of planner.simulate."""
+"""Shared fixtures: an integrator written independently of planner.core.simulate."""
 
 from __future__ import annotations
 

@@ -1,0 +1,580 @@
+"""Rest-to-rest motions of the 3-joint arm with a passive third joint (paper Section 4).
+
+The task pose ``chi = (x, y, theta)`` of link 3 (centre of percussion and orientation)
+maps to the chained form by (68); :func:`plan_arm` plans there with :func:`planner.core.plan`
+and maps back. :meth:`ArmPlan.evaluate` gives, at any times, the task, joint and
+chained states and the torques ``tau = M(q) q'' + c(q, q')`` of inverse dynamics, whose
+third component (the passive joint) must vanish: it is reported as a residual that
+checks the transform.
+
+Angles: the orientation chart of (68) needs ``|theta| < pi/2``. A pose given by joint
+angles uses ``theta = q1 + q2 + q3`` wrapped to ``(-pi, pi]``; the joint trajectory keeps
+the caller's multiples of ``2 pi`` so it starts exactly at the given ``q``. ``q1`` is
+continuous along the whole motion (:attr:`ArmPlan.q1_track`), however far it turns.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import minimize_scalar
+
+from planner.core.arguments import finite_scalar, finite_vector
+from planner.arm.charts import from_chart, rate_from_chart, to_chart, wrap_angle
+from planner.errors import (
+    ArmSingularityError,
+    InvalidInputError,
+    MotionUnreachableError,
+    PlannerError,
+    SingularOrientationError,
+    UnreachablePoseError,
+)
+from planner.core.holonomy import DEFAULT_FORM
+from planner.arm.manipulator import (
+    SINGULAR_MARGIN,
+    Arm,
+    Elbow,
+    inverse_dynamics,
+    joint_accelerations,
+    joint_angles,
+    joint_velocities,
+    task_pose,
+)
+from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
+from planner.options.refine import RefinedPlan
+from planner.core.trajectory import Trajectory
+from planner.arm.transform import chained_from_task, task_acceleration, task_from_chained
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_ELBOW: Elbow = "up"
+"""Branch used when the start is a task pose and the caller names none."""
+DEFAULT_THETA_MARGIN = 1e-2
+"""Smallest accepted pi/2 - |theta| at start and goal, rad: sec(theta) <= 100 there."""
+ChartRotation = float | Literal["auto"] | None
+"""A fixed chart rotation (rad), ``"auto"`` (maximise the theta margin), or ``None``
+(no rotation if the fixed chart can take start and goal, else ``"auto"``)."""
+Q1_TRACK_SAMPLES = 4097
+"""Times on which q1 is tracked to pick its 2 pi branch (it must turn less than pi
+between neighbours: ~770 rad over the motion)."""
+TWO_PI = 2.0 * math.pi
+CHART_SEARCH_POINTS = 49
+"""Rotations tried, evenly over pi, around the mean orientation of start and goal."""
+CHART_SEARCH_SAMPLES = 257
+"""Times at which each candidate's theta margin and reachability are checked."""
+
+
+@dataclass(frozen=True)
+class TaskPose:
+    """Centre of percussion of link 3 (x, y), m, and its orientation theta, rad."""
+
+    x: float
+    y: float
+    theta: float
+
+    def as_array(self) -> FloatArray:
+        """(x, y, theta), shape (3,)."""
+        return np.array([self.x, self.y, self.theta], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class JointPose:
+    """Joint angles (q1, q2, q3), rad, relative."""
+
+    q: tuple[float, float, float]
+
+
+Pose = TaskPose | JointPose
+
+
+@dataclass(frozen=True, eq=False)
+class ArmTrajectory:
+    """The arm's motion at N times (every array has a leading axis of length N).
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,), s
+    xi, xi_dot : ndarray, shape (N, 3)
+        Chained-form state.
+    u : ndarray, shape (N, 2)
+        Chained-form input, per s^2.
+    chi, chi_dot, chi_ddot : ndarray, shape (N, 3)
+        Task pose (m, m, rad) and its derivatives.
+    q, q_dot, q_ddot : ndarray, shape (N, 3)
+        Joint angles (rad) and their derivatives.
+    tau : ndarray, shape (N, 3)
+        Inverse-dynamics torques, N m; ``tau[:, 2]`` is the passive-joint residual (~0).
+    """
+
+    t: FloatArray
+    xi: FloatArray
+    xi_dot: FloatArray
+    u: FloatArray
+    chi: FloatArray
+    chi_dot: FloatArray
+    chi_ddot: FloatArray
+    q: FloatArray
+    q_dot: FloatArray
+    q_ddot: FloatArray
+    tau: FloatArray
+
+
+_wrap = wrap_angle
+
+
+@dataclass(frozen=True, eq=False)
+class ArmPlan:
+    """A planned rest-to-rest arm motion; build it with :func:`plan_arm`.
+
+    Attributes
+    ----------
+    arm : Arm
+    elbow : {"up", "down"}
+        IK branch of the whole motion.
+    chained : ChainedPlan or RefinedPlan
+        The plan in chained coordinates (68) of the task frame rotated by
+        ``chart_rotation``.
+    start_chi, goal_chi : ndarray, shape (3,)
+        Task poses at rest (task frame), theta within pi/2 of ``chart_rotation``.
+    start_q : ndarray, shape (3,)
+        Joint angles at the start, exactly as given (or by IK for a task pose).
+    theta_margin : float
+        The margin start and goal were checked against, rad.
+    """
+
+    arm: Arm
+    elbow: Elbow
+    chained: ChainedPlan | RefinedPlan
+    start_chi: FloatArray
+    goal_chi: FloatArray
+    start_q: FloatArray
+    theta_margin: float
+    q_offset: FloatArray
+    """shape (3,): multiples of 2 pi added to the IK angles so the motion starts at start_q."""
+    chart_rotation: float = 0.0
+    """phi, rad: the chained coordinates are those of the task frame rotated by phi."""
+
+    @property
+    def duration(self) -> float:
+        """s."""
+        return self.chained.duration
+
+    @property
+    def goal_q(self) -> FloatArray:
+        """Joint angles at the end of the motion, rad, shape (3,)."""
+        final: FloatArray = self.evaluate(self.duration).q[0]
+        return final
+
+    def _ik(self, chi: FloatArray) -> FloatArray:
+        try:
+            return joint_angles(self.arm, chi, elbow=self.elbow)
+        except UnreachablePoseError as exc:
+            raise MotionUnreachableError(
+                f"the motion leaves the arm's workspace: {exc}", argument=None
+            ) from None
+
+    @functools.cached_property
+    def q1_track(self) -> tuple[FloatArray, FloatArray]:
+        """(t, q1): q1 along the motion on a grid of :data:`Q1_TRACK_SAMPLES` times plus
+        the boundaries, unwrapped from ``start_q`` (IK angles, before ``q_offset``).
+
+        IK gives q1 modulo 2 pi; at any time the branch used is the one nearest this
+        track, so q1 is continuous however far it turns.
+
+        Raises
+        ------
+        MotionUnreachableError
+            The motion leaves the workspace somewhere.
+        """
+        t = np.union1d(np.linspace(0.0, self.duration, Q1_TRACK_SAMPLES), self.chained.boundaries)
+        q1 = self._ik(self._task(t)[0])[:, 0]
+        q1_start = self.start_q[0] - self.q_offset[0]
+        q1[0] = q1[0] + TWO_PI * round((q1_start - q1[0]) / TWO_PI)
+        return t, np.unwrap(q1)
+
+    def joint_path(self, t: FloatArray, chi: FloatArray) -> FloatArray:
+        """Joint angles at times ``t`` (N,) on task poses ``chi`` (N, 3), continuous from
+        ``start_q`` (q1 on the branch nearest :attr:`q1_track`).
+
+        Raises
+        ------
+        MotionUnreachableError, ArmSingularityError
+        """
+        q = self._ik(chi)
+        track_t, track_q1 = self.q1_track
+        reference = np.interp(t, track_t, track_q1)
+        q[:, 0] += TWO_PI * np.round((reference - q[:, 0]) / TWO_PI)
+        q[:, 2] = chi[:, 2] - q[:, 0] - q[:, 1]
+        q += self.q_offset
+        return q
+
+    def _task(self, t: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray, Trajectory]:
+        """(chi, chi', chi'', chained trajectory) at times ``t``, task frame."""
+        traj = self.chained.evaluate(t)
+        k = self.arm.percussion
+        chi, chi_dot = task_from_chained(traj.xi, traj.xi_dot, percussion=k)
+        chi_ddot = task_acceleration(traj.xi, traj.xi_dot, traj.u)
+        phi = self.chart_rotation
+        if phi != 0.0:
+            chi = from_chart(chi, phi)
+            chi_dot = rate_from_chart(chi_dot, phi)
+            chi_ddot = rate_from_chart(chi_ddot, phi)
+        return chi, chi_dot, chi_ddot, traj
+
+    def evaluate(self, t: ArrayLike) -> ArmTrajectory:
+        """Exact task, joint and chained states and torques at times ``t`` (s).
+
+        Parameters
+        ----------
+        t : float or array_like, shape (N,)
+            Times within [0, duration].
+
+        Returns
+        -------
+        ArmTrajectory
+
+        Raises
+        ------
+        MotionUnreachableError
+            A pose along the motion is out of reach.
+        ArmSingularityError
+            The arm is singular (|sin q2| < 1e-9) at one of the times.
+        """
+        chi, chi_dot, chi_ddot, traj = self._task(t)
+        q = self.joint_path(traj.t, chi)
+        q[traj.t == 0.0] = self.start_q  # exactly as given, not an FK/IK round trip
+        margin = np.abs(np.sin(q[:, 1]))
+        if np.any(margin < SINGULAR_MARGIN):
+            when = float(traj.t[int(np.argmin(margin))])
+            raise ArmSingularityError(
+                f"the arm is stretched or folded (|sin q2| < {SINGULAR_MARGIN}) at t = {when} s",
+                argument=None,
+            )
+        q_dot = joint_velocities(self.arm, q, chi_dot)
+        q_ddot = joint_accelerations(self.arm, q, q_dot, chi_ddot)
+        tau = inverse_dynamics(self.arm, q, q_dot, q_ddot)
+        return ArmTrajectory(
+            traj.t, traj.xi, traj.xi_dot, traj.u, chi, chi_dot, chi_ddot, q, q_dot, q_ddot, tau
+        )
+
+
+def _check_orientation(theta: float, margin: float, which: str, phi: float = 0.0) -> None:
+    if not abs(theta) < math.pi / 2 - margin:
+        where = "" if phi == 0.0 else f" in the chart rotated by {phi!r} rad"
+        raise SingularOrientationError(
+            f"{which} orientation theta = {theta!r} rad{where}: the plan needs "
+            f"|theta| < pi/2 - {margin!r} (transform (68) is singular at +-pi/2); "
+            "chart_rotation 'auto' plans in a rotated chart",
+            argument=which,
+        )
+
+
+def _branch(q: FloatArray, which: str) -> Elbow:
+    s = math.sin(float(q[1]))
+    if abs(s) < SINGULAR_MARGIN:
+        raise ArmSingularityError(
+            f"{which} joint angles have sin(q2) = {s!r}: the arm is stretched or folded, "
+            "where the passive joint cannot be steered",
+            argument=which,
+        )
+    return "down" if s > 0 else "up"
+
+
+def _resolve(arm: Arm, pose: Pose, which: str) -> tuple[FloatArray, FloatArray | None]:
+    """(chi in the task frame, given q or None) of a start or goal."""
+    if isinstance(pose, JointPose):
+        q = finite_vector(pose.q, which, 3)
+        chi = task_pose(arm, q)
+        chi[2] = float(_wrap(chi[2]))
+        return chi, q
+    if isinstance(pose, TaskPose):
+        return finite_vector([pose.x, pose.y, pose.theta], which, 3), None
+    raise InvalidInputError(f"{which} must be a TaskPose or a JointPose", argument=which)
+
+
+def _ik(arm: Arm, chi: FloatArray, elbow: Elbow, which: str) -> FloatArray:
+    try:
+        return joint_angles(arm, chi, elbow=elbow)
+    except UnreachablePoseError as exc:
+        raise UnreachablePoseError(f"{which} pose is out of reach: {exc}", argument=which) from None
+
+
+@dataclass(frozen=True, eq=False)
+class ArmEndpoints:
+    """Start and goal of an arm motion, checked but not yet put in a chart.
+
+    Build it with :func:`arm_endpoints`; :func:`chained_endpoints` maps it to the chained
+    form in a chart and :func:`assemble` turns a chained plan between them into an
+    :class:`ArmPlan`.
+
+    Attributes
+    ----------
+    arm : Arm
+    elbow : {"up", "down"}
+    start_chi, goal_chi : ndarray, shape (3,)
+        Task poses (task frame; theta wrapped for joint poses, literal for task poses).
+    start_q : ndarray, shape (3,) or None
+        Joint angles of a joint-pose start.
+    theta_margin : float
+        rad.
+    """
+
+    arm: Arm
+    elbow: Elbow
+    start_chi: FloatArray
+    goal_chi: FloatArray
+    start_q: FloatArray | None
+    theta_margin: float
+
+    def fits_fixed_chart(self) -> bool:
+        """Whether both ends satisfy the margin in the unrotated chart (theta literal)."""
+        bound = math.pi / 2 - self.theta_margin
+        return bool(abs(self.start_chi[2]) < bound and abs(self.goal_chi[2]) < bound)
+
+
+def arm_endpoints(
+    arm: Arm,
+    start: Pose,
+    goal: Pose,
+    *,
+    elbow: Elbow | None = None,
+    theta_margin: float = DEFAULT_THETA_MARGIN,
+) -> ArmEndpoints:
+    """Check start and goal (reach, branch, margin argument) for :func:`plan_arm`."""
+    if not isinstance(arm, Arm):
+        raise InvalidInputError("arm must be an Arm", argument="arm")
+    margin = finite_scalar(theta_margin, "theta_margin")
+    if not 0.0 <= margin < math.pi / 2:
+        raise InvalidInputError(
+            f"theta_margin must lie in [0, pi/2); got {margin}", argument="theta_margin"
+        )
+    chi0, q0 = _resolve(arm, start, "start")
+    chi1, q1 = _resolve(arm, goal, "goal")
+    if elbow is not None and elbow not in ("up", "down"):
+        raise InvalidInputError(f"elbow must be 'up' or 'down'; got {elbow!r}", argument="elbow")
+    start_branch = _branch(q0, "start") if q0 is not None else None
+    branch: Elbow = elbow or start_branch or DEFAULT_ELBOW
+    for which, q, b in (("start", q0, start_branch), ("goal", q1, None)):
+        if q is None:
+            continue
+        b = b or _branch(q, which)
+        if b != branch:
+            raise InvalidInputError(
+                f"{which} joint angles are on the {b!r} elbow branch but the motion runs on "
+                f"{branch!r}: the branch cannot change without crossing the singularity q2 = 0",
+                argument="elbow" if elbow is not None else which,
+            )
+    _ik(arm, chi0, branch, "start")
+    _ik(arm, chi1, branch, "goal")
+    return ArmEndpoints(arm, branch, chi0, chi1, q0, margin)
+
+
+def chained_endpoints(ends: ArmEndpoints, phi: float) -> tuple[FloatArray, FloatArray]:
+    """Chained-form start and goal (68) in the chart rotated by ``phi`` rad, shape (3,) each.
+
+    Raises
+    ------
+    SingularOrientationError
+        An end lies within ``theta_margin`` of ``phi +- pi/2``.
+    """
+    out = []
+    for which, chi in (("start", ends.start_chi), ("goal", ends.goal_chi)):
+        chart = chi.copy() if phi == 0.0 else to_chart(chi, phi)
+        _check_orientation(float(chart[2]), ends.theta_margin, which, phi)
+        xi, _ = chained_from_task(chart, np.zeros(3), percussion=ends.arm.percussion)
+        out.append(xi)
+    return out[0], out[1]
+
+
+def assemble(ends: ArmEndpoints, phi: float, chained: ChainedPlan | RefinedPlan) -> ArmPlan:
+    """The :class:`ArmPlan` of a chained plan between :func:`chained_endpoints` (phi)."""
+    arm = ends.arm
+    if phi == 0.0:
+        chi0, chi1 = ends.start_chi, ends.goal_chi
+    else:  # as evaluate() will produce them, so the 2 pi offsets below match exactly
+        chi0 = from_chart(to_chart(ends.start_chi, phi), phi)
+        chi1 = from_chart(to_chart(ends.goal_chi, phi), phi)
+    q0_ik = _ik(arm, chi0, ends.elbow, "start")
+    if ends.start_q is None:
+        q_start, offset = q0_ik, np.zeros(3)
+    else:
+        turns = np.round((ends.start_q - q0_ik) / (2.0 * math.pi))
+        offset = turns * 2.0 * math.pi
+        q_start = ends.start_q
+    return ArmPlan(
+        arm=arm,
+        elbow=ends.elbow,
+        chained=chained,
+        start_chi=chi0,
+        goal_chi=chi1,
+        start_q=q_start,
+        theta_margin=ends.theta_margin,
+        q_offset=offset,
+        chart_rotation=float(phi),
+    )
+
+
+ChainedPlanner = Callable[[FloatArray, FloatArray], ChainedPlan]
+"""Plans the chained motion between two chained equilibria (start, goal), shape (3,)."""
+
+
+def _chart_margin(ends: ArmEndpoints, phi: float, planner: ChainedPlanner) -> float:
+    """Min theta margin of the motion planned in chart ``phi``; -inf if it cannot be used."""
+    try:
+        xi0, xi1 = chained_endpoints(ends, phi)
+        arm_plan = assemble(ends, phi, planner(xi0, xi1))
+        times = np.union1d(
+            np.linspace(0.0, arm_plan.duration, CHART_SEARCH_SAMPLES), arm_plan.chained.boundaries
+        )
+        traj = arm_plan.evaluate(times)
+    except PlannerError:
+        return -math.inf
+    return float(math.pi / 2 - np.max(np.abs(np.arctan(traj.xi[:, 1]))))
+
+
+def choose_chart(ends: ArmEndpoints, planner: ChainedPlanner) -> float:
+    """The chart rotation phi (rad) that maximises the motion's min theta margin.
+
+    Tries :data:`CHART_SEARCH_POINTS` rotations within pi/2 of the mean orientation of
+    start and goal, then refines the best with a bounded scalar search. Every candidate
+    must keep both ends inside the chart and the whole motion reachable and regular.
+
+    Raises
+    ------
+    SingularOrientationError
+        No rotation puts both ends inside the chart (they are pi apart, or nearly).
+    MotionUnreachableError
+        Every usable rotation's motion leaves the workspace or crosses a singularity.
+    """
+    theta0, theta1 = float(ends.start_chi[2]), float(ends.goal_chi[2])
+    mean = theta0 + 0.5 * float(_wrap(theta1 - theta0))
+    offsets = np.linspace(-math.pi / 2, math.pi / 2, CHART_SEARCH_POINTS)
+    candidates = [float(_wrap(mean + d)) for d in offsets]
+    margins = [_chart_margin(ends, phi, planner) for phi in candidates]
+    best = int(np.argmax(margins))
+    if not math.isfinite(margins[best]):
+        half = abs(float(_wrap(theta1 - theta0))) / 2
+        if half >= math.pi / 2 - ends.theta_margin:
+            raise SingularOrientationError(
+                f"start and goal orientations are {2 * half!r} rad apart: no chart holds both "
+                f"within pi/2 - {ends.theta_margin!r} of its centre",
+                argument="goal",
+            )
+        raise MotionUnreachableError(
+            "in every chart rotation tried the motion leaves the arm's workspace or crosses "
+            "its singularity",
+            argument=None,
+        )
+    step = math.pi / (CHART_SEARCH_POINTS - 1)
+    found = minimize_scalar(
+        lambda phi: -_chart_margin(ends, phi, planner),
+        bounds=(candidates[best] - step, candidates[best] + step),
+        method="bounded",
+        options={"xatol": 1e-6},
+    )
+    refined = float(found.x)
+    if math.isfinite(found.fun) and -float(found.fun) > margins[best]:
+        return refined
+    return candidates[best]
+
+
+def plan_arm(
+    arm: Arm,
+    start: Pose,
+    goal: Pose,
+    duration: float,
+    *,
+    elbow: Elbow | None = None,
+    form: str = DEFAULT_FORM,
+    sign: str = "upper",
+    ratio: float = 1.0,
+    phase_order: Sequence[str] = DEFAULT_PHASE_ORDER,
+    theta_margin: float = DEFAULT_THETA_MARGIN,
+    chart_rotation: ChartRotation = None,
+) -> ArmPlan:
+    """Plan a rest-to-rest motion of the arm from ``start`` to ``goal``.
+
+    Parameters
+    ----------
+    arm : Arm
+    start, goal : TaskPose or JointPose
+        Rest poses. A joint pose fixes the elbow branch (sign of sin q2).
+    duration : float
+        s (> 0).
+    elbow : {"up", "down"}, optional
+        IK branch of the motion. Default: the branch of a joint-pose start, else
+        :data:`DEFAULT_ELBOW`. The branch cannot change during the motion.
+    form, sign, ratio, phase_order
+        As in :func:`planner.core.plan`.
+    theta_margin : float, default 1e-2
+        Start and goal need ``|theta - phi| < pi/2 - theta_margin``, rad (>= 0).
+    chart_rotation : float, "auto" or None, default None
+        ``phi``, rad: plan in the task frame rotated by phi (see :mod:`planner.arm.charts`).
+        ``"auto"`` picks the phi that maximises the motion's theta margin
+        (:func:`choose_chart`); ``None`` uses 0 when start and goal fit the unrotated
+        chart, else ``"auto"``.
+
+    Returns
+    -------
+    ArmPlan
+
+    Raises
+    ------
+    SingularOrientationError
+        Start or goal too close to the chart's singularity (argument names which).
+    UnreachablePoseError
+        Start or goal out of reach; ArmSingularityError if singular.
+    InvalidInputError
+        Malformed arguments, or an elbow that contradicts a joint-pose start or goal.
+    MotionUnreachableError, ArmSingularityError
+        The motion between them leaves the workspace or crosses a singularity.
+    """
+    ends = arm_endpoints(arm, start, goal, elbow=elbow, theta_margin=theta_margin)
+
+    def planner(xi0: FloatArray, xi1: FloatArray) -> ChainedPlan:
+        return plan(xi0, xi1, duration, form=form, sign=sign, ratio=ratio, phase_order=phase_order)
+
+    phi = resolve_chart(ends, chart_rotation, planner)
+    xi0, xi1 = chained_endpoints(ends, phi)
+    return assemble(ends, phi, planner(xi0, xi1))
+
+
+def resolve_chart(
+    ends: ArmEndpoints, chart_rotation: ChartRotation, planner: ChainedPlanner
+) -> float:
+    """phi (rad) for a ``chart_rotation`` argument of :func:`plan_arm`.
+
+    A nonzero phi is returned as the representative modulo 2 pi that keeps the start's
+    orientation as given: ``theta(0) = (theta0 - phi) wrapped + phi = theta0``, so the
+    joint angles and chi do not depend on which multiple of 2 pi was asked for.
+    """
+    if chart_rotation is None and ends.fits_fixed_chart():
+        return 0.0
+    if chart_rotation is None or chart_rotation == "auto":
+        planner(np.zeros(3), np.zeros(3))  # argument errors first, not as "no chart"
+        try:
+            return _keeping_start(ends, choose_chart(ends, planner))
+        except PlannerError as exc:
+            if chart_rotation == "auto":
+                raise
+            try:  # not asked for a rotation: the fixed chart's own complaint comes first
+                chained_endpoints(ends, 0.0)
+            except SingularOrientationError as fixed:
+                raise SingularOrientationError(
+                    f"{fixed}; no rotated chart helps either: {exc}", argument=fixed.argument
+                ) from None
+            raise
+    phi = finite_scalar(chart_rotation, "chart_rotation")
+    return _keeping_start(ends, phi) if phi != 0.0 else 0.0
+
+
+def _keeping_start(ends: ArmEndpoints, phi: float) -> float:
+    """``phi`` plus the multiple of 2 pi that puts the start's theta' + phi on theta0."""
+    offset = float(ends.start_chi[2]) - phi
+    return phi + TWO_PI * round((offset - float(_wrap(offset))) / TWO_PI)

@@ -1,0 +1,222 @@
+"""Independent check of an arm plan: integrate the full multibody dynamics (66).
+
+``M(q) q'' + c(q, q') = (tau1(t), tau2(t), 0)`` is integrated with DOP853 from the start
+configuration at rest, with the torques of the plan evaluated exactly at the
+integrator's own times (never interpolated from samples), restarting at every segment
+boundary where the inputs (and so the torques) may jump. The passive joint gets no
+torque at all, so landing on the goal checks the transforms (68)-(69), the kinematics
+and the dynamics together.
+
+The right-hand side runs in Python floats: the torques of a :class:`ChainedPlan`-based
+plan come from :class:`planner.arm.pointwise.PointwiseArmPlan` (the same kernels as
+:meth:`ArmPlan.evaluate`, without numpy's per-call overhead), any other chained plan is
+evaluated through ``plan.evaluate(t)``; the dynamics (66) through
+:func:`planner.arm.pointwise.joint_accelerations`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from planner.arm.arm_plan import ArmPlan
+from planner.errors import PlannerError, ValidationTimeoutError
+from planner.arm.manipulator import jacobian, task_pose
+from planner.core.plan import ChainedPlan
+from planner.arm.pointwise import PointwiseArmPlan, joint_accelerations
+from planner.options.refine import RefinedPlan
+from planner.core.simulate import (
+    DEFAULT_ATOL,
+    DEFAULT_RTOL,
+    IntegrationStoppedError,
+    integrate_pieces,
+    tolerance,
+)
+from planner.core.trajectory import evaluation_times
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_MAX_NFEV = 100_000
+"""Right-hand-side evaluations after which the integration gives up (near-singular arms
+make the dynamics stiff and DOP853 would otherwise crawl for minutes)."""
+
+
+DEADLINE_CHECK_EVERY = 64
+"""Right-hand-side evaluations between two looks at the clock."""
+
+
+@dataclass(frozen=True, eq=False)
+class ArmSimulationResult:
+    """Outcome of the full-dynamics integration under the planned torques.
+
+    Attributes
+    ----------
+    success : bool
+    message : str
+    t : ndarray, shape (N,)
+        Comparison times, s.
+    q, q_dot : ndarray, shape (N, 3)
+        Simulated joint angles (rad) and rates at ``t``.
+    final_error_chi, final_error_chi_dot : float
+        Max-norm of the simulated final task pose (theta difference wrapped) and task
+        velocity against the goal at rest.
+    final_error_q, final_error_q_dot : float
+        Max-norm against the plan's final joint angles and zero.
+    max_deviation_chi : float
+        Max over ``t`` of the max-norm between simulated and planned task pose.
+    max_passive_residual : float
+        Max over ``t`` of ``|tau3|`` from inverse dynamics along the plan, N m.
+    nfev : int
+    """
+
+    success: bool
+    message: str
+    t: FloatArray
+    q: FloatArray
+    q_dot: FloatArray
+    final_error_chi: float
+    final_error_chi_dot: float
+    final_error_q: float
+    final_error_q_dot: float
+    max_deviation_chi: float
+    max_passive_residual: float
+    nfev: int
+
+
+def _chi_error(a: FloatArray, b: FloatArray) -> FloatArray:
+    diff = a - b
+    diff[..., 2] = (diff[..., 2] + math.pi) % (2.0 * math.pi) - math.pi
+    return np.abs(diff)
+
+
+def _pieces(chained: ChainedPlan | RefinedPlan) -> list[tuple[str, float, float]]:
+    """(name, t_start, t_end) of the intervals on which the inputs are smooth, s."""
+    if isinstance(chained, ChainedPlan):
+        return [(seg.name, seg.t_start, seg.t_end) for seg in chained.segments]
+    return [("refined", 0.0, float(chained.duration))]
+
+
+def _torques(plan: ArmPlan) -> Callable[[float], tuple[float, float]]:
+    """``t -> (tau1, tau2)`` of the plan (N m), pointwise in floats when the plan allows.
+
+    A time at which the pointwise path raises is re-evaluated by ``plan.evaluate`` so
+    the caller sees the plan's own error (or its value, should rounding have tipped a
+    check).
+    """
+
+    def generic(t: float) -> tuple[float, float]:
+        tau = plan.evaluate(t).tau[0]
+        return float(tau[0]), float(tau[1])
+
+    if not isinstance(plan.chained, ChainedPlan | RefinedPlan):
+        return generic
+    evaluate = PointwiseArmPlan(plan).evaluate
+
+    def pointwise(t: float) -> tuple[float, float]:
+        try:
+            tau = evaluate(t).tau
+        except PlannerError:
+            return generic(t)
+        return tau[0], tau[1]
+
+    return pointwise
+
+
+def simulate_arm(
+    plan: ArmPlan,
+    times: ArrayLike | None = None,
+    *,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+    max_nfev: int = DEFAULT_MAX_NFEV,
+    deadline: float | None = None,
+) -> ArmSimulationResult:
+    """Integrate (66) under the plan's torques and compare with its claims.
+
+    Parameters
+    ----------
+    plan : ArmPlan
+    times : array_like, shape (N,), optional
+        Comparison times in [0, duration], s; default the segment boundaries.
+    rtol, atol : float
+        DOP853 tolerances.
+    max_nfev : int
+        Evaluation budget; when spent the result reports failure (``success=False``).
+    deadline : float, optional
+        A ``time.monotonic()`` instant; past it the integration stops and
+        :class:`ValidationTimeoutError` is raised (machine speed never changes a result:
+        it either completes or raises).
+
+    Returns
+    -------
+    ArmSimulationResult
+    """
+    rtol = tolerance(rtol, "rtol")
+    atol = tolerance(atol, "atol")
+    chained = plan.chained
+    t_out = np.sort(chained.boundaries if times is None else evaluation_times(times, plan.duration))
+    arm = plan.arm
+    constants = arm.constants
+    duration = plan.duration
+    torques = _torques(plan)
+    calls = [0]
+
+    def rhs(t: float, y: FloatArray) -> FloatArray:
+        calls[0] += 1
+        if calls[0] > max_nfev:
+            raise IntegrationStoppedError(f"gave up after {max_nfev} evaluations")
+        if (
+            deadline is not None
+            and calls[0] % DEADLINE_CHECK_EVERY == 0
+            and time.monotonic() > deadline
+        ):
+            raise ValidationTimeoutError(
+                f"the full-dynamics validation did not finish in time ({calls[0]} evaluations)",
+                argument=None,
+            )
+        tau1, tau2 = torques(min(max(t, 0.0), duration))
+        q1, q2, q3, w1, w2, w3 = y.tolist()
+        a1, a2, a3 = joint_accelerations(constants, (q1, q2, q3), (w1, w2, w3), (tau1, tau2, 0.0))
+        return np.array([w1, w2, w3, a1, a2, a3])
+
+    run = integrate_pieces(
+        [(name, t_start, t_end, rhs) for name, t_start, t_end in _pieces(chained)],
+        np.concatenate([plan.start_q, np.zeros(3)]),
+        t_out,
+        rtol=rtol,
+        atol=atol,
+    )
+    success = run.failure is None
+    message = run.failure or "ok"
+    out, y = run.states, run.final
+    nfev = max_nfev if calls[0] > max_nfev else run.nfev  # a budget stop: all of it
+    planned = plan.evaluate(t_out)
+    passive = float(np.max(np.abs(planned.tau[:, 2])))
+    if not success:
+        inf = math.inf
+        return ArmSimulationResult(
+            False, message, t_out, out[:, :3], out[:, 3:], inf, inf, inf, inf, inf, passive, nfev
+        )
+    q_end, q_dot_end = y[:3], y[3:]
+    chi_end = task_pose(arm, q_end)
+    chi_dot_end = jacobian(arm, q_end) @ q_dot_end
+    final_q = planned.q[-1] if t_out[-1] == plan.duration else plan.goal_q
+    return ArmSimulationResult(
+        success=True,
+        message=message,
+        t=t_out,
+        q=out[:, :3],
+        q_dot=out[:, 3:],
+        final_error_chi=float(np.max(_chi_error(chi_end, plan.goal_chi))),
+        final_error_chi_dot=float(np.max(np.abs(chi_dot_end))),
+        final_error_q=float(np.max(np.abs(q_end - final_q))),
+        final_error_q_dot=float(np.max(np.abs(q_dot_end))),
+        max_deviation_chi=float(np.max(_chi_error(task_pose(arm, out[:, :3]), planned.chi))),
+        max_passive_residual=passive,
+        nfev=nfev,
+    )

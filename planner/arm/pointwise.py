@@ -1,0 +1,254 @@
+"""An arm plan evaluated at one time in Python floats: the full-dynamics check's hot path.
+
+:meth:`planner.arm.arm_plan.ArmPlan.evaluate` is vectorised over times; called on a single
+time, as an integrator's right-hand side does thousands of times, nearly all its cost
+is numpy's per-call overhead on 3-vectors. :class:`PointwiseArmPlan` runs the same
+pipeline (chained closed form, inverse of (68), chart rotation, inverse kinematics on
+the plan's branch, joint rates, inverse dynamics) on Python floats with the ``math``
+module, by calling the very kernels the vectorised functions call
+(:func:`planner.core.chained.response`, :func:`planner.arm.transform.task_state_terms`, the
+``*_terms`` functions of :mod:`planner.arm.manipulator`). Its results agree with
+``ArmPlan.evaluate`` to rounding (the ``math`` and numpy versions of ``atan2``, ``atan``
+and ``hypot`` may differ in the last bit).
+
+Three steps are not kernels of this package's own modules and are restated here, each
+as one line of arithmetic: the segment look-up of :meth:`planner.core.plan.ChainedPlan.evaluate`,
+the rotation of :mod:`planner.arm.charts` and the unwrapping of
+:meth:`planner.arm.arm_plan.ArmPlan.joint_path`. ``tests/planner/test_multibody.py`` checks
+them, through the whole pipeline, against the vectorised path.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from typing import NamedTuple
+
+from planner.arm.arm_plan import ArmPlan
+from planner.core.chained import response
+from planner.errors import (
+    ArmSingularityError,
+    InvalidInputError,
+    MotionUnreachableError,
+    TimeOutOfRangeError,
+)
+from planner.arm.manipulator import (
+    SINGULAR_MARGIN,
+    ArmConstants,
+    Triple,
+    angle_terms,
+    dynamics_terms,
+    elbow_terms,
+    forward_dynamics_terms,
+    inverse_dynamics_terms,
+    joint_acceleration_terms,
+    joint_rate_terms,
+    unreachable,
+    wrist_terms,
+)
+from planner.core.plan import ChainedPlan
+from planner.options.refine import RefinedPlan
+from planner.arm.transform import task_acceleration_terms, task_state_terms
+
+Vector = tuple[float, float, float]
+"""Three floats: one task, joint or chained vector."""
+
+_ELBOW_SIGNS = {"up": -1.0, "down": 1.0}
+_TWO_PI = 2.0 * math.pi
+
+
+class ArmPoint(NamedTuple):
+    """The arm's motion at one time, as :class:`planner.arm.arm_plan.ArmTrajectory` row 0.
+
+    Attributes
+    ----------
+    t : float, s
+    xi, xi_dot : tuple of three float
+        Chained-form state.
+    u : tuple of two float
+        Chained-form input, per s^2.
+    chi, chi_dot, chi_ddot : tuple of three float
+        Task pose (m, m, rad) and its derivatives.
+    q, q_dot, q_ddot : tuple of three float
+        Joint angles (rad) and their derivatives.
+    tau : tuple of three float
+        Inverse-dynamics torques, N m; ``tau[2]`` is the passive-joint residual.
+    """
+
+    t: float
+    xi: Vector
+    xi_dot: Vector
+    u: tuple[float, float]
+    chi: Vector
+    chi_dot: Vector
+    chi_ddot: Vector
+    q: Vector
+    q_dot: Vector
+    q_ddot: Vector
+    tau: Vector
+
+
+State = tuple[float, float, float, float, float, float]
+"""(xi1, xi2, xi3, xi1', xi2', xi3') in floats."""
+
+
+class PointwiseArmPlan:
+    """An :class:`ArmPlan` evaluated per time in Python floats.
+
+    Parameters
+    ----------
+    plan : ArmPlan
+        ``plan.chained`` must be a :class:`ChainedPlan` (sinusoidal segments) or a
+        :class:`planner.options.refine.RefinedPlan` (Chebyshev series).
+
+    Raises
+    ------
+    InvalidInputError
+        If ``plan.chained`` is neither.
+    """
+
+    def __init__(self, plan: ArmPlan) -> None:
+        chained = plan.chained
+        if not isinstance(chained, ChainedPlan | RefinedPlan):
+            raise InvalidInputError(
+                "pointwise evaluation needs a ChainedPlan or a RefinedPlan, got "
+                f"{type(chained).__name__}",
+                argument="plan",
+            )
+        self.plan = plan
+        self.duration = float(chained.duration)
+        self._start_xi = tuple(chained.start.tolist())
+        self._refined: RefinedPlan | None = None
+        self._omega = 0.0
+        self._starts: list[float] = []
+        self._coefficients: list[tuple[float, float, float, float]] = []
+        self._states: list[State] = []
+        self._final: State | None = None
+        if isinstance(chained, RefinedPlan):
+            self._refined = chained  # its own state_at gives the chained state
+        else:
+            self._omega = float(chained.omega)
+            self._starts = [float(s.t_start) for s in chained.segments]
+            self._coefficients = [(*s.u_sin, *s.u_cos) for s in chained.segments]
+            self._states = [
+                (z[0], z[1], z[2], z[3], z[4], z[5]) for z in chained.segment_states.tolist()
+            ]
+            self._final = self._states[-1] if chained.segments else None
+        self.constants: ArmConstants = plan.arm.constants
+        self._sign = _ELBOW_SIGNS[plan.elbow]
+        self._start_q: Vector = tuple(plan.start_q.tolist())
+        self._offset: Vector = tuple(plan.q_offset.tolist())
+        track_t, track_q1 = plan.q1_track
+        self._track_t: list[float] = track_t.tolist()
+        self._track_q1: list[float] = track_q1.tolist()
+        phi = float(plan.chart_rotation)
+        self._phi = phi
+        self._cos_phi, self._sin_phi = math.cos(phi), math.sin(phi)
+
+    def chained_state(self, t: float) -> tuple[Vector, Vector, tuple[float, float]]:
+        """``(xi, xi', u)`` at ``t`` (s), as :meth:`ChainedPlan.evaluate` gives them.
+
+        At a boundary the input is that of the segment starting there, except at
+        ``duration``, where the state is the plan's final state.
+        """
+        if self._refined is not None:
+            return self._refined.state_at(t)
+        if not self._starts:
+            return self._start_xi, (0.0, 0.0, 0.0), (0.0, 0.0)
+        index = min(max(bisect_right(self._starts, t) - 1, 0), len(self._starts) - 1)
+        tau = t - self._starts[index]
+        wt = self._omega * tau
+        x1, x2, x3, v1, v2, v3, u1, u2 = response(
+            self._states[index],
+            self._coefficients[index],
+            self._omega,
+            tau,
+            math.sin(wt),
+            math.cos(wt),
+        )
+        if t == self.duration and self._final is not None:  # sin = 0, cos = 1 exactly
+            x1, x2, x3, v1, v2, v3 = self._final
+            u1, u2 = self._coefficients[-1][2:]
+        return (x1, x2, x3), (v1, v2, v3), (u1, u2)
+
+    def evaluate(self, t: float) -> ArmPoint:
+        """Exact task, joint and chained states and torques at one time ``t`` (s).
+
+        Raises
+        ------
+        TimeOutOfRangeError
+            ``t`` outside [0, duration].
+        MotionUnreachableError
+            The pose at ``t`` is out of reach.
+        ArmSingularityError
+            The arm is singular (``|sin q2| <`` :data:`SINGULAR_MARGIN`) at ``t``.
+        """
+        if not 0.0 <= t <= self.duration:
+            raise TimeOutOfRangeError(f"t must lie in [0, {self.duration}]; got {t}", argument="t")
+        arm = self.constants
+        xi, xi_dot, u = self.chained_state(t)
+        x, y, theta, x_dot, y_dot, theta_dot = task_state_terms(math, arm.k, xi, xi_dot)
+        x_ddot, y_ddot, theta_ddot = task_acceleration_terms(math, xi[1], xi_dot[1], *u)
+        if self._phi != 0.0:  # planner.arm.charts.from_chart and rate_from_chart
+            c, s = self._cos_phi, self._sin_phi
+            x, y, theta = c * x - s * y, s * x + c * y, theta + self._phi
+            x_dot, y_dot = c * x_dot - s * y_dot, s * x_dot + c * y_dot
+            x_ddot, y_ddot = c * x_ddot - s * y_ddot, s * x_ddot + c * y_ddot
+        chi_dot = (x_dot, y_dot, theta_dot)
+        chi_ddot = (x_ddot, y_ddot, theta_ddot)
+        q = self._start_q if t == 0.0 else self._joint_path(t, x, y, theta)
+        angles = angle_terms(math, *q)
+        if abs(angles[6]) < SINGULAR_MARGIN:
+            raise ArmSingularityError(
+                f"the arm is stretched or folded (|sin q2| < {SINGULAR_MARGIN}) at t = {t} s",
+                argument=None,
+            )
+        q_dot = joint_rate_terms(arm, angles, chi_dot)
+        q_ddot = joint_acceleration_terms(arm, angles, q_dot, chi_ddot)
+        inertia, bias = dynamics_terms(math, arm, q, q_dot)
+        tau = inverse_dynamics_terms(inertia, bias, q_ddot)
+        return ArmPoint(t, xi, xi_dot, u, (x, y, theta), chi_dot, chi_ddot, q, q_dot, q_ddot, tau)
+
+    def _q1_reference(self, t: float) -> float:
+        """:attr:`ArmPlan.q1_track` interpolated at ``t`` (as ``numpy.interp``)."""
+        ts, qs = self._track_t, self._track_q1
+        k = min(max(bisect_right(ts, t) - 1, 0), len(ts) - 2)
+        return qs[k] + (qs[k + 1] - qs[k]) * (t - ts[k]) / (ts[k + 1] - ts[k])
+
+    def _joint_path(self, t: float, x: float, y: float, theta: float) -> Vector:
+        """:meth:`ArmPlan.joint_path` of one task pose: IK, q1 unwrapped, 2 pi offsets."""
+        arm = self.constants
+        px, py, r = wrist_terms(math, arm, x, y, theta)
+        if unreachable(arm, r):
+            raise MotionUnreachableError(
+                f"the motion leaves the arm's workspace: joint 3 would be {r!r} m from the base",
+                argument=None,
+            )
+        q1, q2, _ = elbow_terms(math, arm, self._sign, px, py, r, theta)
+        q1 += _TWO_PI * round((self._q1_reference(t) - q1) / _TWO_PI)
+        q3 = theta - q1 - q2
+        o1, o2, o3 = self._offset
+        return q1 + o1, q2 + o2, q3 + o3
+
+
+def joint_accelerations(
+    arm: ArmConstants, q: Triple[float], q_dot: Triple[float], tau: Triple[float]
+) -> Triple[float]:
+    """Forward dynamics (66) of one state in floats: ``q'' = M(q)^-1 (tau - c(q, q'))``.
+
+    Parameters
+    ----------
+    arm : ArmConstants
+        :attr:`planner.arm.manipulator.Arm.constants`.
+    q, q_dot : tuple of three float
+        Joint angles (rad) and rates (rad/s).
+    tau : tuple of three float
+        Joint torques, N m.
+
+    Returns
+    -------
+    tuple of three float
+        Joint accelerations, rad/s^2 (as :func:`planner.arm.manipulator.forward_dynamics`).
+    """
+    inertia, bias = dynamics_terms(math, arm, q, q_dot)
+    return forward_dynamics_terms(inertia, bias, tau)

@@ -1,0 +1,6 @@
+"""Design options beyond the paper, built on the core and the arm.
+
+Selection of form, sign, order and ratio; limits and the shortest duration;
+effort-optimal refinement; obstacles and their avoidance; the singularity and
+smoothness checks.
+"""

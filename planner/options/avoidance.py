@@ -1,0 +1,225 @@
+"""Obstacle-aware choice of the holonomy plan's parameters for the arm (paper Remark 3).
+
+The ratio a/b of the holonomy pair (and the form, sign and phase order) shape the loop
+the arm draws while it extracts holonomy (the paper's Figure 11 discussion), not where
+it starts or ends. :func:`avoid_obstacles` plans every candidate, measures the minimum
+clearance between the arm's links and the obstacles along the whole motion, and keeps
+the candidate with the largest clearance (ties: the least effort).
+
+Candidates are screened on :data:`SCREEN_SAMPLES` times plus every boundary; the best
+is then confirmed by :func:`certified_clearance` (a grid of :data:`CONFIRM_SAMPLES`
+times or finer, and a bound on how far the links move between its samples) and, unless
+that certifies it clear for all times, the next best is tried. The caller checks the
+final plan again at its own sample times. Clearance is invariant under time scaling
+(the path does not change), so the choice does not depend on the duration.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.arm.arm_plan import ArmEndpoints, ArmPlan, assemble, chained_endpoints
+from planner.errors import CollisionError, PlannerError
+from planner.core.holonomy import SIGNS
+from planner.arm.manipulator import joint_angles
+from planner.options.obstacles import Clearance, Obstacle, clearance
+from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
+from planner.options.selection import TIE_RTOL, Candidate, first_of_best
+
+FloatArray = NDArray[np.float64]
+
+RATIOS: tuple[float, ...] = tuple(2.0 ** (k / 2) for k in range(-6, 7))
+"""Ratios |a/b| tried: 1/8 to 8 in steps of sqrt(2) (1 included)."""
+SCREEN_SAMPLES = 129
+"""Times per candidate in the screening pass."""
+CONFIRM_SAMPLES = 2049
+"""Times at which the chosen candidate's clearance is confirmed."""
+
+
+@dataclass(frozen=True, eq=False)
+class Avoidance:
+    """The chosen plan and every candidate considered.
+
+    Attributes
+    ----------
+    plan : ArmPlan
+        The chosen candidate's arm plan.
+    chained : ChainedPlan
+        Its holonomy plan (``plan.chained``).
+    candidates : tuple of Candidate
+        Every candidate; ``feasible`` is False for those the arm cannot follow or that
+        collide.
+    clearances : tuple of float
+        Screening clearance of each candidate, m (0 for infeasible ones).
+    chosen : int
+        Index of the chosen candidate.
+    clearance : CertifiedClearance
+        The chosen plan's clearance on the confirmation grid, with its lower bound.
+    """
+
+    plan: ArmPlan
+    chained: ChainedPlan
+    candidates: tuple[Candidate, ...]
+    clearances: tuple[float, ...]
+    chosen: int
+    clearance: CertifiedClearance
+
+
+def _times(p: ArmPlan, n: int) -> FloatArray:
+    return np.union1d(np.linspace(0.0, p.duration, n), p.chained.boundaries)
+
+
+def _clearance(p: ArmPlan, obstacles: Sequence[Obstacle], n: int) -> Clearance:
+    return clearance(p.arm, p.evaluate(_times(p, n)).q, obstacles)
+
+
+MAX_CONFIRM_SAMPLES = 32769
+"""Finest grid :func:`certified_clearance` refines to (x4 per step from CONFIRM_SAMPLES)."""
+SPEED_SLACK = 1.05
+"""Factor on the sampled peak link-point speed: the speed between samples may be higher."""
+
+
+@dataclass(frozen=True, eq=False)
+class CertifiedClearance:
+    """Clearance on a grid, and a lower bound for every time in between.
+
+    Attributes
+    ----------
+    clearance : Clearance
+        On the grid ``times``.
+    times : ndarray, shape (N,)
+        s.
+    lower_bound : float
+        ``clearance.distance - SPEED_SLACK * v * dt / 2``, m: ``v`` bounds the speed of
+        every point of the links (``l1 |a1'| + l2 |a2'| + l3 |a3'|`` with ``a_k`` the
+        absolute link angles, at their sampled peaks) and ``dt`` is the largest grid
+        step, so no point is farther than ``v dt / 2`` from where a sample saw it.
+        ``> 0`` certifies the whole motion collision-free.
+    """
+
+    clearance: Clearance
+    times: FloatArray
+    lower_bound: float
+
+
+def certified_clearance(
+    p: ArmPlan, obstacles: Sequence[Obstacle], times: FloatArray | None = None
+) -> CertifiedClearance:
+    """Clearance of ``p`` on a grid (plus ``times``), refined until its lower bound is
+    positive, the grid touches an obstacle, or MAX_CONFIRM_SAMPLES is reached."""
+    lengths = np.array([link.length for link in p.arm.links])
+    n = CONFIRM_SAMPLES
+    while True:
+        grid = _times(p, n) if times is None else np.union1d(_times(p, n), times)
+        traj = p.evaluate(grid)
+        found = clearance(p.arm, traj.q, obstacles)
+        rates = np.max(np.abs(np.cumsum(traj.q_dot, axis=1)), axis=0)  # absolute link rates
+        speed = SPEED_SLACK * float(lengths @ rates)
+        lower = found.distance - 0.5 * speed * float(np.max(np.diff(grid)))
+        if lower > 0.0 or not found.collision_free or n >= MAX_CONFIRM_SAMPLES:
+            return CertifiedClearance(found, grid, lower)
+        n = 4 * (n - 1) + 1
+
+
+def _ranked(usable: list[int], screened: list[float], found: list[Candidate]) -> list[int]:
+    """Candidates by clearance (largest first), ties within TIE_RTOL by effort, then index.
+
+    Tolerant ties keep the order independent of the duration (rounding changes with it).
+    """
+    if not usable:
+        return []
+    best = max(screened[k] for k in usable)
+    tied = [k for k in usable if screened[k] >= best - TIE_RTOL * abs(best)]
+    first = first_of_best([found[k].effort for k in tied], tied)
+    rest = sorted(
+        (k for k in usable if k != first), key=lambda k: (-screened[k], found[k].effort, k)
+    )
+    return [first, *rest]
+
+
+def avoid_obstacles(
+    ends: ArmEndpoints,
+    phi: float,
+    duration: float,
+    obstacles: Sequence[Obstacle],
+    *,
+    forms: Sequence[str] = ("42",),
+    signs: Sequence[str] = SIGNS,
+    orders: Sequence[Sequence[str]] = (DEFAULT_PHASE_ORDER,),
+    ratios: Sequence[float] = RATIOS,
+) -> Avoidance:
+    """The candidate plan with the largest minimum link-obstacle clearance.
+
+    Parameters
+    ----------
+    ends : ArmEndpoints
+    phi : float
+        Chart rotation, rad.
+    duration : float
+        s.
+    obstacles : sequence of Circle or ConvexPolygon
+    forms, signs, orders, ratios
+        The candidate set (their product).
+
+    Raises
+    ------
+    CollisionError
+        Start or goal collide, or every candidate collides (or cannot be followed).
+    """
+    xi0, xi1 = chained_endpoints(ends, phi)
+    for which, chi in (("start", ends.start_chi), ("goal", ends.goal_chi)):
+        q = joint_angles(ends.arm, chi, elbow=ends.elbow)  # where the links are, at rest
+        touching = clearance(ends.arm, q[None, :], obstacles)
+        if not touching.collision_free:
+            raise CollisionError(
+                f"the {which} pose already touches obstacle {touching.obstacle} "
+                f"(link {touching.link})",
+                argument=which,
+            )
+    found: list[Candidate] = []
+    screened: list[float] = []
+    plans: list[ArmPlan | None] = []
+    seeds: list[ChainedPlan] = []
+    for form, sign, order, ratio in itertools.product(forms, signs, orders, ratios):
+        chained: ChainedPlan = plan(
+            xi0, xi1, duration, form=form, sign=sign, ratio=ratio, phase_order=order
+        )
+        arm_plan: ArmPlan | None = assemble(ends, phi, chained)
+        try:
+            assert arm_plan is not None
+            distance = _clearance(arm_plan, obstacles, SCREEN_SAMPLES).distance
+        except PlannerError:
+            arm_plan, distance = None, 0.0
+        ok = arm_plan is not None and distance > 0.0
+        found.append(
+            Candidate(
+                form,
+                chained.sign,
+                chained.phase_order,
+                float(ratio),
+                chained.effort,
+                chained.peak_input,
+                ok,
+            )
+        )
+        screened.append(float(distance))
+        plans.append(arm_plan)
+        seeds.append(chained)
+    ranked = _ranked([k for k, c in enumerate(found) if c.feasible], screened, found)
+    for k in ranked:
+        chosen_plan = plans[k]
+        assert chosen_plan is not None
+        confirmed = certified_clearance(chosen_plan, obstacles)
+        if confirmed.lower_bound > 0.0:
+            return Avoidance(chosen_plan, seeds[k], tuple(found), tuple(screened), k, confirmed)
+        found[k] = replace(found[k], feasible=False)
+    raise CollisionError(
+        f"none of the {len(found)} candidate plans keeps the arm clear of the obstacles "
+        "along the motion",
+        argument="obstacles",
+    )

@@ -1,0 +1,186 @@
+"""Choosing the holonomy plan's free parameters: form, sign, phase order and ratio a/b.
+
+The paper leaves them to the user. For a criterion, effort (integral of u1^2 + u2^2)
+or peak input (max of max|u1|, max|u2|), :func:`select_plan` plans every candidate
+and keeps the best. The ratio is not searched: for each form it has a closed-form
+optimum. With ``a b = P`` fixed by the required Delta xi3 and the holonomy inputs
+``u1 = a omega^2 (S1 sin + C1 cos)``, ``u2 = b omega^2 (S2 sin + C2 cos)`` per period:
+
+* effort: the form spends ``(T/2) omega^4 (alpha a^2 + beta b^2)`` with
+  ``alpha = sum (S1^2 + C1^2)`` and ``beta = sum (S2^2 + C2^2)`` over its periods,
+  least at ``a / b = sqrt(beta / alpha)``; the other phases do not depend on a/b;
+* peak: the form's peaks are ``a omega^2 p1`` and ``b omega^2 p2`` with
+  ``p_i = max hypot(S_i, C_i)``; their maximum is least when they are equal,
+  ``a / b = p2 / p1``, which also minimises the plan's overall peak.
+
+The sign of the paper's +- changes neither effort nor peak (it flips a and b) but does
+change the path, so it matters for obstacles and the arm's workspace; ties keep the
+first candidate in table order (upper sign first, the paper's phase order first).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+from numpy.typing import ArrayLike
+
+from planner.errors import InvalidInputError, MotionUnreachableError, PlannerError
+from planner.core.holonomy import HOLONOMY_FORMS, SIGNS, HolonomyForm, Sign, holonomy_form
+from planner.core.plan import DEFAULT_PHASE_ORDER, PHASES, ChainedPlan, Phase, plan
+
+Criterion = Literal["effort", "peak"]
+CRITERIA: tuple[Criterion, ...] = ("effort", "peak")
+PHASE_ORDERS: tuple[tuple[Phase, ...], ...] = (
+    DEFAULT_PHASE_ORDER,
+    *(order for order in itertools.permutations(PHASES) if order != DEFAULT_PHASE_ORDER),
+)
+"""Every phase order, the paper's first."""
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One planned candidate and its cost.
+
+    Attributes
+    ----------
+    form : str
+    sign : {"upper", "lower"}
+    phase_order : tuple of str
+    ratio : float
+        |a/b| of the holonomy pair.
+    effort : float
+        Integral of u1^2 + u2^2, per s^3.
+    peak_input : tuple of two floats
+        max |u1|, max |u2|, per s^2.
+    feasible : bool
+        False if the caller's check refused it (e.g. the arm cannot follow it).
+    """
+
+    form: str
+    sign: Sign
+    phase_order: tuple[Phase, ...]
+    ratio: float
+    effort: float
+    peak_input: tuple[float, float]
+    feasible: bool = True
+
+    @property
+    def peak(self) -> float:
+        """max(max |u1|, max |u2|), per s^2."""
+        return max(self.peak_input)
+
+    def cost(self, criterion: Criterion) -> float:
+        """The value ``criterion`` minimises."""
+        return self.effort if criterion == "effort" else self.peak
+
+
+@dataclass(frozen=True, eq=False)
+class Selection:
+    """The chosen plan and every candidate considered (``candidates[chosen]`` is it)."""
+
+    plan: ChainedPlan
+    criterion: Criterion
+    candidates: tuple[Candidate, ...]
+    chosen: int
+
+
+def best_ratio(form: HolonomyForm, criterion: Criterion) -> float:
+    """The ratio |a/b| that minimises ``criterion`` for ``form`` (closed form, see module)."""
+    if criterion == "effort":
+        alpha = sum(s1 * s1 + c1 * c1 for (s1, c1, _, _) in form.periods)
+        beta = sum(s2 * s2 + c2 * c2 for (_, _, s2, c2) in form.periods)
+        return math.sqrt(beta / alpha)
+    p1 = max(math.hypot(s1, c1) for (s1, c1, _, _) in form.periods)
+    p2 = max(math.hypot(s2, c2) for (_, _, s2, c2) in form.periods)
+    return p2 / p1
+
+
+def check_criterion(criterion: str) -> Criterion:
+    """``criterion`` if it is "effort" or "peak", else InvalidInputError."""
+    for known in CRITERIA:
+        if criterion == known:
+            return known
+    raise InvalidInputError(
+        f"criterion must be 'effort' or 'peak'; got {criterion!r}", argument="select"
+    )
+
+
+def select_plan(
+    start: ArrayLike,
+    goal: ArrayLike,
+    duration: float,
+    criterion: str,
+    *,
+    forms: Sequence[str] | None = None,
+    signs: Sequence[str] = SIGNS,
+    orders: Sequence[Sequence[str]] = PHASE_ORDERS,
+    feasible: Callable[[ChainedPlan], bool] | None = None,
+) -> Selection:
+    """Plan every candidate (form x sign x order, each at its best ratio); keep the best.
+
+    Parameters
+    ----------
+    start, goal, duration
+        As in :func:`planner.core.plan`.
+    criterion : {"effort", "peak"}
+    forms : sequence of str, optional
+        Forms to consider; default every form of :data:`HOLONOMY_FORMS`.
+    signs, orders
+        Signs and phase orders to consider; default all.
+    feasible : callable, optional
+        A further check of each candidate (e.g. that the arm can follow it); candidates
+        it refuses are reported with ``feasible=False`` and never chosen.
+
+    Raises
+    ------
+    InvalidInputError
+        Unknown criterion or form.
+    MotionUnreachableError
+        No candidate passes ``feasible``.
+    """
+    rule = check_criterion(criterion)
+    names = tuple(HOLONOMY_FORMS) if forms is None else tuple(forms)
+    if not names:
+        raise InvalidInputError("no holonomy form to choose from", argument="holonomy")
+    found: list[Candidate] = []
+    plans: list[ChainedPlan] = []
+    for name in names:
+        form = holonomy_form(name)
+        ratio = best_ratio(form, rule)
+        for sign, order in itertools.product(signs, orders):
+            p = plan(start, goal, duration, form=name, sign=sign, ratio=ratio, phase_order=order)
+            ok = True
+            if feasible is not None:
+                try:
+                    ok = bool(feasible(p))
+                except PlannerError:
+                    ok = False
+            found.append(Candidate(name, p.sign, p.phase_order, ratio, p.effort, p.peak_input, ok))
+            plans.append(p)
+    usable = [k for k, c in enumerate(found) if c.feasible]
+    if not usable:
+        raise MotionUnreachableError(
+            f"none of the {len(found)} candidate plans can be followed", argument="select"
+        )
+    chosen = first_of_best([found[k].cost(rule) for k in usable], usable)
+    return Selection(plans[chosen], rule, tuple(found), chosen)
+
+
+TIE_RTOL = 1e-9
+"""Costs within this relative distance of the best count as tied (then the first wins).
+
+Tied candidates (both signs, several orders) differ only by rounding, and rounding
+changes with the duration; without the band the choice could change between the scout
+plan of an open duration and the final one, whose path would then not be the one the
+duration was computed for."""
+
+
+def first_of_best(costs: Sequence[float], indices: Sequence[int]) -> int:
+    """The first of ``indices`` whose cost is within :data:`TIE_RTOL` of the least."""
+    best = min(costs)
+    band = best + TIE_RTOL * abs(best)
+    return next(k for k, c in zip(indices, costs, strict=True) if c <= band)
