@@ -66,3 +66,27 @@ class RefinementError(PlannerError):
 
 class CollisionError(PlannerError):
     """No candidate plan keeps the arm's links clear of the obstacles."""
+
+
+class ConflictingOptionsError(InvalidInputError):
+    """Two options of a problem contradict each other (e.g. ``select`` and a given form)."""
+
+
+class DurationRequiredError(InvalidInputError):
+    """No duration was given and no limit from which the shortest one could be computed."""
+
+
+class SampleRateError(InvalidInputError):
+    """The sample rate is above the largest one accepted."""
+
+
+class TooManySamplesError(InvalidInputError):
+    """duration x sample_rate gives more samples than accepted."""
+
+
+class LimitsUnreachableError(PlannerError):
+    """Meeting the limits takes longer than the longest duration accepted."""
+
+
+class LimitsViolatedError(PlannerError):
+    """The plan at the given duration breaks a limit (and a report was not asked for)."""
