@@ -6,16 +6,22 @@ nowhere else. Clients should branch on ``code``, never on ``detail`` text.
 
 from __future__ import annotations
 
+import functools
 import logging
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, get_args, get_origin
 
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from pydantic.fields import FieldInfo
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from planner import errors as planner_errors
+from service.schemas import PlanRequest
 
 logger = logging.getLogger("holoplan")
 
@@ -88,16 +94,184 @@ async def _planner_error(_: Request, exc: Exception) -> JSONResponse:
     )
 
 
+MAX_ERRORS = 20
+"""Most schema errors listed in ``detail``; one last entry counts the rest."""
+MAX_ECHO = 200
+"""Longest text echoed from the request (an input, an unknown key, a message), characters."""
+SOURCES = frozenset({"body", "query", "path", "header", "cookie"})
+"""First element of every validation location: where the value came from."""
+_MISFITS = frozenset({"missing", "extra_forbidden"})
+"""Error types that say a union member does not have the request's shape at all."""
+
+
+@dataclass(frozen=True)
+class SchemaNames:
+    """Names of a request schema: what may appear in a request path, and what may not."""
+
+    fields: frozenset[str]
+    """Every field name (and alias) of every model the request can contain."""
+    tags: frozenset[str]
+    """Union-member tags pydantic puts in locations: model class names, discriminator values."""
+
+
+def schema_names(root: Any) -> SchemaNames:
+    """Walk the type ``root`` (a model or annotation) and collect its :class:`SchemaNames`."""
+    fields: set[str] = set()
+    tags: set[str] = set()
+    models: list[type[BaseModel]] = []
+    discriminators: set[str] = set()
+
+    def walk(tp: Any) -> None:
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            if tp in models:
+                return
+            models.append(tp)
+            tags.add(tp.__name__)
+            for name, info in tp.model_fields.items():
+                fields.update(a for a in (name, info.alias) if a)
+                note(info)
+                walk(info.annotation)
+            return
+        for arg in get_args(tp):
+            if isinstance(arg, FieldInfo):
+                note(arg)
+            else:
+                walk(arg)
+
+    def note(info: FieldInfo) -> None:
+        if isinstance(info.discriminator, str):
+            discriminators.add(info.discriminator)
+
+    walk(root)
+    for model in models:
+        for name in discriminators & set(model.model_fields):
+            annotation = model.model_fields[name].annotation
+            if get_origin(annotation) is Literal:
+                tags.update(str(v) for v in get_args(annotation))
+    return SchemaNames(frozenset(fields), frozenset(tags))
+
+
+@functools.cache
+def request_names() -> SchemaNames:
+    """The :class:`SchemaNames` of ``POST /plan``'s body."""
+    return schema_names(PlanRequest)
+
+
+@dataclass(frozen=True, eq=False)
+class _SchemaError:
+    raw: tuple[Any, ...]
+    """pydantic's location, union-member tags included."""
+    tags: tuple[int, ...]
+    """Indices in ``raw`` of the union-member tags."""
+    error: dict[str, Any]
+    """The error as reported: location without tags, texts shortened."""
+
+
+def _is_tag(loc: Sequence[Any], i: int, error_type: str, names: SchemaNames) -> bool:
+    part = loc[i]
+    if i == 0 or isinstance(part, int) or not isinstance(part, str):
+        return False
+    if error_type == "extra_forbidden" and i == len(loc) - 1:
+        return False  # the client's own (unknown) key
+    return part in names.tags or part not in names.fields
+
+
+def shorten(text: str, limit: int = MAX_ECHO) -> str:
+    """``text``, or its first ``limit`` characters and a marker saying how many were cut."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}...[{len(text) - limit} more characters]"
+
+
+def _schema_error(error: dict[str, Any], names: SchemaNames) -> _SchemaError:
+    raw = tuple(error.get("loc") or ())
+    kind = str(error.get("type", ""))
+    tags = tuple(i for i in range(len(raw)) if _is_tag(raw, i, kind, names))
+    clean: dict[str, Any] = {}
+    for key, value in error.items():
+        if key == "url":
+            continue
+        if key == "loc":
+            value = [
+                shorten(p) if isinstance(p, str) else p for i, p in enumerate(raw) if i not in tags
+            ]
+        elif key == "msg":
+            value = shorten(str(value))
+        elif key == "ctx":
+            value = {k: shorten(str(v)) for k, v in value.items()}
+        elif key == "input":
+            if isinstance(value, str):
+                value = shorten(value)
+            elif not isinstance(value, float | int | bool | None):
+                continue  # echoing structured inputs back helps nobody
+        clean[key] = value
+    return _SchemaError(raw, tags, clean)
+
+
+def _misfit(members: list[_SchemaError]) -> tuple[int, int]:
+    return sum(e.error.get("type") in _MISFITS for e in members), len(members)
+
+
+def _meant(errors: list[_SchemaError]) -> list[_SchemaError]:
+    """The errors of the union members the client most likely meant, along the first error.
+
+    pydantic reports every member of a (non-discriminated) union, e.g. ``TaskPose`` and
+    ``JointPose`` for a start given as ``{"q": [0, 0]}``; the member with the fewest
+    missing or unexpected fields is the one the client wrote, then the fewest errors.
+    """
+    group, after = errors, 0
+    while True:
+        head = group[0]
+        k = next((i for i in head.tags if i >= after), None)
+        if k is None:
+            return group
+        members: dict[Any, list[_SchemaError]] = {}
+        for e in group:
+            if k in e.tags and e.raw[:k] == head.raw[:k]:
+                members.setdefault(e.raw[k], []).append(e)
+        group, after = min(members.values(), key=_misfit), k + 1
+
+
+def schema_errors(raw_errors: Sequence[Any]) -> tuple[list[dict[str, Any]], str | None]:
+    """``detail`` and ``argument`` of a request that failed the schema.
+
+    Locations name request fields and list indices only (pydantic's union-member tags are
+    dropped); the errors of the union member the client meant come first, and
+    ``argument`` is the dotted path of the first error (None for a body that is not JSON).
+    At most :data:`MAX_ERRORS` are listed, then one ``too_many_errors`` entry.
+    """
+    encoded = jsonable_encoder(list(raw_errors), custom_encoder={float: _finite_or_str})
+    names = request_names()
+    errors = [_schema_error(e, names) for e in encoded]
+    if not errors:
+        return [], None
+    meant = _meant(errors)
+    first_ids = {id(e) for e in meant}
+    ordered = [e.error for e in meant] + [e.error for e in errors if id(e) not in first_ids]
+    first = ordered[0]
+    argument: str | None = None
+    if first.get("type") != "json_invalid":
+        path = [str(p) for p in first.get("loc", [])]
+        if path and path[0] in SOURCES:
+            path = path[1:]
+        argument = ".".join(path) or None
+    listed = ordered[:MAX_ERRORS]
+    omitted = len(ordered) - len(listed)
+    if omitted:
+        listed.append(
+            {
+                "type": "too_many_errors",
+                "loc": list(ordered[MAX_ERRORS].get("loc", ["body"]))[:1],
+                "msg": f"{omitted} more errors not listed",
+                "ctx": {"omitted": omitted},
+            }
+        )
+    return listed, argument
+
+
 async def _validation_error(_: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
-    errors = jsonable_encoder(exc.errors(), custom_encoder={float: _finite_or_str})
-    for error in errors:
-        error.pop("url", None)
-        if "ctx" in error:
-            error["ctx"] = {k: str(v) for k, v in error["ctx"].items()}
-        if isinstance(error.get("input"), float | int | str | bool | None):
-            continue
-        error.pop("input", None)  # echoing large inputs back helps nobody
+    errors, argument = schema_errors(exc.errors())
     kinds = {e.get("type") for e in errors}
     if "json_invalid" in kinds:
         code = "json_invalid"
@@ -105,21 +279,7 @@ async def _validation_error(_: Request, exc: Exception) -> JSONResponse:
         code = "body_missing"
     else:
         code = "request_invalid"
-    return JSONResponse(error_body(code, errors, _argument(errors)), status_code=422)
-
-
-SYSTEM_TAGS = frozenset({"chained_form", "manipulator"})
-"""Discriminator values pydantic puts in error locations; not part of the field path."""
-
-
-def _argument(errors: list[dict[str, Any]]) -> str | None:
-    """Dotted path of the first invalid field, e.g. ``holonomy.form``."""
-    if not errors or not errors[0].get("loc"):
-        return None
-    path = [str(p) for p in errors[0]["loc"][1:]]
-    if path and path[0] in SYSTEM_TAGS:
-        path = path[1:]
-    return ".".join(path) or None
+    return JSONResponse(error_body(code, errors, argument), status_code=422)
 
 
 def _finite_or_str(value: float) -> float | str:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Set as AbstractSet
 
 import pytest
 
+from service.errors import MAX_ECHO, MAX_ERRORS, request_names
 from service.settings import get_settings
 
 from .conftest import CHAINED, SECTION4, make_client
@@ -250,3 +252,180 @@ def test_corrupt_log_is_recomputed_by_posting_again(tmp_path) -> None:
 def test_plan_timeout_is_declared_in_openapi(client) -> None:
     responses = client.get("/openapi.json").json()["paths"]["/plan"]["post"]["responses"]
     assert "503" in responses
+
+
+ARM_SCHEMA = SECTION4 | {"sample_rate": 5.0}
+BAD_LINK = {"length": 1, "mass": 1, "com": 0.5, "inertia": -1}
+
+
+@pytest.mark.parametrize(
+    ("base", "change", "argument"),
+    [
+        # start and goal are TaskPose | JointPose: pydantic tags errors with both members
+        (ARM_SCHEMA, {"start": {"x": "0", "y": 0, "theta": 0}}, "start.x"),
+        (ARM_SCHEMA, {"start": {"x": 0, "y": 0}}, "start.theta"),
+        (ARM_SCHEMA, {"start": {"x": 0, "y": 0, "theta": 0, "z": 1}}, "start.z"),
+        (ARM_SCHEMA, {"goal": {"x": 1, "y": True, "theta": 0}}, "goal.y"),
+        (ARM_SCHEMA, {"start": {"q": [0, 0]}}, "start.q"),
+        (ARM_SCHEMA, {"start": {"q": [0, "x", 0]}}, "start.q.1"),
+        (ARM_SCHEMA, {"goal": {"q": [0, 0, None]}}, "goal.q.2"),
+        (ARM_SCHEMA, {"goal": 5}, "goal"),
+        (ARM_SCHEMA, {"goal": "home"}, "goal"),
+        (ARM_SCHEMA, {"start": {}}, "start.q"),  # fewest missing fields
+        # obstacles are a union tagged by "type"
+        (
+            ARM_SCHEMA,
+            {
+                "obstacles": [
+                    {"type": "circle", "center": [1.6, 0.1], "radius": 0.08},
+                    {"type": "polygon", "vertices": [[0, 0], [1, 0], [0, 1]]},
+                    {"type": "circle", "center": [1.6, 0.1], "radius": -1},
+                ]
+            },
+            "obstacles.2.radius",
+        ),
+        (
+            ARM_SCHEMA,
+            {"obstacles": [{"type": "circle", "center": [1.6], "radius": 1}]},
+            "obstacles.0.center",
+        ),
+        (
+            ARM_SCHEMA,
+            {"obstacles": [{"type": "circle", "center": [0, 0], "radius": 1, "vertices": []}]},
+            "obstacles.0.vertices",
+        ),
+        (
+            ARM_SCHEMA,
+            {"obstacles": [{"type": "polygon", "vertices": [[0, 0], [1, 0]]}]},
+            "obstacles.0.vertices",
+        ),
+        (
+            ARM_SCHEMA,
+            {"obstacles": [{"type": "polygon", "vertices": [[0, 0], [1, 0], [0, "a"]]}]},
+            "obstacles.0.vertices.2.1",
+        ),
+        (ARM_SCHEMA, {"obstacles": [{"type": "hexagon"}]}, "obstacles.0"),
+        (ARM_SCHEMA, {"obstacles": [{"center": [0, 0], "radius": 1}]}, "obstacles.0"),
+        (ARM_SCHEMA, {"obstacles": {"type": "circle"}}, "obstacles"),
+        # nested models
+        (ARM_SCHEMA, {"arm": {"links": [BAD_LINK] * 3}}, "arm.links.0.inertia"),
+        (
+            ARM_SCHEMA,
+            {"arm": {"links": [BAD_LINK | {"inertia": 0.1}, BAD_LINK | {"mass": 0}, BAD_LINK]}},
+            "arm.links.1.mass",
+        ),
+        (ARM_SCHEMA, {"arm": {"links": [BAD_LINK | {"inertia": 0.1}] * 2}}, "arm.links"),
+        (ARM_SCHEMA, {"arm": {"base": [0, 1e5]}}, "arm.base.1"),
+        (ARM_SCHEMA, {"arm": {"joints": 3}}, "arm.joints"),
+        # holonomy, in either system
+        (ARM_SCHEMA, {"holonomy": {"form": "46"}}, "holonomy.form"),
+        (ARM_SCHEMA, {"holonomy": {"form": 48}}, "holonomy.form"),
+        (ARM_SCHEMA, {"holonomy": "48"}, "holonomy"),
+        (CHAINED, {"holonomy": {"form": "42", "sign": "both"}}, "holonomy.sign"),
+        (CHAINED, {"holonomy": {"form": "42", "shape": "loop"}}, "holonomy.shape"),
+        # other unions (Finite | Literal | None) and validators
+        (ARM_SCHEMA, {"chart_rotation": "north"}, "chart_rotation"),
+        (ARM_SCHEMA, {"elbow": "sideways"}, "elbow"),
+        (ARM_SCHEMA, {"limits": {"tau1_max": -20}}, "limits.tau1_max"),
+        (CHAINED, {"limits": {"tau1_max": 20}}, "limits.tau1_max"),
+        (CHAINED, {"limits": {"u1_max": "fast"}}, "limits.u1_max"),
+        (CHAINED, {"phase_order": ["xi1", "xi1", "xi3"]}, "phase_order"),
+        (CHAINED, {"phase_order": ["xi1", "xi2", "xi4"]}, "phase_order.2"),
+        (CHAINED, {"select": "cheapest"}, "select"),
+        (CHAINED, {"refine": 1}, "refine"),
+        # unknown top-level keys, in either system
+        (CHAINED, {"sampel_rate": 10}, "sampel_rate"),
+        (ARM_SCHEMA, {"obstacle": []}, "obstacle"),
+        (CHAINED, {"TaskPose": 1}, "TaskPose"),  # a client's key is kept, whatever it says
+        (CHAINED, {"start": {"x": 0, "y": 0, "theta": 0}}, "start"),
+    ],
+)
+def test_argument_is_the_request_path(client, base, change, argument) -> None:
+    response = client.post("/plan", json=base | change)
+    assert response.status_code == 422, response.text
+    body = response.json()
+    assert body["code"] == "request_invalid"
+    assert body["argument"] == argument
+    first = body["detail"][0]["loc"]
+    assert first[0] == "body" and ".".join(str(p) for p in first[1:]) == argument
+    _assert_no_tags(body["detail"], allowed={"TaskPose"} & set(change))
+
+
+def _assert_no_tags(detail: list[dict], allowed: AbstractSet[str] = frozenset()) -> None:
+    names = request_names()
+    for error in detail:
+        for part in error["loc"][1:]:
+            if isinstance(part, int) or part in allowed:
+                continue
+            assert part in names.fields or error["type"] == "extra_forbidden", error
+            assert part not in names.tags, error
+            assert "[" not in part and "-" not in part, error
+
+
+def test_schema_names_come_from_the_models() -> None:
+    names = request_names()
+    for model in ("TaskPose", "JointPose", "CircleObstacle", "PolygonObstacle", "LinkSpec"):
+        assert model in names.tags
+    for value in ("circle", "polygon", "chained_form", "manipulator"):
+        assert value in names.tags
+    for field in ("start", "goal", "x", "q", "radius", "vertices", "links", "inertia", "form"):
+        assert field in names.fields
+    assert not names.fields & names.tags
+
+
+def test_body_that_is_not_json_names_no_argument(client) -> None:
+    body = post_raw(client, b'{"system":"chained_form","start":[0,0').json()
+    assert body["code"] == "json_invalid" and body["argument"] is None
+
+
+def test_long_inputs_are_echoed_as_a_short_prefix(client) -> None:
+    key = "k" * 5000
+    response = client.post(
+        "/plan", json=CHAINED | {"start": "s" * 5000, "select": "e" * 5000, key: 1}
+    )
+    assert response.status_code == 422
+    body = response.json()
+    assert len(response.content) < 4000, response.text[:500]
+    for error in body["detail"]:
+        for text in (error.get("input"), error.get("msg"), *error.get("ctx", {}).values()):
+            if isinstance(text, str):
+                assert len(text) <= MAX_ECHO + 40
+        assert all(len(str(p)) <= MAX_ECHO + 40 for p in error["loc"])
+    inputs = [e["input"] for e in body["detail"] if isinstance(e.get("input"), str)]
+    assert "s" * MAX_ECHO + "...[4800 more characters]" in inputs
+    assert body["argument"] is not None and len(body["argument"]) <= MAX_ECHO + 40
+    # a tag a client sends is echoed (shortened) in the message of a bad obstacle
+    tag = {"type": "t" * 3000, "center": [0, 0], "radius": 1}
+    bad = client.post("/plan", json=ARM_SCHEMA | {"obstacles": [tag]}).json()
+    assert bad["argument"] == "obstacles.0"
+    assert len(bad["detail"][0]["msg"]) <= MAX_ECHO + 40
+    assert all(len(str(v)) <= MAX_ECHO + 40 for v in bad["detail"][0].get("ctx", {}).values())
+
+
+def test_structured_inputs_are_not_echoed(client) -> None:
+    body = client.post("/plan", json=ARM_SCHEMA | {"goal": {"q": [0, 0]}}).json()
+    assert body["argument"] == "goal.q"
+    assert all(not isinstance(e.get("input"), dict | list) for e in body["detail"]), body["detail"]
+
+
+def test_error_lists_are_capped(client) -> None:
+    obstacles = [{"type": "circle", "center": [0, "x"], "radius": -1}] * 64
+    response = client.post("/plan", json=ARM_SCHEMA | {"obstacles": obstacles})
+    assert response.status_code == 422
+    body = response.json()
+    assert body["code"] == "request_invalid" and body["argument"] == "obstacles.0.center.1"
+    detail = body["detail"]
+    assert len(detail) == MAX_ERRORS + 1
+    last = detail[-1]
+    assert last["type"] == "too_many_errors"
+    assert last["ctx"]["omitted"] == 2 * 64 - MAX_ERRORS
+    assert str(last["ctx"]["omitted"]) in last["msg"]
+    assert last["loc"] == ["body"]
+    _assert_no_tags(detail[:-1])
+
+
+def test_few_errors_are_not_capped(client) -> None:
+    obstacles = [{"type": "circle", "center": [0, 0], "radius": -1}] * MAX_ERRORS
+    detail = client.post("/plan", json=ARM_SCHEMA | {"obstacles": obstacles}).json()["detail"]
+    assert len(detail) == MAX_ERRORS
+    assert all(e["type"] == "greater_than" for e in detail)
