@@ -594,3 +594,15 @@ def _pair_distances(links: _Links, table: _PolygonTable, polygon: NDArray[np.int
     )
     np.minimum(sq, _point_segment_sq(vx, vy, sx, sy, dx, dy, links.inv_sq), out=sq)
     return np.where(inside | crossing, 0.0, np.sqrt(sq.min(axis=0)))
+
+
+def outline(obstacle: Obstacle, points: int = 48) -> FloatArray:
+    """The obstacle's boundary as a closed polygon's vertices, shape (M, 2), m.
+
+    A circle becomes ``points`` vertices on it; a polygon gives its own vertices.
+    """
+    if isinstance(obstacle, Circle):
+        angle = np.linspace(0.0, 2.0 * np.pi, points, endpoint=False)
+        centre = np.array(obstacle.center)
+        return centre + obstacle.radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return np.array(obstacle.vertices, dtype=np.float64)
