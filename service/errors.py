@@ -40,6 +40,12 @@ class ServiceError(Exception):
 PLANNER_CODES: tuple[tuple[type[planner_errors.PlannerError], str], ...] = (
     # Most specific first: the first match wins.
     (planner_errors.DurationError, "duration_out_of_range"),
+    (planner_errors.ConflictingOptionsError, "conflicting_options"),
+    (planner_errors.DurationRequiredError, "duration_required"),
+    (planner_errors.SampleRateError, "sample_rate_out_of_range"),
+    (planner_errors.TooManySamplesError, "too_many_samples"),
+    (planner_errors.LimitsUnreachableError, "limits_unreachable"),
+    (planner_errors.LimitsViolatedError, "limits_violated"),
     (planner_errors.UnknownFormError, "unknown_form"),
     (planner_errors.PhaseOrderError, "invalid_phase_order"),
     (planner_errors.TimeOutOfRangeError, "time_out_of_range"),

@@ -7,7 +7,8 @@ from collections.abc import Set as AbstractSet
 
 import pytest
 
-from service.errors import MAX_ECHO, MAX_ERRORS, request_names
+from planner import errors as planner_errors
+from service.errors import MAX_ECHO, MAX_ERRORS, planner_error_code, request_names
 from service.settings import get_settings
 
 from .conftest import CHAINED, SECTION4, make_client
@@ -429,3 +430,17 @@ def test_few_errors_are_not_capped(client) -> None:
     detail = client.post("/plan", json=ARM_SCHEMA | {"obstacles": obstacles}).json()["detail"]
     assert len(detail) == MAX_ERRORS
     assert all(e["type"] == "greater_than" for e in detail)
+
+
+def test_every_planner_error_class_has_its_own_code() -> None:
+    classes = [
+        cls
+        for cls in vars(planner_errors).values()
+        if isinstance(cls, type)
+        and issubclass(cls, planner_errors.PlannerError)
+        and cls not in (planner_errors.PlannerError, planner_errors.ValidationTimeoutError)
+    ]
+    codes = {cls: planner_error_code(cls("x")) for cls in classes}
+    assert "planning_failed" not in codes.values(), codes
+    assert len(set(codes.values())) == len(codes), codes
+    assert planner_error_code(planner_errors.PlannerError("x")) == "planning_failed"
