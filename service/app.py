@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from importlib.resources import files
 from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.docs import get_swagger_ui_html
@@ -82,6 +83,24 @@ class _LazyBodyLimit:
         await self._limited(scope, receive, send)
 
 
+def _error_examples_keep_null_arguments(schema: dict[str, Any]) -> None:
+    """Put back the ``"argument": null`` of error examples, which FastAPI's OpenAPI drops.
+
+    FastAPI serialises the schema without None values, examples included; an error body
+    always has ``argument``, so an example without it would misstate the contract.
+    """
+    for item in schema.get("paths", {}).values():
+        for operation in item.values():
+            if not isinstance(operation, dict):
+                continue
+            for response in operation.get("responses", {}).values():
+                for media in response.get("content", {}).values():
+                    for example in media.get("examples", {}).values():
+                        value = example.get("value")
+                        if isinstance(value, dict) and {"code", "detail"} <= set(value):
+                            value.setdefault("argument", None)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the app; with ``settings`` given, they replace the environment's."""
     app = FastAPI(
@@ -111,6 +130,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             swagger_favicon_url=f"{DOCS_STATIC}/favicon.png",
         )
 
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            _error_examples_keep_null_arguments(FastAPI.openapi(app))
+        assert app.openapi_schema is not None
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     app.add_middleware(_PathCors, settings=resolve)
     app.add_middleware(_LazyBodyLimit, settings=resolve)
     return app

@@ -79,6 +79,28 @@ class _AssetUrls(HTMLParser):
         self.urls += [v for k, v in attrs if k in ("src", "href") and v]
 
 
+class _ExampleSelects(HTMLParser):
+    """Option values of each example picker (``select.examples-select-element``), in order."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.selects: list[list[str]] = []
+        self._open = False
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        attributes = dict(attrs)
+        if tag == "select":
+            self._open = "examples-select-element" in (attributes.get("class") or "").split()
+            if self._open:
+                self.selects.append([])
+        elif tag == "option" and self._open:
+            self.selects[-1].append(attributes.get("value") or "")
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag == "select":
+            self._open = False
+
+
 def _get(url: str) -> bytes:
     with urllib.request.urlopen(url, timeout=30) as r:
         assert r.status == 200, url
@@ -131,3 +153,26 @@ def test_docs_page_renders_every_operation_in_chromium(live_server: str, tmp_pat
     rendered.feed(dom)
     assert ("POST", "/plan") in rendered.operations, dom[-2000:]
     assert set(rendered.operations) == expected
+
+
+def test_docs_page_offers_the_request_and_error_examples(live_server: str, tmp_path: Path) -> None:
+    spec = json.loads(_get(f"{live_server}/openapi.json"))
+    operation = spec["paths"]["/plan"]["post"]
+    requests = list(operation["requestBody"]["content"]["application/json"]["examples"])
+    assert {"chained_section_3_3", "arm_section_4", "arm_limits_obstacle"} <= set(requests)
+    errors = {
+        status: list(response["content"]["application/json"]["examples"])
+        for status, response in operation["responses"].items()
+        if status != "200"
+    }
+    tag = (operation.get("tags") or ["default"])[0]
+
+    # The deep link opens POST /plan, so its request body and responses are rendered.
+    url = f"{live_server}/docs#/{tag}/{operation['operationId']}"
+    dom = _rendered_dom(url, tmp_path / "chromium-profile")
+
+    page = _ExampleSelects()
+    page.feed(dom)
+    assert requests in page.selects, (requests, page.selects)
+    for status, names in errors.items():
+        assert names in page.selects, (status, names, page.selects)
