@@ -25,8 +25,30 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
-from planner.core.arguments import finite_scalar, finite_vector
 from planner.arm.charts import from_chart, rate_from_chart, to_chart, wrap_angle
+from planner.arm.manipulator import (
+    SINGULAR_MARGIN,
+    Arm,
+    ArmConstants,
+    Elbow,
+    check_elbow,
+    elbow_of,
+    inverse_dynamics,
+    joint_accelerations,
+    joint_angles,
+    joint_velocities,
+    reach_message,
+    task_pose,
+    unreachable,
+    wrist_terms,
+)
+from planner.arm.transform import chained_from_task, task_acceleration, task_from_chained
+from planner.core.arguments import finite_scalar, finite_vector
+from planner.core.holonomy import DEFAULT_FORM
+from planner.core.motion import ChainedMotion
+from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
+from planner.core.sampling import grid_with_boundaries
+from planner.core.trajectory import Trajectory
 from planner.errors import (
     ArmSingularityError,
     InvalidInputError,
@@ -35,21 +57,32 @@ from planner.errors import (
     SingularOrientationError,
     UnreachablePoseError,
 )
-from planner.core.holonomy import DEFAULT_FORM
-from planner.arm.manipulator import (
-    SINGULAR_MARGIN,
-    Arm,
-    Elbow,
-    inverse_dynamics,
-    joint_accelerations,
-    joint_angles,
-    joint_velocities,
-    task_pose,
-)
-from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
-from planner.options.refine import RefinedPlan
-from planner.core.trajectory import Trajectory
-from planner.arm.transform import chained_from_task, task_acceleration, task_from_chained
+
+__all__ = [
+    "CHART_SEARCH_POINTS",
+    "CHART_SEARCH_SAMPLES",
+    "DEFAULT_ELBOW",
+    "DEFAULT_THETA_MARGIN",
+    "PATH_ADVICE",
+    "Q1_TRACK_SAMPLES",
+    "TWO_PI",
+    "ArmEndpoints",
+    "ArmPlan",
+    "ArmTrajectory",
+    "ChainedPlanner",
+    "ChartRotation",
+    "JointPose",
+    "Pose",
+    "TaskPose",
+    "arm_endpoints",
+    "assemble",
+    "chained_endpoints",
+    "choose_chart",
+    "motion_singularity_error",
+    "motion_unreachable_error",
+    "plan_arm",
+    "resolve_chart",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +101,29 @@ CHART_SEARCH_POINTS = 49
 """Rotations tried, evenly over pi, around the mean orientation of start and goal."""
 CHART_SEARCH_SAMPLES = 257
 """Times at which each candidate's theta margin and reachability are checked."""
+PATH_ADVICE = (
+    "the path does not depend on the duration, so a longer duration never helps; another "
+    "holonomy form, ratio, sign or phase order (or `select`) changes the path"
+)
+"""What helps when the motion's path leaves the workspace or crosses a singularity."""
+
+
+def motion_unreachable_error(t: float, r: float, arm: ArmConstants) -> MotionUnreachableError:
+    """The error for a motion whose joint 3 is ``r`` m from the base at time ``t`` (s)."""
+    return MotionUnreachableError(
+        f"the motion leaves the arm's workspace at t = {t!r} s: {reach_message(arm, r)}; "
+        + PATH_ADVICE,
+        argument=None,
+    )
+
+
+def motion_singularity_error(t: float) -> ArmSingularityError:
+    """The error for a motion on which the arm is singular (|sin q2| ~ 0) at ``t`` (s)."""
+    return ArmSingularityError(
+        f"the arm is stretched or folded (|sin q2| < {SINGULAR_MARGIN}) at t = {t!r} s: "
+        "joint 2 is at 0 or pi, where the passive joint 3 cannot be steered; " + PATH_ADVICE,
+        argument=None,
+    )
 
 
 @dataclass(frozen=True)
@@ -125,9 +181,6 @@ class ArmTrajectory:
     tau: FloatArray
 
 
-_wrap = wrap_angle
-
-
 @dataclass(frozen=True, eq=False)
 class ArmPlan:
     """A planned rest-to-rest arm motion; build it with :func:`plan_arm`.
@@ -137,9 +190,9 @@ class ArmPlan:
     arm : Arm
     elbow : {"up", "down"}
         IK branch of the whole motion.
-    chained : ChainedPlan or RefinedPlan
-        The plan in chained coordinates (68) of the task frame rotated by
-        ``chart_rotation``.
+    chained : ChainedMotion
+        The plan (a ChainedPlan or a refined plan) in chained coordinates (68) of the
+        task frame rotated by ``chart_rotation``.
     start_chi, goal_chi : ndarray, shape (3,)
         Task poses at rest (task frame), theta within pi/2 of ``chart_rotation``.
     start_q : ndarray, shape (3,)
@@ -150,7 +203,7 @@ class ArmPlan:
 
     arm: Arm
     elbow: Elbow
-    chained: ChainedPlan | RefinedPlan
+    chained: ChainedMotion
     start_chi: FloatArray
     goal_chi: FloatArray
     start_q: FloatArray
@@ -171,13 +224,21 @@ class ArmPlan:
         final: FloatArray = self.evaluate(self.duration).q[0]
         return final
 
-    def _ik(self, chi: FloatArray) -> FloatArray:
+    def _motion_ik(self, t: FloatArray, chi: FloatArray) -> FloatArray:
+        """IK of the poses ``chi`` (N, 3) the motion passes at times ``t`` (N,), s.
+
+        Raises
+        ------
+        MotionUnreachableError
+            Naming the first time at which joint 3 is out of reach.
+        """
         try:
             return joint_angles(self.arm, chi, elbow=self.elbow)
-        except UnreachablePoseError as exc:
-            raise MotionUnreachableError(
-                f"the motion leaves the arm's workspace: {exc}", argument=None
-            ) from None
+        except UnreachablePoseError:
+            constants = self.arm.constants
+            _, _, r = wrist_terms(np, constants, chi[:, 0], chi[:, 1], chi[:, 2])
+            k = int(np.flatnonzero(unreachable(constants, r))[0])
+            raise motion_unreachable_error(float(t[k]), float(r[k]), constants) from None
 
     @functools.cached_property
     def q1_track(self) -> tuple[FloatArray, FloatArray]:
@@ -192,8 +253,8 @@ class ArmPlan:
         MotionUnreachableError
             The motion leaves the workspace somewhere.
         """
-        t = np.union1d(np.linspace(0.0, self.duration, Q1_TRACK_SAMPLES), self.chained.boundaries)
-        q1 = self._ik(self._task(t)[0])[:, 0]
+        t = grid_with_boundaries(self.chained, Q1_TRACK_SAMPLES)
+        q1 = self._motion_ik(t, self._task(t)[0])[:, 0]
         q1_start = self.start_q[0] - self.q_offset[0]
         q1[0] = q1[0] + TWO_PI * round((q1_start - q1[0]) / TWO_PI)
         return t, np.unwrap(q1)
@@ -206,7 +267,7 @@ class ArmPlan:
         ------
         MotionUnreachableError, ArmSingularityError
         """
-        q = self._ik(chi)
+        q = self._motion_ik(t, chi)
         track_t, track_q1 = self.q1_track
         reference = np.interp(t, track_t, track_q1)
         q[:, 0] += TWO_PI * np.round((reference - q[:, 0]) / TWO_PI)
@@ -251,11 +312,7 @@ class ArmPlan:
         q[traj.t == 0.0] = self.start_q  # exactly as given, not an FK/IK round trip
         margin = np.abs(np.sin(q[:, 1]))
         if np.any(margin < SINGULAR_MARGIN):
-            when = float(traj.t[int(np.argmin(margin))])
-            raise ArmSingularityError(
-                f"the arm is stretched or folded (|sin q2| < {SINGULAR_MARGIN}) at t = {when} s",
-                argument=None,
-            )
+            raise motion_singularity_error(float(traj.t[int(np.argmin(margin))]))
         q_dot = joint_velocities(self.arm, q, chi_dot)
         q_ddot = joint_accelerations(self.arm, q, q_dot, chi_ddot)
         tau = inverse_dynamics(self.arm, q, q_dot, q_ddot)
@@ -283,7 +340,7 @@ def _branch(q: FloatArray, which: str) -> Elbow:
             "where the passive joint cannot be steered",
             argument=which,
         )
-    return "down" if s > 0 else "up"
+    return elbow_of(s)
 
 
 def _resolve(arm: Arm, pose: Pose, which: str) -> tuple[FloatArray, FloatArray | None]:
@@ -291,14 +348,15 @@ def _resolve(arm: Arm, pose: Pose, which: str) -> tuple[FloatArray, FloatArray |
     if isinstance(pose, JointPose):
         q = finite_vector(pose.q, which, 3)
         chi = task_pose(arm, q)
-        chi[2] = float(_wrap(chi[2]))
+        chi[2] = float(wrap_angle(chi[2]))
         return chi, q
     if isinstance(pose, TaskPose):
         return finite_vector([pose.x, pose.y, pose.theta], which, 3), None
     raise InvalidInputError(f"{which} must be a TaskPose or a JointPose", argument=which)
 
 
-def _ik(arm: Arm, chi: FloatArray, elbow: Elbow, which: str) -> FloatArray:
+def _endpoint_ik(arm: Arm, chi: FloatArray, elbow: Elbow, which: str) -> FloatArray:
+    """IK of the start or goal (``which``), errors naming it."""
     try:
         return joint_angles(arm, chi, elbow=elbow)
     except UnreachablePoseError as exc:
@@ -356,8 +414,8 @@ def arm_endpoints(
         )
     chi0, q0 = _resolve(arm, start, "start")
     chi1, q1 = _resolve(arm, goal, "goal")
-    if elbow is not None and elbow not in ("up", "down"):
-        raise InvalidInputError(f"elbow must be 'up' or 'down'; got {elbow!r}", argument="elbow")
+    if elbow is not None:
+        check_elbow(elbow)
     start_branch = _branch(q0, "start") if q0 is not None else None
     branch: Elbow = elbow or start_branch or DEFAULT_ELBOW
     for which, q, b in (("start", q0, start_branch), ("goal", q1, None)):
@@ -370,8 +428,8 @@ def arm_endpoints(
                 f"{branch!r}: the branch cannot change without crossing the singularity q2 = 0",
                 argument="elbow" if elbow is not None else which,
             )
-    _ik(arm, chi0, branch, "start")
-    _ik(arm, chi1, branch, "goal")
+    _endpoint_ik(arm, chi0, branch, "start")
+    _endpoint_ik(arm, chi1, branch, "goal")
     return ArmEndpoints(arm, branch, chi0, chi1, q0, margin)
 
 
@@ -392,7 +450,7 @@ def chained_endpoints(ends: ArmEndpoints, phi: float) -> tuple[FloatArray, Float
     return out[0], out[1]
 
 
-def assemble(ends: ArmEndpoints, phi: float, chained: ChainedPlan | RefinedPlan) -> ArmPlan:
+def assemble(ends: ArmEndpoints, phi: float, chained: ChainedMotion) -> ArmPlan:
     """The :class:`ArmPlan` of a chained plan between :func:`chained_endpoints` (phi)."""
     arm = ends.arm
     if phi == 0.0:
@@ -400,7 +458,7 @@ def assemble(ends: ArmEndpoints, phi: float, chained: ChainedPlan | RefinedPlan)
     else:  # as evaluate() will produce them, so the 2 pi offsets below match exactly
         chi0 = from_chart(to_chart(ends.start_chi, phi), phi)
         chi1 = from_chart(to_chart(ends.goal_chi, phi), phi)
-    q0_ik = _ik(arm, chi0, ends.elbow, "start")
+    q0_ik = _endpoint_ik(arm, chi0, ends.elbow, "start")
     if ends.start_q is None:
         q_start, offset = q0_ik, np.zeros(3)
     else:
@@ -429,10 +487,7 @@ def _chart_margin(ends: ArmEndpoints, phi: float, planner: ChainedPlanner) -> fl
     try:
         xi0, xi1 = chained_endpoints(ends, phi)
         arm_plan = assemble(ends, phi, planner(xi0, xi1))
-        times = np.union1d(
-            np.linspace(0.0, arm_plan.duration, CHART_SEARCH_SAMPLES), arm_plan.chained.boundaries
-        )
-        traj = arm_plan.evaluate(times)
+        traj = arm_plan.evaluate(grid_with_boundaries(arm_plan.chained, CHART_SEARCH_SAMPLES))
     except PlannerError:
         return -math.inf
     return float(math.pi / 2 - np.max(np.abs(np.arctan(traj.xi[:, 1]))))
@@ -453,13 +508,13 @@ def choose_chart(ends: ArmEndpoints, planner: ChainedPlanner) -> float:
         Every usable rotation's motion leaves the workspace or crosses a singularity.
     """
     theta0, theta1 = float(ends.start_chi[2]), float(ends.goal_chi[2])
-    mean = theta0 + 0.5 * float(_wrap(theta1 - theta0))
+    mean = theta0 + 0.5 * float(wrap_angle(theta1 - theta0))
     offsets = np.linspace(-math.pi / 2, math.pi / 2, CHART_SEARCH_POINTS)
-    candidates = [float(_wrap(mean + d)) for d in offsets]
+    candidates = [float(wrap_angle(mean + d)) for d in offsets]
     margins = [_chart_margin(ends, phi, planner) for phi in candidates]
     best = int(np.argmax(margins))
     if not math.isfinite(margins[best]):
-        half = abs(float(_wrap(theta1 - theta0))) / 2
+        half = abs(float(wrap_angle(theta1 - theta0))) / 2
         if half >= math.pi / 2 - ends.theta_margin:
             raise SingularOrientationError(
                 f"start and goal orientations are {2 * half!r} rad apart: no chart holds both "
@@ -468,7 +523,7 @@ def choose_chart(ends: ArmEndpoints, planner: ChainedPlanner) -> float:
             )
         raise MotionUnreachableError(
             "in every chart rotation tried the motion leaves the arm's workspace or crosses "
-            "its singularity",
+            "its singularity; " + PATH_ADVICE,
             argument=None,
         )
     step = math.pi / (CHART_SEARCH_POINTS - 1)
@@ -577,4 +632,4 @@ def resolve_chart(
 def _keeping_start(ends: ArmEndpoints, phi: float) -> float:
     """``phi`` plus the multiple of 2 pi that puts the start's theta' + phi on theta0."""
     offset = float(ends.start_chi[2]) - phi
-    return phi + TWO_PI * round((offset - float(_wrap(offset))) / TWO_PI)
+    return phi + TWO_PI * round((offset - float(wrap_angle(offset))) / TWO_PI)

@@ -71,7 +71,28 @@ BASE_CLEARANCE = 1e-9
 """Joint 3 nearer the base than this fraction of ``l1 + l2`` counts as at the base, where
 ``q1`` is undefined: so close, roundoff alone would decide ``q1``."""
 
+ELBOWS: tuple[Elbow, Elbow] = ("up", "down")
+"""The two inverse-kinematics branches."""
+
 _ELBOW_SIGNS: dict[str, float] = {"up": -1.0, "down": 1.0}
+"""Sign of ``q2`` (and of ``sin q2``) on each branch: the one table of the convention."""
+
+
+def check_elbow(elbow: object, argument: str = "elbow") -> Elbow:
+    """``elbow`` if it is ``"up"`` or ``"down"``, else InvalidInputError on ``argument``."""
+    if elbow in ELBOWS:
+        return elbow
+    raise InvalidInputError(f"elbow must be 'up' or 'down', got {elbow!r}", argument=argument)
+
+
+def elbow_sign(elbow: Elbow) -> float:
+    """Sign of ``q2`` on the branch: +1 for ``"down"``, -1 for ``"up"`` (checked)."""
+    return _ELBOW_SIGNS[check_elbow(elbow)]
+
+
+def elbow_of(sin_q2: float) -> Elbow:
+    """The branch a configuration with this ``sin q2`` is on (``"up"`` for ``<= 0``)."""
+    return "down" if sin_q2 > 0 else "up"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -258,15 +279,17 @@ def _matching(value: ArrayLike, argument: str, like: FloatArray) -> FloatArray:
     return array
 
 
-def _require_regular(arm: Arm, q: FloatArray) -> None:
-    """Raise if any state is at (or numerically at) an arm singularity."""
-    margin = np.abs(np.sin(q[..., 1]))
-    singular = np.flatnonzero(np.atleast_1d(margin < SINGULAR_MARGIN))
+def _require_nonsingular_arm(q: FloatArray) -> None:
+    """Raise if any state is at (or numerically at) an arm singularity, |sin q2| ~ 0."""
+    margin = np.atleast_1d(np.abs(np.sin(q[..., 1])))
+    singular = np.flatnonzero(margin < SINGULAR_MARGIN)
     if singular.size:
         index = int(singular[0])
+        angles = tuple(np.atleast_2d(q)[index].tolist())
         raise ArmSingularityError(
-            f"state {index} is at an arm singularity (|sin q2| < {SINGULAR_MARGIN}): task "
-            "rates cannot be mapped to joint rates",
+            f"joint angles q = {angles!r} rad have |sin q2| = {float(margin[index])!r} < "
+            f"{SINGULAR_MARGIN}: joint 2 is stretched or folded (an arm singularity), where "
+            "task rates cannot be mapped to joint rates; keep q2 away from 0 and pi",
             argument="q",
         )
 
@@ -294,14 +317,58 @@ def task_pose(arm: Arm, q: ArrayLike) -> FloatArray:
         If ``q`` has the wrong shape or is not finite.
     """
     q = _states(q, "q")
-    l1, l2 = arm.links[0].length, arm.links[1].length
-    k = arm.percussion
-    q1 = q[..., 0]
-    q12 = q1 + q[..., 1]
-    theta = q12 + q[..., 2]
-    x = arm.base[0] + l1 * np.cos(q1) + l2 * np.cos(q12) + k * np.cos(theta)
-    y = arm.base[1] + l1 * np.sin(q1) + l2 * np.sin(q12) + k * np.sin(theta)
-    return np.stack([x, y, theta], axis=-1)
+    points, theta = _arm_points(arm, q)
+    centre = points[..., PERCUSSION_POINT, :]
+    return np.stack([centre[..., 0], centre[..., 1], theta], axis=-1)
+
+
+BASE_POINT, JOINT2_POINT, JOINT3_POINT, PERCUSSION_POINT, TIP_POINT = range(5)
+"""Rows of :func:`arm_points`: base (joint 1), joint 2, joint 3, centre of percussion of
+link 3 and tip of link 3."""
+
+
+def arm_points(arm: Arm, q: ArrayLike) -> FloatArray:
+    """Forward kinematics of the whole arm: its joints and the points of link 3.
+
+    The one implementation of the forward kinematics (:func:`task_pose` and the link
+    segments of :mod:`planner.options.obstacles` read it).
+
+    Parameters
+    ----------
+    arm : Arm
+        The arm.
+    q : array_like, shape (3,) or (N, 3), rad
+        Joint angles ``(q1, q2, q3)``.
+
+    Returns
+    -------
+    points : ndarray, shape (5, 2) or (N, 5, 2), m
+        In the task frame, rows :data:`BASE_POINT` (joint 1), :data:`JOINT2_POINT`,
+        :data:`JOINT3_POINT`, :data:`PERCUSSION_POINT` (the centre of percussion of
+        link 3, ``K`` from joint 3) and :data:`TIP_POINT` (the tip of link 3, ``l3``
+        from joint 3).
+
+    Raises
+    ------
+    InvalidInputError
+        If ``q`` has the wrong shape or is not finite.
+    """
+    return _arm_points(arm, _states(q, "q"))[0]
+
+
+def _arm_points(arm: Arm, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`arm_points` of valid states (..., 3), and ``theta = q1 + q2 + q3`` (...)."""
+    l1, l2, l3 = (link.length for link in arm.links)
+    a1 = q[..., 0]
+    a2 = a1 + q[..., 1]
+    a3 = a2 + q[..., 2]
+    base = np.broadcast_to(np.array(arm.base), (*q.shape[:-1], 2))
+    joint2 = base + l1 * np.stack([np.cos(a1), np.sin(a1)], axis=-1)
+    joint3 = joint2 + l2 * np.stack([np.cos(a2), np.sin(a2)], axis=-1)
+    direction = np.stack([np.cos(a3), np.sin(a3)], axis=-1)
+    centre = joint3 + arm.percussion * direction
+    tip = joint3 + l3 * direction
+    return np.stack([base, joint2, joint3, centre, tip], axis=-2), a3
 
 
 def joint_angles(arm: Arm, chi: ArrayLike, *, elbow: Elbow) -> FloatArray:
@@ -335,22 +402,21 @@ def joint_angles(arm: Arm, chi: ArrayLike, *, elbow: Elbow) -> FloatArray:
         where ``q1`` is undefined).
     """
     chi = _states(chi, "chi")
-    if elbow not in _ELBOW_SIGNS:
-        raise InvalidInputError(f"elbow must be 'up' or 'down', got {elbow!r}", argument="elbow")
+    sign = elbow_sign(elbow)
     constants = arm.constants
     theta = chi[..., 2]
     px, py, r = wrist_terms(np, constants, chi[..., 0], chi[..., 1], theta)
     bad = np.flatnonzero(np.atleast_1d(unreachable(constants, r)))
     if bad.size:
         index = int(bad[0])
-        distance = float(np.atleast_1d(r)[index])
-        outer, inner = reach(constants)
+        pose = tuple(np.atleast_2d(chi)[index].tolist())
         raise UnreachablePoseError(
-            f"pose {index} is unreachable: joint 3 would be {distance!r} m from the base, "
-            f"outside [{inner!r}, {outer!r}] m (or at the base)",
+            f"the pose (x, y, theta) = {pose!r} is out of reach: "
+            + reach_message(constants, float(np.atleast_1d(r)[index]))
+            + "; bring (x, y) nearer the base or turn theta",
             argument="chi",
         )
-    q1, q2, q3 = elbow_terms(np, constants, _ELBOW_SIGNS[elbow], px, py, r, theta)
+    q1, q2, q3 = elbow_terms(np, constants, sign, px, py, r, theta)
     return np.stack([q1, q2, q3], axis=-1)
 
 
@@ -470,7 +536,7 @@ def joint_velocities(arm: Arm, q: ArrayLike, chi_dot: ArrayLike) -> FloatArray:
     """
     q = _states(q, "q")
     chi_dot = _matching(chi_dot, "chi_dot", q)
-    _require_regular(arm, q)
+    _require_nonsingular_arm(q)
     rates = joint_rate_terms(arm.constants, _angle_terms_of(q), _rates_of(chi_dot))
     return np.stack(rates, axis=-1)
 
@@ -507,7 +573,7 @@ def joint_accelerations(
     q = _states(q, "q")
     q_dot = _matching(q_dot, "q_dot", q)
     chi_ddot = _matching(chi_ddot, "chi_ddot", q)
-    _require_regular(arm, q)
+    _require_nonsingular_arm(q)
     accelerations = joint_acceleration_terms(
         arm.constants, _angle_terms_of(q), _rates_of(q_dot), _rates_of(chi_ddot)
     )
@@ -610,7 +676,7 @@ def inverse_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, q_ddot: ArrayLike
     q = _states(q, "q")
     q_dot = _matching(q_dot, "q_dot", q)
     q_ddot = _matching(q_ddot, "q_ddot", q)
-    inertia, bias = dynamics_terms(np, arm.constants, _rates_of(q), _rates_of(q_dot))
+    inertia, bias = mass_bias_terms(np, arm.constants, _rates_of(q), _rates_of(q_dot))
     return np.stack(inverse_dynamics_terms(inertia, bias, _rates_of(q_ddot)), axis=-1)
 
 
@@ -642,7 +708,7 @@ def forward_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, tau: ArrayLike) -
     q = _states(q, "q")
     q_dot = _matching(q_dot, "q_dot", q)
     tau = _matching(tau, "tau", q)
-    inertia, bias = dynamics_terms(np, arm.constants, _rates_of(q), _rates_of(q_dot))
+    inertia, bias = mass_bias_terms(np, arm.constants, _rates_of(q), _rates_of(q_dot))
     return np.stack(forward_dynamics_terms(inertia, bias, _rates_of(tau)), axis=-1)
 
 
@@ -715,6 +781,15 @@ def wrist_terms(
     return px, py, r
 
 
+def reach_message(arm: ArmConstants, r: float) -> str:
+    """Why joint 3 at distance ``r`` (m) from the base is out of reach, for error messages."""
+    outer, inner = reach(arm)
+    return (
+        f"joint 3 would be {r!r} m from the base (joint 1), outside the [{inner!r}, "
+        f"{outer!r}] m links 1 and 2 reach (or at the base)"
+    )
+
+
 def unreachable(arm: ArmConstants, r: Value) -> bool | NDArray[np.bool_]:
     """Whether joint 3 at distance ``r`` (m) from the base is out of reach (or at the base)."""
     outer, inner = reach(arm)
@@ -726,7 +801,7 @@ def elbow_terms(
 ) -> Triple[Value]:
     """Inverse kinematics from :func:`wrist_terms`: ``(q1, q2, q3)``, rad.
 
-    ``sign`` is +1 for the ``"down"`` branch and -1 for ``"up"``. Requires a reachable
+    ``sign`` is :func:`elbow_sign` of the branch (+1 ``"down"``, -1 ``"up"``). Requires a reachable
     ``r`` (not :func:`unreachable`), so every factor under the square root is >= 0.
     """
     l1, l2 = arm.l1, arm.l2
@@ -857,7 +932,7 @@ def bias_terms(arm: ArmConstants, sines: Triple[Value], q_dot: Triple[Value]) ->
     return c1, c2, c3
 
 
-def dynamics_terms(
+def mass_bias_terms(
     xp: ModuleType, arm: ArmConstants, q: Triple[Value], q_dot: Triple[Value]
 ) -> tuple[MassTerms[Value], Triple[Value]]:
     """:func:`mass_matrix_terms` and :func:`bias_terms` at a state ``(q, q')`` (rad, rad/s)."""

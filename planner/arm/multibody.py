@@ -7,11 +7,11 @@ boundary where the inputs (and so the torques) may jump. The passive joint gets 
 torque at all, so landing on the goal checks the transforms (68)-(69), the kinematics
 and the dynamics together.
 
-The right-hand side runs in Python floats: the torques of a :class:`ChainedPlan`-based
-plan come from :class:`planner.arm.pointwise.PointwiseArmPlan` (the same kernels as
-:meth:`ArmPlan.evaluate`, without numpy's per-call overhead), any other chained plan is
-evaluated through ``plan.evaluate(t)``; the dynamics (66) through
-:func:`planner.arm.pointwise.joint_accelerations`.
+The right-hand side runs in Python floats: the torques come from
+:class:`planner.arm.pointwise.PointwiseArmPlan` (the same kernels as
+:meth:`ArmPlan.evaluate`, without numpy's per-call overhead, on the chained motion's own
+``state_at``), the dynamics (66) from :func:`planner.arm.pointwise.pointwise_forward_dynamics`.
+The restarts are the chained motion's :meth:`~planner.core.motion.ChainedMotion.input_pieces`.
 """
 
 from __future__ import annotations
@@ -25,11 +25,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planner.arm.arm_plan import ArmPlan
-from planner.errors import PlannerError, ValidationTimeoutError
+from planner.arm.charts import wrap_angle
 from planner.arm.manipulator import jacobian, task_pose
-from planner.core.plan import ChainedPlan
-from planner.arm.pointwise import PointwiseArmPlan, joint_accelerations
-from planner.options.refine import RefinedPlan
+from planner.arm.pointwise import PointwiseArmPlan, pointwise_forward_dynamics
 from planner.core.simulate import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
@@ -38,6 +36,14 @@ from planner.core.simulate import (
     tolerance,
 )
 from planner.core.trajectory import evaluation_times
+from planner.errors import PlannerError, ValidationTimeoutError
+
+__all__ = [
+    "DEADLINE_CHECK_EVERY",
+    "DEFAULT_MAX_NFEV",
+    "ArmSimulationResult",
+    "simulate_arm",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -90,38 +96,25 @@ class ArmSimulationResult:
 
 def _chi_error(a: FloatArray, b: FloatArray) -> FloatArray:
     diff = a - b
-    diff[..., 2] = (diff[..., 2] + math.pi) % (2.0 * math.pi) - math.pi
+    diff[..., 2] = wrap_angle(diff[..., 2])
     return np.abs(diff)
 
 
-def _pieces(chained: ChainedPlan | RefinedPlan) -> list[tuple[str, float, float]]:
-    """(name, t_start, t_end) of the intervals on which the inputs are smooth, s."""
-    if isinstance(chained, ChainedPlan):
-        return [(seg.name, seg.t_start, seg.t_end) for seg in chained.segments]
-    return [("refined", 0.0, float(chained.duration))]
-
-
 def _torques(plan: ArmPlan) -> Callable[[float], tuple[float, float]]:
-    """``t -> (tau1, tau2)`` of the plan (N m), pointwise in floats when the plan allows.
+    """``t -> (tau1, tau2)`` of the plan (N m), pointwise in floats.
 
     A time at which the pointwise path raises is re-evaluated by ``plan.evaluate`` so
     the caller sees the plan's own error (or its value, should rounding have tipped a
     check).
     """
-
-    def generic(t: float) -> tuple[float, float]:
-        tau = plan.evaluate(t).tau[0]
-        return float(tau[0]), float(tau[1])
-
-    if not isinstance(plan.chained, ChainedPlan | RefinedPlan):
-        return generic
     evaluate = PointwiseArmPlan(plan).evaluate
 
     def pointwise(t: float) -> tuple[float, float]:
         try:
             tau = evaluate(t).tau
         except PlannerError:
-            return generic(t)
+            tau_array = plan.evaluate(t).tau[0]
+            return float(tau_array[0]), float(tau_array[1])
         return tau[0], tau[1]
 
     return pointwise
@@ -181,11 +174,13 @@ def simulate_arm(
             )
         tau1, tau2 = torques(min(max(t, 0.0), duration))
         q1, q2, q3, w1, w2, w3 = y.tolist()
-        a1, a2, a3 = joint_accelerations(constants, (q1, q2, q3), (w1, w2, w3), (tau1, tau2, 0.0))
+        a1, a2, a3 = pointwise_forward_dynamics(
+            constants, (q1, q2, q3), (w1, w2, w3), (tau1, tau2, 0.0)
+        )
         return np.array([w1, w2, w3, a1, a2, a3])
 
     run = integrate_pieces(
-        [(name, t_start, t_end, rhs) for name, t_start, t_end in _pieces(chained)],
+        [(piece.name, piece.t_start, piece.t_end, rhs) for piece in chained.input_pieces()],
         np.concatenate([plan.start_q, np.zeros(3)]),
         t_out,
         rtol=rtol,

@@ -11,49 +11,46 @@ module, by calling the very kernels the vectorised functions call
 ``ArmPlan.evaluate`` to rounding (the ``math`` and numpy versions of ``atan2``, ``atan``
 and ``hypot`` may differ in the last bit).
 
-Three steps are not kernels of this package's own modules and are restated here, each
-as one line of arithmetic: the segment look-up of :meth:`planner.core.plan.ChainedPlan.evaluate`,
-the rotation of :mod:`planner.arm.charts` and the unwrapping of
-:meth:`planner.arm.arm_plan.ArmPlan.joint_path`. ``tests/planner/test_multibody.py`` checks
-them, through the whole pipeline, against the vectorised path.
+The chained state comes from the motion's own
+:meth:`~planner.core.motion.ChainedMotion.state_at`. Two steps are not kernels of this
+package's own modules and are restated here, each as one line of arithmetic: the
+rotation of :mod:`planner.arm.charts` and the unwrapping of
+:meth:`planner.arm.arm_plan.ArmPlan.joint_path`. ``tests/planner/arm/test_multibody.py``
+checks them, through the whole pipeline, against the vectorised path.
 """
 
 from __future__ import annotations
 
 import math
 from bisect import bisect_right
+from collections.abc import Callable
 from typing import NamedTuple
 
-from planner.arm.arm_plan import ArmPlan
-from planner.core.chained import response
-from planner.errors import (
-    ArmSingularityError,
-    InvalidInputError,
-    MotionUnreachableError,
-    TimeOutOfRangeError,
-)
+from planner.arm.arm_plan import ArmPlan, motion_singularity_error, motion_unreachable_error
 from planner.arm.manipulator import (
     SINGULAR_MARGIN,
     ArmConstants,
     Triple,
     angle_terms,
-    dynamics_terms,
+    elbow_sign,
     elbow_terms,
     forward_dynamics_terms,
     inverse_dynamics_terms,
     joint_acceleration_terms,
     joint_rate_terms,
+    mass_bias_terms,
     unreachable,
     wrist_terms,
 )
-from planner.core.plan import ChainedPlan
-from planner.options.refine import RefinedPlan
 from planner.arm.transform import task_acceleration_terms, task_state_terms
+from planner.core.motion import PointState
+from planner.errors import InvalidInputError, TimeOutOfRangeError
+
+__all__ = ["ArmPoint", "PointwiseArmPlan", "Vector", "pointwise_forward_dynamics"]
 
 Vector = tuple[float, float, float]
 """Three floats: one task, joint or chained vector."""
 
-_ELBOW_SIGNS = {"up": -1.0, "down": 1.0}
 _TWO_PI = 2.0 * math.pi
 
 
@@ -88,54 +85,37 @@ class ArmPoint(NamedTuple):
     tau: Vector
 
 
-State = tuple[float, float, float, float, float, float]
-"""(xi1, xi2, xi3, xi1', xi2', xi3') in floats."""
-
-
 class PointwiseArmPlan:
     """An :class:`ArmPlan` evaluated per time in Python floats.
 
     Parameters
     ----------
     plan : ArmPlan
-        ``plan.chained`` must be a :class:`ChainedPlan` (sinusoidal segments) or a
-        :class:`planner.options.refine.RefinedPlan` (Chebyshev series).
+        ``plan.chained`` is any :class:`~planner.core.motion.ChainedMotion`: its own
+        :meth:`~planner.core.motion.ChainedMotion.state_at` gives the chained state.
 
     Raises
     ------
     InvalidInputError
-        If ``plan.chained`` is neither.
+        If ``plan.chained`` has no ``state_at`` (it is not a ChainedMotion).
+    MotionUnreachableError
+        If the motion leaves the arm's workspace (its q1 track cannot be built).
     """
 
     def __init__(self, plan: ArmPlan) -> None:
         chained = plan.chained
-        if not isinstance(chained, ChainedPlan | RefinedPlan):
+        if not callable(getattr(chained, "state_at", None)):
             raise InvalidInputError(
-                "pointwise evaluation needs a ChainedPlan or a RefinedPlan, got "
-                f"{type(chained).__name__}",
+                "pointwise evaluation needs a ChainedMotion (planner.core.motion) with "
+                f"state_at, got {type(chained).__name__}",
                 argument="plan",
             )
         self.plan = plan
         self.duration = float(chained.duration)
-        self._start_xi = tuple(chained.start.tolist())
-        self._refined: RefinedPlan | None = None
-        self._omega = 0.0
-        self._starts: list[float] = []
-        self._coefficients: list[tuple[float, float, float, float]] = []
-        self._states: list[State] = []
-        self._final: State | None = None
-        if isinstance(chained, RefinedPlan):
-            self._refined = chained  # its own state_at gives the chained state
-        else:
-            self._omega = float(chained.omega)
-            self._starts = [float(s.t_start) for s in chained.segments]
-            self._coefficients = [(*s.u_sin, *s.u_cos) for s in chained.segments]
-            self._states = [
-                (z[0], z[1], z[2], z[3], z[4], z[5]) for z in chained.segment_states.tolist()
-            ]
-            self._final = self._states[-1] if chained.segments else None
+        self.chained_state: Callable[[float], PointState] = chained.state_at
+        """``t -> (xi, xi', u)``: the chained motion's :meth:`state_at`."""
         self.constants: ArmConstants = plan.arm.constants
-        self._sign = _ELBOW_SIGNS[plan.elbow]
+        self._sign = elbow_sign(plan.elbow)
         self._start_q: Vector = tuple(plan.start_q.tolist())
         self._offset: Vector = tuple(plan.q_offset.tolist())
         track_t, track_q1 = plan.q1_track
@@ -144,32 +124,6 @@ class PointwiseArmPlan:
         phi = float(plan.chart_rotation)
         self._phi = phi
         self._cos_phi, self._sin_phi = math.cos(phi), math.sin(phi)
-
-    def chained_state(self, t: float) -> tuple[Vector, Vector, tuple[float, float]]:
-        """``(xi, xi', u)`` at ``t`` (s), as :meth:`ChainedPlan.evaluate` gives them.
-
-        At a boundary the input is that of the segment starting there, except at
-        ``duration``, where the state is the plan's final state.
-        """
-        if self._refined is not None:
-            return self._refined.state_at(t)
-        if not self._starts:
-            return self._start_xi, (0.0, 0.0, 0.0), (0.0, 0.0)
-        index = min(max(bisect_right(self._starts, t) - 1, 0), len(self._starts) - 1)
-        tau = t - self._starts[index]
-        wt = self._omega * tau
-        x1, x2, x3, v1, v2, v3, u1, u2 = response(
-            self._states[index],
-            self._coefficients[index],
-            self._omega,
-            tau,
-            math.sin(wt),
-            math.cos(wt),
-        )
-        if t == self.duration and self._final is not None:  # sin = 0, cos = 1 exactly
-            x1, x2, x3, v1, v2, v3 = self._final
-            u1, u2 = self._coefficients[-1][2:]
-        return (x1, x2, x3), (v1, v2, v3), (u1, u2)
 
     def evaluate(self, t: float) -> ArmPoint:
         """Exact task, joint and chained states and torques at one time ``t`` (s).
@@ -199,13 +153,10 @@ class PointwiseArmPlan:
         q = self._start_q if t == 0.0 else self._joint_path(t, x, y, theta)
         angles = angle_terms(math, *q)
         if abs(angles[6]) < SINGULAR_MARGIN:
-            raise ArmSingularityError(
-                f"the arm is stretched or folded (|sin q2| < {SINGULAR_MARGIN}) at t = {t} s",
-                argument=None,
-            )
+            raise motion_singularity_error(t)
         q_dot = joint_rate_terms(arm, angles, chi_dot)
         q_ddot = joint_acceleration_terms(arm, angles, q_dot, chi_ddot)
-        inertia, bias = dynamics_terms(math, arm, q, q_dot)
+        inertia, bias = mass_bias_terms(math, arm, q, q_dot)
         tau = inverse_dynamics_terms(inertia, bias, q_ddot)
         return ArmPoint(t, xi, xi_dot, u, (x, y, theta), chi_dot, chi_ddot, q, q_dot, q_ddot, tau)
 
@@ -220,10 +171,7 @@ class PointwiseArmPlan:
         arm = self.constants
         px, py, r = wrist_terms(math, arm, x, y, theta)
         if unreachable(arm, r):
-            raise MotionUnreachableError(
-                f"the motion leaves the arm's workspace: joint 3 would be {r!r} m from the base",
-                argument=None,
-            )
+            raise motion_unreachable_error(t, r, arm)
         q1, q2, _ = elbow_terms(math, arm, self._sign, px, py, r, theta)
         q1 += _TWO_PI * round((self._q1_reference(t) - q1) / _TWO_PI)
         q3 = theta - q1 - q2
@@ -231,7 +179,7 @@ class PointwiseArmPlan:
         return q1 + o1, q2 + o2, q3 + o3
 
 
-def joint_accelerations(
+def pointwise_forward_dynamics(
     arm: ArmConstants, q: Triple[float], q_dot: Triple[float], tau: Triple[float]
 ) -> Triple[float]:
     """Forward dynamics (66) of one state in floats: ``q'' = M(q)^-1 (tau - c(q, q'))``.
@@ -250,5 +198,5 @@ def joint_accelerations(
     tuple of three float
         Joint accelerations, rad/s^2 (as :func:`planner.arm.manipulator.forward_dynamics`).
     """
-    inertia, bias = dynamics_terms(math, arm, q, q_dot)
+    inertia, bias = mass_bias_terms(math, arm, q, q_dot)
     return forward_dynamics_terms(inertia, bias, tau)

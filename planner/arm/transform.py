@@ -73,14 +73,14 @@ def _percussion(value: float) -> float:
     return number
 
 
-def _require_regular(theta: FloatArray, argument: str) -> None:
+def _require_chart_orientation(theta: FloatArray, argument: str) -> None:
     """Raise if any orientation is at or beyond the singular ``|theta| = pi/2``."""
     singular = np.flatnonzero(np.atleast_1d(np.abs(theta) >= HALF_PI))
     if singular.size:
-        index = int(singular[0])
-        value = float(np.atleast_1d(theta)[index])
+        value = float(np.atleast_1d(theta)[int(singular[0])])
         raise SingularOrientationError(
-            f"orientation {index} is theta = {value!r} rad: the transform needs |theta| < pi/2",
+            f"link 3 orientation theta = {value!r} rad: the transforms (68)-(69) need "
+            "|theta| < pi/2; plan in a rotated chart (planner.arm.charts) to cross it",
             argument=argument,
         )
 
@@ -170,7 +170,7 @@ def chained_from_task(
     chi_dot = _shaped(chi_dot, "chi_dot", chi.shape)
     k = _percussion(percussion)
     theta = chi[..., 2]
-    _require_regular(theta, "chi")
+    _require_chart_orientation(theta, "chi")
     cos_theta = np.cos(theta)
     xi = np.stack([chi[..., 0] - k, np.tan(theta), chi[..., 1]], axis=-1)
     xi_dot = np.stack(
@@ -262,7 +262,7 @@ def _inputs(
     pair = _vectors(value, argument, 2)
     angle = _shaped(theta, "theta", pair.shape[:-1])
     rate = _shaped(theta_dot, "theta_dot", pair.shape[:-1])
-    _require_regular(angle, "theta")
+    _require_chart_orientation(angle, "theta")
     return pair, angle, rate
 
 

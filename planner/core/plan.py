@@ -19,8 +19,10 @@ duration is shared equally among the periods that remain.
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
+from bisect import bisect_right
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -28,17 +30,29 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planner.core.arguments import finite_vector, positive_scalar
-from planner.core.chained import propagate, propagate_period
-from planner.errors import AmplitudeOverflowError, DurationError, PhaseOrderError
+from planner.core.chained import propagate, propagate_period, response
 from planner.core.holonomy import DEFAULT_FORM, HolonomyForm, Sign, check_sign, holonomy_form
+from planner.core.motion import BoundaryInputs, InputPiece, Inputs, PointState
 from planner.core.sampling import sample_times
 from planner.core.trajectory import Trajectory, evaluation_times
+from planner.errors import AmplitudeOverflowError, DurationError, PhaseOrderError
+
+__all__ = [
+    "DEFAULT_PHASE_ORDER",
+    "PHASES",
+    "Amplitudes",
+    "ChainedPlan",
+    "Phase",
+    "Segment",
+    "plan",
+]
 
 FloatArray = NDArray[np.float64]
 Phase = Literal["xi1", "xi2", "xi3"]
 PHASES: tuple[Phase, ...] = ("xi1", "xi2", "xi3")
 DEFAULT_PHASE_ORDER: tuple[Phase, ...] = PHASES
 """The paper's order: P1 moves xi1, P2 moves xi2, P3 extracts holonomy."""
+_State = tuple[float, float, float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -75,6 +89,19 @@ class Segment:
     def peak(self) -> tuple[float, float]:
         """Largest |u1| and |u2| over the segment, per s^2."""
         return (math.hypot(self.u_sin[0], self.u_cos[0]), math.hypot(self.u_sin[1], self.u_cos[1]))
+
+    def inputs(self, omega: float) -> Callable[[float], Inputs]:
+        """``t -> (u1, u2)`` of this segment's sinusoids (any ``t``; floats, per s^2)."""
+        a1, a2 = self.u_sin
+        b1, b2 = self.u_cos
+        t0 = self.t_start
+
+        def inputs(t: float) -> Inputs:  # floats: no per-call array arithmetic
+            wt = omega * (t - t0)
+            s, c = math.sin(wt), math.cos(wt)
+            return (a1 * s + b1 * c, a2 * s + b2 * c)
+
+        return inputs
 
 
 @dataclass(frozen=True)
@@ -192,6 +219,66 @@ class ChainedPlan:
     def sample_times(self, rate: float) -> FloatArray:
         """Times ``k / rate`` in [0, duration] plus every segment boundary, s."""
         return sample_times(self.duration, rate, self.boundaries)
+
+    @functools.cached_property
+    def _point_tables(
+        self,
+    ) -> tuple[list[float], list[tuple[float, float, float, float]], list[_State]]:
+        """Segment starts, ``(A1, A2, B1, B2)`` and boundary states as Python floats."""
+        starts = [float(s.t_start) for s in self.segments]
+        coefficients = [(*s.u_sin, *s.u_cos) for s in self.segments]
+        states: list[_State] = [
+            (z[0], z[1], z[2], z[3], z[4], z[5]) for z in self.segment_states.tolist()
+        ]
+        return starts, coefficients, states
+
+    def state_at(self, t: float) -> PointState:
+        """``(xi, xi', u)`` at one time ``t`` (s) in Python floats, as :meth:`evaluate`.
+
+        The same closed form (:func:`planner.core.chained.response`) on floats, for
+        integrators' right-hand sides (no argument checks). At a boundary the input is
+        that of the segment starting there, except at ``duration``, where the state is
+        :attr:`final_state` and the input the last segment's.
+        """
+        starts, coefficients, states = self._point_tables
+        if not starts:
+            x1, x2, x3 = self.start.tolist()
+            return (x1, x2, x3), (0.0, 0.0, 0.0), (0.0, 0.0)
+        index = min(max(bisect_right(starts, t) - 1, 0), len(starts) - 1)
+        tau = t - starts[index]
+        wt = self.omega * tau
+        x1, x2, x3, v1, v2, v3, u1, u2 = response(
+            states[index], coefficients[index], self.omega, tau, math.sin(wt), math.cos(wt)
+        )
+        if t == self.duration:  # sin = 0, cos = 1 exactly
+            x1, x2, x3, v1, v2, v3 = states[-1]
+            u1, u2 = coefficients[-1][2:]
+        return (x1, x2, x3), (v1, v2, v3), (u1, u2)
+
+    def inputs_at(self, t: float) -> Inputs:
+        """``(u1, u2)`` at one time ``t`` (s) in Python floats, as :meth:`state_at`."""
+        return self.state_at(t)[2]
+
+    def input_pieces(self) -> list[InputPiece]:
+        """One piece per segment, its inputs from the segment's coefficients alone."""
+        return [
+            InputPiece(seg.name, seg.t_start, seg.t_end, seg.inputs(self.omega))
+            for seg in self.segments
+        ]
+
+    def boundary_inputs(self) -> list[BoundaryInputs]:
+        """``u`` on both sides of every segment start and of ``duration``.
+
+        A segment is a full period, so its input is its cos coefficient exactly at both
+        of its ends.
+        """
+        found = []
+        before = (0.0, 0.0)
+        starts = [(s.t_start, s.u_cos) for s in self.segments] + [(self.duration, (0.0, 0.0))]
+        for t, after in starts:
+            found.append(BoundaryInputs(t, before, after))
+            before = after
+        return found
 
     @property
     def effort(self) -> float:

@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from planner.core.arguments import positive_scalar
+
+if TYPE_CHECKING:
+    from planner.core.motion import ChainedMotion
+
+__all__ = ["BOUNDARY_MERGE", "grid_with_boundaries", "sample_count", "sample_times"]
 
 BOUNDARY_MERGE = 1e-9
 """Grid points closer than this fraction of the grid step to a boundary are replaced by
@@ -49,3 +55,32 @@ def sample_times(
         grid = grid[nearest > BOUNDARY_MERGE * step]
     times: NDArray[np.float64] = np.unique(np.concatenate([grid, exact]))
     return times
+
+
+def grid_with_boundaries(
+    motion: ChainedMotion, n: int, extra: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """``n`` evenly spaced times over [0, duration], every boundary, and ``extra``; sorted.
+
+    The checks' grid: ``np.linspace(0, duration, n)`` united with ``motion.boundaries``
+    (where the inputs may jump) and with the times ``extra`` (s) if given, each time
+    once.
+
+    Parameters
+    ----------
+    motion : ChainedMotion
+        Supplies ``duration`` and ``boundaries``, s.
+    n : int
+        Points of the uniform grid (>= 2), 0 and ``duration`` included.
+    extra : array_like, shape (M,), optional
+        More times that must appear, s.
+
+    Returns
+    -------
+    ndarray, shape (K,)
+        Strictly increasing, s.
+    """
+    grid = np.union1d(np.linspace(0.0, motion.duration, n), motion.boundaries)
+    if extra is None:
+        return grid
+    return np.union1d(grid, np.asarray(extra, dtype=np.float64))

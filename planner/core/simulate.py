@@ -3,8 +3,9 @@
 The closed form of :mod:`planner.core.chained` is not used here: the ODE of
 :func:`planner.core.chained.dynamics` is integrated with scipy's DOP853 (an 8th-order
 Dormand-Prince method, as the paper's GSL ``rk8pd``), restarted at every segment
-boundary where the inputs may jump. A :class:`~planner.options.refine.RefinedPlan` is one
-polynomial piece over the whole motion, integrated in one go from its inputs alone.
+boundary where the inputs may jump. Any :class:`~planner.core.motion.ChainedMotion` is
+checked: it gives its inputs alone, piece by piece (:meth:`ChainedMotion.input_pieces`;
+a refined plan is one polynomial piece over the whole motion), never its states.
 """
 
 from __future__ import annotations
@@ -18,12 +19,23 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
 from planner.core.arguments import positive_scalar
-from planner.core.chained import dynamics, dynamics_terms
-from planner.errors import InvalidInputError
-from planner.core.plan import ChainedPlan, Segment
-from planner.options.refine import RefinedPlan
+from planner.core.chained import dynamics_terms
+from planner.core.motion import ChainedMotion, Inputs
 from planner.core.trajectory import evaluation_times
 from planner.core.trajectory import with_end as _with_end
+from planner.errors import InvalidInputError
+
+__all__ = [
+    "DEFAULT_ATOL",
+    "DEFAULT_RTOL",
+    "MIN_TOLERANCE",
+    "IntegrationStoppedError",
+    "PiecewiseRun",
+    "SimulationResult",
+    "integrate_pieces",
+    "simulate",
+    "tolerance",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -81,42 +93,24 @@ def tolerance(value: float, name: str) -> float:
     return x
 
 
-def _segment_inputs(segment: Segment, omega: float) -> Callable[[float, FloatArray], FloatArray]:
-    """The ODE right-hand side with the segment's inputs, as solve_ivp wants it."""
-    a1, a2 = segment.u_sin
-    b1, b2 = segment.u_cos
-    t0 = segment.t_start
-
-    def rhs(t: float, z: FloatArray) -> FloatArray:  # floats: no per-call array arithmetic
-        wt = omega * (t - t0)
-        s, c = math.sin(wt), math.cos(wt)
-        _, x2, _, v1, v2, v3 = z.tolist()
-        return np.array(dynamics_terms(x2, v1, v2, v3, a1 * s + b1 * c, a2 * s + b2 * c))
-
-    return rhs
-
-
 _Piece = tuple[str, float, float, Callable[[float, FloatArray], FloatArray]]
 """(name, t_start, t_end, right-hand side): an interval on which the inputs are smooth."""
 
 
-def _refined_inputs(plan: RefinedPlan) -> Callable[[float, FloatArray], FloatArray]:
-    """The ODE right-hand side under a refined plan's polynomial inputs."""
-    inputs_at = plan.inputs_at
+def _rhs(inputs: Callable[[float], Inputs]) -> Callable[[float, FloatArray], FloatArray]:
+    """The chained form's right-hand side under ``inputs``, as solve_ivp wants it."""
 
-    def rhs(t: float, z: FloatArray) -> FloatArray:
-        return dynamics(z, np.array(inputs_at(t)))
+    def rhs(t: float, z: FloatArray) -> FloatArray:  # floats: no per-call array arithmetic
+        u1, u2 = inputs(t)
+        _, x2, _, v1, v2, v3 = z.tolist()
+        return np.array(dynamics_terms(x2, v1, v2, v3, u1, u2))
 
     return rhs
 
 
-def _pieces(plan: ChainedPlan | RefinedPlan) -> list[_Piece]:
-    if isinstance(plan, RefinedPlan):
-        return [("refined", 0.0, plan.duration, _refined_inputs(plan))]
-    return [
-        (seg.name, seg.t_start, seg.t_end, _segment_inputs(seg, plan.omega))
-        for seg in plan.segments
-    ]
+def _pieces(motion: ChainedMotion) -> list[_Piece]:
+    """The motion's input pieces with the ODE's right-hand side (inputs only)."""
+    return [(p.name, p.t_start, p.t_end, _rhs(p.inputs)) for p in motion.input_pieces()]
 
 
 class IntegrationStoppedError(Exception):
@@ -185,7 +179,7 @@ def integrate_pieces(
 
 
 def simulate(
-    plan: ChainedPlan | RefinedPlan,
+    plan: ChainedMotion,
     times: ArrayLike | None = None,
     *,
     rtol: float = DEFAULT_RTOL,
@@ -195,7 +189,9 @@ def simulate(
 
     Parameters
     ----------
-    plan : ChainedPlan or RefinedPlan
+    plan : ChainedMotion
+        A :class:`~planner.core.plan.ChainedPlan`, a refined plan or any other motion
+        of the protocol.
     times : array_like, shape (N,), optional
         Sorted times in [0, duration] at which to compare simulation and closed form,
         s; default the segment boundaries.

@@ -24,12 +24,25 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.arm.arm_plan import ArmEndpoints, ArmPlan, assemble, chained_endpoints
-from planner.errors import CollisionError, PlannerError
-from planner.core.holonomy import SIGNS
 from planner.arm.manipulator import joint_angles
-from planner.options.obstacles import Clearance, Obstacle, clearance
+from planner.core.holonomy import SIGNS
 from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
+from planner.core.sampling import grid_with_boundaries
+from planner.errors import CollisionError, PlannerError
+from planner.options.obstacles import Clearance, Obstacle, clearance
 from planner.options.selection import TIE_RTOL, Candidate, first_of_best
+
+__all__ = [
+    "CONFIRM_SAMPLES",
+    "MAX_CONFIRM_SAMPLES",
+    "RATIOS",
+    "SCREEN_SAMPLES",
+    "SPEED_SLACK",
+    "Avoidance",
+    "CertifiedClearance",
+    "avoid_obstacles",
+    "certified_clearance",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -70,12 +83,8 @@ class Avoidance:
     clearance: CertifiedClearance
 
 
-def _times(p: ArmPlan, n: int) -> FloatArray:
-    return np.union1d(np.linspace(0.0, p.duration, n), p.chained.boundaries)
-
-
 def _clearance(p: ArmPlan, obstacles: Sequence[Obstacle], n: int) -> Clearance:
-    return clearance(p.arm, p.evaluate(_times(p, n)).q, obstacles)
+    return clearance(p.arm, p.evaluate(grid_with_boundaries(p.chained, n)).q, obstacles)
 
 
 MAX_CONFIRM_SAMPLES = 32769
@@ -115,7 +124,7 @@ def certified_clearance(
     lengths = np.array([link.length for link in p.arm.links])
     n = CONFIRM_SAMPLES
     while True:
-        grid = _times(p, n) if times is None else np.union1d(_times(p, n), times)
+        grid = grid_with_boundaries(p.chained, n, times)
         traj = p.evaluate(grid)
         found = clearance(p.arm, traj.q, obstacles)
         rates = np.max(np.abs(np.cumsum(traj.q_dot, axis=1)), axis=0)  # absolute link rates

@@ -14,8 +14,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.arm.arm_plan import ArmTrajectory
-from planner.core.plan import ChainedPlan
-from planner.options.refine import RefinedPlan
+from planner.core.motion import ChainedMotion
+
+__all__ = [
+    "ARM_MARGIN_OK",
+    "ArmCheck",
+    "InputJump",
+    "OrientationCheck",
+    "arm_check",
+    "input_jumps",
+    "orientation_check",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -107,24 +116,17 @@ def arm_check(traj: ArmTrajectory) -> ArmCheck:
     )
 
 
-def input_jumps(plan: ChainedPlan | RefinedPlan) -> list[InputJump]:
-    """Jumps of the inputs at t = 0, at every boundary and at t = duration.
+def input_jumps(plan: ChainedMotion) -> list[InputJump]:
+    """The nonzero jumps ``u(t+) - u(t-)`` at t = 0, at every boundary and at t = duration.
 
-    At the end of a full period ``u = cos`` coefficient exactly and at its start too, so
-    the jump at a boundary is the difference of the two segments' cos coefficients. A
-    refined plan's inputs are one polynomial: they can jump only at 0 and ``duration``.
+    From :meth:`~planner.core.motion.ChainedMotion.boundary_inputs` (the inputs are zero
+    before and after the motion): a holonomy plan's jump at a boundary is the difference
+    of the two segments' cos coefficients; a refined plan's inputs are one polynomial,
+    so they can jump only at 0 and ``duration``.
     """
-    if isinstance(plan, RefinedPlan):
-        ends = plan.evaluate(np.array([0.0, plan.duration])).u
-        found = [InputJump(0.0, float(ends[0, 0]), float(ends[0, 1]))]
-        found.append(InputJump(plan.duration, -float(ends[1, 0]), -float(ends[1, 1])))
-        return [j for j in found if j.du1 != 0.0 or j.du2 != 0.0]
     jumps = []
-    before = (0.0, 0.0)
-    starts = [(s.t_start, s.u_cos) for s in plan.segments] + [(plan.duration, (0.0, 0.0))]
-    for t, after in starts:
+    for t, before, after in plan.boundary_inputs():
         du1, du2 = after[0] - before[0], after[1] - before[1]
         if du1 != 0.0 or du2 != 0.0:
             jumps.append(InputJump(t, du1, du2))
-        before = after
     return jumps

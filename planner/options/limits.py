@@ -21,15 +21,25 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize_scalar
 
-from planner.core.arguments import positive_scalar
 from planner.arm.arm_plan import ArmPlan
-from planner.core.trajectory import Trajectory
+from planner.core.arguments import positive_scalar
+from planner.core.motion import ChainedMotion
+from planner.core.sampling import grid_with_boundaries
+
+__all__ = [
+    "DURATION_SLACK",
+    "PEAK_GRID",
+    "Bound",
+    "ChainedLike",
+    "LimitReport",
+    "arm_limits",
+    "chained_limits",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -40,19 +50,8 @@ PEAK_GRID = 2048
 """Intervals of the grid on which an arm plan's peaks are located before refinement."""
 
 
-class ChainedLike(Protocol):
-    """A chained plan: ``duration``, ``boundaries``, exact ``peak_input``, ``evaluate``."""
-
-    @property
-    def duration(self) -> float: ...
-
-    @property
-    def boundaries(self) -> FloatArray: ...
-
-    @property
-    def peak_input(self) -> tuple[float, float]: ...
-
-    def evaluate(self, t: FloatArray) -> Trajectory: ...
+ChainedLike = ChainedMotion
+"""Former name of :class:`planner.core.motion.ChainedMotion` here (kept importable)."""
 
 
 @dataclass(frozen=True)
@@ -137,7 +136,7 @@ def _limits(values: Sequence[float | None], names: Sequence[str]) -> list[tuple[
     ]
 
 
-def chained_limits(plan: ChainedLike, u_max: Sequence[float | None]) -> LimitReport:
+def chained_limits(plan: ChainedMotion, u_max: Sequence[float | None]) -> LimitReport:
     """Bounds on |u1|, |u2| (per s^2; None = unbounded) against a chained plan.
 
     Peaks are the plan's exact ``peak_input``; ``peak_time`` is the grid time (of
@@ -146,7 +145,7 @@ def chained_limits(plan: ChainedLike, u_max: Sequence[float | None]) -> LimitRep
     named = _limits(u_max, ("u1", "u2"))
     if not named:
         return LimitReport(plan.duration, ())
-    grid = np.union1d(np.linspace(0.0, plan.duration, PEAK_GRID + 1), plan.boundaries)
+    grid = grid_with_boundaries(plan, PEAK_GRID + 1)
     u = np.abs(plan.evaluate(grid).u)
     peaks = plan.peak_input
     bounds = []
@@ -158,10 +157,8 @@ def chained_limits(plan: ChainedLike, u_max: Sequence[float | None]) -> LimitRep
 
 def _grid(plan: ArmPlan) -> FloatArray:
     """Uniform grid plus every boundary and the left limit just before it, s."""
-    duration = plan.duration
-    edges = plan.chained.boundaries
-    left = np.nextafter(edges[1:], -np.inf)
-    return np.unique(np.concatenate([np.linspace(0.0, duration, PEAK_GRID + 1), edges, left]))
+    left = np.nextafter(plan.chained.boundaries[1:], -np.inf)
+    return grid_with_boundaries(plan.chained, PEAK_GRID + 1, left)
 
 
 def _sup(

@@ -25,9 +25,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from planner.arm.manipulator import (
+    BASE_POINT,
+    JOINT2_POINT,
+    JOINT3_POINT,
+    TIP_POINT,
+    Arm,
+    arm_points,
+)
 from planner.core.arguments import finite_stack
 from planner.errors import InvalidInputError
-from planner.arm.manipulator import Arm
 
 FloatArray = NDArray[np.float64]
 """Array of float64 values."""
@@ -345,13 +352,13 @@ def clearance(arm: Arm, q: ArrayLike, obstacles: Sequence[Obstacle]) -> Clearanc
     )
 
 
+_LINK_CHAIN = [BASE_POINT, JOINT2_POINT, JOINT3_POINT, TIP_POINT]
+"""Rows of :func:`planner.arm.manipulator.arm_points` that bound the three links."""
+
+
 def _joint_points(arm: Arm, q: FloatArray) -> FloatArray:
     """Base, joint 2, joint 3 and tip of link 3 for states (N, 3); shape (N, 4, 2), m."""
-    absolute = np.cumsum(q, axis=1)
-    lengths = np.array([link.length for link in arm.links])
-    steps = lengths[:, None] * np.stack([np.cos(absolute), np.sin(absolute)], axis=-1)
-    base = np.broadcast_to(np.array(arm.base), (q.shape[0], 1, 2))
-    return np.concatenate([base, base + np.cumsum(steps, axis=1)], axis=1)
+    return arm_points(arm, q)[:, _LINK_CHAIN]
 
 
 def _sample_minimum(distances: FloatArray) -> FloatArray:

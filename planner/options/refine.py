@@ -39,10 +39,20 @@ from numpy.polynomial import legendre
 from numpy.typing import ArrayLike, NDArray
 from scipy import linalg, optimize
 
-from planner.errors import InvalidInputError, RefinementError
+from planner.core.motion import BoundaryInputs, InputPiece, Inputs, PointState
 from planner.core.plan import ChainedPlan
 from planner.core.sampling import sample_times
 from planner.core.trajectory import Trajectory, evaluation_times
+from planner.errors import InvalidInputError, RefinementError
+
+__all__ = [
+    "DEFAULT_DEGREE",
+    "LANDING_RTOL",
+    "MAX_DEGREE",
+    "MIN_DEGREE",
+    "RefinedPlan",
+    "refine",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -169,9 +179,7 @@ class RefinedPlan:
             u[at_start | (times == self.duration)] = 0.0
         return Trajectory(times, xi, xi_dot, u)
 
-    def state_at(
-        self, t: float
-    ) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float]]:
+    def state_at(self, t: float) -> PointState:
         """``(xi, xi', u)`` at one time ``t`` (s) in Python floats, as :meth:`evaluate`.
 
         Clenshaw on floats, for integrators' right-hand sides (no argument checks).
@@ -191,7 +199,7 @@ class RefinedPlan:
     def _state_lists(self) -> tuple[list[list[float]], list[list[float]]]:
         return (self.position_coefficients.tolist(), self.velocity_coefficients.tolist())
 
-    def inputs_at(self, t: float) -> tuple[float, float]:
+    def inputs_at(self, t: float) -> Inputs:
         """``(u1, u2)`` at one time ``t`` (s), per s^2; Clenshaw on Python floats.
 
         For integrators' right-hand sides: no argument checks, no arrays. Agrees with
@@ -208,6 +216,22 @@ class RefinedPlan:
     def sample_times(self, rate: float) -> FloatArray:
         """Times ``k / rate`` in [0, duration] plus 0 and ``duration``, s."""
         return sample_times(self.duration, rate, self.boundaries)
+
+    def input_pieces(self) -> list[InputPiece]:
+        """One piece, the whole motion: the inputs are one polynomial (:meth:`inputs_at`)."""
+        return [InputPiece("refined", 0.0, self.duration, self.inputs_at)]
+
+    def boundary_inputs(self) -> list[BoundaryInputs]:
+        """``u`` on both sides of 0 and of ``duration`` (the inputs are smooth between).
+
+        The end values are those of :meth:`evaluate` (exactly 0 for a smooth plan).
+        """
+        ends = self.evaluate(np.array([0.0, self.duration])).u
+        rest = (0.0, 0.0)
+        return [
+            BoundaryInputs(0.0, rest, (float(ends[0, 0]), float(ends[0, 1]))),
+            BoundaryInputs(self.duration, (float(ends[1, 0]), float(ends[1, 1])), rest),
+        ]
 
     @property
     def effort(self) -> float:

@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 
 from planner.arm.arm_plan import DEFAULT_ELBOW, JointPose, TaskPose, plan_arm
+from planner.arm.manipulator import Arm, task_pose
+from planner.arm.multibody import simulate_arm
 from planner.errors import (
     ArmSingularityError,
     InvalidInputError,
@@ -19,8 +21,6 @@ from planner.errors import (
     SingularOrientationError,
     UnreachablePoseError,
 )
-from planner.arm.manipulator import Arm, task_pose
-from planner.arm.multibody import simulate_arm
 
 ARM = Arm()
 PAPER_PAIRS = {

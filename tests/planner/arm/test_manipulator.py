@@ -19,7 +19,6 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
-from planner.errors import ArmSingularityError, InvalidInputError, UnreachablePoseError
 from planner.arm.manipulator import (
     DEFAULT_BASE,
     DEFAULT_LINK,
@@ -29,7 +28,6 @@ from planner.arm.manipulator import (
     Link,
     angle_terms,
     bias_forces,
-    dynamics_terms,
     elbow_terms,
     forward_dynamics,
     forward_dynamics_terms,
@@ -44,12 +42,14 @@ from planner.arm.manipulator import (
     joint_angles,
     joint_rate_terms,
     joint_velocities,
+    mass_bias_terms,
     mass_matrix,
     singularity_margin,
     task_pose,
     unreachable,
     wrist_terms,
 )
+from planner.errors import ArmSingularityError, InvalidInputError, UnreachablePoseError
 
 Vector = NDArray[np.float64]
 
@@ -291,16 +291,19 @@ def test_unreachable_pose_raises(arm_choice: Arm, radius: float, elbow: Elbow) -
         arm_choice.base[1] + radius * math.sin(1.0) + k * math.sin(theta),
         theta,
     ]
-    with pytest.raises(UnreachablePoseError, match="pose 0 is unreachable") as info:
+    with pytest.raises(UnreachablePoseError, match="is out of reach: joint 3 would be") as info:
         joint_angles(arm_choice, chi, elbow=elbow)
     assert info.value.argument == "chi"
 
 
-def test_unreachable_pose_in_a_stack_is_named_by_index() -> None:
+def test_unreachable_pose_in_a_stack_is_named_by_value() -> None:
+    """The pose itself is named, never its row (an index moves with the sample rate)."""
     good = task_pose(PAPER_ARM, [0.1, 0.5, 0.2])
     far = good + np.array([10.0, 0.0, 0.0])
-    with pytest.raises(UnreachablePoseError, match="pose 2 is unreachable"):
+    with pytest.raises(UnreachablePoseError) as info:
         joint_angles(PAPER_ARM, np.stack([good, good, far]), elbow="down")
+    assert repr(tuple(far.tolist())) in str(info.value)
+    assert "pose 2" not in str(info.value)
 
 
 @pytest.mark.parametrize(
@@ -389,7 +392,7 @@ def test_joint_rates_invert_task_rates(
 
 def test_joint_rates_at_singularity_raise() -> None:
     q = np.array([[0.3, 0.5, 0.1], [0.3, 0.0, 0.1]])
-    with pytest.raises(ArmSingularityError, match="state 1 is at an arm singularity") as info:
+    with pytest.raises(ArmSingularityError, match="joint 2 is stretched or folded") as info:
         joint_velocities(PAPER_ARM, q, np.ones((2, 3)))
     assert info.value.argument == "q"
     with pytest.raises(ArmSingularityError):
@@ -716,7 +719,7 @@ def test_kernels_on_floats_match_the_vectorised_functions(
         joint_acceleration_terms(constants, angles, wf, vf),
         joint_accelerations(arm_choice, q, q_dot, v),
     )
-    inertia, bias = dynamics_terms(math, constants, qf, wf)
+    inertia, bias = mass_bias_terms(math, constants, qf, wf)
     m11, m12, m13, m22, m23, m33 = inertia
     close([[m11, m12, m13], [m12, m22, m23], [m13, m23, m33]], mass_matrix(arm_choice, q))
     close(bias, bias_forces(arm_choice, q, q_dot))

@@ -19,6 +19,12 @@ from hypothesis import strategies as st
 from numpy.typing import ArrayLike
 
 from planner.arm.arm_plan import ArmPlan, JointPose, TaskPose, plan_arm
+from planner.arm.manipulator import Arm, forward_dynamics, task_pose
+from planner.arm.multibody import simulate_arm
+from planner.arm.pointwise import PointwiseArmPlan, pointwise_forward_dynamics
+from planner.core.motion import BoundaryInputs, ChainedMotion, InputPiece, PointState
+from planner.core.plan import ChainedPlan
+from planner.core.trajectory import Trajectory
 from planner.errors import (
     ArmSingularityError,
     InvalidInputError,
@@ -27,12 +33,7 @@ from planner.errors import (
     TimeOutOfRangeError,
     UnreachablePoseError,
 )
-from planner.arm.manipulator import Arm, forward_dynamics, task_pose
-from planner.arm.multibody import simulate_arm
-from planner.core.plan import ChainedPlan
-from planner.arm.pointwise import PointwiseArmPlan, joint_accelerations
 from planner.options.refine import refine
-from planner.core.trajectory import Trajectory
 
 ARM = Arm()
 FIELDS = ("xi", "xi_dot", "u", "chi", "chi_dot", "chi_ddot", "q", "q_dot", "q_ddot", "tau")
@@ -175,7 +176,7 @@ def test_out_of_range_and_unsupported_plans_are_refused() -> None:
         fast.evaluate(3.5)
     p = section4()
     other = dataclasses.replace(p, chained=object())
-    with pytest.raises(InvalidInputError, match="ChainedPlan or a RefinedPlan"):
+    with pytest.raises(InvalidInputError, match="needs a ChainedMotion"):
         PointwiseArmPlan(other)
 
 
@@ -208,7 +209,7 @@ def test_pointwise_forward_dynamics_is_the_vectorised_one(
     tau: tuple[float, float, float],
 ) -> None:
     expected = forward_dynamics(ARM, q, q_dot, tau)
-    got = joint_accelerations(ARM.constants, q, q_dot, tau)
+    got = pointwise_forward_dynamics(ARM.constants, q, q_dot, tau)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13 * (1 + np.max(np.abs(expected))))
 
 
@@ -229,12 +230,17 @@ def test_section4_simulation_is_unchanged_by_the_fast_path(section4_fast) -> Non
 
 
 class _OtherChained:
-    """A chained plan that is not a ChainedPlan: only what an ArmPlan evaluates through."""
+    """A chained motion that is not a ChainedPlan: the ChainedMotion protocol only, by
+    delegation, with its pointwise state taken from the vectorised ``evaluate``."""
 
     def __init__(self, inner: ChainedPlan) -> None:
         self._inner = inner
+        self.start, self.goal = inner.start, inner.goal
         self.duration = inner.duration
-        self.boundaries = np.array([0.0, inner.duration])
+        self.boundaries = inner.boundaries
+        self.final_state = inner.final_state
+        self.effort = inner.effort
+        self.peak_input = inner.peak_input
 
     def evaluate(self, t: ArrayLike) -> Trajectory:
         return self._inner.evaluate(t)
@@ -242,14 +248,30 @@ class _OtherChained:
     def sample_times(self, rate: float) -> np.ndarray:
         return self._inner.sample_times(rate)
 
+    def state_at(self, t: float) -> PointState:
+        traj = self._inner.evaluate(t)
+        x1, x2, x3 = traj.xi[0].tolist()
+        v1, v2, v3 = traj.xi_dot[0].tolist()
+        u1, u2 = traj.u[0].tolist()
+        return (x1, x2, x3), (v1, v2, v3), (u1, u2)
 
-def test_generic_path_for_other_chained_plans_agrees(section4_fast) -> None:
-    """Without a ChainedPlan every right-hand side goes through plan.evaluate(t)."""
+    def inputs_at(self, t: float) -> tuple[float, float]:
+        return self.state_at(t)[2]
+
+    def input_pieces(self) -> list[InputPiece]:
+        return self._inner.input_pieces()
+
+    def boundary_inputs(self) -> list[BoundaryInputs]:
+        return self._inner.boundary_inputs()
+
+
+def test_any_chained_motion_is_validated_through_the_protocol(section4_fast) -> None:
+    """A motion of the protocol that is no ChainedPlan validates as the plan it wraps."""
     p, fast = section4_fast
     chained = p.chained
     assert isinstance(chained, ChainedPlan)
-    other = dataclasses.replace(p, chained=_OtherChained(chained))
-    # Integrate segment by segment as the fast path does, so the two runs are comparable.
+    motion: ChainedMotion = _OtherChained(chained)
+    other = dataclasses.replace(p, chained=motion)
     t = chained.sample_times(100)
     slow = simulate_arm(other, t, max_nfev=fast.nfev * 3)
     assert slow.success, slow.message

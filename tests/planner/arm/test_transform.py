@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
-from planner.errors import InvalidInputError, SingularOrientationError
 from planner.arm.manipulator import Arm
 from planner.arm.transform import (
     alpha_from_u,
@@ -23,6 +22,7 @@ from planner.arm.transform import (
     task_state_terms,
     u_from_alpha,
 )
+from planner.errors import InvalidInputError, SingularOrientationError
 
 Vector = NDArray[np.float64]
 
@@ -201,7 +201,7 @@ def test_singular_orientation_raises(theta: float) -> None:
         chained_from_task([0.0, 0.0, theta], np.zeros(3), percussion=K)
     assert info.value.argument == "chi"
     for transform in (alpha_from_u, u_from_alpha):
-        with pytest.raises(SingularOrientationError, match="orientation 1") as info:
+        with pytest.raises(SingularOrientationError, match=f"theta = {theta!r} rad") as info:
             transform([[1.0, 1.0], [1.0, 1.0]], [0.0, theta], [0.0, 0.0])
         assert info.value.argument == "theta"
 
@@ -241,7 +241,7 @@ def test_malformed_input_raises_naming_argument(call: Callable[[], object], argu
     u=st.tuples(*[st.floats(-5, 5)] * 2),
 )
 def test_kernels_on_floats_match_the_vectorised_functions(xi, xi_dot, u) -> None:
-    """task_state_terms / task_acceleration_terms with xp = math, as planner.arm.pointwise runs them."""
+    """task_state_terms / task_acceleration_terms with xp = math, as pointwise runs them."""
     chi, chi_dot = task_from_chained(xi, xi_dot, percussion=K)
     chi_ddot = task_acceleration(xi, xi_dot, u)
     terms = task_state_terms(math, K, xi, xi_dot)

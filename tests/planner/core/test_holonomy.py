@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from planner.errors import UnknownFormError
 from planner.core.holonomy import (
     HOLONOMY_FORMS,
     PAPER_FORMS,
@@ -16,6 +15,7 @@ from planner.core.holonomy import (
     check_sign,
     holonomy_form,
 )
+from planner.errors import UnknownFormError
 
 FORMS = sorted(HOLONOMY_FORMS)
 

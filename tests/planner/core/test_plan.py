@@ -20,9 +20,9 @@ from planner import (
     plan,
     simulate,
 )
-from planner.options.checks import input_jumps
-from planner.errors import AmplitudeOverflowError, TimeOutOfRangeError
 from planner.core.holonomy import SIGNS
+from planner.errors import AmplitudeOverflowError, TimeOutOfRangeError
+from planner.options.checks import input_jumps
 
 ORDERS = list(itertools.permutations(["xi1", "xi2", "xi3"]))
 TOL = 1e-9

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from planner.arm.arm_plan import TaskPose, arm_endpoints, assemble, chained_endpoints
-from planner.options.avoidance import RATIOS, avoid_obstacles
-from planner.errors import CollisionError
 from planner.arm.manipulator import Arm
 from planner.arm.multibody import simulate_arm
-from planner.options.obstacles import Circle, ConvexPolygon, clearance
 from planner.core.plan import plan
+from planner.errors import CollisionError
+from planner.options.avoidance import RATIOS, avoid_obstacles
+from planner.options.obstacles import Circle, ConvexPolygon, clearance
 
 ARM = Arm()
 ENDS = arm_endpoints(ARM, TaskPose(0, 0, 0), TaskPose(1, 1, 0))

@@ -9,8 +9,8 @@ import pytest
 
 from planner import plan
 from planner.arm.arm_plan import TaskPose, plan_arm
-from planner.options.checks import ARM_MARGIN_OK, arm_check, input_jumps, orientation_check
 from planner.arm.manipulator import Arm
+from planner.options.checks import ARM_MARGIN_OK, arm_check, input_jumps, orientation_check
 
 
 def test_orientation_margin_is_that_of_arctan_xi2() -> None:

@@ -12,10 +12,10 @@ from scipy.optimize import brentq
 
 from planner import plan
 from planner.arm.arm_plan import TaskPose, plan_arm
-from planner.errors import InvalidInputError
-from planner.options.limits import arm_limits, chained_limits
 from planner.arm.manipulator import Arm
 from planner.arm.multibody import simulate_arm
+from planner.errors import InvalidInputError
+from planner.options.limits import arm_limits, chained_limits
 
 ARM = Arm()
 

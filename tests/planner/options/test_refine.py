@@ -13,8 +13,8 @@ from scipy import optimize
 
 import planner.options.refine as refine_module
 from planner import ChainedPlan, InvalidInputError, plan, simulate
-from planner.options.checks import input_jumps
 from planner.errors import RefinementError
+from planner.options.checks import input_jumps
 from planner.options.refine import RefinedPlan, refine
 
 CASES = {
