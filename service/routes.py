@@ -16,22 +16,13 @@ from fastapi.responses import Response
 
 from service.errors import ServiceError, error_body
 from service.planning import (
-    PlanOutcome,
     canonical_json,
     check_options,
     holoplan_version,
-    plan_chained,
     plan_id,
-    plan_manipulator,
+    plan_request,
 )
-from service.schemas import (
-    ChainedFormRequest,
-    ErrorResponse,
-    Health,
-    ManipulatorRequest,
-    PlanRequest,
-    PlanResponse,
-)
+from service.schemas import ErrorResponse, Health, PlanRequest, PlanResponse
 from service.settings import Settings, get_settings
 from service.store import (
     CorruptPlanError,
@@ -302,12 +293,7 @@ def create_plan(
     cached = _cached(store, pid)
     if cached is not None:
         return _json(cached)
-    outcome: PlanOutcome
-    if isinstance(request, ChainedFormRequest):
-        outcome = plan_chained(request, settings, pid)
-    else:
-        assert isinstance(request, ManipulatorRequest)
-        outcome = plan_manipulator(request, settings, pid)
+    outcome = plan_request(request, settings, pid)
     body = canonical_json(outcome.body)
     try:
         store.put(pid, body, outcome.log)
