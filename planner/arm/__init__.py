@@ -3,3 +3,5 @@
 Built on :mod:`planner.core`; knows nothing of the design options in
 :mod:`planner.options`.
 """
+
+__all__: list[str] = []

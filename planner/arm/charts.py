@@ -17,6 +17,13 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "from_chart",
+    "rate_from_chart",
+    "to_chart",
+    "wrap_angle",
+]
+
 FloatArray = NDArray[np.float64]
 
 

@@ -38,6 +38,18 @@ from numpy.typing import ArrayLike, NDArray
 from planner.core.arguments import finite_array, finite_stack
 from planner.errors import InvalidInputError, SingularOrientationError
 
+__all__ = [
+    "HALF_PI",
+    "Value",
+    "alpha_from_u",
+    "chained_from_task",
+    "task_acceleration",
+    "task_acceleration_terms",
+    "task_from_chained",
+    "task_state_terms",
+    "u_from_alpha",
+]
+
 FloatArray = NDArray[np.float64]
 """Array of float64 values."""
 

@@ -4,3 +4,5 @@
 chained motion by independent DOP853 integration. Nothing here knows of the arm or of
 the design options built on top.
 """
+
+__all__: list[str] = []

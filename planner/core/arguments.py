@@ -10,6 +10,14 @@ from numpy.typing import NDArray
 
 from planner.errors import InvalidInputError
 
+__all__ = [
+    "finite_array",
+    "finite_scalar",
+    "finite_stack",
+    "finite_vector",
+    "positive_scalar",
+]
+
 
 def finite_vector(value: Any, name: str, length: int) -> NDArray[np.float64]:
     """``value`` as a float array of shape (length,), or InvalidInputError naming ``name``."""

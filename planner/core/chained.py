@@ -18,6 +18,16 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+__all__ = [
+    "STATE_DIM",
+    "Value",
+    "dynamics",
+    "dynamics_terms",
+    "propagate",
+    "propagate_period",
+    "response",
+]
+
 FloatArray = NDArray[np.float64]
 
 Value = TypeVar("Value", float, FloatArray)

@@ -35,6 +35,19 @@ from typing import Literal
 
 from planner.errors import UnknownFormError
 
+__all__ = [
+    "DEFAULT_FORM",
+    "HOLONOMY_FORMS",
+    "PAPER_FORMS",
+    "SIGNS",
+    "SMOOTH_FORMS",
+    "HolonomyForm",
+    "PeriodCoefficients",
+    "Sign",
+    "check_sign",
+    "holonomy_form",
+]
+
 Sign = Literal["upper", "lower"]
 PeriodCoefficients = tuple[float, float, float, float]
 """(S1, C1, S2, C2): sin/cos weights of u1 (times a*omega^2) and u2 (times b*omega^2)."""

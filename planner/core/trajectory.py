@@ -9,6 +9,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from planner.errors import InvalidInputError, TimeOutOfRangeError
 
+__all__ = [
+    "Trajectory",
+    "evaluation_times",
+    "with_end",
+]
+
 FloatArray = NDArray[np.float64]
 
 

@@ -36,6 +36,20 @@ from planner.arm.manipulator import (
 from planner.core.arguments import finite_stack
 from planner.errors import InvalidInputError
 
+__all__ = [
+    "BLOCK_ELEMENTS",
+    "COLLINEAR_SINE",
+    "CULL_SLACK",
+    "PAIR_ELEMENTS",
+    "Circle",
+    "Clearance",
+    "ConvexPolygon",
+    "Obstacle",
+    "clearance",
+    "link_segments",
+    "outline",
+]
+
 FloatArray = NDArray[np.float64]
 """Array of float64 values."""
 

@@ -46,10 +46,17 @@ from planner.core.trajectory import Trajectory, evaluation_times
 from planner.errors import InvalidInputError, RefinementError
 
 __all__ = [
+    "CURVATURE_TOLERANCE",
     "DEFAULT_DEGREE",
+    "KKT_TOLERANCE",
     "LANDING_RTOL",
     "MAX_DEGREE",
     "MIN_DEGREE",
+    "NEWTON_STEPS",
+    "POLISH_STEPS",
+    "ROOT_IMAG_TOLERANCE",
+    "SLSQP_FTOL",
+    "SLSQP_MAXITER",
     "RefinedPlan",
     "refine",
 ]
