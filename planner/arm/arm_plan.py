@@ -42,7 +42,12 @@ from planner.arm.manipulator import (
     unreachable,
     wrist_terms,
 )
-from planner.arm.transform import chained_from_task, task_acceleration, task_from_chained
+from planner.arm.transform import (
+    chained_from_task,
+    orientation_margin,
+    task_acceleration,
+    task_from_chained,
+)
 from planner.core.arguments import finite_scalar, finite_vector
 from planner.core.holonomy import DEFAULT_FORM
 from planner.core.motion import ChainedMotion
@@ -336,8 +341,8 @@ def _branch(q: FloatArray, which: str) -> Elbow:
     s = math.sin(float(q[1]))
     if abs(s) < SINGULAR_MARGIN:
         raise ArmSingularityError(
-            f"{which} joint angles have sin(q2) = {s!r}: the arm is stretched or folded, "
-            "where the passive joint cannot be steered",
+            f"{which} joint angles have sin(q2) = {s!r}: joint 2 is stretched or folded, "
+            "where the passive joint 3 cannot be steered; give q2 away from 0 and pi",
             argument=which,
         )
     return elbow_of(s)
@@ -490,7 +495,7 @@ def _chart_margin(ends: ArmEndpoints, phi: float, planner: ChainedPlanner) -> fl
         traj = arm_plan.evaluate(grid_with_boundaries(arm_plan.chained, CHART_SEARCH_SAMPLES))
     except PlannerError:
         return -math.inf
-    return float(math.pi / 2 - np.max(np.abs(np.arctan(traj.xi[:, 1]))))
+    return float(np.min(orientation_margin(traj.xi[:, 1])))
 
 
 def choose_chart(ends: ArmEndpoints, planner: ChainedPlanner) -> float:

@@ -43,6 +43,7 @@ __all__ = [
     "Value",
     "alpha_from_u",
     "chained_from_task",
+    "orientation_margin",
     "task_acceleration",
     "task_acceleration_terms",
     "task_from_chained",
@@ -95,6 +96,15 @@ def _require_chart_orientation(theta: FloatArray, argument: str) -> None:
             "|theta| < pi/2; plan in a rotated chart (planner.arm.charts) to cross it",
             argument=argument,
         )
+
+
+def orientation_margin(xi2: ArrayLike) -> FloatArray:
+    """``pi/2 - |theta|`` of ``theta = arctan(xi2)`` (68): how far the chart's singularity is, rad.
+
+    Positive for every finite ``xi2`` (the chart never reaches +-pi/2); ``sec(theta)``
+    grows as it shrinks.
+    """
+    return np.asarray(HALF_PI - np.abs(np.arctan(xi2)), dtype=np.float64)
 
 
 def _cos_squared(xp: ModuleType, xi2: Value) -> Value:

@@ -186,8 +186,9 @@ def avoid_obstacles(
         touching = clearance(ends.arm, q[None, :], obstacles)
         if not touching.collision_free:
             raise CollisionError(
-                f"the {which} pose already touches obstacle {touching.obstacle} "
-                f"(link {touching.link})",
+                f"the {which} pose already touches obstacles[{touching.obstacle}] with link "
+                f"{touching.link}: no motion can start or end there; move the {which} or "
+                "the obstacle",
                 argument=which,
             )
     found: list[Candidate] = []
@@ -229,6 +230,8 @@ def avoid_obstacles(
         found[k] = replace(found[k], feasible=False)
     raise CollisionError(
         f"none of the {len(found)} candidate plans keeps the arm clear of the obstacles "
-        "along the motion",
+        "along the motion; the clearance does not depend on the duration, so a longer "
+        "duration never helps: more holonomy forms or phase orders (select), the other "
+        "elbow branch or another chart_rotation change the path",
         argument="obstacles",
     )

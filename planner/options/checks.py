@@ -7,13 +7,13 @@ margin is worth knowing. For the arm, ``|sin q2|`` is its own singularity margin
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner.arm.arm_plan import ArmTrajectory
+from planner.arm.transform import orientation_margin
 from planner.core.motion import ChainedMotion
 
 __all__ = [
@@ -91,7 +91,7 @@ class ArmCheck:
 
 def orientation_check(t: FloatArray, xi2: FloatArray) -> OrientationCheck:
     """Margin of ``theta = arctan(xi2)`` to +-pi/2 at the sample times ``t`` (N,)."""
-    margin = math.pi / 2 - np.abs(np.arctan(xi2))
+    margin = orientation_margin(xi2)
     k = int(np.argmin(margin))
     return OrientationCheck(
         ok=bool(margin[k] > 0.0),
