@@ -17,7 +17,6 @@ from fastapi.responses import Response
 from service.errors import ServiceError, error_body
 from service.planning import (
     canonical_json,
-    check_options,
     holoplan_version,
     plan_id,
     plan_request,
@@ -288,7 +287,6 @@ def create_plan(
 
     The same request (after defaults are filled) always gives the same id, body and log.
     """
-    check_options(request)  # before the cache: refusals depend on the fields sent
     pid = plan_id(request)
     cached = _cached(store, pid)
     if cached is not None:

@@ -6,8 +6,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
 
-from planner.core.holonomy import DEFAULT_FORM, HOLONOMY_FORMS
 from planner.arm.manipulator import DEFAULT_BASE, DEFAULT_LINK, PAPER_LINK3
+from planner.core.holonomy import DEFAULT_FORM, HOLONOMY_FORMS
 from planner.core.plan import DEFAULT_PHASE_ORDER
 
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -27,13 +27,19 @@ class Holonomy(BaseModel):
     """Which holonomy form of the paper drives the xi3 phase."""
 
     model_config = _CLOSED
-    form: FormName = Field(
-        "42",
+    form: FormName | None = Field(
+        None,
         description="Paper equation number, (42)-(45), (47)-(50), or 'rectangle': four "
-        "sine-only periods (+xi1, +xi2, -xi1, -xi2) whose inputs never jump.",
+        "sine-only periods (+xi1, +xi2, -xi1, -xi2) whose inputs never jump. Left out: "
+        "the chained form uses (42) ('rectangle' with 'smooth'); the arm uses the first of "
+        "(42), (43), (44), (45), (47), (48), (49), (50), 'rectangle' (smooth: 'rectangle') "
+        "whose motion it can follow, each with the upper sign first unless "
+        "'sign' is given. 'form_choice' in the response reports which and why.",
     )
-    sign: Literal["upper", "lower"] = Field(
-        "upper", description="Upper or lower sign of the paper's +-."
+    sign: Literal["upper", "lower"] | None = Field(
+        None,
+        description="Upper or lower sign of the paper's +-. Left out: 'upper' (arm: "
+        "'lower' when no upper plan can be followed).",
     )
 
 
@@ -57,12 +63,14 @@ class _PlanOptions(BaseModel):
         "the plan then takes the shortest duration that meets every limit.",
     )
     holonomy: Holonomy = Field(default_factory=Holonomy)
-    ratio: Positive = Field(1.0, description="|a/b| of the holonomy pair (paper Remark 3).")
-    phase_order: list[PhaseName] = Field(
-        default_factory=lambda: list(DEFAULT_PHASE_ORDER),
+    ratio: Positive | None = Field(
+        None, description="|a/b| of the holonomy pair (paper Remark 3). Left out: 1."
+    )
+    phase_order: list[PhaseName] | None = Field(
+        None,
         min_length=3,
         max_length=3,
-        description="A permutation of xi1, xi2, xi3.",
+        description=f"A permutation of xi1, xi2, xi3. Left out: {list(DEFAULT_PHASE_ORDER)}.",
     )
     sample_rate: Positive = Field(100.0, description="Samples per second of the trajectory, Hz.")
     validation: ValidationOptions = Field(default_factory=ValidationOptions)
@@ -88,8 +96,8 @@ class _PlanOptions(BaseModel):
 
     @field_validator("phase_order")
     @classmethod
-    def _is_permutation(cls, value: list[str]) -> list[str]:
-        if sorted(value) != ["xi1", "xi2", "xi3"]:
+    def _is_permutation(cls, value: list[str] | None) -> list[str] | None:
+        if value is not None and sorted(value) != ["xi1", "xi2", "xi3"]:
             raise ValueError("phase_order must be a permutation of xi1, xi2, xi3")
         return value
 
@@ -100,6 +108,12 @@ class ChainedLimits(BaseModel):
     model_config = _CLOSED
     u1_max: Positive | None = None
     u2_max: Positive | None = None
+    enforce: StrictBool = Field(
+        True,
+        description="A given duration whose plan breaks a bound is refused (422 "
+        "limits_violated, naming the shortest duration that meets them); false returns "
+        "the plan with 'limits.satisfied' false instead.",
+    )
 
 
 class ArmLimits(BaseModel):
@@ -111,6 +125,12 @@ class ArmLimits(BaseModel):
     q1_dot_max: Positive | None = None
     q2_dot_max: Positive | None = None
     q3_dot_max: Positive | None = None
+    enforce: StrictBool = Field(
+        True,
+        description="A given duration whose plan breaks a bound is refused (422 "
+        "limits_violated, naming the shortest duration that meets them); false returns "
+        "the plan with 'limits.satisfied' false instead.",
+    )
 
 
 class ChainedFormRequest(_PlanOptions):
@@ -258,8 +278,14 @@ class ManipulatorRequest(_PlanOptions):
     )
     obstacles: Annotated[list[Obstacle], Field(max_length=64)] = Field(
         default_factory=list,
-        description="Circles and convex polygons in the task plane. The ratio a/b (and, with "
-        "'select', form, sign and order) is chosen to maximise the links' minimum clearance.",
+        description="Circles and convex polygons in the task plane. A plan that clears them "
+        "all by 'clearance_margin' is kept as it is; otherwise the ratio a/b and the sign "
+        "(with 'select' also form and order) are chosen to maximise the links' minimum "
+        "clearance.",
+    )
+    clearance_margin: Annotated[float, Field(strict=True, ge=0, le=1e4)] = Field(
+        0.0,
+        description="Least certified link-obstacle clearance accepted, m (0: any positive).",
     )
 
 
@@ -495,6 +521,21 @@ class Smoothness(BaseModel):
     input_jumps: list[InputJump]
 
 
+class FormChoiceReport(BaseModel):
+    """How the holonomy form and sign were chosen."""
+
+    form: FormName
+    sign: Literal["upper", "lower"]
+    rule: Literal["given", "default", "first_feasible", "select", "clearance"] = Field(
+        description="'given' by the request; 'default' (chained form: (42), smooth: "
+        "'rectangle'); 'first_feasible' (arm: the first form the arm can follow); "
+        "'select'; 'clearance' (the obstacle search)."
+    )
+    tried: list[str] = Field(
+        description="Forms (sign) refused before it, because the arm cannot follow them."
+    )
+
+
 class _PlanResponse(BaseModel):
     id: str = Field(description="sha256 of the canonical request, defaults filled.")
     duration: float
@@ -506,6 +547,7 @@ class _PlanResponse(BaseModel):
     selection: SelectionReport | None = Field(description="Set with 'select' or obstacles.")
     limits: LimitsReport | None = Field(description="Set with 'limits'.")
     refinement: RefinementReport | None = Field(description="Set with 'refine'.")
+    form_choice: FormChoiceReport
 
 
 class ChainedPlanResponse(_PlanResponse):

@@ -77,8 +77,12 @@ def test_smooth_plans_have_continuous_inputs(client) -> None:
 
 def test_limits_check_a_given_duration_and_choose_an_open_one(client) -> None:
     limits = {"u1_max": 3.0, "u2_max": 2.0}
-    given = _post(client, CHAINED | {"limits": limits})
+    refused = _post(client, CHAINED | {"limits": limits}, status=422)
+    assert refused["code"] == "limits_violated" and refused["argument"] == "limits"
+    given = _post(client, CHAINED | {"limits": limits | {"enforce": False}})
     report = given["limits"]
+    assert f"{report['shortest_duration']:.6g} s" in refused["detail"]
+    assert "u1 peaks at" in refused["detail"] and "enforce" in refused["detail"]
     assert not report["satisfied"] and not report["duration_from_limits"]
     peaks = given["effort"]["peak_u"]
     assert [b["peak"] for b in report["bounds"]] == peaks

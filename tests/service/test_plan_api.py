@@ -62,9 +62,9 @@ def test_stored_plan_is_served_byte_for_byte(client) -> None:
 def test_same_request_after_defaults_gives_same_id_body_and_log(tmp_path) -> None:
     explicit = CHAINED | {
         "start": [0.0, 0.0, 0.0],
-        "holonomy": {"form": "42", "sign": "upper"},
-        "ratio": 1.0,
-        "phase_order": ["xi1", "xi2", "xi3"],
+        "holonomy": {"form": None, "sign": None},
+        "ratio": None,
+        "phase_order": None,
         "sample_rate": 100.0,
         "validation": {"rtol": 1e-12, "atol": 1e-12},
     }
@@ -75,6 +75,15 @@ def test_same_request_after_defaults_gives_same_id_body_and_log(tmp_path) -> Non
         assert a.get(f"/plans/{pid}/log.mcap").content == b.get(f"/plans/{pid}/log.mcap").content
     other = make_client(tmp_path / "c").post("/plan", json=CHAINED | {"ratio": 2.0})
     assert other.json()["id"] != pid
+    # the default's values, given: the same plan, reported as given rather than default
+    given = make_client(tmp_path / "d").post(
+        "/plan",
+        json=CHAINED | {"holonomy": {"form": "42", "sign": "upper"}, "ratio": 1.0,
+                        "phase_order": ["xi1", "xi2", "xi3"]},
+    ).json()
+    default = ra.json()
+    assert given["trajectory"] == default["trajectory"] and given["schedule"] == default["schedule"]
+    assert (given["form_choice"]["rule"], default["form_choice"]["rule"]) == ("given", "default")
 
 
 def test_arm_plan_reproduces_section4(arm_run) -> None:
