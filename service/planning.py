@@ -179,10 +179,10 @@ def _schedule(solution: Solution) -> s.Schedule:
         ),
         omega=seed.omega,
         period=seed.period,
-        form=seed.form.name,  # type: ignore[arg-type]  # a name of the table
+        form=seed.form.name,  # a name of the table
         sign=seed.sign,
         ratio=seed.ratio,
-        phase_order=list(seed.phase_order),  # type: ignore[arg-type]
+        phase_order=list(seed.phase_order),
         amplitudes=s.Amplitudes(
             a_xi1=amp.a_xi1,
             b_xi2=amp.b_xi2,
@@ -193,7 +193,7 @@ def _schedule(solution: Solution) -> s.Schedule:
         phases=[
             s.SchedulePhase(
                 name=k.name,
-                phase=k.phase,  # type: ignore[arg-type]
+                phase=k.phase,
                 t_start=k.t_start,
                 t_end=k.t_end,
                 u1=s.InputTerm(sin=k.u_sin[0], cos=k.u_cos[0]),
@@ -206,9 +206,9 @@ def _schedule(solution: Solution) -> s.Schedule:
 
 def _candidate(c: Candidate, clearance: float | None = None) -> s.CandidateReport:
     return s.CandidateReport(
-        form=c.form,  # type: ignore[arg-type]
+        form=c.form,
         sign=c.sign,
-        phase_order=list(c.phase_order),  # type: ignore[arg-type]
+        phase_order=list(c.phase_order),
         ratio=c.ratio,
         effort=c.effort,
         peak_u=list(c.peak_input),
@@ -222,7 +222,7 @@ def _selection(choice: Choice | None) -> s.SelectionReport | None:
         return None
     clearances = choice.clearances or (None,) * len(choice.candidates)
     return s.SelectionReport(
-        criterion=choice.criterion,  # type: ignore[arg-type]
+        criterion=choice.criterion,
         chosen=choice.chosen,
         candidates=[_candidate(c, d) for c, d in zip(choice.candidates, clearances, strict=True)],
     )
@@ -308,9 +308,9 @@ def _common(pid: str, solution: Solution) -> dict[str, Any]:
         "limits": _limits_report(solution.limits, solution.duration_from_limits),
         "refinement": _refinement(solution),
         "form_choice": s.FormChoiceReport(
-            form=form.form,  # type: ignore[arg-type]
-            sign=form.sign,  # type: ignore[arg-type]
-            rule=form.rule,  # type: ignore[arg-type]
+            form=form.form,
+            sign=form.sign,
+            rule=form.rule,
             tried=list(form.tried),
         ),
     }

@@ -72,7 +72,7 @@ def test_unreachable_motion_is_found_when_planning_and_names_seconds() -> None:
 
 
 def test_select_and_a_form_conflict() -> None:
-    with pytest.raises(ConflictingOptionsError, match="holonomy.form") as err:
+    with pytest.raises(ConflictingOptionsError, match=r"holonomy\.form") as err:
         solve(Problem(**CHAINED, select="effort", holonomy=Holonomy(form="43")))
     assert err.value.argument == "holonomy"
 
