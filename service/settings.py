@@ -39,10 +39,44 @@ class Settings(BaseSettings):
         1e12, gt=0, description="Largest input amplitude |u| accepted (per s^2)."
     )
     request_timeout: float = Field(
-        30.0, gt=0, description="Seconds an arm plan's validation may take; beyond, 503."
+        30.0,
+        gt=0,
+        description="Seconds a plan's whole work (planning, validation, log) may take; "
+        "beyond, 503 plan_timeout, nothing stored.",
+    )
+    planning_workers: int | None = Field(
+        None,
+        ge=1,
+        le=256,
+        description="Plans computed at once per process (None: the CPU count); a POST "
+        "beyond gets 503 busy at once.",
+    )
+    max_cost: float = Field(
+        2e8,
+        gt=0,
+        description="Largest estimated cost of a request (arm-pose evaluations, see "
+        "docs/reliability.md); beyond, 422 too_expensive before any work.",
+    )
+    max_response_bytes: int = Field(
+        96 * 1024 * 1024,
+        ge=64 * 1024,
+        description="Largest estimated response body, bytes; beyond, 422 response_too_large.",
+    )
+    timeout_memory: float = Field(
+        300.0,
+        ge=0,
+        description="Seconds a request that timed out is refused at once when repeated.",
     )
     max_concurrency: int | None = Field(
-        None, ge=1, description="Connections uvicorn serves at once; beyond, 503 (None: no cap)."
+        256,
+        ge=1,
+        description="Connections uvicorn serves at once; beyond, 503 (None: no cap).",
+    )
+    header_timeout: float = Field(
+        10.0, gt=0, description="Seconds a client has to send a request's headers."
+    )
+    body_timeout: float = Field(
+        10.0, gt=0, description="Seconds a client has to send a request's body."
     )
     keep_alive_timeout: float = Field(5.0, gt=0, description="Idle keep-alive timeout, s.")
     cors_origins: list[str] = Field(
