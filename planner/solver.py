@@ -44,6 +44,7 @@ from planner.arm.arm_plan import (
 from planner.arm.manipulator import Arm
 from planner.arm.multibody import ArmSimulationResult, simulate_arm
 from planner.core.holonomy import HOLONOMY_FORMS, SMOOTH_FORMS
+from planner.core.motion import ChainedMotion
 from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
 from planner.core.sampling import sample_count
 from planner.core.simulate import DEFAULT_ATOL, DEFAULT_RTOL, SimulationResult, simulate
@@ -94,7 +95,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-ChainedMotion = ChainedPlan | RefinedPlan
 
 DEFAULT_CHAINED_FORM = "42"
 """The chained form's form when none is given (the paper's first, Section 3.3)."""
@@ -263,7 +263,7 @@ class Solution:
     Attributes
     ----------
     problem : Problem
-    plan : ChainedPlan or RefinedPlan
+    plan : ChainedMotion
         The final chained plan (the refined one with ``refine``).
     seed : ChainedPlan
         The holonomy plan (``plan`` itself without ``refine``).
