@@ -1,17 +1,23 @@
 """Choosing the holonomy plan's free parameters: form, sign, phase order and ratio a/b.
 
-The paper leaves them to the user. For a criterion, effort (integral of u1^2 + u2^2)
-or peak input (max of max|u1|, max|u2|), :func:`select_plan` plans every candidate
-and keeps the best. The ratio is not searched: for each form it has a closed-form
-optimum. With ``a b = P`` fixed by the required Delta xi3 and the holonomy inputs
-``u1 = a omega^2 (S1 sin + C1 cos)``, ``u2 = b omega^2 (S2 sin + C2 cos)`` per period:
+The paper leaves them to the user. For a criterion, effort (integral of u1^2 + u2^2),
+peak input (max of max|u1|, max|u2|) or torque (a cost the caller supplies, for the arm
+its torque effort :func:`planner.options.torque.torque_effort`), :func:`select_plan`
+plans every candidate and keeps the best. The ratio is not searched: for each form it
+has a closed-form optimum. With ``a b = P`` fixed by the required Delta xi3 and the
+holonomy inputs ``u1 = a omega^2 (S1 sin + C1 cos)``, ``u2 = b omega^2 (S2 sin + C2 cos)``
+per period:
 
 * effort: the form spends ``(T/2) omega^4 (alpha a^2 + beta b^2)`` with
   ``alpha = sum (S1^2 + C1^2)`` and ``beta = sum (S2^2 + C2^2)`` over its periods,
   least at ``a / b = sqrt(beta / alpha)``; the other phases do not depend on a/b;
 * peak: the form's peaks are ``a omega^2 p1`` and ``b omega^2 p2`` with
   ``p_i = max hypot(S_i, C_i)``; their maximum is least when they are equal,
-  ``a / b = p2 / p1``, which also minimises the plan's overall peak.
+  ``a / b = p2 / p1``, which also minimises the plan's overall peak;
+* torque: no closed form (the torques depend on the arm and the path); the candidates
+  use the effort ratio of their form. A bounded scalar search of the ratio per
+  (form, sign, order) would cost ~20 torque evaluations per candidate, ~10 s for the
+  108 candidates of the Section 4 move against ~0.4 s at the effort ratios.
 
 The sign of the paper's +- changes neither effort nor peak (it flips a and b) but does
 change the path, so it matters for obstacles and the arm's workspace; ties keep the
@@ -28,12 +34,25 @@ from typing import Literal
 
 from numpy.typing import ArrayLike
 
-from planner.errors import InvalidInputError, MotionUnreachableError, PlannerError
 from planner.core.holonomy import HOLONOMY_FORMS, SIGNS, HolonomyForm, Sign, holonomy_form
 from planner.core.plan import DEFAULT_PHASE_ORDER, PHASES, ChainedPlan, Phase, plan
+from planner.errors import InvalidInputError, MotionUnreachableError, PlannerError
 
-Criterion = Literal["effort", "peak"]
-CRITERIA: tuple[Criterion, ...] = ("effort", "peak")
+__all__ = [
+    "CRITERIA",
+    "PHASE_ORDERS",
+    "TIE_RTOL",
+    "Candidate",
+    "Criterion",
+    "Selection",
+    "best_ratio",
+    "check_criterion",
+    "first_of_best",
+    "select_plan",
+]
+
+Criterion = Literal["effort", "peak", "torque"]
+CRITERIA: tuple[Criterion, ...] = ("effort", "peak", "torque")
 PHASE_ORDERS: tuple[tuple[Phase, ...], ...] = (
     DEFAULT_PHASE_ORDER,
     *(order for order in itertools.permutations(PHASES) if order != DEFAULT_PHASE_ORDER),
@@ -57,7 +76,11 @@ class Candidate:
     peak_input : tuple of two floats
         max |u1|, max |u2|, per s^2.
     feasible : bool
-        False if the caller's check refused it (e.g. the arm cannot follow it).
+        False if the caller's check refused it (e.g. the arm cannot follow it), or its
+        torque cost could not be computed.
+    torque_effort : float or None
+        The caller's torque cost of the candidate (for the arm J_tau, N^2 m^2 s); None
+        when no torque cost was given or the candidate is infeasible.
     """
 
     form: str
@@ -67,6 +90,7 @@ class Candidate:
     effort: float
     peak_input: tuple[float, float]
     feasible: bool = True
+    torque_effort: float | None = None
 
     @property
     def peak(self) -> float:
@@ -74,8 +98,12 @@ class Candidate:
         return max(self.peak_input)
 
     def cost(self, criterion: Criterion) -> float:
-        """The value ``criterion`` minimises."""
-        return self.effort if criterion == "effort" else self.peak
+        """The value ``criterion`` minimises (torque: ``inf`` when it is unknown)."""
+        if criterion == "effort":
+            return self.effort
+        if criterion == "peak":
+            return self.peak
+        return math.inf if self.torque_effort is None else self.torque_effort
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,8 +117,11 @@ class Selection:
 
 
 def best_ratio(form: HolonomyForm, criterion: Criterion) -> float:
-    """The ratio |a/b| that minimises ``criterion`` for ``form`` (closed form, see module)."""
-    if criterion == "effort":
+    """The ratio |a/b| that minimises ``criterion`` for ``form`` (closed form, see module).
+
+    For "torque" it is the effort ratio: the torque optimum has no closed form.
+    """
+    if criterion in ("effort", "torque"):
         alpha = sum(s1 * s1 + c1 * c1 for (s1, c1, _, _) in form.periods)
         beta = sum(s2 * s2 + c2 * c2 for (_, _, s2, c2) in form.periods)
         return math.sqrt(beta / alpha)
@@ -100,12 +131,12 @@ def best_ratio(form: HolonomyForm, criterion: Criterion) -> float:
 
 
 def check_criterion(criterion: str) -> Criterion:
-    """``criterion`` if it is "effort" or "peak", else InvalidInputError."""
+    """``criterion`` if it is "effort", "peak" or "torque", else InvalidInputError."""
     for known in CRITERIA:
         if criterion == known:
             return known
     raise InvalidInputError(
-        f"criterion must be 'effort' or 'peak'; got {criterion!r}", argument="select"
+        f"criterion must be 'effort', 'peak' or 'torque'; got {criterion!r}", argument="select"
     )
 
 
@@ -119,6 +150,7 @@ def select_plan(
     signs: Sequence[str] = SIGNS,
     orders: Sequence[Sequence[str]] = PHASE_ORDERS,
     feasible: Callable[[ChainedPlan], bool] | None = None,
+    torque_cost: Callable[[ChainedPlan], float] | None = None,
 ) -> Selection:
     """Plan every candidate (form x sign x order, each at its best ratio); keep the best.
 
@@ -126,7 +158,8 @@ def select_plan(
     ----------
     start, goal, duration
         As in :func:`planner.core.plan`.
-    criterion : {"effort", "peak"}
+    criterion : {"effort", "peak", "torque"}
+        "torque" needs ``torque_cost``; its candidates use the effort ratio of their form.
     forms : sequence of str, optional
         Forms to consider; default every form of :data:`HOLONOMY_FORMS`.
     signs, orders
@@ -134,15 +167,27 @@ def select_plan(
     feasible : callable, optional
         A further check of each candidate (e.g. that the arm can follow it); candidates
         it refuses are reported with ``feasible=False`` and never chosen.
+    torque_cost : callable, optional
+        The torque cost of a candidate plan (for the arm
+        :func:`planner.options.torque.arm_torque_cost`, J_tau in N^2 m^2 s). When given
+        it is computed for every candidate ``feasible`` accepts and reported as
+        :attr:`Candidate.torque_effort`, whatever the criterion; a candidate for which
+        it raises a :class:`PlannerError` or returns a non-finite value is infeasible.
 
     Raises
     ------
     InvalidInputError
-        Unknown criterion or form.
+        Unknown criterion or form, or "torque" without ``torque_cost``.
     MotionUnreachableError
         No candidate passes ``feasible``.
     """
     rule = check_criterion(criterion)
+    if rule == "torque" and torque_cost is None:
+        raise InvalidInputError(
+            "criterion 'torque' needs a torque cost (torque_cost=...): the chained form has "
+            "no torques",
+            argument="select",
+        )
     names = tuple(HOLONOMY_FORMS) if forms is None else tuple(forms)
     if not names:
         raise InvalidInputError("no holonomy form to choose from", argument="holonomy")
@@ -159,7 +204,17 @@ def select_plan(
                     ok = bool(feasible(p))
                 except PlannerError:
                     ok = False
-            found.append(Candidate(name, p.sign, p.phase_order, ratio, p.effort, p.peak_input, ok))
+            torque: float | None = None
+            if ok and torque_cost is not None:
+                try:
+                    torque = float(torque_cost(p))
+                except PlannerError:
+                    torque = None
+                if torque is None or not math.isfinite(torque):
+                    ok, torque = False, None
+            found.append(
+                Candidate(name, p.sign, p.phase_order, ratio, p.effort, p.peak_input, ok, torque)
+            )
             plans.append(p)
     usable = [k for k, c in enumerate(found) if c.feasible]
     if not usable:
