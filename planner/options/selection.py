@@ -15,9 +15,11 @@ per period:
   ``p_i = max hypot(S_i, C_i)``; their maximum is least when they are equal,
   ``a / b = p2 / p1``, which also minimises the plan's overall peak;
 * torque: no closed form (the torques depend on the arm and the path); the candidates
-  use the effort ratio of their form. A bounded scalar search of the ratio per
-  (form, sign, order) would cost ~20 torque evaluations per candidate, ~10 s for the
-  108 candidates of the Section 4 move against ~0.4 s at the effort ratios.
+  use the effort ratio of their form. A bounded scalar search of log(a/b) over +-log 10
+  per (form, sign, order) takes ~11 torque evaluations (~3.6 ms each) per candidate,
+  ~4 s for the 108 candidates of the Section 4 move against ~0.4 s at the effort
+  ratios; there it would lower the chosen candidate's J_tau by ~25% (form 43, lower
+  sign: 290 at a/b = 1, 210 at a/b ~ 0.145).
 
 The sign of the paper's +- changes neither effort nor peak (it flips a and b) but does
 change the path, so it matters for obstacles and the arm's workspace; ties keep the
