@@ -56,8 +56,24 @@ class ArmSingularityError(UnreachablePoseError):
     """The arm is (numerically) stretched or folded, |sin q2| ~ 0, where it must move."""
 
 
-class ValidationTimeoutError(PlannerError):
-    """The validation simulation did not finish before the caller's deadline."""
+class DeadlineExceededError(Exception):
+    """The work did not finish before the caller's deadline (see planner.core.deadline).
+
+    Not a :class:`PlannerError`: it says nothing about the problem, and the searches that
+    skip candidates on a PlannerError must never swallow it.
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+
+
+class CancelledError(DeadlineExceededError):
+    """The caller cancelled the work (e.g. its client went away) before it finished."""
+
+
+class TooExpensiveError(InvalidInputError):
+    """The problem's estimated cost exceeds the caller's budget; ``argument`` names the
+    field whose size to reduce."""
 
 
 class RefinementError(PlannerError):

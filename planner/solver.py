@@ -43,6 +43,7 @@ from planner.arm.arm_plan import (
 )
 from planner.arm.manipulator import Arm
 from planner.arm.multibody import ArmSimulationResult, simulate_arm
+from planner.core.deadline import Deadline, check
 from planner.core.holonomy import HOLONOMY_FORMS, SMOOTH_FORMS
 from planner.core.motion import ChainedMotion
 from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
@@ -76,6 +77,7 @@ from planner.options.limits import LimitReport, arm_limits, chained_limits
 from planner.options.obstacles import Obstacle
 from planner.options.refine import RefinedPlan, refine
 from planner.options.selection import PHASE_ORDERS, Candidate, select_plan
+from planner.options.torque import arm_torque_cost, refine_torque, torque_effort
 
 __all__ = [
     "ARM_FORM_ORDER",
@@ -185,7 +187,7 @@ class Problem:
     ratio: float | None = None
     phase_order: Sequence[str] | None = None
     select: str | None = None
-    refine: bool = False
+    refine: bool | Literal["effort", "torque"] = False
     smooth: bool = False
     limits: Limits | None = None
     chart_rotation: float | Literal["auto"] | None = None
@@ -303,6 +305,11 @@ class Solution:
         return self.plan.duration
 
     @property
+    def torque_effort(self) -> float | None:
+        """Arm: integral of tau1^2 + tau2^2 over the motion, N^2 m^2 s (None: chained)."""
+        return None if self.arm_plan is None else torque_effort(self.arm_plan)
+
+    @property
     def input_jumps(self) -> list[InputJump]:
         """Jumps of u at 0, at phase boundaries and at t_f."""
         return input_jumps(self.plan)
@@ -319,7 +326,7 @@ class Solution:
         return arm_check(traj) if isinstance(traj, ArmTrajectory) else None
 
     def validate(
-        self, times: ArrayLike | None = None, *, deadline: float | None = None
+        self, times: ArrayLike | None = None, *, deadline: Deadline | None = None
     ) -> Validation:
         """Simulate the plan independently (chained form; arm: also full dynamics).
 
@@ -327,14 +334,14 @@ class Solution:
         ----------
         times : array_like, shape (M,), optional
             Comparison times, s; default :attr:`times`.
-        deadline : float, optional
-            ``time.monotonic()`` by which the arm's integration must end
-            (:class:`~planner.errors.ValidationTimeoutError` otherwise).
+        deadline : Deadline, optional
+            Checked through both integrations
+            (:class:`~planner.errors.DeadlineExceededError` past it).
         """
         t = self.times if times is None else np.asarray(times, dtype=np.float64)
         options = self.problem.validation
         tol = options.tolerance
-        sim = simulate(self.plan, t, rtol=options.rtol, atol=options.atol)
+        sim = simulate(self.plan, t, rtol=options.rtol, atol=options.atol, deadline=deadline)
         move = self.plan.goal - self.plan.start
         # xi3 moves by xi2 * d1 while xi1 moves, and by ~d1 d2 in the holonomy loop: a large
         # xi2 or a large move makes xi3 (and the integrator's error on it) that large too
@@ -410,10 +417,26 @@ def _check(problem: Problem, bounds: Bounds) -> None:
             f"{list(SMOOTH_FORMS)} (or 'select', or 'refine')",
             argument="holonomy",
         )
+    if not is_arm:
+        asked: tuple[tuple[str, object], ...] = (
+            ("select", problem.select),
+            ("refine", problem.refine),
+        )
+        for name, value in asked:
+            if value == "torque":
+                raise ConflictingOptionsError(
+                    f"{name} 'torque' minimises the arm's torques: the chained form has "
+                    f"none; use {name} 'effort'",
+                    argument=name,
+                )
     if problem.obstacles:
         if not is_arm:
             raise InvalidInputError("obstacles need the arm", argument="obstacles")
-        for name, value in (("ratio", problem.ratio), ("holonomy.sign", holonomy.sign)):
+        searched: tuple[tuple[str, object], ...] = (
+            ("ratio", problem.ratio),
+            ("holonomy.sign", holonomy.sign),
+        )
+        for name, value in searched:
             if value is not None:
                 raise ConflictingOptionsError(
                     "with obstacles the ratio and the sign are chosen for clearance: leave "
@@ -532,9 +555,10 @@ def _follows(ends: ArmEndpoints, phi: float) -> Callable[[ChainedPlan], bool]:
 class _ArmPath:
     """The duration-independent choices of an arm problem: chart and form, made once."""
 
-    def __init__(self, problem: Problem, ends: ArmEndpoints) -> None:
+    def __init__(self, problem: Problem, ends: ArmEndpoints, deadline: Deadline | None) -> None:
         self.problem = problem
         self.ends = ends
+        self.deadline = deadline
         self.phi: float | None = None
         self.form: FormChoice | None = None
 
@@ -568,16 +592,23 @@ class _ArmPath:
                 return _plan_with(p, c, xi0, xi1, duration)
 
             if p.select is not None:  # the chart is found with the default form, then held
-                phi = resolve_chart(self.ends, p.chart_rotation, seed_planner)
+                phi = resolve_chart(
+                    self.ends, p.chart_rotation, seed_planner, deadline=self.deadline
+                )
                 self.phi, self.form = phi, choice
                 return phi, choice
+            check(self.deadline, "the choice of the holonomy form")
             try:
-                phi = resolve_chart(self.ends, p.chart_rotation, seed_planner)
+                phi = resolve_chart(
+                    self.ends, p.chart_rotation, seed_planner, deadline=self.deadline
+                )
                 xi0, xi1 = chained_endpoints(self.ends, phi)
                 _follows(self.ends, phi)(seed_planner(xi0, xi1))
             except MotionUnreachableError as exc:
                 if p.obstacles:  # the obstacle search varies the ratio and sign: let it try
-                    self.phi = resolve_chart(self.ends, p.chart_rotation, seed_planner)
+                    self.phi = resolve_chart(
+                        self.ends, p.chart_rotation, seed_planner, deadline=self.deadline
+                    )
                     self.form = candidates[0]
                     return self.phi, self.form
                 if len(candidates) == 1:
@@ -599,8 +630,27 @@ class _ArmPath:
         )
 
 
-def _refined(problem: Problem, seed: ChainedPlan) -> RefinedPlan | None:
-    return refine(seed, smooth=problem.smooth) if problem.refine else None
+def refine_criterion(problem: Problem) -> str | None:
+    """What ``refine`` minimises: ``"effort"`` (u, the default for ``True``), ``"torque"``
+    (the arm's torques), or None without refinement."""
+    if problem.refine is False:
+        return None
+    return "effort" if problem.refine is True else str(problem.refine)
+
+
+def _refined(
+    problem: Problem,
+    seed: ChainedPlan,
+    deadline: Deadline | None,
+    arm: tuple[ArmEndpoints, float] | None = None,
+) -> RefinedPlan | None:
+    criterion = refine_criterion(problem)
+    if criterion is None:
+        return None
+    if criterion == "torque":
+        assert arm is not None  # _check: torque needs the arm
+        return refine_torque(arm[0], arm[1], seed, smooth=problem.smooth, deadline=deadline)
+    return refine(seed, smooth=problem.smooth, deadline=deadline)
 
 
 def _xi(value: Sequence[float] | FloatArray | Pose) -> Sequence[float] | FloatArray:
@@ -613,7 +663,7 @@ def _pose(value: Sequence[float] | FloatArray | Pose) -> Pose:
     return value
 
 
-def _build_chained(problem: Problem, duration: float) -> _Built:
+def _build_chained(problem: Problem, duration: float, deadline: Deadline | None) -> _Built:
     if problem.select is not None:
         selection = select_plan(
             _xi(problem.start),
@@ -621,6 +671,7 @@ def _build_chained(problem: Problem, duration: float) -> _Built:
             duration,
             problem.select,
             forms=_selectable(problem),
+            deadline=deadline,
         )
         seed = selection.plan
         form = FormChoice(seed.form.name, seed.sign, "select")
@@ -629,11 +680,13 @@ def _build_chained(problem: Problem, duration: float) -> _Built:
         form = _chained_form(problem)
         seed = _plan_with(problem, form, _xi(problem.start), _xi(problem.goal), duration)
         choice = None
-    refined = _refined(problem, seed)
+    refined = _refined(problem, seed, deadline)
     return _Built(seed, refined or seed, refined, form, choice, None)
 
 
-def _build_arm(problem: Problem, path: _ArmPath, duration: float) -> _Built:
+def _build_arm(
+    problem: Problem, path: _ArmPath, duration: float, deadline: Deadline | None
+) -> _Built:
     ends = path.ends
     phi, form = path.resolve(duration)
     xi0, xi1 = chained_endpoints(ends, phi)
@@ -646,6 +699,8 @@ def _build_arm(problem: Problem, path: _ArmPath, duration: float) -> _Built:
             problem.select,
             forms=_selectable(problem),
             feasible=_follows(ends, phi),
+            torque_cost=arm_torque_cost(ends, phi) if problem.select == "torque" else None,
+            deadline=deadline,
         )
         seed = selection.plan
         form = FormChoice(seed.form.name, seed.sign, "select")
@@ -653,8 +708,8 @@ def _build_arm(problem: Problem, path: _ArmPath, duration: float) -> _Built:
     else:
         seed = _plan_with(problem, form, xi0, xi1, duration)
     if problem.obstacles:
-        seed, form, choice = _avoid(problem, ends, phi, duration, seed, form, choice)
-    refined = _refined(problem, seed)
+        seed, form, choice = _avoid(problem, ends, phi, duration, seed, form, choice, deadline)
+    refined = _refined(problem, seed, deadline, (ends, phi))
     final: ChainedMotion = refined or seed
     return _Built(seed, final, refined, form, choice, assemble(ends, phi, final))
 
@@ -667,12 +722,13 @@ def _avoid(
     seed: ChainedPlan,
     form: FormChoice,
     choice: Choice | None,
+    deadline: Deadline | None,
 ) -> tuple[ChainedPlan, FormChoice, Choice | None]:
     """Keep ``seed`` if it clears the obstacles by the margin, else search for clearance."""
     obstacles = list(problem.obstacles)
     margin = problem.clearance_margin
     try:
-        kept = certified_clearance(assemble(ends, phi, seed), obstacles)
+        kept = certified_clearance(assemble(ends, phi, seed), obstacles, deadline=deadline)
     except PlannerError:
         kept = None
     if kept is not None and kept.lower_bound > 0.0 and kept.lower_bound >= margin:
@@ -685,6 +741,7 @@ def _avoid(
         obstacles,
         forms=_selectable(problem) if free else (form.form,),
         orders=PHASE_ORDERS if free else (_order(problem),),
+        deadline=deadline,
     )
     found = avoidance.clearance
     if found.lower_bound < margin:
@@ -731,10 +788,15 @@ def _violation(report: LimitReport, duration: float) -> LimitsViolatedError:
 
 
 def _clearance(
-    arm_plan: ArmPlan, obstacles: Sequence[Obstacle], t: FloatArray, margin: float, refined: bool
+    arm_plan: ArmPlan,
+    obstacles: Sequence[Obstacle],
+    t: FloatArray,
+    margin: float,
+    refined: bool,
+    deadline: Deadline | None,
 ) -> Clearance:
     """The final plan's certified clearance (samples plus a fine grid)."""
-    certified = certified_clearance(arm_plan, obstacles, t)
+    certified = certified_clearance(arm_plan, obstacles, t, deadline=deadline)
     result, times = certified.clearance, certified.times
     assert result.sample is not None and result.link is not None
     assert result.obstacle is not None
@@ -755,15 +817,21 @@ def _clearance(
     return Clearance(result.distance, certified.lower_bound, when, result.link, result.obstacle)
 
 
-def solve(problem: Problem, *, bounds: Bounds | None = None) -> Solution:
+def solve(
+    problem: Problem, *, bounds: Bounds | None = None, deadline: Deadline | None = None
+) -> Solution:
     """Plan ``problem`` with every option it asks for; see the module docstring.
 
     Parameters
     ----------
     problem : Problem
     bounds : Bounds, optional
-        Durations, sample counts and input sizes the caller accepts (default
+        Durations, sample counts, input sizes and the cost the caller accepts (default
         :class:`Bounds`).
+    deadline : Deadline, optional
+        Checked in every loop that can be long (candidate searches, clearance grids,
+        refinement, the chart search, sampling); pass the same one to
+        :meth:`Solution.validate` to bound the whole request.
 
     Returns
     -------
@@ -788,14 +856,15 @@ def solve(problem: Problem, *, bounds: Bounds | None = None) -> Solution:
         ends = arm_endpoints(
             problem.arm, _pose(problem.start), _pose(problem.goal), elbow=problem.elbow, **kwargs
         )
-        path = _ArmPath(problem, ends)
+        path = _ArmPath(problem, ends, deadline)
 
     def build(duration: float) -> tuple[_Built, LimitReport | None]:
         built = (
-            _build_chained(problem, duration)
+            _build_chained(problem, duration, deadline)
             if path is None
-            else _build_arm(problem, path, duration)
+            else _build_arm(problem, path, duration, deadline)
         )
+        check(deadline, "the limits")
         return built, _limit_report(problem, built)
 
     open_duration = problem.duration is None
@@ -827,6 +896,7 @@ def solve(problem: Problem, *, bounds: Bounds | None = None) -> Solution:
             f"{limits_given.max_input:g}: lengthen the duration or shorten the move",
             argument="duration",
         )
+    check(deadline, "the sampling")
     t = final.sample_times(problem.sample_rate)
     trajectory: Trajectory | ArmTrajectory
     clearance = None
@@ -834,10 +904,16 @@ def solve(problem: Problem, *, bounds: Bounds | None = None) -> Solution:
         trajectory = built.arm_plan.evaluate(t)
         if problem.obstacles:
             clearance = _clearance(
-                built.arm_plan, problem.obstacles, t, problem.clearance_margin, problem.refine
+                built.arm_plan,
+                problem.obstacles,
+                t,
+                problem.clearance_margin,
+                refine_criterion(problem) is not None,
+                deadline,
             )
     else:
         trajectory = final.evaluate(t)
+    check(deadline, "the sampling")
     return Solution(
         problem=problem,
         plan=final,

@@ -39,6 +39,7 @@ class ServiceError(Exception):
 
 PLANNER_CODES: tuple[tuple[type[planner_errors.PlannerError], str], ...] = (
     # Most specific first: the first match wins.
+    (planner_errors.TooExpensiveError, "too_expensive"),
     (planner_errors.DurationError, "duration_out_of_range"),
     (planner_errors.ConflictingOptionsError, "conflicting_options"),
     (planner_errors.DurationRequiredError, "duration_required"),
@@ -59,7 +60,11 @@ PLANNER_CODES: tuple[tuple[type[planner_errors.PlannerError], str], ...] = (
     (planner_errors.UnreachablePoseError, "unreachable_pose"),
     (planner_errors.PlannerError, "planning_failed"),
 )
-"""Planner exception class -> code; all are 422 (the request cannot be planned)."""
+"""Planner exception class -> code; 422 (the request cannot be planned) but for the
+deadline's, 503 (a deadline passed)."""
+
+RETRY_AFTER_S = 5
+"""Retry-After of the 503s, s."""
 
 HTTP_CODES: dict[int, str] = {
     404: "not_found",
@@ -89,14 +94,22 @@ async def _service_error(_: Request, exc: Exception) -> JSONResponse:
 
 async def _planner_error(_: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, planner_errors.PlannerError)
-    if isinstance(exc, planner_errors.ValidationTimeoutError):
-        return JSONResponse(
-            error_body("plan_timeout", f"{exc}; retry later or lower sample_rate/duration"),
-            status_code=503,
-            headers={"Retry-After": "5"},
-        )
     return JSONResponse(
         error_body(planner_error_code(exc), str(exc), exc.argument), status_code=422
+    )
+
+
+async def _deadline_error(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, planner_errors.DeadlineExceededError)
+    cancelled = isinstance(exc, planner_errors.CancelledError)
+    return JSONResponse(
+        error_body(
+            "plan_cancelled" if cancelled else "plan_timeout",
+            f"{exc}; nothing was stored. Retry later, or make the request cheaper "
+            "(fewer samples, obstacles or candidates)",
+        ),
+        status_code=503,
+        headers={"Retry-After": str(RETRY_AFTER_S), "Cache-Control": "no-store"},
     )
 
 
@@ -208,6 +221,8 @@ def _schema_error(error: dict[str, Any], names: SchemaNames) -> _SchemaError:
         elif key == "input":
             if isinstance(value, str):
                 value = shorten(value)
+            elif isinstance(value, int) and abs(value) >= 10**MAX_ECHO:
+                value = shorten(str(value))  # JSON allows ints of thousands of digits
             elif not isinstance(value, float | int | bool | None):
                 continue  # echoing structured inputs back helps nobody
         clean[key] = value
@@ -318,6 +333,7 @@ def register_error_handlers(app: FastAPI) -> None:
     """Install every handler on ``app``."""
     app.add_exception_handler(ServiceError, _service_error)
     app.add_exception_handler(planner_errors.PlannerError, _planner_error)
+    app.add_exception_handler(planner_errors.DeadlineExceededError, _deadline_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(Exception, _unexpected)

@@ -67,6 +67,8 @@ from mcap.records import (
 from mcap.writer import MCAP0_MAGIC
 from numpy.typing import NDArray
 
+from planner.core.deadline import Deadline, check
+
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
 LIBRARY = "holoplan"
@@ -141,6 +143,7 @@ def write_plan_log(
     series: Mapping[str, Mapping[str, NDArray[np.float64]]],
     arm_points: NDArray[np.float64] | None = None,
     outlines: Sequence[NDArray[np.float64]] = (),
+    deadline: Deadline | None = None,
 ) -> bytes:
     """Encode sampled plan signals as an MCAP file.
 
@@ -198,13 +201,17 @@ def write_plan_log(
     secs: list[int] = (ns // NS_PER_S).tolist()
     nsecs: list[int] = (ns % NS_PER_S).tolist()
 
-    payloads = [channel.messages(secs, nsecs) for channel in channels]
+    payloads = []
+    for channel in channels:
+        check(deadline, "the log")
+        payloads.append(channel.messages(secs, nsecs))
     return _encode(
         request=request_bytes,
         metadata=plan_metadata,
         channels=channels,
         payloads=payloads,
         log_times=ns,
+        deadline=deadline,
     )
 
 
@@ -453,6 +460,7 @@ def _encode(
     channels: Sequence[_Channel],
     payloads: Sequence[list[bytes]],
     log_times: NDArray[np.uint64],
+    deadline: Deadline | None = None,
 ) -> bytes:
     """The MCAP file: one message per channel and sample, samples in time order.
 
@@ -505,10 +513,12 @@ def _encode(
         definitions += _record(schemas[-1]) + _record(channel_records[-1])
 
     messages = _Messages(payloads, log_times)
-    chunk_indexes = [
-        _write_chunk(out, messages, start, stop, bytes(definitions) if start == 0 else b"")
-        for start, stop in messages.chunks(len(definitions))
-    ]
+    chunk_indexes = []
+    for start, stop in messages.chunks(len(definitions)):
+        check(deadline, "the log")
+        chunk_indexes.append(
+            _write_chunk(out, messages, start, stop, bytes(definitions) if start == 0 else b"")
+        )
     out.add(_record(DataEnd(data_section_crc=out.crc)))
 
     statistics = Statistics(

@@ -12,7 +12,6 @@ import hashlib
 import json
 import math
 import sys
-import time
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -24,6 +23,7 @@ from planner.arm.arm_plan import ArmTrajectory
 from planner.arm.arm_plan import JointPose as ArmJointPose
 from planner.arm.arm_plan import TaskPose as ArmTaskPose
 from planner.arm.manipulator import Arm, Link, arm_points
+from planner.core.deadline import Deadline
 from planner.core.simulate import SimulationResult
 from planner.options.checks import InputJump as PlannerJump
 from planner.options.checks import OrientationCheck
@@ -39,6 +39,7 @@ from planner.solver import (
     Solution,
     Validation,
     ValidationOptions,
+    refine_criterion,
     solve,
 )
 from service import schemas as s
@@ -213,6 +214,7 @@ def _candidate(c: Candidate, clearance: float | None = None) -> s.CandidateRepor
         effort=c.effort,
         peak_u=list(c.peak_input),
         feasible=c.feasible,
+        torque_effort=c.torque_effort,
         clearance=clearance,
     )
 
@@ -261,6 +263,7 @@ def _refinement(solution: Solution) -> s.RefinementReport | None:
         seed_peak_u=list(solution.seed.peak_input),
         degree=refined.degree,
         smooth=refined.smooth,
+        criterion=refine_criterion(solution.problem),
     )
 
 
@@ -301,7 +304,11 @@ def _common(pid: str, solution: Solution) -> dict[str, Any]:
         "duration": final.duration,
         "period": solution.seed.period,
         "schedule": _schedule(solution),
-        "effort": s.Effort(effort=final.effort, peak_u=list(final.peak_input)),
+        "effort": s.Effort(
+            effort=final.effort,
+            peak_u=list(final.peak_input),
+            torque_effort=solution.torque_effort,
+        ),
         "log_url": f"/plans/{pid}/log.mcap",
         "smoothness": s.Smoothness(continuous=not jumps, input_jumps=jumps),
         "selection": _selection(solution.selection),
@@ -434,7 +441,7 @@ CIRCLE_OUTLINE_POINTS = 48
 """Vertices of the polygon that draws a circular obstacle in the log's 3D scene."""
 
 
-def _log(request: Request, solution: Solution, response: Response) -> bytes:
+def _log(request: Request, solution: Solution, response: Response, deadline: Deadline) -> bytes:
     traj = solution.trajectory
     series: dict[str, dict[str, FloatArray]] = {
         "/inputs": {"u1": traj.u[:, 0], "u2": traj.u[:, 1]},
@@ -443,7 +450,11 @@ def _log(request: Request, solution: Solution, response: Response) -> bytes:
     metadata = _metadata(response)
     if not isinstance(traj, ArmTrajectory):
         return write_plan_log(
-            request=request.model_dump(mode="json"), metadata=metadata, t=traj.t, series=series
+            request=request.model_dump(mode="json"),
+            metadata=metadata,
+            t=traj.t,
+            series=series,
+            deadline=deadline,
         )
     arm_plan = solution.arm_plan
     assert arm_plan is not None and isinstance(response, s.ManipulatorPlanResponse)
@@ -478,21 +489,25 @@ def _log(request: Request, solution: Solution, response: Response) -> bytes:
         series=series,
         arm_points=arm_points(arm_plan.arm, traj.q),
         outlines=[outline(o, CIRCLE_OUTLINE_POINTS) for o in obstacles],
+        deadline=deadline,
     )
 
 
 # ---------------------------------------------------------------------------- entry
 
 
-def plan_request(request: Request, settings: Settings, pid: str) -> PlanOutcome:
+def plan_request(
+    request: Request, settings: Settings, pid: str, deadline: Deadline | None = None
+) -> PlanOutcome:
     """Solve, validate and log a request (``pid`` from :func:`plan_id`).
 
-    The validation must finish within ``settings.request_timeout`` s of the start;
-    otherwise the planner raises ValidationTimeoutError (503, nothing stored).
+    The whole work must finish by ``deadline`` (default ``settings.request_timeout`` s
+    from now); otherwise DeadlineExceededError (503, nothing stored).
     """
-    deadline = time.monotonic() + settings.request_timeout
-    solution = solve(problem(request), bounds=bounds(settings))
+    if deadline is None:
+        deadline = Deadline(settings.request_timeout)
+    solution = solve(problem(request), bounds=bounds(settings), deadline=deadline)
     validation = solution.validate(deadline=deadline)
     build = _arm_response if solution.arm_plan is not None else _chained_response
     response = build(pid, solution, validation)
-    return PlanOutcome(pid, response, _log(request, solution, response))
+    return PlanOutcome(pid, response, _log(request, solution, response, deadline))

@@ -74,12 +74,14 @@ class _PlanOptions(BaseModel):
     )
     sample_rate: Positive = Field(100.0, description="Samples per second of the trajectory, Hz.")
     validation: ValidationOptions = Field(default_factory=ValidationOptions)
-    select: Literal["effort", "peak"] | None = Field(
+    select: Literal["effort", "peak", "torque"] | None = Field(
         None,
         description="Choose form, sign, phase order and ratio automatically: the candidate "
-        "with the least effort (integral of u1^2 + u2^2) or the least peak input "
-        "(max of max|u1|, max|u2|). Then 'holonomy', 'ratio' and 'phase_order' must be "
-        "left out. Every candidate is reported in 'selection'.",
+        "with the least effort (integral of u1^2 + u2^2), the least peak input "
+        "(max of max|u1|, max|u2|) or, for the arm, the least torque effort (integral of "
+        "tau1^2 + tau2^2; candidates at their form's effort-optimal ratio). Then "
+        "'holonomy', 'ratio' and 'phase_order' must be left out. Every candidate is "
+        "reported in 'selection'.",
     )
     smooth: StrictBool = Field(
         False,
@@ -87,11 +89,15 @@ class _PlanOptions(BaseModel):
         "'refine' start and end at zero input, and without either uses the smooth form "
         "'rectangle' (an explicit non-smooth form is refused).",
     )
-    refine: StrictBool = Field(
+    refine: StrictBool | Literal["effort", "torque"] = Field(
         False,
         description="Effort-optimal refinement: starting from the holonomy plan, minimise "
-        "the integral of u1^2 + u2^2 over Chebyshev-polynomial inputs that land exactly "
-        "on the goal. The schedule is then 'schedule.chebyshev'.",
+        "the integral of u1^2 + u2^2 ('effort', what true means) or, for the arm, of "
+        "tau1^2 + tau2^2 ('torque') over Chebyshev-polynomial inputs that land exactly "
+        "on the goal. The schedule is then 'schedule.chebyshev'. 'effort' is the default "
+        "because it does not depend on the arm's masses (never known exactly), takes "
+        "milliseconds and is checked against IPOPT; 'torque' takes seconds and trusts "
+        "the model.",
     )
 
     @field_validator("phase_order")
@@ -459,6 +465,9 @@ class Effort(BaseModel):
 
     effort: float = Field(description="Integral of u1^2 + u2^2 dt, per s^3.")
     peak_u: list[float] = Field(description="max |u1|, max |u2|, per s^2.")
+    torque_effort: float | None = Field(
+        None, description="Arm: integral of tau1^2 + tau2^2 dt, N^2 m^2 s (null: chained)."
+    )
 
 
 class CandidateReport(BaseModel):
@@ -471,13 +480,16 @@ class CandidateReport(BaseModel):
     effort: float = Field(description="Integral of u1^2 + u2^2 dt, per s^3.")
     peak_u: list[float] = Field(description="max |u1|, max |u2|, per s^2.")
     feasible: bool = Field(description="The arm can follow it (and it clears the obstacles).")
+    torque_effort: float | None = Field(
+        None, description="Integral of tau1^2 + tau2^2 dt, N^2 m^2 s (select 'torque' only)."
+    )
     clearance: float | None = Field(None, description="Min link-obstacle distance, m.")
 
 
 class SelectionReport(BaseModel):
     """How form, sign, phase order and ratio were chosen."""
 
-    criterion: Literal["effort", "peak", "clearance"]
+    criterion: Literal["effort", "peak", "torque", "clearance"]
     chosen: int = Field(description="Index of the chosen plan in 'candidates'.")
     candidates: list[CandidateReport]
 
@@ -512,6 +524,9 @@ class RefinementReport(BaseModel):
     seed_peak_u: list[float]
     degree: int
     smooth: bool
+    criterion: Literal["effort", "torque"] = Field(
+        description="What was minimised: u effort, or the arm's torque effort."
+    )
 
 
 class Smoothness(BaseModel):

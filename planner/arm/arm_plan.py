@@ -49,6 +49,7 @@ from planner.arm.transform import (
     task_from_chained,
 )
 from planner.core.arguments import finite_scalar, finite_vector
+from planner.core.deadline import Deadline, check
 from planner.core.holonomy import DEFAULT_FORM
 from planner.core.motion import ChainedMotion
 from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
@@ -498,7 +499,9 @@ def _chart_margin(ends: ArmEndpoints, phi: float, planner: ChainedPlanner) -> fl
     return float(np.min(orientation_margin(traj.xi[:, 1])))
 
 
-def choose_chart(ends: ArmEndpoints, planner: ChainedPlanner) -> float:
+def choose_chart(
+    ends: ArmEndpoints, planner: ChainedPlanner, *, deadline: Deadline | None = None
+) -> float:
     """The chart rotation phi (rad) that maximises the motion's min theta margin.
 
     Tries :data:`CHART_SEARCH_POINTS` rotations within pi/2 of the mean orientation of
@@ -516,7 +519,10 @@ def choose_chart(ends: ArmEndpoints, planner: ChainedPlanner) -> float:
     mean = theta0 + 0.5 * float(wrap_angle(theta1 - theta0))
     offsets = np.linspace(-math.pi / 2, math.pi / 2, CHART_SEARCH_POINTS)
     candidates = [float(wrap_angle(mean + d)) for d in offsets]
-    margins = [_chart_margin(ends, phi, planner) for phi in candidates]
+    margins = []
+    for phi in candidates:
+        check(deadline, "the chart search")
+        margins.append(_chart_margin(ends, phi, planner))
     best = int(np.argmax(margins))
     if not math.isfinite(margins[best]):
         half = abs(float(wrap_angle(theta1 - theta0))) / 2
@@ -532,8 +538,13 @@ def choose_chart(ends: ArmEndpoints, planner: ChainedPlanner) -> float:
             argument=None,
         )
     step = math.pi / (CHART_SEARCH_POINTS - 1)
+
+    def loss(phi: float) -> float:
+        check(deadline, "the chart search")
+        return -_chart_margin(ends, phi, planner)
+
     found = minimize_scalar(
-        lambda phi: -_chart_margin(ends, phi, planner),
+        loss,
         bounds=(candidates[best] - step, candidates[best] + step),
         method="bounded",
         options={"xatol": 1e-6},
@@ -606,7 +617,11 @@ def plan_arm(
 
 
 def resolve_chart(
-    ends: ArmEndpoints, chart_rotation: ChartRotation, planner: ChainedPlanner
+    ends: ArmEndpoints,
+    chart_rotation: ChartRotation,
+    planner: ChainedPlanner,
+    *,
+    deadline: Deadline | None = None,
 ) -> float:
     """phi (rad) for a ``chart_rotation`` argument of :func:`plan_arm`.
 
@@ -619,7 +634,7 @@ def resolve_chart(
     if chart_rotation is None or chart_rotation == "auto":
         planner(np.zeros(3), np.zeros(3))  # argument errors first, not as "no chart"
         try:
-            return _keeping_start(ends, choose_chart(ends, planner))
+            return _keeping_start(ends, choose_chart(ends, planner, deadline=deadline))
         except PlannerError as exc:
             if chart_rotation == "auto":
                 raise

@@ -17,7 +17,6 @@ The restarts are the chained motion's :meth:`~planner.core.motion.ChainedMotion.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -28,6 +27,7 @@ from planner.arm.arm_plan import ArmPlan
 from planner.arm.charts import wrap_angle
 from planner.arm.manipulator import jacobian, task_pose
 from planner.arm.pointwise import PointwiseArmPlan, pointwise_forward_dynamics
+from planner.core.deadline import Deadline
 from planner.core.simulate import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
@@ -36,10 +36,9 @@ from planner.core.simulate import (
     tolerance,
 )
 from planner.core.trajectory import evaluation_times
-from planner.errors import PlannerError, ValidationTimeoutError
+from planner.errors import PlannerError
 
 __all__ = [
-    "DEADLINE_CHECK_EVERY",
     "DEFAULT_MAX_NFEV",
     "ArmSimulationResult",
     "simulate_arm",
@@ -50,10 +49,6 @@ FloatArray = NDArray[np.float64]
 DEFAULT_MAX_NFEV = 100_000
 """Right-hand-side evaluations after which the integration gives up (near-singular arms
 make the dynamics stiff and DOP853 would otherwise crawl for minutes)."""
-
-
-DEADLINE_CHECK_EVERY = 64
-"""Right-hand-side evaluations between two looks at the clock."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,7 +122,7 @@ def simulate_arm(
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
     max_nfev: int = DEFAULT_MAX_NFEV,
-    deadline: float | None = None,
+    deadline: Deadline | None = None,
 ) -> ArmSimulationResult:
     """Integrate (66) under the plan's torques and compare with its claims.
 
@@ -140,10 +135,10 @@ def simulate_arm(
         DOP853 tolerances.
     max_nfev : int
         Evaluation budget; when spent the result reports failure (``success=False``).
-    deadline : float, optional
-        A ``time.monotonic()`` instant; past it the integration stops and
-        :class:`ValidationTimeoutError` is raised (machine speed never changes a result:
-        it either completes or raises).
+    deadline : Deadline, optional
+        Past it (or once cancelled) the integration stops with
+        :class:`~planner.errors.DeadlineExceededError` (machine speed never changes a
+        result: it either completes or raises).
 
     Returns
     -------
@@ -163,15 +158,6 @@ def simulate_arm(
         calls[0] += 1
         if calls[0] > max_nfev:
             raise IntegrationStoppedError(f"gave up after {max_nfev} evaluations")
-        if (
-            deadline is not None
-            and calls[0] % DEADLINE_CHECK_EVERY == 0
-            and time.monotonic() > deadline
-        ):
-            raise ValidationTimeoutError(
-                f"the full-dynamics validation did not finish in time ({calls[0]} evaluations)",
-                argument=None,
-            )
         tau1, tau2 = torques(min(max(t, 0.0), duration))
         q1, q2, q3, w1, w2, w3 = y.tolist()
         a1, a2, a3 = pointwise_forward_dynamics(
@@ -185,6 +171,8 @@ def simulate_arm(
         t_out,
         rtol=rtol,
         atol=atol,
+        deadline=deadline,
+        what="the full-dynamics validation",
     )
     success = run.failure is None
     message = run.failure or "ok"

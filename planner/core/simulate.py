@@ -20,12 +20,14 @@ from scipy.integrate import solve_ivp
 
 from planner.core.arguments import positive_scalar
 from planner.core.chained import dynamics_terms
+from planner.core.deadline import Deadline
 from planner.core.motion import ChainedMotion, Inputs
 from planner.core.trajectory import evaluation_times
 from planner.core.trajectory import with_end as _with_end
 from planner.errors import InvalidInputError
 
 __all__ = [
+    "DEADLINE_CHECK_EVERY",
     "DEFAULT_ATOL",
     "DEFAULT_RTOL",
     "MIN_TOLERANCE",
@@ -142,19 +144,51 @@ class PiecewiseRun:
     failure: str | None
 
 
+DEADLINE_CHECK_EVERY = 64
+"""Right-hand-side evaluations between two deadline checks (a check costs ~0.1 us)."""
+
+
+def _watched(
+    rhs: Callable[[float, FloatArray], FloatArray], deadline: Deadline, what: str
+) -> Callable[[float, FloatArray], FloatArray]:
+    """``rhs`` that checks ``deadline`` every :data:`DEADLINE_CHECK_EVERY` calls."""
+    calls = [0]
+
+    def watched(t: float, y: FloatArray) -> FloatArray:
+        calls[0] += 1
+        if calls[0] % DEADLINE_CHECK_EVERY == 0:
+            deadline.check(what)
+        return rhs(t, y)
+
+    return watched
+
+
 def integrate_pieces(
-    pieces: Sequence[_Piece], y0: FloatArray, t_out: FloatArray, *, rtol: float, atol: float
+    pieces: Sequence[_Piece],
+    y0: FloatArray,
+    t_out: FloatArray,
+    *,
+    rtol: float,
+    atol: float,
+    deadline: Deadline | None = None,
+    what: str = "the validation",
 ) -> PiecewiseRun:
     """DOP853 over consecutive pieces, restarting at every boundary.
 
     Each piece ``(name, t_start, t_end, rhs)`` is integrated from the state at the end
     of the previous one (never from its last output time), and the state is recorded at
     the sorted ``t_out`` (N,) that fall in ``(t_start, t_end]`` (times <= 0: ``y0``).
+    With a ``deadline`` it is checked before each piece and every
+    :data:`DEADLINE_CHECK_EVERY` evaluations (``what`` names the work in its error).
     """
     states = np.full((t_out.size, y0.size), np.nan)
     states[t_out <= 0.0] = y0
     y, nfev = y0, 0
-    for name, t_start, t_end, rhs in pieces:
+    for name, t_start, t_end, piece_rhs in pieces:
+        rhs = piece_rhs
+        if deadline is not None:
+            deadline.check(what)
+            rhs = _watched(piece_rhs, deadline, what)
         inside = (t_out > t_start) & (t_out <= t_end)
         try:
             sol = solve_ivp(
@@ -184,6 +218,7 @@ def simulate(
     *,
     rtol: float = DEFAULT_RTOL,
     atol: float = DEFAULT_ATOL,
+    deadline: Deadline | None = None,
 ) -> SimulationResult:
     """Integrate the plan's inputs from its start state and compare with its claims.
 
@@ -197,6 +232,9 @@ def simulate(
         s; default the segment boundaries.
     rtol, atol : float
         DOP853 tolerances (each >= 1e-14).
+    deadline : Deadline, optional
+        Checked between pieces and every few evaluations
+        (:class:`~planner.errors.DeadlineExceededError` past it).
 
     Returns
     -------
@@ -206,7 +244,13 @@ def simulate(
     atol = tolerance(atol, "atol")
     t_out = np.sort(plan.boundaries if times is None else evaluation_times(times, plan.duration))
     run = integrate_pieces(
-        _pieces(plan), np.concatenate([plan.start, np.zeros(3)]), t_out, rtol=rtol, atol=atol
+        _pieces(plan),
+        np.concatenate([plan.start, np.zeros(3)]),
+        t_out,
+        rtol=rtol,
+        atol=atol,
+        deadline=deadline,
+        what="the chained-form validation",
     )
     success = run.failure is None
     message = run.failure or "ok"

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from planner.arm.arm_plan import ArmEndpoints, ArmPlan, assemble, chained_endpoints
 from planner.arm.manipulator import joint_angles
+from planner.core.deadline import Deadline, check
 from planner.core.holonomy import SIGNS
 from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
 from planner.core.sampling import grid_with_boundaries
@@ -50,6 +51,12 @@ RATIOS: tuple[float, ...] = tuple(2.0 ** (k / 2) for k in range(-6, 7))
 """Ratios |a/b| tried: 1/8 to 8 in steps of sqrt(2) (1 included)."""
 SCREEN_SAMPLES = 129
 """Times per candidate in the screening pass."""
+COARSE_STRIDE = 4
+"""The coarse pass uses every 4th screening time (33 of 129) plus every boundary: a
+subset of the screening grid, so its minimum bounds the screening minimum from above."""
+MAX_CONFIRM_TRIES = 8
+"""Best-screened candidates tried for certification before the search gives up (each
+try may refine its grid up to MAX_CONFIRM_SAMPLES)."""
 CONFIRM_SAMPLES = 2049
 """Times at which the chosen candidate's clearance is confirmed."""
 
@@ -83,8 +90,39 @@ class Avoidance:
     clearance: CertifiedClearance
 
 
-def _clearance(p: ArmPlan, obstacles: Sequence[Obstacle], n: int) -> Clearance:
-    return clearance(p.arm, p.evaluate(grid_with_boundaries(p.chained, n)).q, obstacles)
+def _screen_grids(p: ArmPlan) -> tuple[FloatArray, FloatArray]:
+    """(coarse, screening) times of ``p``: the coarse grid is a subset of the other."""
+    uniform = np.linspace(0.0, p.duration, SCREEN_SAMPLES)
+    boundaries = p.chained.boundaries
+    return np.union1d(uniform[::COARSE_STRIDE], boundaries), np.union1d(uniform, boundaries)
+
+
+def distinct(obstacles: Sequence[Obstacle]) -> tuple[list[Obstacle], list[int]]:
+    """The obstacles without repeats, and for each kept one its first index in the input.
+
+    Repeats cannot change a clearance (the minimum over equal sets), so every clearance
+    is computed on the distinct ones and reported with the first copy's index.
+    """
+    kept: list[Obstacle] = []
+    first: list[int] = []
+    seen: dict[Obstacle, int] = {}
+    for k, obstacle in enumerate(obstacles):
+        if obstacle not in seen:
+            seen[obstacle] = len(kept)
+            kept.append(obstacle)
+            first.append(k)
+    return kept, first
+
+
+def _clearance_of(
+    arm_plan: ArmPlan, q: FloatArray, unique: tuple[list[Obstacle], list[int]]
+) -> Clearance:
+    """:func:`clearance` on the distinct obstacles, indices those of the caller's list."""
+    kept, first = unique
+    found = clearance(arm_plan.arm, q, kept)
+    if found.obstacle is None:
+        return found
+    return replace(found, obstacle=first[found.obstacle])
 
 
 MAX_CONFIRM_SAMPLES = 32769
@@ -117,16 +155,22 @@ class CertifiedClearance:
 
 
 def certified_clearance(
-    p: ArmPlan, obstacles: Sequence[Obstacle], times: FloatArray | None = None
+    p: ArmPlan,
+    obstacles: Sequence[Obstacle],
+    times: FloatArray | None = None,
+    *,
+    deadline: Deadline | None = None,
 ) -> CertifiedClearance:
     """Clearance of ``p`` on a grid (plus ``times``), refined until its lower bound is
     positive, the grid touches an obstacle, or MAX_CONFIRM_SAMPLES is reached."""
     lengths = np.array([link.length for link in p.arm.links])
+    unique = distinct(obstacles)
     n = CONFIRM_SAMPLES
     while True:
+        check(deadline, "the clearance certification")
         grid = grid_with_boundaries(p.chained, n, times)
         traj = p.evaluate(grid)
-        found = clearance(p.arm, traj.q, obstacles)
+        found = _clearance_of(p, traj.q, unique)
         rates = np.max(np.abs(np.cumsum(traj.q_dot, axis=1)), axis=0)  # absolute link rates
         speed = SPEED_SLACK * float(lengths @ rates)
         lower = found.distance - 0.5 * speed * float(np.max(np.diff(grid)))
@@ -161,6 +205,7 @@ def avoid_obstacles(
     signs: Sequence[str] = SIGNS,
     orders: Sequence[Sequence[str]] = (DEFAULT_PHASE_ORDER,),
     ratios: Sequence[float] = RATIOS,
+    deadline: Deadline | None = None,
 ) -> Avoidance:
     """The candidate plan with the largest minimum link-obstacle clearance.
 
@@ -174,6 +219,17 @@ def avoid_obstacles(
     obstacles : sequence of Circle or ConvexPolygon
     forms, signs, orders, ratios
         The candidate set (their product).
+    deadline : Deadline, optional
+        Checked before every candidate and every certification.
+
+    Notes
+    -----
+    Screening is exact but cheap: every candidate is first measured on a coarse subset
+    of its screening grid (an upper bound of its screening clearance); candidates are
+    then screened in order of that bound, and once the best screened clearance exceeds
+    a candidate's bound (beyond the tie band) neither it nor any after it can be chosen,
+    so they keep their coarse value (reported as their clearance, an upper bound) and
+    are ranked after the screened ones. Repeated obstacles are measured once.
 
     Raises
     ------
@@ -183,7 +239,7 @@ def avoid_obstacles(
     xi0, xi1 = chained_endpoints(ends, phi)
     for which, chi in (("start", ends.start_chi), ("goal", ends.goal_chi)):
         q = joint_angles(ends.arm, chi, elbow=ends.elbow)  # where the links are, at rest
-        touching = clearance(ends.arm, q[None, :], obstacles)
+        touching = clearance(ends.arm, q[None, :], obstacles)  # ends: once, every copy
         if not touching.collision_free:
             raise CollisionError(
                 f"the {which} pose already touches obstacles[{touching.obstacle}] with link "
@@ -191,18 +247,23 @@ def avoid_obstacles(
                 "the obstacle",
                 argument=which,
             )
+    unique = distinct(obstacles)
     found: list[Candidate] = []
-    screened: list[float] = []
+    coarse: list[float] = []
     plans: list[ArmPlan | None] = []
     seeds: list[ChainedPlan] = []
+    grids: list[FloatArray | None] = []
     for form, sign, order, ratio in itertools.product(forms, signs, orders, ratios):
+        check(deadline, "the obstacle search")
         chained: ChainedPlan = plan(
             xi0, xi1, duration, form=form, sign=sign, ratio=ratio, phase_order=order
         )
         arm_plan: ArmPlan | None = assemble(ends, phi, chained)
+        screen: FloatArray | None = None
         try:
             assert arm_plan is not None
-            distance = _clearance(arm_plan, obstacles, SCREEN_SAMPLES).distance
+            sparse, screen = _screen_grids(arm_plan)
+            distance = _clearance_of(arm_plan, arm_plan.evaluate(sparse).q, unique).distance
         except PlannerError:
             arm_plan, distance = None, 0.0
         ok = arm_plan is not None and distance > 0.0
@@ -217,17 +278,52 @@ def avoid_obstacles(
                 ok,
             )
         )
-        screened.append(float(distance))
+        coarse.append(float(distance))
         plans.append(arm_plan)
         seeds.append(chained)
-    ranked = _ranked([k for k, c in enumerate(found) if c.feasible], screened, found)
-    for k in ranked:
+        grids.append(screen)
+    screened = list(coarse)
+    best = -np.inf
+    exact: list[int] = []
+    for k in sorted((k for k, c in enumerate(found) if c.feasible), key=lambda k: -coarse[k]):
+        if coarse[k] < best - TIE_RTOL * abs(best):
+            break  # its screening clearance <= coarse[k]: it cannot be chosen, nor any after
+        check(deadline, "the obstacle search")
+        candidate, grid = plans[k], grids[k]
+        assert candidate is not None and grid is not None
+        try:
+            screened[k] = _clearance_of(candidate, candidate.evaluate(grid).q, unique).distance
+        except PlannerError:
+            screened[k] = 0.0
+        if screened[k] <= 0.0:
+            found[k] = replace(found[k], feasible=False)
+            continue
+        exact.append(k)
+        best = max(best, screened[k])
+    pruned = [k for k, c in enumerate(found) if c.feasible and k not in set(exact)]
+    ranked = _ranked(exact, screened, found) + _ranked(pruned, screened, found)
+    best_bound = -np.inf
+    best_try: CertifiedClearance | None = None
+    for k in ranked[:MAX_CONFIRM_TRIES]:
         chosen_plan = plans[k]
         assert chosen_plan is not None
-        confirmed = certified_clearance(chosen_plan, obstacles)
+        confirmed = certified_clearance(chosen_plan, obstacles, deadline=deadline)
         if confirmed.lower_bound > 0.0:
             return Avoidance(chosen_plan, seeds[k], tuple(found), tuple(screened), k, confirmed)
         found[k] = replace(found[k], feasible=False)
+        if confirmed.lower_bound > best_bound:
+            best_bound, best_try = confirmed.lower_bound, confirmed
+    if best_try is not None:
+        near = best_try.clearance
+        raise CollisionError(
+            f"none of the {min(len(ranked), MAX_CONFIRM_TRIES)} best of {len(found)} candidate "
+            f"plans can be certified clear of the obstacles: the best comes within "
+            f"{near.distance:.3g} m of obstacles[{near.obstacle}] with link {near.link} "
+            f"(certified bound {best_bound:.3g} m). The clearance does not depend on the "
+            "duration: move that obstacle, or try select, the other elbow or another "
+            "chart_rotation",
+            argument="obstacles",
+        )
     raise CollisionError(
         f"none of the {len(found)} candidate plans keeps the arm clear of the obstacles "
         "along the motion; the clearance does not depend on the duration, so a longer "

@@ -39,6 +39,7 @@ from numpy.polynomial import legendre
 from numpy.typing import ArrayLike, NDArray
 from scipy import linalg, optimize
 
+from planner.core.deadline import Deadline, check
 from planner.core.motion import BoundaryInputs, InputPiece, Inputs, PointState
 from planner.core.plan import ChainedPlan
 from planner.core.sampling import sample_times
@@ -550,7 +551,13 @@ def _polish(
     return v, error
 
 
-def refine(seed: ChainedPlan, *, degree: int = DEFAULT_DEGREE, smooth: bool = False) -> RefinedPlan:
+def refine(
+    seed: ChainedPlan,
+    *,
+    degree: int = DEFAULT_DEGREE,
+    smooth: bool = False,
+    deadline: Deadline | None = None,
+) -> RefinedPlan:
     """The minimum-effort polynomial inputs for the seed's rest-to-rest problem.
 
     Same start, goal and duration as ``seed``; inputs are Chebyshev series of degree
@@ -604,6 +611,7 @@ def refine(seed: ChainedPlan, *, degree: int = DEFAULT_DEGREE, smooth: bool = Fa
         efforts: list[float] = []
         best: FloatArray | None = None
         for y0 in _starts(problem, basis, seed):
+            check(deadline, "the refinement")
             y = _local_minimum(problem, y0)
             value = math.inf if y is None else float(y @ y)
             efforts.append((problem.offset + problem.scale**2 * value) / duration**3)

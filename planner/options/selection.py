@@ -36,6 +36,7 @@ from typing import Literal
 
 from numpy.typing import ArrayLike
 
+from planner.core.deadline import Deadline, check
 from planner.core.holonomy import HOLONOMY_FORMS, SIGNS, HolonomyForm, Sign, holonomy_form
 from planner.core.plan import DEFAULT_PHASE_ORDER, PHASES, ChainedPlan, Phase, plan
 from planner.errors import InvalidInputError, MotionUnreachableError, PlannerError
@@ -153,6 +154,7 @@ def select_plan(
     orders: Sequence[Sequence[str]] = PHASE_ORDERS,
     feasible: Callable[[ChainedPlan], bool] | None = None,
     torque_cost: Callable[[ChainedPlan], float] | None = None,
+    deadline: Deadline | None = None,
 ) -> Selection:
     """Plan every candidate (form x sign x order, each at its best ratio); keep the best.
 
@@ -199,6 +201,7 @@ def select_plan(
         form = holonomy_form(name)
         ratio = best_ratio(form, rule)
         for sign, order in itertools.product(signs, orders):
+            check(deadline, "the 'select' candidate search")
             p = plan(start, goal, duration, form=name, sign=sign, ratio=ratio, phase_order=order)
             ok = True
             if feasible is not None:

@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from scipy import optimize
 
 from planner.arm.arm_plan import ArmEndpoints, ArmPlan, assemble, chained_endpoints
+from planner.core.deadline import Deadline, check
 from planner.core.plan import ChainedPlan
 from planner.errors import InvalidInputError, PlannerError, RefinementError
 from planner.options.refine import (
@@ -393,6 +394,18 @@ def _landing_size(start: FloatArray, goal: FloatArray) -> float:
     )
 
 
+def _watched(
+    value: Callable[[FloatArray], float], deadline: Deadline | None
+) -> Callable[[FloatArray], float]:
+    """``value`` that checks ``deadline`` first (SLSQP calls it once per line-search step)."""
+
+    def watched(y: FloatArray) -> float:
+        check(deadline, "the torque refinement")
+        return value(y)
+
+    return watched
+
+
 def refine_torque(
     ends: ArmEndpoints,
     phi: float,
@@ -401,6 +414,7 @@ def refine_torque(
     smooth: bool = False,
     degree: int = DEFAULT_DEGREE,
     maxiter: int = TORQUE_MAXITER,
+    deadline: Deadline | None = None,
 ) -> RefinedPlan:
     """Polynomial inputs that minimise the arm's torque effort J_tau and land on the goal.
 
@@ -479,7 +493,7 @@ def refine_torque(
             f"the ends in chart phi = {phi!r} ({xi0.tolist()} to {xi1.tolist()})",
             argument="seed",
         )
-    base = refine(seed, degree=degree, smooth=smooth)
+    base = refine(seed, degree=degree, smooth=smooth, deadline=deadline)
     try:
         base_torque = torque_effort(assemble(ends, float(phi), base))
     except PlannerError as exc:
@@ -508,7 +522,7 @@ def refine_torque(
     for _ in range(TORQUE_PASSES):
         objective = _Objective(ends, float(phi), base, basis, problem, _Rule.on(edges), base_torque)
         result = optimize.minimize(
-            objective.value,
+            _watched(objective.value, deadline),
             y,
             jac=objective.gradient,
             method="SLSQP",

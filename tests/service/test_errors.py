@@ -438,7 +438,7 @@ def test_every_planner_error_class_has_its_own_code() -> None:
         for cls in vars(planner_errors).values()
         if isinstance(cls, type)
         and issubclass(cls, planner_errors.PlannerError)
-        and cls not in (planner_errors.PlannerError, planner_errors.ValidationTimeoutError)
+        and cls is not planner_errors.PlannerError
     ]
     codes = {cls: planner_error_code(cls("x")) for cls in classes}
     assert "planning_failed" not in codes.values(), codes

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 from importlib.resources import files
+from pathlib import Path
 
 import pytest
 
@@ -31,9 +33,16 @@ CASES = {
 def test_example_is_what_the_service_returns_today(client, name: str) -> None:
     model, request = CASES[name]
     example = json.loads((files("service") / "examples" / name).read_text())
-    model.model_validate(example)
     body = client.post("/plan", json=request | {"sample_rate": 1.0}).json()
-    assert body == example, f"service/examples/{name} is stale: regenerate it"
+    if os.environ.get("HOLOPLAN_REGENERATE_EXAMPLES") == "1":
+        path = Path(str(files("service") / "examples" / name))
+        path.write_text(json.dumps(body, indent=1, sort_keys=True) + "\n")
+        example = body
+    model.model_validate(body)
+    assert body == example, (
+        f"service/examples/{name} is stale: regenerate it with HOLOPLAN_REGENERATE_EXAMPLES=1 "
+        "pytest tests/service/test_examples.py"
+    )
 
 
 def test_examples_are_in_the_openapi_page(client) -> None:

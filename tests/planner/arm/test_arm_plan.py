@@ -194,12 +194,17 @@ def test_random_reachable_motions_land_under_full_dynamics(
 
 
 def test_deadline_raises_instead_of_returning_a_partial_result() -> None:
-    import time
+    import threading
 
-    from planner.errors import ValidationTimeoutError
+    from planner.core.deadline import Deadline
+    from planner.errors import CancelledError, DeadlineExceededError
 
-    with pytest.raises(ValidationTimeoutError):
-        simulate_arm(section4("a=b"), deadline=time.monotonic() - 1.0)
+    with pytest.raises(DeadlineExceededError, match="full-dynamics validation"):
+        simulate_arm(section4("a=b"), deadline=Deadline(0.0))
+    cancel = threading.Event()
+    cancel.set()
+    with pytest.raises(CancelledError, match="cancelled"):
+        simulate_arm(section4("a=b"), deadline=Deadline(60.0, cancel=cancel))
 
 
 def test_q1_stays_continuous_when_it_turns_past_pi() -> None:
