@@ -48,6 +48,22 @@ refresh) from the candidates of the last scan, each one checked with a stat to b
 unchanged since (a plan read since is newer than every unchanged one, and one gone is
 skipped), so eviction too costs O(1) per victim in the steady state of a full store.
 
+Verification once per file, not per read: an artefact is hashed in full the first time
+a PlanStore object reads it, and the result is remembered (a bounded LRU of
+``VERIFIED_ENTRIES`` entries) under the file's identity and metadata: plan id, kind, the
+manifest's sha256 and size, and the open file's device, inode, size, mtime_ns and
+ctime_ns. A later read whose ``fstat`` matches reads only the bytes it asks for (a
+``pread`` of the same open file) and checks the ``fstat`` again after reading; any
+difference (the file was replaced, rewritten in place, or its times were set back:
+``utime`` itself changes ctime) means a full verification again, so a file damaged
+through the file system is never served. Two limits, accepted for keeping range reads
+O(bytes read): a file modified within the file system's timestamp granularity of its
+verification could keep the same metadata, so a file changed less than
+``RACY_WINDOW_S`` before it is verified is never remembered (the "racy git" rule);
+and damage that bypasses the file system (bit rot on the medium, writes to the raw
+device) changes no metadata, so it is found only when the remembered result expires,
+``VERIFIED_TTL_S`` after the verification, or the process restarts.
+
 Puts of the same id must carry identical bytes (plans are deterministic): the last
 replace wins. The store holds at most ``max_bytes`` (artefacts plus manifests) after
 each put, evicting least-recently-used plans; reads refresh recency.
@@ -63,11 +79,14 @@ import json
 import os
 import re
 import tempfile
+import threading
 import time
 import zlib
+from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import TracebackType
 from typing import Any, Literal
 
 PLAN_ID_PATTERN = re.compile(r"^[0-9a-f]{64}$")
@@ -95,6 +114,20 @@ _USAGE_CRC_FORMAT = b"crc=%08x\n"
 _USAGE_PATTERN = re.compile(
     rb"^holoplan-store-usage 1 bytes=(\d{20}) puts=(\d{10}) crc=([0-9a-f]{8})\n$"
 )
+
+VERIFIED_ENTRIES = 4096
+"""Verified artefacts a PlanStore object remembers (LRU), so reads need not rehash them."""
+
+VERIFIED_TTL_S = 60.0
+"""Seconds a verification is trusted before the next read hashes the file again (bounds
+how long damage that changes no file metadata, e.g. bit rot, can go unnoticed)."""
+
+RACY_WINDOW_S = 1.0
+"""A file changed less than this (s) before its verification is not remembered: a change
+within the timestamp granularity could leave its mtime and ctime as they were."""
+
+_HASH_CHUNK = 1 << 20
+"""Bytes read at a time while hashing an artefact."""
 
 _READ_ATTEMPTS = 3
 """Reads retried when a concurrent put or eviction replaces the manifest under them."""
@@ -346,6 +379,171 @@ _USAGE_SIZE = len(_Usage(0, 0).encode())
 """Bytes of the usage file."""
 
 
+@dataclass(frozen=True)
+class _FileKey:
+    """What a verification is remembered under: the artefact expected, the file seen."""
+
+    plan_id: str
+    kind: _Kind
+    sha256: str
+    size: int
+    dev: int
+    ino: int
+    mtime_ns: int
+    ctime_ns: int
+
+    @classmethod
+    def of(cls, plan_id: str, kind: _Kind, expected: _Artefact, st: os.stat_result) -> _FileKey:
+        """The key of the open file ``st`` (an ``fstat``) read as ``expected``."""
+        return cls(
+            plan_id=plan_id,
+            kind=kind,
+            sha256=expected.sha256,
+            size=st.st_size,
+            dev=st.st_dev,
+            ino=st.st_ino,
+            mtime_ns=st.st_mtime_ns,
+            ctime_ns=st.st_ctime_ns,
+        )
+
+
+class _Verified:
+    """A bounded LRU of the files found to match their manifest, and when (monotonic s)."""
+
+    def __init__(self, entries: int) -> None:
+        self._entries = entries
+        self._lock = threading.Lock()
+        self._seen: OrderedDict[_FileKey, float] = OrderedDict()
+
+    def fresh(self, key: _FileKey) -> bool:
+        """Whether ``key`` was verified less than ``VERIFIED_TTL_S`` ago."""
+        now = time.monotonic()
+        with self._lock:
+            at = self._seen.get(key)
+            if at is None:
+                return False
+            if now - at > VERIFIED_TTL_S:
+                del self._seen[key]
+                return False
+            self._seen.move_to_end(key)
+            return True
+
+    def add(self, key: _FileKey) -> None:
+        """Remember ``key`` as verified now, unless the file changed too recently."""
+        changed_ns = max(key.mtime_ns, key.ctime_ns)
+        if time.time_ns() - changed_ns < RACY_WINDOW_S * 1e9:
+            return
+        with self._lock:
+            self._seen[key] = time.monotonic()
+            self._seen.move_to_end(key)
+            while len(self._seen) > self._entries:
+                self._seen.popitem(last=False)
+
+    def discard(self, key: _FileKey) -> None:
+        """Forget ``key``."""
+        with self._lock:
+            self._seen.pop(key, None)
+
+
+def _pread_all(fd: int, offset: int, length: int) -> bytes:
+    """``length`` bytes of ``fd`` from ``offset`` (fewer only at the end of the file)."""
+    parts: list[bytes] = []
+    while length > 0:
+        chunk = os.pread(fd, min(length, _HASH_CHUNK * 16), offset)
+        if not chunk:
+            break
+        parts.append(chunk)
+        offset += len(chunk)
+        length -= len(chunk)
+    return b"".join(parts)
+
+
+def _matches(fd: int, expected: _Artefact, *, keep: bool) -> tuple[bool, bytes | None]:
+    """Whether the file ``fd`` holds ``expected``'s bytes, and (``keep``) those bytes."""
+    digest = hashlib.sha256()
+    parts: list[bytes] = []
+    offset = 0
+    while True:
+        chunk = os.pread(fd, _HASH_CHUNK, offset)
+        if not chunk:
+            break
+        digest.update(chunk)
+        if keep:
+            parts.append(chunk)
+        offset += len(chunk)
+        if offset > expected.size:
+            return False, None
+    ok = offset == expected.size and digest.hexdigest() == expected.sha256
+    return ok, (b"".join(parts) if ok and keep else None)
+
+
+class VerifiedArtefact:
+    """An open artefact that matched its manifest: read any of its bytes without rehashing.
+
+    Close it (or use it as a context manager). :meth:`read` raises CorruptPlanError if the
+    file changed since it was verified (a stored file is never modified in place).
+    """
+
+    def __init__(
+        self,
+        fd: int,
+        key: _FileKey,
+        verified: _Verified,
+        data: bytes | None,
+    ) -> None:
+        self._fd: int | None = fd
+        self._key = key
+        self._verified = verified
+        self._data = data
+
+    @property
+    def size(self) -> int:
+        """Bytes of the artefact."""
+        return self._key.size
+
+    def read(self, offset: int = 0, length: int | None = None) -> bytes:
+        """``length`` bytes from ``offset`` (None: to the end), clipped to the artefact."""
+        if offset < 0 or (length is not None and length < 0):
+            raise ValueError(f"offset and length must be >= 0; got {offset}, {length}")
+        end = self.size if length is None else min(self.size, offset + length)
+        if offset >= end:
+            return b""
+        if self._data is not None:
+            return self._data[offset:end]
+        if self._fd is None:
+            raise ValueError("read of a closed artefact")
+        data = _pread_all(self._fd, offset, end - offset)
+        st = os.fstat(self._fd)
+        key = _FileKey.of(self._key.plan_id, self._key.kind, self._expected(), st)
+        if key != self._key or len(data) != end - offset:
+            self._verified.discard(self._key)
+            raise CorruptPlanError(self._key.plan_id, "an artefact changed after it was verified")
+        return data
+
+    def _expected(self) -> _Artefact:
+        return _Artefact(sha256=self._key.sha256, size=self._key.size)
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> VerifiedArtefact:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        self.close()
+
+
 class PlanStore:
     """Plans on disk, committed atomically and durably, bounded by LRU eviction.
 
@@ -370,6 +568,8 @@ class PlanStore:
         """Whether this object has rebuilt the total by a full scan yet."""
         self._candidates: list[_Candidate] = []
         """Eviction candidates from the last full scan, most recently used first."""
+        self._verified = _Verified(VERIFIED_ENTRIES)
+        """Artefacts found to match their manifest (see the module docstring)."""
 
     @property
     def root(self) -> Path:
@@ -440,6 +640,16 @@ class PlanStore:
         Raises CorruptPlanError if the bytes on disk do not match the manifest.
         """
         return self._read(plan_id, "log")
+
+    def open_log(self, plan_id: str) -> VerifiedArtefact | None:
+        """The plan's log, open and verified; None if the plan is unknown or has no log.
+
+        Hashes the whole log only if this store has not verified this very file (same
+        inode, size, mtime and ctime) within ``VERIFIED_TTL_S``; reads of the returned
+        object read only the bytes asked for. Raises CorruptPlanError as get_log does.
+        The caller closes it.
+        """
+        return self._open(plan_id, "log", keep=False)
 
     def has_log(self, plan_id: str) -> bool:
         """Whether the plan is committed with a log (from the manifest alone)."""
@@ -582,6 +792,18 @@ class PlanStore:
 
     def _read(self, plan_id: str, kind: _Kind) -> bytes | None:
         """An artefact verified against the manifest, refreshing the plan's recency."""
+        artefact = self._open(plan_id, kind, keep=True)
+        if artefact is None:
+            return None
+        with artefact:
+            return artefact.read()
+
+    def _open(self, plan_id: str, kind: _Kind, *, keep: bool) -> VerifiedArtefact | None:
+        """An artefact open and verified (its bytes kept if ``keep`` and it was hashed).
+
+        Refreshes the plan's recency. A file verified before under the same key is not
+        hashed again (module docstring).
+        """
         _check_plan_id(plan_id)
         path = self._path(plan_id, "json" if kind == "response" else "mcap")
         for _ in range(_READ_ATTEMPTS):
@@ -592,20 +814,33 @@ class PlanStore:
             if expected is None:
                 return None
             try:
-                data = path.read_bytes()
+                fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
             except FileNotFoundError:
                 if self._manifest_replaced(plan_id, manifest):
                     continue
                 raise CorruptPlanError(plan_id, f"{path.name} is missing") from None
-            if len(data) != expected.size or hashlib.sha256(data).hexdigest() != expected.sha256:
+            try:
+                st = os.fstat(fd)
+                key = _FileKey.of(plan_id, kind, expected, st)
+                ok, data = st.st_size == expected.size and self._verified.fresh(key), None
+                if not ok and st.st_size == expected.size:
+                    ok, data = _matches(fd, expected, keep=keep)
+                    # Remember only if the file is still the one hashed.
+                    if ok and _FileKey.of(plan_id, kind, expected, os.fstat(fd)) == key:
+                        self._verified.add(key)
+            except BaseException:
+                os.close(fd)
+                raise
+            if not ok:
+                os.close(fd)
                 if self._manifest_replaced(plan_id, manifest):
                     continue
                 raise CorruptPlanError(
-                    plan_id, f"{path.name} does not match its manifest ({len(data)} bytes)"
+                    plan_id, f"{path.name} does not match its manifest ({st.st_size} bytes)"
                 )
             with contextlib.suppress(FileNotFoundError, PermissionError):
                 os.utime(self._path(plan_id, "manifest.json"))
-            return data
+            return VerifiedArtefact(fd, key, self._verified, data)
         return None
 
     # -- size bound --------------------------------------------------------------------

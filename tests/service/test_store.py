@@ -18,7 +18,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import service.store
 from service.store import (
+    RACY_WINDOW_S,
     RECONCILE_PUTS,
     STALE_TEMP_AGE_S,
     USAGE_NAME,
@@ -749,3 +751,168 @@ def test_other_os_errors_propagate_and_clean_up(
             store.put(plan_id(22), b"{}", b"log")
     assert not isinstance(exc.value, StoreFullError)
     assert temp_files(root) == set()
+
+
+# -- verification remembered per file --------------------------------------------------
+
+
+def count_hashes(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """A one-item list counting full verifications (hash passes) of any artefact."""
+    hashes = [0]
+    real = service.store._matches
+
+    def matches(fd: int, expected: Any, *, keep: bool) -> Any:
+        hashes[0] += 1
+        return real(fd, expected, keep=keep)
+
+    monkeypatch.setattr(service.store, "_matches", matches)
+    return hashes
+
+
+def settle() -> None:
+    """Wait until files written now are past the store's racy window."""
+    time.sleep(RACY_WINDOW_S + 0.05)
+
+
+def flip_in_place(path: Path, *, keep_times: bool) -> os.stat_result:
+    """Flip one byte of ``path`` through its open file (same inode and size); with
+    ``keep_times`` set its atime and mtime back. The stat from before."""
+    before = os.stat(path)
+    with open(path, "r+b") as f:
+        f.seek(before.st_size // 2)
+        byte = f.read(1)
+        f.seek(before.st_size // 2)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    if keep_times:
+        os.utime(path, ns=(before.st_atime_ns, before.st_mtime_ns))
+    return before
+
+
+def test_open_log_reads_ranges_and_verifies_each_file_once(
+    store: PlanStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("ranges")
+    log = log_of(pid, 3 * 2**20 + 7)
+    store.put(pid, response_of(pid), log)
+    settle()
+    hashes = count_hashes(monkeypatch)
+    for offset in [0, 1, 2**20 - 1, len(log) - 1, len(log), len(log) + 5] * 20:
+        artefact = store.open_log(pid)
+        assert artefact is not None
+        with artefact:
+            assert artefact.size == len(log)
+            assert artefact.read(offset, 2) == log[offset : offset + 2]
+    assert hashes[0] == 1
+    assert store.get_log(pid) == log  # whole reads use the remembered result too
+    assert hashes[0] == 1
+    assert store.open_log(plan_id("absent")) is None
+    store.put(plan_id("nolog"), b"{}", None)
+    assert store.open_log(plan_id("nolog")) is None
+
+
+def test_a_file_changed_just_before_its_verification_is_not_remembered(
+    store: PlanStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("racy")
+    store.put(pid, response_of(pid), log_of(pid))
+    hashes = count_hashes(monkeypatch)
+    for _ in range(3):
+        assert store.get_log(pid) == log_of(pid)
+    assert hashes[0] == 3  # written < RACY_WINDOW_S ago: its times may not change again
+    flip_in_place(paths(store.root, pid)["mcap"], keep_times=True)
+    with pytest.raises(CorruptPlanError, match=pid):
+        store.get_log(pid)
+
+
+@pytest.mark.parametrize("keep_times", [False, True])
+@pytest.mark.parametrize("artefact", ["json", "mcap"])
+def test_in_place_damage_after_a_remembered_verification_is_found(
+    store: PlanStore, root: Path, artefact: str, keep_times: bool
+) -> None:
+    """Same inode and size, mtime set back with os.utime: the ctime still tells."""
+    pid = plan_id(f"in-place-{artefact}-{keep_times}")
+    store.put(pid, response_of(pid), log_of(pid))
+    settle()
+    read = store.get_response if artefact == "json" else store.get_log
+    assert read(pid) is not None  # verified and remembered
+    path = paths(root, pid)[artefact]
+    before = flip_in_place(path, keep_times=keep_times)
+    after = os.stat(path)
+    assert (after.st_ino, after.st_size) == (before.st_ino, before.st_size)
+    if keep_times:
+        assert after.st_mtime_ns == before.st_mtime_ns
+    with pytest.raises(CorruptPlanError, match=pid):
+        read(pid)
+    if artefact == "mcap":
+        with pytest.raises(CorruptPlanError, match=pid):
+            store.open_log(pid)
+
+
+def test_damage_between_open_and_read_is_not_served(store: PlanStore, root: Path) -> None:
+    pid = plan_id("open-then-damage")
+    store.put(pid, response_of(pid), log_of(pid, 4096))
+    settle()
+    store.get_log(pid)
+    artefact = store.open_log(pid)
+    assert artefact is not None
+    with artefact:
+        flip_in_place(paths(root, pid)["mcap"], keep_times=True)
+        with pytest.raises(CorruptPlanError, match=pid):
+            artefact.read(0, 10)
+    with pytest.raises(CorruptPlanError, match=pid):
+        store.open_log(pid)
+
+
+def test_a_replaced_file_is_verified_again(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("replaced")
+    store.put(pid, response_of(pid), log_of(pid))
+    settle()
+    hashes = count_hashes(monkeypatch)
+    store.get_log(pid)
+    store.get_log(pid)
+    assert hashes[0] == 1
+    store.put(pid, response_of(pid), log_of(pid))  # a new inode, same bytes
+    assert store.get_log(pid) == log_of(pid)
+    assert hashes[0] == 2
+
+
+def test_remembered_verifications_expire_and_are_bounded(
+    root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(service.store, "VERIFIED_ENTRIES", 2)
+    store = PlanStore(root, max_bytes=BIG)
+    ids = [plan_id(f"lru-{i}") for i in range(3)]
+    for pid in ids:
+        store.put(pid, response_of(pid), log_of(pid))
+    settle()
+    hashes = count_hashes(monkeypatch)
+    for pid in ids:
+        store.get_log(pid)
+    assert hashes[0] == 3
+    store.get_log(ids[2])
+    store.get_log(ids[1])
+    assert hashes[0] == 3  # the two most recent are remembered
+    store.get_log(ids[0])
+    assert hashes[0] == 4  # the least recent was dropped
+    monkeypatch.setattr(service.store, "VERIFIED_TTL_S", 0.0)
+    time.sleep(0.01)
+    store.get_log(ids[0])
+    assert hashes[0] == 5
+
+
+def test_artefact_reads_are_clipped_and_checked(store: PlanStore) -> None:
+    pid = plan_id("clip")
+    store.put(pid, b"{}", b"0123456789")
+    artefact = store.open_log(pid)
+    assert artefact is not None
+    with artefact:
+        assert artefact.read() == b"0123456789"
+        assert artefact.read(8) == b"89"
+        assert artefact.read(3, 4) == b"3456"
+        assert artefact.read(9, 10**19) == b"9"
+        assert artefact.read(10**19, 1) == b""
+        with pytest.raises(ValueError):
+            artefact.read(-1, 1)
+    artefact.close()  # idempotent
