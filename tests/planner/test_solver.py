@@ -137,3 +137,28 @@ def test_clearance_margin_is_required() -> None:
     far = (Circle(center=(5.0, 5.0), radius=0.1),)
     kept_far = solve(Problem(**SECTION4, holonomy=form, obstacles=far, clearance_margin=0.5))
     assert kept_far.selection is None
+
+
+def test_torque_is_a_criterion_for_the_arm_only() -> None:
+    with pytest.raises(ConflictingOptionsError) as err:
+        solve(Problem(**CHAINED, select="torque"))
+    assert err.value.argument == "select"
+    with pytest.raises(ConflictingOptionsError):
+        solve(Problem(**CHAINED, refine="torque"))
+    by_torque = solve(Problem(**SECTION4, select="torque"))
+    by_effort = solve(Problem(**SECTION4, select="effort"))
+    assert by_torque.selection is not None and by_torque.selection.criterion == "torque"
+    feasible = [c for c in by_torque.selection.candidates if c.feasible]
+    assert all(c.torque_effort is not None for c in feasible)
+    best = min(c.torque_effort for c in feasible if c.torque_effort is not None)
+    assert by_torque.torque_effort == pytest.approx(best, rel=1e-9)
+    assert by_effort.torque_effort is not None and by_torque.torque_effort <= by_effort.torque_effort
+
+
+def test_refine_torque_lowers_the_torque_effort_and_still_lands() -> None:
+    form = Holonomy(form="48", sign="upper")
+    by_effort = solve(Problem(**SECTION4, holonomy=form, refine=True))
+    by_torque = solve(Problem(**SECTION4, holonomy=form, refine="torque"))
+    assert by_effort.torque_effort is not None and by_torque.torque_effort is not None
+    assert by_torque.torque_effort < 0.5 * by_effort.torque_effort
+    assert by_torque.validate().passed
