@@ -544,9 +544,7 @@ def _follows(ends: ArmEndpoints, phi: float) -> Callable[[ChainedPlan], bool]:
     """Whether the arm can follow a chained plan (reachable, regular) on a grid."""
 
     def feasible(chained: ChainedPlan) -> bool:
-        arm_plan = assemble(ends, phi, chained)
-        t = np.union1d(np.linspace(0.0, chained.duration, FEASIBILITY_SAMPLES), chained.boundaries)
-        arm_plan.evaluate(t)  # raises MotionUnreachableError / ArmSingularityError
+        assemble(ends, phi, chained).check_followable(FEASIBILITY_SAMPLES)  # raises if not
         return True
 
     return feasible

@@ -69,6 +69,7 @@ __all__ = [
     "CHART_SEARCH_SAMPLES",
     "DEFAULT_ELBOW",
     "DEFAULT_THETA_MARGIN",
+    "FOLLOW_CHECK_SAMPLES",
     "PATH_ADVICE",
     "Q1_TRACK_SAMPLES",
     "TWO_PI",
@@ -105,6 +106,9 @@ between neighbours: ~770 rad over the motion)."""
 TWO_PI = 2.0 * math.pi
 CHART_SEARCH_POINTS = 49
 """Rotations tried, evenly over pi, around the mean orientation of start and goal."""
+FOLLOW_CHECK_SAMPLES = 129
+"""Times (plus every boundary) at which :meth:`ArmPlan.check_followable` evaluates a plan
+(beside the 4097 of the q1 track, which find an unreachable pose)."""
 CHART_SEARCH_SAMPLES = 257
 """Times at which each candidate's theta margin and reachability are checked."""
 PATH_ADVICE = (
@@ -245,6 +249,17 @@ class ArmPlan:
             _, _, r = wrist_terms(np, constants, chi[:, 0], chi[:, 1], chi[:, 2])
             k = int(np.flatnonzero(unreachable(constants, r))[0])
             raise motion_unreachable_error(float(t[k]), float(r[k]), constants) from None
+
+    def check_followable(self, samples: int = FOLLOW_CHECK_SAMPLES) -> None:
+        """Raise now if the arm cannot follow the motion: evaluated at ``samples`` times
+        plus every boundary, after the unwrapped q1 track (:attr:`q1_track`) is built.
+
+        Raises
+        ------
+        MotionUnreachableError, ArmSingularityError
+            Naming the time (s) and the joint.
+        """
+        self.evaluate(grid_with_boundaries(self.chained, samples))
 
     @functools.cached_property
     def q1_track(self) -> tuple[FloatArray, FloatArray]:
@@ -613,7 +628,9 @@ def plan_arm(
 
     phi = resolve_chart(ends, chart_rotation, planner)
     xi0, xi1 = chained_endpoints(ends, phi)
-    return assemble(ends, phi, planner(xi0, xi1))
+    arm_plan = assemble(ends, phi, planner(xi0, xi1))
+    arm_plan.check_followable()
+    return arm_plan
 
 
 def resolve_chart(

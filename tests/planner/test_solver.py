@@ -152,7 +152,9 @@ def test_torque_is_a_criterion_for_the_arm_only() -> None:
     assert all(c.torque_effort is not None for c in feasible)
     best = min(c.torque_effort for c in feasible if c.torque_effort is not None)
     assert by_torque.torque_effort == pytest.approx(best, rel=1e-9)
-    assert by_effort.torque_effort is not None and by_torque.torque_effort <= by_effort.torque_effort
+    assert (
+        by_effort.torque_effort is not None and by_torque.torque_effort <= by_effort.torque_effort
+    )
 
 
 def test_refine_torque_lowers_the_torque_effort_and_still_lands() -> None:

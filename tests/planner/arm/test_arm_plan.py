@@ -124,10 +124,20 @@ def test_orientation_at_or_near_the_singularity_is_refused(theta: float, which: 
     assert exc.value.argument == which
 
 
-def test_orientation_just_inside_the_margin_plans() -> None:
+def test_orientation_just_inside_the_margin_passes_the_end_check() -> None:
+    from planner.arm.arm_plan import arm_endpoints, assemble, chained_endpoints
+    from planner.core.plan import plan
+    from planner.errors import MotionUnreachableError
+
     theta = math.pi / 2 - 0.0101
-    p = plan_arm(ARM, TaskPose(0.3, 0.2, theta), TaskPose(0.3, 0.25, theta), 3.0)
+    start, goal = TaskPose(0.3, 0.2, theta), TaskPose(0.3, 0.25, theta)
+    ends = arm_endpoints(ARM, start, goal)  # no SingularOrientationError
+    p = assemble(ends, 0.0, plan(*chained_endpoints(ends, 0.0), 3.0))
     assert p.start_chi[2] == theta
+    # near theta = pi/2 the chained loop is huge (tan theta ~ 99): the arm cannot follow
+    # it, and plan_arm says so when it plans
+    with pytest.raises(MotionUnreachableError, match=r"t = [0-9.]+ s"):
+        plan_arm(ARM, start, goal, 3.0)
 
 
 def test_unreachable_poses_name_the_end() -> None:
@@ -221,3 +231,10 @@ def test_q1_stays_continuous_when_it_turns_past_pi() -> None:
     )
     result = simulate_arm(p, p.chained.sample_times(20))
     assert result.success and result.final_error_q < 1e-8
+
+
+def test_plan_arm_finds_an_unreachable_motion_when_it_plans() -> None:
+    from planner.errors import MotionUnreachableError
+
+    with pytest.raises(MotionUnreachableError, match=r"t = [0-9.]+ s"):
+        plan_arm(Arm(), TaskPose(0, 0, 0), TaskPose(1, 1, 0), 3.0, form="42", sign="upper")

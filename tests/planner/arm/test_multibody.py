@@ -18,12 +18,20 @@ from hypothesis import HealthCheck, given, reject, settings
 from hypothesis import strategies as st
 from numpy.typing import ArrayLike
 
-from planner.arm.arm_plan import ArmPlan, JointPose, TaskPose, plan_arm
+from planner.arm.arm_plan import (
+    ArmPlan,
+    JointPose,
+    TaskPose,
+    arm_endpoints,
+    assemble,
+    chained_endpoints,
+    plan_arm,
+)
 from planner.arm.manipulator import Arm, forward_dynamics, task_pose
 from planner.arm.multibody import simulate_arm
 from planner.arm.pointwise import PointwiseArmPlan, pointwise_forward_dynamics
 from planner.core.motion import BoundaryInputs, ChainedMotion, InputPiece, PointState
-from planner.core.plan import ChainedPlan
+from planner.core.plan import ChainedPlan, plan
 from planner.core.trajectory import Trajectory
 from planner.errors import (
     ArmSingularityError,
@@ -190,7 +198,10 @@ def test_refined_plans_pointwise_match_vectorised(smooth: bool) -> None:
 def test_unreachable_motions_raise_in_both_paths() -> None:
     """A motion that leaves the workspace somewhere has no continuous q1 track: both paths
     refuse it, at every time, with the same error."""
-    p = plan_arm(ARM, TaskPose(0, 0, 0), TaskPose(1, 1, 0), 3.0, form="48", ratio=1e4)
+    with pytest.raises(MotionUnreachableError, match="leaves the arm's workspace"):
+        plan_arm(ARM, TaskPose(0, 0, 0), TaskPose(1, 1, 0), 3.0, form="48", ratio=1e4)
+    ends = arm_endpoints(ARM, TaskPose(0, 0, 0), TaskPose(1, 1, 0))
+    p = assemble(ends, 0.0, plan(*chained_endpoints(ends, 0.0), 3.0, form="48", ratio=1e4))
     with pytest.raises(MotionUnreachableError, match="leaves the arm's workspace"):
         PointwiseArmPlan(p)
     for t in (0.0, 1.5, 3.0):
