@@ -1,11 +1,33 @@
-"""End to end against a real uvicorn process (two workers) on loopback."""
+"""End to end against a real uvicorn process (two workers) on loopback; service/server.py's
+configuration, hard exit and read deadlines in process."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import socket
+import threading
+import time
 import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
 
-from .conftest import CHAINED
+import pytest
+import uvicorn
+
+import service.server as server_module
+from service.app import create_app
+from service.server import (
+    GRACEFUL_SHUTDOWN_S,
+    BoundedServer,
+    ReadTimeoutH11Protocol,
+    ServerConfig,
+    build_config,
+)
+from service.settings import Settings
+
+from .conftest import CHAINED, free_port
 
 
 def test_plan_and_log_over_real_http(live_server: str) -> None:
@@ -23,3 +45,108 @@ def test_plan_and_log_over_real_http(live_server: str) -> None:
         assert r.read(8) == b"\x89MCAP0\r\n"
     with urllib.request.urlopen(f"{live_server}/plans/{body['id']}", timeout=30) as r:
         assert json.load(r) == body
+
+
+# -- service/server.py in process ------------------------------------------------------
+
+
+def test_config_from_settings(tmp_path: Path) -> None:
+    """h11 pinned with the read deadlines; the cap, keep-alive and graceful bound applied."""
+    settings = Settings(
+        store_path=tmp_path,
+        header_timeout=2.5,
+        body_timeout=3.5,
+        max_concurrency=7,
+        keep_alive_timeout=4.4,
+        workers=3,
+    )
+    config = build_config(settings)
+    assert config.http is ReadTimeoutH11Protocol
+    assert (config.header_timeout, config.body_timeout) == (2.5, 3.5)
+    assert config.limit_concurrency == 7
+    assert config.timeout_keep_alive == 4
+    assert config.timeout_graceful_shutdown == GRACEFUL_SHUTDOWN_S
+    assert config.workers == 3
+    assert (
+        build_config(Settings(store_path=tmp_path, max_concurrency=None)).limit_concurrency is None
+    )
+
+
+def test_first_signal_arms_the_hard_exit(monkeypatch: pytest.MonkeyPatch) -> None:
+    fired = threading.Event()
+    monkeypatch.setattr(server_module, "_exit_hard", lambda reason: fired.set())
+    monkeypatch.setattr(server_module, "HARD_EXIT_MARGIN_S", 0.05)
+    server = BoundedServer(uvicorn.Config("service.app:app", timeout_graceful_shutdown=0))
+    server.handle_exit(signal.SIGTERM, None)
+    timer = server._hard_exit_timer
+    server.handle_exit(signal.SIGTERM, None)  # once only
+    assert server.should_exit and server._hard_exit_timer is timer
+    assert fired.wait(5)
+
+
+@pytest.fixture
+def deadline_server(tmp_path: Path) -> Iterator[str]:
+    """The app under uvicorn with ReadTimeoutH11Protocol (0.3 s deadlines), in a thread."""
+    port = free_port()
+    config = ServerConfig(
+        create_app(Settings(store_path=tmp_path / "store")),
+        header_timeout=0.3,
+        body_timeout=0.3,
+        port=port,
+        http=ReadTimeoutH11Protocol,
+        log_level="warning",
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        assert time.monotonic() < deadline and thread.is_alive(), "server did not start"
+        time.sleep(0.02)
+    try:
+        yield f"127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=15)
+
+
+def _closed_after(sock: socket.socket, limit: float) -> tuple[float | None, bytes]:
+    start, data = time.monotonic(), b""
+    sock.settimeout(limit)
+    with contextlib.suppress(TimeoutError):
+        while chunk := sock.recv(4096):
+            data += chunk
+        return time.monotonic() - start, data
+    return None, data
+
+
+@pytest.mark.parametrize(
+    ("sent", "status"),
+    [
+        (b"", None),  # silent: closed, nothing to answer
+        (b"GET /healthz HTTP/1.1\r\nHost: t\r\n", b"408"),  # headers never finished
+        (b"POST /plan HTTP/1.1\r\nHost: t\r\nContent-Length: 50\r\n\r\n{", b"408"),  # body
+    ],
+)
+def test_read_deadlines(deadline_server: str, sent: bytes, status: bytes | None) -> None:
+    host, port = deadline_server.split(":")
+    with socket.create_connection((host, int(port)), timeout=5) as sock:
+        sock.sendall(sent)
+        closed, data = _closed_after(sock, 2.0)
+    assert closed is not None and closed < 1.0
+    if status is None:
+        assert data == b""
+    else:
+        assert data.split(b" ")[1] == status
+    with urllib.request.urlopen(f"http://{deadline_server}/healthz", timeout=5) as r:
+        assert r.status == 200
+
+
+def test_keep_alive_request_within_deadlines(deadline_server: str) -> None:
+    """Complete requests are untouched; idle time between them is keep-alive's, not headers'."""
+    host, port = deadline_server.split(":")
+    with socket.create_connection((host, int(port)), timeout=5) as sock:
+        for _ in range(2):
+            sock.sendall(b"GET /healthz HTTP/1.1\r\nHost: t\r\n\r\n")
+            assert sock.recv(4096).startswith(b"HTTP/1.1 200 ")
+            time.sleep(0.5)  # beyond the header deadline, within keep-alive (5 s)
