@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import re
+from collections.abc import Callable, Iterator
 from functools import lru_cache
 from importlib.resources import files
 from pathlib import Path
@@ -257,7 +259,10 @@ def _cached(store: PlanStore, pid: str) -> bytes | None:
     try:
         body = store.get_response(pid)
         if body is not None and store.has_log(pid):
-            store.get_log(pid)  # verifies its checksum too: a bad log is recomputed
+            # Verifies its checksum too (once per file): a bad log is recomputed.
+            log = store.open_log(pid)
+            if log is not None:
+                log.close()
         return body
     except CorruptPlanError:
         logger.warning("stored plan %s failed its checksum; recomputing", pid)
@@ -315,9 +320,19 @@ def get_plan(plan_id: str, store: StoreDep) -> Response:
     return _json(body)
 
 
-def _read(reader, pid: str) -> bytes:  # type: ignore[no-untyped-def]
+@router.head("/plans/{plan_id}", include_in_schema=False)
+def head_plan(plan_id: str, store: StoreDep) -> Response:
+    """GET /plans/{id}'s status and headers (Content-Length included), without the body."""
+    response = get_plan(plan_id, store)
+    response.body = b""
+    return response
+
+
+@contextlib.contextmanager
+def _store_errors(pid: str) -> Iterator[None]:
+    """Turn the store's refusals into their service errors."""
     try:
-        data = reader(pid)
+        yield
     except InvalidPlanIdError:
         raise ServiceError(
             422, "invalid_plan_id", "malformed plan id", argument="plan_id"
@@ -329,13 +344,44 @@ def _read(reader, pid: str) -> bytes:  # type: ignore[no-untyped-def]
             "the stored plan failed its checksum and is not served; POST the request again",
             argument="plan_id",
         ) from None
+
+
+def _not_found(pid: str) -> ServiceError:
+    return ServiceError(404, "plan_not_found", f"no stored plan {pid}", argument="plan_id")
+
+
+def _read(reader: Callable[[str], bytes | None], pid: str) -> bytes:
+    with _store_errors(pid):
+        data = reader(pid)
     if data is None:
-        raise ServiceError(404, "plan_not_found", f"no stored plan {pid}", argument="plan_id")
-    assert isinstance(data, bytes)
+        raise _not_found(pid)
     return data
 
 
-_RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
+RANGE_DIGITS = 19
+"""Most digits read from a Range position (10**19 B is past any log). Longer numbers are
+416 without being converted: int() refuses over 4300 digits, and costs quadratic time."""
+_RANGE = re.compile(rf"bytes=([0-9]{{0,{RANGE_DIGITS}}})-([0-9]{{0,{RANGE_DIGITS}}})")
+"""The one range form served: ``bytes=first-last``, ``bytes=first-``, ``bytes=-suffix``."""
+
+
+def byte_range(header: str, size: int) -> tuple[int, int] | None:
+    """(first, last) byte of a single-range ``Range`` header over ``size`` bytes.
+
+    None if the header is malformed, lists several ranges, has a number of more than
+    :data:`RANGE_DIGITS` digits, or asks for no byte of the log (all answered 416).
+    """
+    match = _RANGE.fullmatch(header.strip())
+    if match is None or match.group(1) == match.group(2) == "":
+        return None
+    if match.group(1) == "":
+        first, last = max(size - int(match.group(2)), 0), size - 1
+    else:
+        first = int(match.group(1))
+        last = min(int(match.group(2)), size - 1) if match.group(2) else size - 1
+    if first > last or first >= size:
+        return None
+    return first, last
 
 
 @router.get(
@@ -356,38 +402,53 @@ def get_log(
     range_header: Annotated[str | None, Header(alias="range")] = None,
 ) -> Response:
     """Download the log; supports single byte ranges, as Foxglove's remote-file reader uses."""
-    pid = _checked_id(plan_id)
-    data = _read(store.get_log, pid)
-    headers = {
-        "Accept-Ranges": "bytes",
-        "Content-Disposition": f'attachment; filename="holoplan-{pid[:12]}.mcap"',
-        "ETag": f'"{pid}"',
-        "Cache-Control": "public, max-age=31536000, immutable",
-    }
-    if range_header is None:
-        return Response(content=data, media_type=MCAP_MEDIA_TYPE, headers=headers)
-    match = _RANGE.match(range_header.strip())
-    size = len(data)
-    first: int
-    last: int
-    if match is None or match.group(1) == match.group(2) == "":
-        return _unsatisfiable(size, headers)
-    if match.group(1) == "":
-        suffix = int(match.group(2))
-        first, last = max(size - suffix, 0), size - 1
-    else:
-        first = int(match.group(1))
-        last = int(match.group(2)) if match.group(2) else size - 1
-        last = min(last, size - 1)
-    if first > last or first >= size:
-        return _unsatisfiable(size, headers)
-    headers["Content-Range"] = f"bytes {first}-{last}/{size}"
+    return _log(_checked_id(plan_id), store, range_header, with_body=True)
+
+
+@router.head("/plans/{plan_id}/log.mcap", include_in_schema=False)
+def head_log(
+    plan_id: str,
+    store: StoreDep,
+    range_header: Annotated[str | None, Header(alias="range")] = None,
+) -> Response:
+    """GET's status and headers (Content-Length, Content-Range) without the bytes."""
+    return _log(_checked_id(plan_id), store, range_header, with_body=False)
+
+
+def _log(pid: str, store: PlanStore, range_header: str | None, *, with_body: bool) -> Response:
+    """The log, whole or one range; the log is hashed only if this file was not verified
+    before, and only the bytes served are read."""
+    with _store_errors(pid):
+        log = store.open_log(pid)
+    if log is None:
+        raise _not_found(pid)
+    with log:
+        size = log.size
+        headers = {
+            "Accept-Ranges": "bytes",
+            "Content-Disposition": f'attachment; filename="holoplan-{pid[:12]}.mcap"',
+            "ETag": f'"{pid}"',
+            "Cache-Control": "public, max-age=31536000, immutable",
+        }
+        status, first, length = 200, 0, size
+        if range_header is not None:
+            span = byte_range(range_header, size)
+            if span is None:
+                return _unsatisfiable(size)
+            first, length = span[0], span[1] - span[0] + 1
+            status = 206
+            headers["Content-Range"] = f"bytes {span[0]}-{span[1]}/{size}"
+        headers["Content-Length"] = str(length)
+        content = b""
+        if with_body:
+            with _store_errors(pid):
+                content = log.read(first, length)
     return Response(
-        content=data[first : last + 1], status_code=206, media_type=MCAP_MEDIA_TYPE, headers=headers
+        content=content, status_code=status, media_type=MCAP_MEDIA_TYPE, headers=headers
     )
 
 
-def _unsatisfiable(size: int, headers: dict[str, str]) -> Response:
+def _unsatisfiable(size: int) -> Response:
     body = canonical_json(
         {"code": "range_not_satisfiable", "detail": "bad Range", "argument": "range"}
     )
@@ -395,7 +456,11 @@ def _unsatisfiable(size: int, headers: dict[str, str]) -> Response:
         content=body,
         status_code=416,
         media_type="application/json",
-        headers={**headers, "Content-Range": f"bytes */{size}"},
+        headers={
+            "Accept-Ranges": "bytes",
+            "Content-Range": f"bytes */{size}",
+            "Cache-Control": "no-store",
+        },
     )
 
 
