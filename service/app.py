@@ -15,6 +15,7 @@ from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.errors import register_error_handlers
+from service.headers import SecurityHeaders, page_csp
 from service.limits import BodySizeLimit
 from service.planning import holoplan_version
 from service.routes import router
@@ -47,7 +48,7 @@ class _PathCors:
             api = CORSMiddleware(
                 self.app,
                 allow_origins=s.cors_origins,
-                allow_methods=["GET", "POST"],
+                allow_methods=["GET", "HEAD", "POST"],
                 allow_headers=["Content-Type"],
             )
             logs = CORSMiddleware(
@@ -109,6 +110,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description=DESCRIPTION,
         docs_url=None,
         redoc_url=None,
+        # No redirect of /path/ to /path: Starlette builds its Location from the Host
+        # header, so a forged Host would get a redirect to any site. /path/ is a 404.
+        redirect_slashes=False,
     )
     resolve: Callable[[], Settings] = get_settings
     if settings is not None:
@@ -120,15 +124,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     static = Path(str(files("fastapi_offline") / "static"))
     app.mount(DOCS_STATIC, StaticFiles(directory=static), name="docs-static")
 
+    docs_page = get_swagger_ui_html(
+        openapi_url=app.openapi_url or "/openapi.json",
+        title="holoplan API",
+        swagger_js_url=f"{DOCS_STATIC}/swagger-ui-bundle.js",
+        swagger_css_url=f"{DOCS_STATIC}/swagger-ui.css",
+        swagger_favicon_url=f"{DOCS_STATIC}/favicon.png",
+    ).body
+    docs_html = bytes(docs_page).decode()
+    docs_csp = page_csp(docs_html)
+    """The page's policy: its inline script allowed by the hash of the text served."""
+
     @app.get("/docs", include_in_schema=False)
     def docs() -> HTMLResponse:
-        return get_swagger_ui_html(
-            openapi_url=app.openapi_url or "/openapi.json",
-            title="holoplan API",
-            swagger_js_url=f"{DOCS_STATIC}/swagger-ui-bundle.js",
-            swagger_css_url=f"{DOCS_STATIC}/swagger-ui.css",
-            swagger_favicon_url=f"{DOCS_STATIC}/favicon.png",
-        )
+        return HTMLResponse(docs_html, headers={"Content-Security-Policy": docs_csp})
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
@@ -139,6 +148,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.openapi = openapi  # type: ignore[method-assign]
     app.add_middleware(_PathCors, settings=resolve)
     app.add_middleware(_LazyBodyLimit, settings=resolve)
+    build_stack = app.build_middleware_stack
+    # Outside every other layer, ServerErrorMiddleware's 500s included.
+    app.build_middleware_stack = lambda: SecurityHeaders(build_stack())  # type: ignore[method-assign]
     return app
 
 

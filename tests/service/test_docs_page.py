@@ -4,13 +4,22 @@ A real uvicorn process serves the app on loopback; headless Chromium loads /docs
 dumps the DOM after Swagger UI has run. Swagger UI only renders operations if its
 bundle, served from /static/docs by the app, loaded and fetched /openapi.json; the
 machine's closed network would stop any CDN request.
+
+The page is served with a Content-Security-Policy (``frame-ancestors 'none'``, its one
+inline script allowed by hash). Chromium logs every CSP violation to the console, which
+``--enable-logging=stderr`` copies to its stderr; the tests require none, and a control
+page served without the hash shows that a violation would be seen.
 """
 
 from __future__ import annotations
 
+import contextlib
+import http.server
 import json
 import subprocess
+import threading
 import urllib.request
+from collections.abc import Iterator
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -32,6 +41,9 @@ CHROMIUM_FLAGS = (
     "--disable-background-networking",
     "--disable-component-update",
     "--disable-sync",
+    # Console messages (CSP violations among them) to stderr.
+    "--enable-logging=stderr",
+    "--v=0",
 )
 HTTP_METHODS = {"get", "put", "post", "delete", "options", "head", "patch", "trace"}
 
@@ -108,7 +120,25 @@ def _get(url: str) -> bytes:
         return body
 
 
+def _csp_violations(stderr: str) -> list[str]:
+    """Chromium's console lines reporting a Content-Security-Policy violation."""
+    return [
+        line
+        for line in stderr.splitlines()
+        if "CONSOLE" in line and "Content Security Policy" in line
+    ]
+
+
 def _rendered_dom(url: str, profile: Path) -> str:
+    """The DOM after the page's scripts ran; fails on any CSP violation."""
+    dom, stderr = _render(url, profile)
+    violations = _csp_violations(stderr)
+    assert not violations, violations
+    return dom
+
+
+def _render(url: str, profile: Path) -> tuple[str, str]:
+    """The DOM after the page's scripts ran, and Chromium's stderr (its console)."""
     result = subprocess.run(
         [
             str(CHROMIUM),
@@ -125,7 +155,42 @@ def _rendered_dom(url: str, profile: Path) -> str:
         check=False,
     )
     assert result.returncode == 0, f"chromium exited {result.returncode}:\n{result.stderr[-2000:]}"
-    return result.stdout
+    return result.stdout, result.stderr
+
+
+def _policy(url: str) -> dict[str, list[str]]:
+    """The Content-Security-Policy of ``url``, directive -> sources."""
+    with urllib.request.urlopen(url, timeout=30) as r:
+        policy = r.headers["Content-Security-Policy"]
+    assert policy, f"{url} has no Content-Security-Policy"
+    return {d.split()[0]: d.split()[1:] for d in policy.split(";") if d.strip()}
+
+
+@contextlib.contextmanager
+def _serve_once(body: bytes, policy: str) -> Iterator[str]:
+    """A loopback server answering every GET with ``body`` (HTML) under ``policy``."""
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html; charset=utf-8")
+            self.send_header("Content-Security-Policy", policy)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join(timeout=10)
 
 
 def test_docs_page_assets_are_served_by_the_app(live_server: str) -> None:
@@ -153,6 +218,33 @@ def test_docs_page_renders_every_operation_in_chromium(live_server: str, tmp_pat
     rendered.feed(dom)
     assert ("POST", "/plan") in rendered.operations, dom[-2000:]
     assert set(rendered.operations) == expected
+
+
+def test_docs_page_policy_forbids_framing_and_inline_code(live_server: str) -> None:
+    policy = _policy(f"{live_server}/docs")
+    assert policy["frame-ancestors"] == ["'none'"]
+    assert policy["default-src"] == ["'none'"]
+    scripts = policy["script-src"]
+    assert scripts[0] == "'self'" and len(scripts) == 2 and scripts[1].startswith("'sha256-")
+    for directive in policy.values():
+        assert "'unsafe-inline'" not in directive and "'unsafe-eval'" not in directive
+        assert "*" not in directive
+    assert _policy(f"{live_server}/healthz") == {
+        "default-src": ["'none'"],
+        "frame-ancestors": ["'none'"],
+    }
+
+
+def test_a_csp_violation_would_be_seen(live_server: str, tmp_path: Path) -> None:
+    """Control: the app's page under a policy without its script's hash is blocked, and
+    the violation reaches the console the other tests read."""
+    page = _get(f"{live_server}/docs")
+    with _serve_once(page, "default-src 'none'; script-src 'self'") as url:
+        dom, stderr = _render(f"{url}/docs", tmp_path / "chromium-profile")
+    assert _csp_violations(stderr), stderr[-2000:]
+    rendered = _RenderedOperations()
+    rendered.feed(dom)
+    assert rendered.operations == []
 
 
 def test_docs_page_offers_the_request_and_error_examples(live_server: str, tmp_path: Path) -> None:
