@@ -62,6 +62,7 @@ from planner.errors import (
     MotionUnreachableError,
     PlannerError,
     SampleRateError,
+    TooExpensiveError,
     TooManySamplesError,
 )
 from planner.options.avoidance import avoid_obstacles, certified_clearance
@@ -74,7 +75,7 @@ from planner.options.checks import (
     orientation_check,
 )
 from planner.options.limits import LimitReport, arm_limits, chained_limits
-from planner.options.obstacles import Obstacle
+from planner.options.obstacles import Circle, Obstacle
 from planner.options.refine import RefinedPlan, refine
 from planner.options.selection import PHASE_ORDERS, Candidate, select_plan
 from planner.options.torque import arm_torque_cost, refine_torque, torque_effort
@@ -86,6 +87,7 @@ __all__ = [
     "Bounds",
     "Choice",
     "Clearance",
+    "Cost",
     "FormChoice",
     "Holonomy",
     "Limits",
@@ -93,6 +95,7 @@ __all__ = [
     "Solution",
     "Validation",
     "ValidationOptions",
+    "estimate_cost",
     "solve",
 ]
 
@@ -162,13 +165,146 @@ class ValidationOptions:
 
 @dataclass(frozen=True, kw_only=True)
 class Bounds:
-    """What the caller accepts: durations (s), sample rate (Hz), samples, |u| (per s^2)."""
+    """What the caller accepts: durations (s), sample rate (Hz), samples, |u| (per s^2),
+    and the estimated cost (:func:`estimate_cost`, CPU us)."""
 
     min_duration: float = 1e-3
     max_duration: float = 3600.0
     max_sample_rate: float = 1e4
     max_samples: int = 100_001
     max_input: float = 1e12
+    max_cost: float = math.inf
+
+
+# Cost model: CPU microseconds on the reference machine (2 cores, one used), measured
+# with benchmarks (see docs/reliability.md "Cost and admission"); each a safe upper
+# figure for its step, so that a request's estimate bounds its work from above.
+COST_BASE_CHAINED = 3e4
+"""us: one chained plan and its DOP853 validation."""
+COST_BASE_ARM = 6e5
+"""us: one arm plan, its q1 track and the full-dynamics validation."""
+COST_PER_SAMPLE_CHAINED = 15.0
+"""us per sample: evaluation, comparison, response and log of a chained plan."""
+COST_PER_SAMPLE_ARM = 80.0
+"""us per sample: the same for the arm (joint and torque channels, the 3D scene)."""
+COST_CANDIDATE_CHAINED = 150.0
+"""us per 'select' candidate of the chained form."""
+COST_CANDIDATE_ARM = 4e3
+"""us per arm candidate: its plan, q1 track and feasibility grid."""
+COST_CANDIDATE_TORQUE = 6e3
+"""us per candidate for its torque effort (adaptive quadrature)."""
+COST_CHART_SEARCH = 4e5
+"""us: the chart rotation search ('auto', or needed)."""
+COST_REFINE = 3e4
+"""us: the effort refinement."""
+COST_REFINE_TORQUE = 8e6
+"""us: the torque refinement (SLSQP, at most its iteration budget)."""
+COST_POSE_EDGE = 0.1
+"""us per (sample, obstacle edge): the link-obstacle distances (a circle counts 1)."""
+COST_POSE = 1.5
+"""us per arm pose evaluated for a clearance grid."""
+RATIO_COUNT = 13
+"""Ratios the obstacle search tries (planner.options.avoidance.RATIOS)."""
+CERTIFY_WORST = 8 * 32769
+"""Poses the certification may evaluate: MAX_CONFIRM_TRIES x MAX_CONFIRM_SAMPLES."""
+
+
+@dataclass(frozen=True)
+class Cost:
+    """A problem's estimated cost, CPU us, by factor.
+
+    ``factors`` maps each factor's name to its cost; ``fields`` maps it to the problem
+    field whose size sets it (what to reduce).
+    """
+
+    factors: dict[str, float]
+    fields: dict[str, str]
+
+    @property
+    def total(self) -> float:
+        """us."""
+        return float(sum(self.factors.values()))
+
+    @property
+    def largest(self) -> str:
+        """The factor that costs most."""
+        return max(self.factors, key=lambda k: self.factors[k])
+
+
+def _edges(obstacles: Sequence[Obstacle]) -> int:
+    """Distinct obstacles' edges (a circle counts one)."""
+    distinct = set(obstacles)
+    return sum(1 if isinstance(o, Circle) else len(o.vertices) for o in distinct)
+
+
+def estimate_cost(problem: Problem, *, samples: int | None = None) -> Cost:
+    """The work ``problem`` asks for, before any of it is done (CPU us, upper figures).
+
+    ``samples``: the sample count when known (a given duration); None leaves the
+    per-sample factor out (an open duration: :func:`solve` adds it once the duration is
+    computed, before the final plan).
+    """
+    is_arm = problem.arm is not None
+    factors: dict[str, float] = {}
+    fields: dict[str, str] = {}
+
+    def add(name: str, value: float, field_name: str) -> None:
+        factors[name] = value
+        fields[name] = field_name
+
+    builds = 1 if problem.duration is not None else 2  # an open duration plans twice
+    add("plan", COST_BASE_ARM if is_arm else COST_BASE_CHAINED, "system")
+    if samples is not None:
+        per = COST_PER_SAMPLE_ARM if is_arm else COST_PER_SAMPLE_CHAINED
+        add("samples", samples * per, "sample_rate")
+    forms = len(_selectable(problem))
+    if problem.select is not None:
+        count = forms * len(SIGN_ORDER) * len(PHASE_ORDERS)
+        each = COST_CANDIDATE_ARM if is_arm else COST_CANDIDATE_CHAINED
+        if problem.select == "torque":
+            each += COST_CANDIDATE_TORQUE
+        add("select", builds * count * each, "select")
+    elif is_arm and problem.holonomy.form is None:
+        add("form_choice", len(ARM_FORM_ORDER) * len(SIGN_ORDER) * COST_CANDIDATE_ARM, "holonomy")
+    if (
+        is_arm
+        and problem.chart_rotation is not None
+        and not isinstance(problem.chart_rotation, float | int)
+    ):
+        add("chart_rotation", COST_CHART_SEARCH, "chart_rotation")
+    elif is_arm and problem.chart_rotation is None:
+        add("chart_rotation", COST_CHART_SEARCH, "chart_rotation")  # may be needed
+    if problem.obstacles:
+        edges = _edges(problem.obstacles)
+        free = problem.select is not None
+        count = (forms * len(PHASE_ORDERS) if free else 1) * len(SIGN_ORDER) * RATIO_COUNT
+        screen = 129 + 16  # screening times plus boundaries, at most
+        per_candidate = COST_CANDIDATE_ARM + screen * (COST_POSE + COST_POSE_EDGE * edges)
+        certify = CERTIFY_WORST * (COST_POSE + COST_POSE_EDGE * edges)
+        add("obstacles", builds * (count * per_candidate + certify), "obstacles")
+    criterion = refine_criterion(problem)
+    if criterion is not None:
+        add(
+            "refine",
+            builds * (COST_REFINE_TORQUE if criterion == "torque" else COST_REFINE),
+            "refine",
+        )
+    return Cost(factors, fields)
+
+
+def _check_cost(cost: Cost, bounds: Bounds, duration_note: str = "") -> None:
+    if cost.total <= bounds.max_cost:
+        return
+    name = cost.largest
+    parts = ", ".join(
+        f"{k} {v / 1e6:.3g} s" for k, v in sorted(cost.factors.items(), key=lambda kv: -kv[1])
+    )
+    raise TooExpensiveError(
+        f"the request would cost about {cost.total / 1e6:.3g} s of CPU{duration_note}, over "
+        f"the budget of {bounds.max_cost / 1e6:.3g} s ({parts}): reduce '{cost.fields[name]}'"
+        " first",
+        argument=cost.fields[name],
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -815,6 +951,27 @@ def _clearance(
     return Clearance(result.distance, certified.lower_bound, when, result.link, result.obstacle)
 
 
+def check_problem(problem: Problem, bounds: Bounds | None = None) -> None:
+    """Every refusal that needs no planning: conflicting or missing options, the
+    duration and sample count (when the duration is given) and the estimated cost.
+
+    :func:`solve` starts with it; a caller may run it alone to refuse early.
+
+    Raises
+    ------
+    PlannerError
+        As :func:`solve` would, before any of its work.
+    """
+    limits_given = bounds or Bounds()
+    _check(problem, limits_given)
+    if problem.duration is not None:
+        _check_duration(problem, limits_given, problem.duration, computed=False)
+        n = sample_count(problem.duration, problem.sample_rate)
+        _check_cost(estimate_cost(problem, samples=n), limits_given)
+    else:
+        _check_cost(estimate_cost(problem), limits_given)
+
+
 def solve(
     problem: Problem, *, bounds: Bounds | None = None, deadline: Deadline | None = None
 ) -> Solution:
@@ -843,7 +1000,7 @@ def solve(
         an unreachable or singular start, goal or motion, a collision, broken limits.
     """
     limits_given = bounds or Bounds()
-    _check(problem, limits_given)
+    check_problem(problem, limits_given)
     path: _ArmPath | None = None
     for which, pose in (("start", problem.start), ("goal", problem.goal)):
         if isinstance(pose, TaskPose | JointPose) != (problem.arm is not None):
@@ -882,6 +1039,9 @@ def solve(
             )
         duration = max(shortest, limits_given.min_duration)
         _check_duration(problem, limits_given, duration, computed=True)
+        n = sample_count(duration, problem.sample_rate)
+        note = f" at the duration {duration:.6g} s computed from the limits"
+        _check_cost(estimate_cost(problem, samples=n), limits_given, note)
         built, report = build(duration)
     final = built.final
     enforce = problem.limits is not None and problem.limits.enforce

@@ -29,12 +29,21 @@ logger = logging.getLogger("holoplan")
 class ServiceError(Exception):
     """A failure the service reports with its own code and status."""
 
-    def __init__(self, status: int, code: str, detail: str, *, argument: str | None = None) -> None:
+    def __init__(
+        self,
+        status: int,
+        code: str,
+        detail: str,
+        *,
+        argument: str | None = None,
+        headers: dict[str, str] | None = None,
+    ) -> None:
         super().__init__(detail)
         self.status = status
         self.code = code
         self.detail = detail
         self.argument = argument
+        self.headers = headers or {}
 
 
 PLANNER_CODES: tuple[tuple[type[planner_errors.PlannerError], str], ...] = (
@@ -89,7 +98,11 @@ def error_body(code: str, detail: Any, argument: str | None = None) -> dict[str,
 
 async def _service_error(_: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ServiceError)
-    return JSONResponse(error_body(exc.code, exc.detail, exc.argument), status_code=exc.status)
+    return JSONResponse(
+        error_body(exc.code, exc.detail, exc.argument),
+        status_code=exc.status,
+        headers=exc.headers or None,
+    )
 
 
 async def _planner_error(_: Request, exc: Exception) -> JSONResponse:

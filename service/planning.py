@@ -14,16 +14,19 @@ import math
 import sys
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import numpy as np
+import orjson
 from numpy.typing import NDArray
+from pydantic import BaseModel
 
 from planner.arm.arm_plan import ArmTrajectory
 from planner.arm.arm_plan import JointPose as ArmJointPose
 from planner.arm.arm_plan import TaskPose as ArmTaskPose
 from planner.arm.manipulator import Arm, Link, arm_points
-from planner.core.deadline import Deadline
+from planner.core.deadline import Deadline, check
+from planner.core.sampling import sample_count
 from planner.core.simulate import SimulationResult
 from planner.options.checks import InputJump as PlannerJump
 from planner.options.checks import OrientationCheck
@@ -39,10 +42,12 @@ from planner.solver import (
     Solution,
     Validation,
     ValidationOptions,
+    check_problem,
     refine_criterion,
     solve,
 )
 from service import schemas as s
+from service.errors import ServiceError
 from service.mcap_log import write_plan_log
 from service.settings import Settings
 
@@ -75,17 +80,67 @@ def plan_id(request: Request) -> str:
 
 @dataclass(frozen=True)
 class PlanOutcome:
-    """A finished plan: its id, the response model and the MCAP log."""
+    """A finished plan: its id, the response model, its JSON body and the MCAP log."""
 
     plan_id: str
     response: Response
+    body: bytes
     log: bytes
 
-    @property
-    def body(self) -> dict[str, Any]:
-        """The response as JSON-ready data."""
-        data: dict[str, Any] = self.response.model_dump(mode="json")
-        return data
+    def data(self) -> dict[str, Any]:
+        """The body parsed (for callers that want Python values)."""
+        parsed: dict[str, Any] = orjson.loads(self.body)
+        return parsed
+
+    def without_log(self) -> bytes:
+        """The body with ``log_url`` null (when the log could not be stored)."""
+        return encode(self.response.model_copy(update={"log_url": None}))
+
+
+def _fields(value: Any) -> Any:
+    """orjson's fallback: a response model as its fields (models nest, arrays stay), a
+    strided array (a column slice) as a C-contiguous copy."""
+    if isinstance(value, BaseModel):
+        return {name: getattr(value, name) for name in type(value).model_fields}
+    if isinstance(value, np.ndarray):
+        return np.ascontiguousarray(value, dtype=np.float64)
+    raise TypeError(f"not JSON: {type(value).__name__}")
+
+
+JSON_OPTIONS = orjson.OPT_SORT_KEYS | orjson.OPT_SERIALIZE_NUMPY
+"""Sorted keys (deterministic bytes); numpy arrays written straight from their buffers."""
+
+
+def encode(response: Response) -> bytes:
+    """The response body: compact JSON, keys sorted, floats in shortest round-trip form.
+
+    The sampled trajectory is held as numpy arrays (see :func:`_trajectory`) and written
+    from them, so a large body exists once, as these bytes.
+    """
+    return orjson.dumps(response, default=_fields, option=JSON_OPTIONS)
+
+
+RESPONSE_BYTES_PER_SAMPLE = {"chained_form": 140, "manipulator": 420}
+"""Upper JSON size of one trajectory sample (every channel, shortest floats), bytes."""
+RESPONSE_BYTES_FIXED = 1_000_000
+"""Upper size of the rest of a response (schedule, up to 1404 candidates), bytes."""
+
+
+def check_response_size(system: str, samples: int, settings: Settings) -> None:
+    """422 ``response_too_large`` if the body would exceed ``max_response_bytes``."""
+    size = RESPONSE_BYTES_FIXED + samples * RESPONSE_BYTES_PER_SAMPLE[system]
+    if size > settings.max_response_bytes:
+        fits = (settings.max_response_bytes - RESPONSE_BYTES_FIXED) // RESPONSE_BYTES_PER_SAMPLE[
+            system
+        ]
+        raise ServiceError(
+            422,
+            "response_too_large",
+            f"{samples} samples make a response of about {size / 2**20:.0f} MiB, over the "
+            f"{settings.max_response_bytes / 2**20:.0f} MiB limit: at most {fits} samples "
+            "(lower sample_rate or duration)",
+            argument="sample_rate",
+        )
 
 
 # ---------------------------------------------------------------------------- request
@@ -99,6 +154,7 @@ def bounds(settings: Settings) -> Bounds:
         max_sample_rate=settings.max_sample_rate,
         max_samples=settings.max_samples,
         max_input=settings.max_input,
+        max_cost=settings.max_cost,
     )
 
 
@@ -157,14 +213,23 @@ def problem(request: Request) -> Problem:
 # ---------------------------------------------------------------------------- response
 
 
-def _rows(array: FloatArray) -> list[list[float]]:
-    rows: list[list[float]] = array.tolist()
-    return rows
-
-
 def _finite(value: float) -> float:
     """Solver failures report inf; JSON has no inf, so they become the largest float."""
     return value if math.isfinite(value) else sys.float_info.max
+
+
+Sampled = TypeVar("Sampled", bound=s.ChainedTrajectory)
+
+
+def _trajectory(model: type[Sampled], **arrays: FloatArray) -> Sampled:
+    """The trajectory model holding the sample arrays themselves (no list copies).
+
+    Built without validation: the arrays come from the planner, shape (N,) or (N, k),
+    finite float64, and :func:`encode` writes them; :class:`PlanOutcome.data` and the
+    tests read them back through the model's schema.
+    """
+    values: dict[str, Any] = dict(arrays)
+    return cast(Sampled, model.model_construct(None, **values))
 
 
 def _schedule(solution: Solution) -> s.Schedule:
@@ -328,8 +393,8 @@ def _chained_response(pid: str, solution: Solution, validation: Validation) -> R
     end = solution.plan.final_state
     return s.ChainedPlanResponse(
         system="chained_form",
-        trajectory=s.ChainedTrajectory(
-            t=traj.t.tolist(), xi=_rows(traj.xi), xi_dot=_rows(traj.xi_dot), u=_rows(traj.u)
+        trajectory=_trajectory(
+            s.ChainedTrajectory, t=traj.t, xi=traj.xi, xi_dot=traj.xi_dot, u=traj.u
         ),
         final_state=s.ChainedFinalState(xi=end[:3].tolist(), xi_dot=end[3:].tolist()),
         validation=s.ChainedValidation(**_simulation(validation.chained, validation)),
@@ -360,16 +425,17 @@ def _arm_response(pid: str, solution: Solution, validation: Validation) -> Respo
             link=clearance.link,
             obstacle=clearance.obstacle,
         ),
-        trajectory=s.ManipulatorTrajectory(
-            t=traj.t.tolist(),
-            xi=_rows(traj.xi),
-            xi_dot=_rows(traj.xi_dot),
-            u=_rows(traj.u),
-            chi=_rows(traj.chi),
-            chi_dot=_rows(traj.chi_dot),
-            q=_rows(traj.q),
-            q_dot=_rows(traj.q_dot),
-            tau=_rows(traj.tau[:, :2]),
+        trajectory=_trajectory(
+            s.ManipulatorTrajectory,
+            t=traj.t,
+            xi=traj.xi,
+            xi_dot=traj.xi_dot,
+            u=traj.u,
+            chi=traj.chi,
+            chi_dot=traj.chi_dot,
+            q=traj.q,
+            q_dot=traj.q_dot,
+            tau=np.ascontiguousarray(traj.tau[:, :2]),
         ),
         final_state=s.ManipulatorFinalState(
             **{
@@ -496,6 +562,17 @@ def _log(request: Request, solution: Solution, response: Response, deadline: Dea
 # ---------------------------------------------------------------------------- entry
 
 
+def check_request(request: Request, settings: Settings) -> None:
+    """Refuse at once what :func:`plan_request` would refuse before planning, and a
+    response over ``max_response_bytes`` (for a given duration; an open one is checked
+    once computed)."""
+    check_problem(problem(request), bounds(settings))
+    if request.duration is not None:
+        check_response_size(
+            request.system, sample_count(request.duration, request.sample_rate), settings
+        )
+
+
 def plan_request(
     request: Request, settings: Settings, pid: str, deadline: Deadline | None = None
 ) -> PlanOutcome:
@@ -507,7 +584,10 @@ def plan_request(
     if deadline is None:
         deadline = Deadline(settings.request_timeout)
     solution = solve(problem(request), bounds=bounds(settings), deadline=deadline)
+    check_response_size(request.system, solution.times.size, settings)
     validation = solution.validate(deadline=deadline)
     build = _arm_response if solution.arm_plan is not None else _chained_response
     response = build(pid, solution, validation)
-    return PlanOutcome(pid, response, _log(request, solution, response, deadline))
+    log = _log(request, solution, response, deadline)
+    check(deadline, "the response")
+    return PlanOutcome(pid, response, encode(response), log)

@@ -15,10 +15,14 @@ from typing import Annotated
 from fastapi import APIRouter, Body, Depends, Header, Request
 from fastapi.openapi.models import Example
 from fastapi.responses import Response
+from starlette.concurrency import run_in_threadpool
 
+from planner.core.deadline import Deadline, check
+from service.admission import Admission
 from service.errors import ServiceError, error_body
 from service.planning import (
     canonical_json,
+    check_request,
     holoplan_version,
     plan_id,
     plan_request,
@@ -239,6 +243,19 @@ def get_store(settings: SettingsDep) -> PlanStore:
 StoreDep = Annotated[PlanStore, Depends(get_store)]
 
 
+@lru_cache(maxsize=8)
+def _admission(workers: int | None, timeout: float, memory: float) -> Admission:
+    return Admission(workers, timeout=timeout, timeout_memory=memory)
+
+
+def get_admission(settings: SettingsDep) -> Admission:
+    """The planning pool configured by ``settings`` (one per process and configuration)."""
+    return _admission(settings.planning_workers, settings.request_timeout, settings.timeout_memory)
+
+
+AdmissionDep = Annotated[Admission, Depends(get_admission)]
+
+
 def _json(body: bytes, status: int = 200) -> Response:
     return Response(content=body, status_code=status, media_type="application/json")
 
@@ -278,33 +295,46 @@ def _cached(store: PlanStore, pid: str) -> bytes | None:
         200: {"content": {"application/json": {"examples": PLAN_EXAMPLES}}},
         **_errors(ERROR_EXAMPLES),
         503: _response(
-            "An arm plan's validation ran out of time (code plan_timeout).", TIMEOUT_EXAMPLES
+            "The plan's work ran out of time (plan_timeout; also for a repeat of one that did),"
+            " every planning worker is busy (busy), or the client went away (plan_cancelled);"
+            " Retry-After is set.",
+            TIMEOUT_EXAMPLES,
         ),
     },
     summary="Plan a validated rest-to-rest motion",
 )
-def create_plan(
+async def create_plan(
     request: Annotated[PlanRequest, Body(openapi_examples=REQUEST_EXAMPLES)],
+    client: Request,
     settings: SettingsDep,
     store: StoreDep,
+    admission: AdmissionDep,
 ) -> Response:
     """Plan with the holonomy method, validate by simulation, store the plan and its log.
 
     The same request (after defaults are filled) always gives the same id, body and log.
+    The work runs in the bounded planning pool (503 ``busy`` when it is full) under one
+    deadline of ``request_timeout`` s (503 ``plan_timeout``, nothing stored); it is
+    cancelled if the client goes away.
     """
     pid = plan_id(request)
-    cached = _cached(store, pid)
+    cached = await run_in_threadpool(_cached, store, pid)
     if cached is not None:
         return _json(cached)
-    outcome = plan_request(request, settings, pid)
-    body = canonical_json(outcome.body)
-    try:
-        store.put(pid, body, outcome.log)
-    except StoreFullError:
-        logger.error("plan store full: returning plan %s without storing it", pid)
-        degraded = dict(outcome.body, log_url=None)
-        return _json(canonical_json(degraded))
-    return _json(body)
+    admission.refuse_if_timed_out(pid)
+    check_request(request, settings)  # every refusal that needs no planning, at once
+
+    def work(deadline: Deadline) -> bytes:
+        outcome = plan_request(request, settings, pid, deadline)
+        check(deadline, "storing the plan")
+        try:
+            store.put(pid, outcome.body, outcome.log)
+        except StoreFullError:
+            logger.error("plan store full: returning plan %s without storing it", pid)
+            return outcome.without_log()
+        return outcome.body
+
+    return _json(await admission.run(pid, work, client))
 
 
 @router.get(
@@ -465,6 +495,6 @@ def _unsatisfiable(size: int) -> Response:
 
 
 @router.get("/healthz", response_model=Health, summary="Liveness")
-def healthz() -> Health:
+async def healthz() -> Health:
     """Cheap liveness check (touches neither the planner nor the store)."""
     return Health(status="ok", version=holoplan_version())

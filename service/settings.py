@@ -52,10 +52,10 @@ class Settings(BaseSettings):
         "beyond gets 503 busy at once.",
     )
     max_cost: float = Field(
-        2e8,
+        3e7,
         gt=0,
-        description="Largest estimated cost of a request (arm-pose evaluations, see "
-        "docs/reliability.md); beyond, 422 too_expensive before any work.",
+        description="Largest estimated cost of a request, CPU microseconds (planner.solver."
+        "estimate_cost, see docs/reliability.md); beyond, 422 too_expensive before any work.",
     )
     max_response_bytes: int = Field(
         96 * 1024 * 1024,

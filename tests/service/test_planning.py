@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 from pathlib import Path
 
 import pytest
@@ -9,7 +11,7 @@ from pydantic import TypeAdapter
 
 from planner import Arm, Circle, Holonomy, JointPose, Limits, TaskPose
 from service import schemas
-from service.planning import bounds, canonical_json, plan_id, plan_request, problem
+from service.planning import bounds, plan_id, plan_request, problem
 from service.settings import Settings
 
 REQUESTS = TypeAdapter(schemas.PlanRequest)
@@ -86,8 +88,14 @@ def test_response_is_the_model_and_its_bytes_are_deterministic(
     request = _request(data)
     pid = plan_id(request)
     first, second = plan_request(request, settings, pid), plan_request(request, settings, pid)
-    assert canonical_json(first.body) == canonical_json(second.body)
+    assert first.body == second.body
     assert first.log == second.log
-    model = TypeAdapter(schemas.PlanResponse).validate_python(first.body)
-    assert model == first.response
-    assert first.body["id"] == pid and first.body["log_url"] == f"/plans/{pid}/log.mcap"
+    model = TypeAdapter(schemas.PlanResponse).validate_json(first.body)  # the contract
+    data = first.data()
+    assert data == model.model_dump(mode="json")
+    assert json.loads(first.body) == data  # plain JSON, any parser
+    assert data["id"] == pid and data["log_url"] == f"/plans/{pid}/log.mcap"
+    assert json.loads(first.without_log())["log_url"] is None
+    # sorted keys, compact: the bytes are canonical
+    assert list(data) == sorted(data) and b": " not in first.body and b", " not in first.body
+    assert data["trajectory"]["t"] == list(model.trajectory.t)
