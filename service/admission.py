@@ -23,13 +23,16 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
+import orjson
 from starlette.requests import Request
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from planner.core.deadline import Deadline
 from planner.errors import CancelledError, DeadlineExceededError
-from service.errors import RETRY_AFTER_S, ServiceError
+from service.errors import RETRY_AFTER_S, ServiceError, error_body
+from service.settings import Settings
 
-__all__ = ["DISCONNECT_POLL_S", "Admission"]
+__all__ = ["DISCONNECT_POLL_S", "Admission", "AdmissionSlot", "PlanningGate"]
 
 Result = TypeVar("Result")
 
@@ -67,6 +70,20 @@ class Admission:
         """Jobs running now."""
         with self._lock:
             return len(self._running)
+
+    @property
+    def full(self) -> bool:
+        """Every worker is busy (a new job would be refused)."""
+        return self.busy >= self.workers
+
+    def busy_error(self) -> ServiceError:
+        """The 503 ``busy`` refusal."""
+        return ServiceError(
+            503,
+            "busy",
+            f"all {self.workers} planning workers are busy; retry in {RETRY_AFTER_S} s",
+            headers={"Retry-After": str(RETRY_AFTER_S)},
+        )
 
     def refuse_if_timed_out(self, pid: str) -> None:
         """503 ``plan_timeout`` at once if ``pid`` timed out within ``timeout_memory`` s."""
@@ -107,12 +124,7 @@ class Admission:
         is released when the job has really stopped, never before.
         """
         if not self._slots.acquire(blocking=False):
-            raise ServiceError(
-                503,
-                "busy",
-                f"all {self.workers} planning workers are busy; retry in {RETRY_AFTER_S} s",
-                headers={"Retry-After": str(RETRY_AFTER_S)},
-            )
+            raise self.busy_error()
         cancel = threading.Event()
         deadline = Deadline(self.timeout, cancel=cancel)
         with self._lock:
@@ -155,3 +167,65 @@ class Admission:
             for cancel in self._running:
                 cancel.set()
         self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class PlanningGate:
+    """ASGI layer: ``POST /plan`` gets 503 ``busy`` before its body is read or parsed
+    when every planning worker is busy, so a flood of refused plans costs the event loop
+    almost nothing (a refusal here costs no JSON parsing, no validation, no hashing).
+
+    The route refuses again if the pool filled in between; a plan already computed is
+    not served from the store while the pool is full (its id is only known after
+    parsing).
+    """
+
+    def __init__(self, app: ASGIApp, admission: Callable[[], Admission]) -> None:
+        self.app = app
+        self.admission = admission
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if (
+            scope["type"] == "http"
+            and scope.get("method") == "POST"
+            and scope.get("path") == "/plan"
+            and self.admission().full
+        ):
+            refusal = self.admission().busy_error()
+            body = orjson.dumps(error_body(refusal.code, refusal.detail, refusal.argument))
+            headers = [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+                (b"cache-control", b"no-store"),
+                *((k.lower().encode(), v.encode()) for k, v in refusal.headers.items()),
+            ]
+            await send({"type": "http.response.start", "status": 503, "headers": headers})
+            await send({"type": "http.response.body", "body": body})
+            return
+        await self.app(scope, receive, send)
+
+
+class AdmissionSlot:
+    """An app's :class:`Admission`, built from its settings at first use and replaced
+    after a shutdown (an app served again gets a fresh pool)."""
+
+    def __init__(self, settings: Callable[[], Settings]) -> None:
+        self._settings = settings
+        self._lock = threading.Lock()
+        self._admission: Admission | None = None
+
+    def get(self) -> Admission:
+        """The pool, built if needed."""
+        with self._lock:
+            if self._admission is None:
+                s = self._settings()
+                self._admission = Admission(
+                    s.planning_workers, timeout=s.request_timeout, timeout_memory=s.timeout_memory
+                )
+            return self._admission
+
+    def shutdown(self) -> None:
+        """Cancel the running plans and drop the pool."""
+        with self._lock:
+            admission, self._admission = self._admission, None
+        if admission is not None:
+            admission.shutdown()

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import AsyncIterator, Callable
 from importlib.resources import files
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from service.admission import AdmissionSlot, PlanningGate
 from service.errors import register_error_handlers
 from service.headers import SecurityHeaders, page_csp
 from service.limits import BodySizeLimit
@@ -148,6 +150,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.openapi = openapi  # type: ignore[method-assign]
     app.add_middleware(_PathCors, settings=resolve)
     app.add_middleware(_LazyBodyLimit, settings=resolve)
+    slot = AdmissionSlot(resolve)
+    app.state.admission = slot
+    app.add_middleware(PlanningGate, admission=slot.get)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        yield
+        slot.shutdown()  # running plans stop at their next deadline check
+
+    app.router.lifespan_context = lifespan
     build_stack = app.build_middleware_stack
     # Outside every other layer, ServerErrorMiddleware's 500s included.
     app.build_middleware_stack = lambda: SecurityHeaders(build_stack())  # type: ignore[method-assign]

@@ -18,7 +18,7 @@ from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
 from planner.core.deadline import Deadline, check
-from service.admission import Admission
+from service.admission import Admission, AdmissionSlot
 from service.errors import ServiceError, error_body
 from service.planning import (
     canonical_json,
@@ -243,14 +243,11 @@ def get_store(settings: SettingsDep) -> PlanStore:
 StoreDep = Annotated[PlanStore, Depends(get_store)]
 
 
-@lru_cache(maxsize=8)
-def _admission(workers: int | None, timeout: float, memory: float) -> Admission:
-    return Admission(workers, timeout=timeout, timeout_memory=memory)
-
-
-def get_admission(settings: SettingsDep) -> Admission:
-    """The planning pool configured by ``settings`` (one per process and configuration)."""
-    return _admission(settings.planning_workers, settings.request_timeout, settings.timeout_memory)
+def get_admission(request: Request) -> Admission:
+    """The app's planning pool (see :class:`service.admission.AdmissionSlot`)."""
+    slot = request.app.state.admission
+    assert isinstance(slot, AdmissionSlot)
+    return slot.get()
 
 
 AdmissionDep = Annotated[Admission, Depends(get_admission)]
