@@ -26,6 +26,11 @@ each message's JSON is one ``%`` formatting of a template, and each float of the
 points is written once though the scene shows it twice. What remains is mostly
 ``float.__repr__`` itself and zstd.
 
+Memory: the file is written as it is made, a block of samples (every channel's
+messages) at a time, each chunk compressed into the one output buffer as soon as it is
+full; a log's peak is about its size plus one block and one chunk (the arm's largest
+log, 33 MiB, peaks at about 42 MiB where materialising every message took 500 MiB).
+
 ``service/foxglove_schemas/SceneUpdate.json`` is the official schema of npm
 ``@foxglove/schemas`` 2.1.0 (``require("@foxglove/schemas/jsonschema").SceneUpdate``
 written as ``JSON.stringify(schema, null, 2)``: this release ships the schemas as
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import functools
 import importlib.resources
+import io
 import itertools
 import json
 import re
@@ -54,7 +60,6 @@ from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Header,
@@ -197,20 +202,11 @@ def write_plan_log(
     request_bytes = _canonical_json(request, "request").encode()
     plan_metadata = _metadata(metadata)
 
-    ns = np.rint(times * NS_PER_S).astype(np.uint64)
-    secs: list[int] = (ns // NS_PER_S).tolist()
-    nsecs: list[int] = (ns % NS_PER_S).tolist()
-
-    payloads = []
-    for channel in channels:
-        check(deadline, "the log")
-        payloads.append(channel.messages(secs, nsecs))
     return _encode(
         request=request_bytes,
         metadata=plan_metadata,
         channels=channels,
-        payloads=payloads,
-        log_times=ns,
+        log_times=np.rint(times * NS_PER_S).astype(np.uint64),
         deadline=deadline,
     )
 
@@ -218,19 +214,27 @@ def write_plan_log(
 @dataclass(frozen=True)
 class _Channel:
     """One channel to write: its topic, schema, and its messages as a printf template
-    (``timestamp`` sec and nsec first, then the floats) with one column per float, of
-    floats or of their ``float.__repr__`` text."""
+    (``timestamp`` sec and nsec first, then the floats) with one column of values per
+    float; with ``as_text_twice`` the template takes each column's ``float.__repr__``
+    text, all of them once and then all of them again."""
 
     topic: str
     schema_name: str
     schema: bytes
     template: str
-    columns: Sequence[list[float] | list[str]]
+    columns: Sequence[NDArray[np.float64]]
+    as_text_twice: bool = False
 
-    def messages(self, secs: list[int], nsecs: list[int]) -> list[bytes]:
-        """Every sample's JSON message, encoded."""
+    def messages(self, secs: list[int], nsecs: list[int], start: int) -> list[bytes]:
+        """The JSON messages, encoded, of samples ``start`` to ``start + len(secs)``."""
+        stop = start + len(secs)
+        columns: list[list[float]] | list[list[str]]
+        columns = [column[start:stop].tolist() for column in self.columns]
+        if self.as_text_twice:
+            texts = [list(map(float.__repr__, column)) for column in columns]
+            columns = texts + texts
         template = self.template
-        return [(template % row).encode() for row in zip(secs, nsecs, *self.columns, strict=True)]
+        return [(template % row).encode() for row in zip(secs, nsecs, *columns, strict=True)]
 
 
 def _times(t: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -252,7 +256,7 @@ def _series_channel(topic: str, fields: Mapping[str, NDArray[np.float64]], n: in
         )
     if not fields:
         raise ValueError(f"series[{topic!r}]: expected at least one field")
-    columns: list[list[float]] = []
+    columns: list[NDArray[np.float64]] = []
     for field, values in fields.items():
         where = f"series[{topic!r}][{field!r}]"
         if _FIELD.fullmatch(field) is None or field == _TIMESTAMP_FIELD:
@@ -261,7 +265,7 @@ def _series_channel(topic: str, fields: Mapping[str, NDArray[np.float64]], n: in
         if array.shape != (n,):
             raise ValueError(f"{where}: expected shape ({n},), got {array.shape}")
         _check_finite(array, where)
-        columns.append(array.tolist())
+        columns.append(array)
     name = "holoplan." + "".join(word.capitalize() for word in re.split(r"[/_]", topic) if word)
     schema = {
         "title": name,
@@ -328,14 +332,14 @@ def _scene_channel(
     message = {"deletions": [], "entities": entities}
     # Each sample's (x, y) pairs, flattened, written once and used twice: for the
     # spheres, then for the line.
-    texts = [list(map(float.__repr__, column)) for column in points.reshape(n, 2 * k).T.tolist()]
-    columns = texts + texts
+    flat = points.reshape(n, 2 * k)
     return _Channel(
         topic=SCENE_TOPIC,
         schema_name=SCENE_SCHEMA_NAME,
         schema=_scene_update_schema(),
         template=_template(message),
-        columns=columns,
+        columns=[flat[:, j] for j in range(2 * k)],
+        as_text_twice=True,
     )
 
 
@@ -429,6 +433,18 @@ def _check_finite(array: NDArray[np.float64], where: str) -> None:
 # of a log with thousands of messages, is done in numpy instead of one Python call per
 # field: message records and message indexes are packed as structured arrays. The rare
 # records are encoded by ``mcap.records``.
+#
+# Memory: the messages are made BLOCK_SAMPLES samples at a time (every channel's), cut
+# into the chunks they fill, and dropped once those chunks are compressed into the
+# output; only the open chunk's records wait for the next block. So a log's peak is its
+# output plus about one block and one chunk, whatever its length. Where the chunks are
+# cut depends on the record sizes only, never on the blocks: BLOCK_SAMPLES changes no
+# byte of the file.
+
+BLOCK_SAMPLES = 512
+"""Samples whose messages (every channel's) are made at a time. Bounds the memory of a
+log beyond its output: ~1.3 MB of records per block for the arm, ~2.5 MB in all with
+the values and texts they are formatted from; fewer samples only add per-block calls."""
 
 _MESSAGE_HEADER = np.dtype(
     [
@@ -447,6 +463,11 @@ _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 """One entry of a MessageIndex record: a message's log time and offset in its chunk."""
 _MESSAGE_INDEX_START = struct.Struct("<BQHI")
 """A MessageIndex record up to its entries: opcode, length, channel id, entries' bytes."""
+_CHUNK_START = struct.Struct(f"<BQQQQII{len(COMPRESSION_NAME)}sQ")
+"""A Chunk record up to its compressed records: opcode, length, start and end times,
+uncompressed size and CRC, the compression's name (length-prefixed), records' bytes."""
+_CHUNK_FIELDS_SIZE = _CHUNK_START.size - 9
+"""Bytes of a Chunk record's fields before its compressed records."""
 _FOOTER_START = struct.Struct("<BQQQ")
 """A Footer record up to its CRC, which covers these bytes too."""
 _FOOTER_FIELDS_SIZE = 8 + 8 + 4
@@ -458,14 +479,13 @@ def _encode(
     request: bytes,
     metadata: dict[str, str],
     channels: Sequence[_Channel],
-    payloads: Sequence[list[bytes]],
     log_times: NDArray[np.uint64],
     deadline: Deadline | None = None,
 ) -> bytes:
     """The MCAP file: one message per channel and sample, samples in time order.
 
-    ``payloads[c][i]`` is the message of channel ``c`` (id ``c + 1``, schema id
-    ``c + 1``) at sample ``i``, logged and published at ``log_times[i]`` ns with
+    The message of channel ``c`` (id ``c + 1``, schema id ``c + 1``) at sample ``i`` is
+    ``channels[c].messages``'s, logged and published at ``log_times[i]`` ns with
     sequence number ``i``.
     """
     out = _Output()
@@ -512,22 +532,21 @@ def _encode(
         )
         definitions += _record(schemas[-1]) + _record(channel_records[-1])
 
-    messages = _Messages(payloads, log_times)
-    chunk_indexes = []
-    for start, stop in messages.chunks(len(definitions)):
-        check(deadline, "the log")
-        chunk_indexes.append(
-            _write_chunk(out, messages, start, stop, bytes(definitions) if start == 0 else b"")
-        )
+    chunks = _Chunks(out, bytes(definitions), len(channels), deadline)
+    if channels:
+        for start in range(0, log_times.size, BLOCK_SAMPLES):
+            check(deadline, "the log")
+            chunks.add(_Block(channels, log_times, start, start + BLOCK_SAMPLES))
+    chunks.finish()
     out.add(_record(DataEnd(data_section_crc=out.crc)))
 
     statistics = Statistics(
-        message_count=messages.count,
+        message_count=log_times.size * len(channels),
         schema_count=len(schemas),
         channel_count=len(channel_records),
         attachment_count=1,
         metadata_count=1,
-        chunk_count=len(chunk_indexes),
+        chunk_count=len(chunks.indexes),
         message_start_time=int(log_times.min()),
         message_end_time=int(log_times.max()),
         channel_message_counts=dict.fromkeys(range(1, len(channels) + 1), log_times.size),
@@ -539,7 +558,7 @@ def _encode(
         (Opcode.SCHEMA, schemas),
         (Opcode.CHANNEL, channel_records),
         (Opcode.STATISTICS, [statistics]),
-        (Opcode.CHUNK_INDEX, chunk_indexes),
+        (Opcode.CHUNK_INDEX, chunks.indexes),
         (Opcode.ATTACHMENT_INDEX, [attachment_index]),
         (Opcode.METADATA_INDEX, [metadata_index]),
     ):
@@ -558,78 +577,77 @@ def _encode(
         Opcode.FOOTER, _FOOTER_FIELDS_SIZE, summary_start, summary_offset_start
     )
     summary_crc = zlib.crc32(footer_start, zlib.crc32(summary))
-    out.add(bytes(summary))
+    out.add(summary)
     out.add(footer_start + struct.pack("<I", summary_crc))
     out.add(MCAP_MAGIC)
     return out.getvalue()
 
 
 class _Output:
-    """The file being written, its length and the CRC of what was added so far."""
+    """The file being written, its length and the CRC of what was added so far.
+
+    One growing buffer: ``getvalue`` hands it over as the file without a copy (CPython's
+    ``BytesIO`` shares its buffer with the first ``getvalue``), so the file is never
+    held twice.
+    """
 
     def __init__(self) -> None:
-        self._parts: list[bytes] = []
+        self._file = io.BytesIO()
         self.offset = 0
         """Bytes written so far, B."""
         self.crc = 0
         """CRC-32 of the bytes written so far (the data section's, before DataEnd)."""
 
-    def add(self, data: bytes) -> int:
+    def add(self, data: bytes | bytearray) -> int:
         """Append ``data``; its offset in the file."""
         offset = self.offset
-        self._parts.append(data)
+        self._file.write(data)
         self.offset += len(data)
         self.crc = zlib.crc32(data, self.crc)
         return offset
 
     def getvalue(self) -> bytes:
-        """The whole file."""
-        return b"".join(self._parts)
+        """The whole file; nothing may be added after."""
+        value = self._file.getvalue()
+        self._file.close()
+        return value
 
 
-class _Messages:
-    """Every message record of the file, in file order: sample-major, channel-minor, so
-    that streaming readers see the messages in log-time order.
+class _Block:
+    """The message records of samples ``start:stop`` (clipped to the log), in file
+    order: sample-major, channel-minor, so that streaming readers see the messages in
+    log-time order.
 
-    Offsets (``starts``, ``ends``) are in bytes from the first record, as if all the
+    Offsets (``starts``, ``ends``) are in bytes from the block's first record, as if its
     records were written back to back.
     """
 
-    def __init__(self, payloads: Sequence[list[bytes]], log_times: NDArray[np.uint64]) -> None:
-        self.n_channels = len(payloads)
+    def __init__(
+        self, channels: Sequence[_Channel], log_times: NDArray[np.uint64], start: int, stop: int
+    ) -> None:
+        times = log_times[start:stop]
+        samples = times.size
+        secs: list[int] = (times // NS_PER_S).tolist()
+        nsecs: list[int] = (times % NS_PER_S).tolist()
+        payloads = [channel.messages(secs, nsecs, start) for channel in channels]
         self.data: list[bytes] = list(itertools.chain.from_iterable(zip(*payloads, strict=True)))
+        del payloads
         self.count = len(self.data)
+        n_channels = len(channels)
         sizes = np.fromiter(map(len, self.data), dtype=np.uint64, count=self.count)
         header = np.empty(self.count, dtype=_MESSAGE_HEADER)
         header["opcode"] = Opcode.MESSAGE
         header["length"] = sizes + _MESSAGE_FIELDS_SIZE
-        header["channel_id"] = np.tile(
-            np.arange(1, self.n_channels + 1, dtype=np.uint16), log_times.size
+        header["channel_id"] = np.tile(np.arange(1, n_channels + 1, dtype=np.uint16), samples)
+        header["sequence"] = np.repeat(
+            np.arange(start, start + samples, dtype=np.uint32), n_channels
         )
-        header["sequence"] = np.repeat(np.arange(log_times.size, dtype=np.uint32), self.n_channels)
-        header["log_time"] = np.repeat(log_times, self.n_channels)
+        header["log_time"] = np.repeat(times, n_channels)
         header["publish_time"] = header["log_time"]
         self.header = header
         record_sizes = sizes + np.uint64(_MESSAGE_HEADER.itemsize)
         self.ends: NDArray[np.uint64] = np.cumsum(record_sizes, dtype=np.uint64)
         self.starts: NDArray[np.uint64] = self.ends - record_sizes
-
-    def chunks(self, definitions_size: int) -> list[tuple[int, int]]:
-        """Record ranges ``(start, stop)`` of the chunks, cut where mcap's writer cuts them.
-
-        The writer closes a chunk after the message that takes its uncompressed size
-        past CHUNK_SIZE; the first chunk also holds the schemas and channels
-        (``definitions_size`` bytes, before the first message).
-        """
-        ranges: list[tuple[int, int]] = []
-        start, opening = 0, definitions_size
-        while start < self.count:
-            limit = int(self.starts[start]) + CHUNK_SIZE - opening
-            last = max(start, int(np.searchsorted(self.ends, limit, side="right")))
-            stop = min(last + 1, self.count)
-            ranges.append((start, stop))
-            start, opening = stop, 0
-        return ranges
 
     def records(self, start: int, stop: int) -> bytes:
         """Records ``start:stop``, concatenated."""
@@ -641,53 +659,110 @@ class _Messages:
         return b"".join(parts)
 
 
-def _write_chunk(
-    out: _Output, messages: _Messages, start: int, stop: int, opening: bytes
-) -> ChunkIndex:
-    """Write one chunk (``opening``, then records ``start:stop``) and its message indexes."""
-    records = opening + messages.records(start, stop)
-    # A compressor per chunk: ZstdCompressor objects must not be shared between threads.
-    compressed = zstandard.ZstdCompressor(level=COMPRESSION_LEVEL).compress(records)
-    times = messages.header["log_time"][start:stop]
-    chunk = _record(
-        Chunk(
-            compression=COMPRESSION_NAME,
-            data=compressed,
-            message_start_time=int(times.min()),
-            message_end_time=int(times.max()),
-            uncompressed_crc=zlib.crc32(records),
-            uncompressed_size=len(records),
-        )
-    )
-    chunk_start = out.add(chunk)
-    # Message offsets are relative to the chunk's records; the opening comes first.
-    offsets = messages.starts[start:stop] - messages.starts[start] + np.uint64(len(opening))
-    ids = messages.header["channel_id"][start:stop]
-    index_offsets: dict[int, int] = {}
-    index_start = out.offset
-    for channel_id in dict.fromkeys(ids[: messages.n_channels].tolist()):
-        mine = ids == channel_id
-        entries = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
-        entries["log_time"] = times[mine]
-        entries["offset"] = offsets[mine]
-        body = entries.tobytes()
-        index_offsets[channel_id] = out.add(
-            _MESSAGE_INDEX_START.pack(
-                Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)
+class _Chunks:
+    """The chunks of the file, written to ``out`` as blocks of messages fill them, each
+    followed by its message indexes; the first opens with the schemas and channels.
+
+    Chunks are cut where mcap's writer cuts them: a chunk is closed after the message
+    that takes its uncompressed size (opening included) past CHUNK_SIZE.
+    """
+
+    def __init__(
+        self, out: _Output, opening: bytes, n_channels: int, deadline: Deadline | None
+    ) -> None:
+        self._out = out
+        self._n_channels = n_channels
+        self._deadline = deadline
+        self._parts: list[bytes] = [opening]
+        """The open chunk's uncompressed records so far."""
+        self._size = len(opening)
+        """Their bytes, B."""
+        self._times: list[NDArray[np.uint64]] = []
+        self._ids: list[NDArray[np.uint16]] = []
+        self._offsets: list[NDArray[np.uint64]] = []
+        """Log times, channel ids and offsets in the chunk of its messages so far."""
+        self.indexes: list[ChunkIndex] = []
+        """The index of each chunk written."""
+
+    def add(self, block: _Block) -> None:
+        """Add the block's messages, writing every chunk they fill."""
+        first = 0
+        while first < block.count:
+            # The first message whose end takes the open chunk past CHUNK_SIZE closes it.
+            limit = max(0, CHUNK_SIZE - self._size + int(block.starts[first]))
+            last = max(first, int(np.searchsorted(block.ends, limit, side="right")))
+            stop = min(last + 1, block.count)
+            self._offsets.append(
+                block.starts[first:stop] - block.starts[first] + np.uint64(self._size)
             )
-            + body
+            self._times.append(block.header["log_time"][first:stop])
+            self._ids.append(block.header["channel_id"][first:stop])
+            self._parts.append(block.records(first, stop))
+            self._size += int(block.ends[stop - 1] - block.starts[first])
+            if last < block.count:
+                self._write()
+            first = stop
+
+    def finish(self) -> None:
+        """Write the open chunk, if it holds any message."""
+        if self._times:
+            self._write()
+
+    def _write(self) -> None:
+        """Write the open chunk and its message indexes, and open a new one."""
+        check(self._deadline, "the log")
+        out = self._out
+        records = b"".join(self._parts)
+        self._parts = []
+        times = np.concatenate(self._times)
+        ids = np.concatenate(self._ids)
+        offsets = np.concatenate(self._offsets)
+        self._size, self._times, self._ids, self._offsets = 0, [], [], []
+        # A compressor per chunk: ZstdCompressor objects must not be shared between threads.
+        compressed = zstandard.ZstdCompressor(level=COMPRESSION_LEVEL).compress(records)
+        start_time, end_time = int(times.min()), int(times.max())
+        chunk_start = out.add(
+            _CHUNK_START.pack(
+                Opcode.CHUNK,
+                _CHUNK_FIELDS_SIZE + len(compressed),
+                start_time,
+                end_time,
+                len(records),
+                zlib.crc32(records),
+                len(COMPRESSION_NAME),
+                COMPRESSION_NAME.encode(),
+                len(compressed),
+            )
         )
-    return ChunkIndex(
-        message_start_time=int(times.min()),
-        message_end_time=int(times.max()),
-        chunk_start_offset=chunk_start,
-        chunk_length=len(chunk),
-        message_index_offsets=index_offsets,
-        message_index_length=out.offset - index_start,
-        compression=COMPRESSION_NAME,
-        compressed_size=len(compressed),
-        uncompressed_size=len(records),
-    )
+        out.add(compressed)
+        chunk_length = out.offset - chunk_start
+        index_offsets: dict[int, int] = {}
+        index_start = out.offset
+        for channel_id in dict.fromkeys(ids[: self._n_channels].tolist()):
+            mine = ids == channel_id
+            entries = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
+            entries["log_time"] = times[mine]
+            entries["offset"] = offsets[mine]
+            body = entries.tobytes()
+            index_offsets[channel_id] = out.add(
+                _MESSAGE_INDEX_START.pack(
+                    Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)
+                )
+                + body
+            )
+        self.indexes.append(
+            ChunkIndex(
+                message_start_time=start_time,
+                message_end_time=end_time,
+                chunk_start_offset=chunk_start,
+                chunk_length=chunk_length,
+                message_index_offsets=index_offsets,
+                message_index_length=out.offset - index_start,
+                compression=COMPRESSION_NAME,
+                compressed_size=len(compressed),
+                uncompressed_size=len(records),
+            )
+        )
 
 
 def _record(record: Any) -> bytes:
