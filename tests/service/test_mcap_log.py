@@ -10,6 +10,7 @@ import math
 import os
 import shutil
 import subprocess
+import tracemalloc
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,9 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
+from planner.core.deadline import Deadline
+from planner.errors import CancelledError
+from service import mcap_log
 from service.mcap_log import CHUNK_SIZE, COMPRESSION_LEVEL, write_plan_log
 
 from .conftest import mcap_doctor, pymcap_cli
@@ -407,6 +411,70 @@ def test_different_inputs_give_different_bytes(log: bytes) -> None:
         changed["series"]["/torques"]["tau2"][-1], np.inf
     )
     assert write_plan_log(**changed) != log
+
+
+# --- streaming ------------------------------------------------------------------------
+
+OBSTACLE = np.array([[0.5, 0.5], [0.7, 0.5], [0.7, 0.7], [0.5, 0.7]])
+
+
+def test_block_size_changes_no_byte(monkeypatch: pytest.MonkeyPatch) -> None:
+    n = 12_001
+    arguments = {**make_inputs(n=n, seed=7), "outlines": [OBSTACLE]}
+    streamed = write_plan_log(**arguments)
+    chunks = [
+        r
+        for r in StreamReader(io.BytesIO(streamed), emit_chunks=True).records
+        if isinstance(r, Chunk)
+    ]
+    assert len(chunks) > 4  # chunks span blocks, and blocks close chunks part-way
+    assert n > mcap_log.BLOCK_SAMPLES
+    for block in (1, 7, 1000, n):  # n: every message made at once, as before streaming
+        monkeypatch.setattr(mcap_log, "BLOCK_SAMPLES", block)
+        assert write_plan_log(**arguments) == streamed, f"BLOCK_SAMPLES={block}"
+
+
+def test_largest_arm_log_peaks_near_its_own_size() -> None:
+    # The service's largest plan: the arm at 10 kHz for 10 s, every channel of
+    # service.planning's log (random values, which print long and compress badly).
+    arguments = {**make_inputs(n=100_001, seed=5), "outlines": [OBSTACLE]}
+    tracemalloc.start()
+    try:
+        log = write_plan_log(**arguments)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(log) > 30 * 2**20
+    # ~6 MiB beyond the file itself when measured; materialising every message took
+    # ~470 MiB beyond it.
+    assert peak - len(log) < 24 * 2**20, (peak, len(log))
+
+
+class CountingDeadline(Deadline):
+    __slots__ = ("checks", "limit")
+
+    def __init__(self, limit: int) -> None:
+        super().__init__()
+        self.checks = 0
+        self.limit = limit
+
+    def check(self, what: str) -> None:
+        self.checks += 1
+        if self.checks > self.limit:
+            raise CancelledError(f"{what}: cancelled by the caller")
+
+
+def test_deadline_is_checked_per_block_and_chunk() -> None:
+    n = 3001
+    arguments = make_inputs(n=n, seed=n)
+    counting = CountingDeadline(limit=10**9)
+    data = write_plan_log(**arguments, deadline=counting)
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    assert summary is not None
+    blocks = -(-n // mcap_log.BLOCK_SAMPLES)
+    assert counting.checks == blocks + len(summary.chunk_indexes)
+    with pytest.raises(CancelledError, match="the log"):
+        write_plan_log(**arguments, deadline=CountingDeadline(limit=2))
 
 
 # --- rejection ------------------------------------------------------------------------
