@@ -559,6 +559,17 @@ def _log(request: Request, solution: Solution, response: Response, deadline: Dea
     )
 
 
+def drawing(request: Request, q: FloatArray) -> tuple[FloatArray | None, list[FloatArray]]:
+    """What a figure of an arm plan draws beside its samples: the arm's points at the
+    joint angles ``q`` (N, 3) (base, joint 2, joint 3, centre of percussion, tip; shape
+    (N, 5, 2), m) and the obstacles' outlines ((M, 2) each, m); (None, []) for the
+    chained form."""
+    if not isinstance(request, s.ManipulatorRequest):
+        return None, []
+    outlines = [outline(_obstacle(o), CIRCLE_OUTLINE_POINTS) for o in request.obstacles]
+    return arm_points(_arm(request.arm), q), outlines
+
+
 # ---------------------------------------------------------------------------- entry
 
 
