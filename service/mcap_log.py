@@ -442,9 +442,9 @@ def _check_finite(array: NDArray[np.float64], where: str) -> None:
 # byte of the file.
 
 BLOCK_SAMPLES = 512
-"""Samples whose messages (every channel's) are made at a time. Bounds the memory of a
-log beyond its output: ~1.3 MB of records per block for the arm, ~2.5 MB in all with
-the values and texts they are formatted from; fewer samples only add per-block calls."""
+"""Samples whose messages (every channel's) are made at a time: ~1.4 MB of records for
+the arm. The 100,001-sample arm log peaks (tracemalloc) 8.6 MiB above its own 33 MiB
+with it, 7.5 MiB with 128 and 15.8 MiB with 4096, in the same time."""
 
 _MESSAGE_HEADER = np.dtype(
     [
