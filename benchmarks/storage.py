@@ -4,9 +4,10 @@
 
 Prints (writes nothing under docs/) the time of ``service.mcap_log.write_plan_log`` on
 the service's own inputs (captured from ``service.planning`` for the Section 4 arm at
-100 Hz and case A at 100 Hz and 1 kHz), the zstd level trade-off, and the time of one
-``PlanStore.put`` of a case-A-sized plan into stores already holding 0, 1000 and 5000
-plans, unbounded and at the bound (every put evicts). With ``--against REV`` the same is
+100 Hz and case A at 100 Hz and 1 kHz), the time and tracemalloc peak of the largest
+log the service accepts (the arm at 10 kHz for 10 s), the zstd level trade-off, and the
+time of one ``PlanStore.put`` of a case-A-sized plan into stores already holding 0, 1000
+and 5000 plans, unbounded and at the bound (every put evicts). With ``--against REV`` the same is
 measured, interleaved round by round, for ``service/mcap_log.py`` and
 ``service/store.py`` as they were at git revision REV, and the per-round ratios'
 medians are reported (the machine is shared: only same-run ratios mean much).
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import gc
 import hashlib
 import importlib.util
 import io
@@ -26,6 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tracemalloc
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
@@ -38,6 +41,10 @@ REPO = Path(__file__).resolve().parent.parent
 
 LOG_CASES = (("arm", 100.0), ("A", 100.0), ("A", 1000.0))
 """(case, sample rate Hz) of the logs timed."""
+LARGEST_LOG = ("arm", 10_000.0, 10.0)
+"""(case, sample rate Hz, duration s) of the largest log: 100,001 samples, the bound."""
+LARGEST_ROUNDS = 3
+"""Timed rounds of the largest log per version (a call takes seconds)."""
 ZSTD_LEVELS = (-1, 1, 3, 6)
 """zstd levels compared (3 is the zstandard library's default, used before)."""
 STORE_SIZES = (0, 1000, 5000)
@@ -68,11 +75,13 @@ def _module_at(revision: str, path: str, name: str) -> ModuleType:
     return module
 
 
-def _log_inputs(case_name: str, rate: float) -> dict[str, Any]:
+def _log_inputs(case_name: str, rate: float, duration: float | None = None) -> dict[str, Any]:
     """The arguments ``service.planning`` passes to write_plan_log for this case."""
+    from pydantic import TypeAdapter
+
     from service import planning
     from service.mcap_log import write_plan_log
-    from service.schemas import ChainedFormRequest, ManipulatorRequest
+    from service.schemas import PlanRequest
     from service.settings import Settings
 
     case = {c.name: c for c in CASES}[case_name]
@@ -85,15 +94,14 @@ def _log_inputs(case_name: str, rate: float) -> dict[str, Any]:
 
     setattr(planning, "write_plan_log", capture)  # noqa: B010
     try:
-        body = case.request(sample_rate=rate)
-        if case.is_arm:
-            arm = ManipulatorRequest.model_validate(body)
-            planning.plan_manipulator(arm, Settings(), planning.plan_id(arm))
-        else:
-            chained = ChainedFormRequest.model_validate(body)
-            planning.plan_chained(chained, Settings(), planning.plan_id(chained))
+        body = case.request(sample_rate=rate, duration=duration)
+        request: Any = TypeAdapter(PlanRequest).validate_python(body)
+        with tempfile.TemporaryDirectory() as store:
+            settings = Settings(store_path=Path(store))
+            planning.plan_request(request, settings, planning.plan_id(request))
     finally:
         setattr(planning, "write_plan_log", real)  # noqa: B010
+    captured.pop("deadline", None)
     return captured
 
 
@@ -148,6 +156,7 @@ def bench_logs(baseline: ModuleType | None, rounds: int) -> None:
             f"| {name} {rate:g} Hz | {n} | {messages} | {before} | {_ms(result['new'].median)} "
             f"| {ratio} | {old_size}, {len(log)} |"
         )
+    bench_largest_log(baseline)
     print("\n## zstd level of the chunks (after; levels interleaved round by round)\n")
     print("| log | level | time (median) | time / level 3 | file bytes | chunk compression ratio |")
     print("|---|---|---|---|---|---|")
@@ -173,6 +182,46 @@ def bench_logs(baseline: ModuleType | None, rounds: int) -> None:
                 )
     finally:
         mcap_log.COMPRESSION_LEVEL = chosen
+
+
+def _peak(write: Callable[[], bytes]) -> tuple[int, int]:
+    """(tracemalloc peak during ``write()``, bytes it returned)."""
+    gc.collect()
+    tracemalloc.start()
+    try:
+        size = len(write())
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    return peak, size
+
+
+def bench_largest_log(baseline: ModuleType | None) -> None:
+    """Time and tracemalloc peak of the largest log the service writes."""
+    from service import mcap_log
+
+    name, rate, duration = LARGEST_LOG
+    arguments = _log_inputs(name, rate, duration)
+    versions = {"after": mcap_log.write_plan_log}
+    if baseline is not None:
+        versions = {"before": baseline.write_plan_log, **versions}
+    times: dict[str, list[float]] = {version: [] for version in versions}
+    for _ in range(LARGEST_ROUNDS):
+        for version, write in versions.items():
+            gc.collect()
+            t0 = time.perf_counter()
+            write(**arguments)
+            times[version].append(time.perf_counter() - t0)
+    n = len(arguments["t"])
+    print(f"\n## largest log: {name} {rate:g} Hz, {n} samples (rounds interleaved)\n")
+    print("| version | time (median of rounds) | file bytes | tracemalloc peak | peak - file |")
+    print("|---|---|---|---|---|")
+    for version, write in versions.items():
+        peak, size = _peak(functools.partial(write, **arguments))
+        print(
+            f"| {version} | {summarize(times[version]).median:.2f} s | {size} "
+            f"| {peak / 2**20:.1f} MiB | {(peak - size) / 2**20:.1f} MiB |"
+        )
 
 
 def _payload(pid: str, size: int) -> bytes:
