@@ -6,6 +6,8 @@ Layout, sharded by the first two hex characters of the plan id::
     root/.usage                     running total of the store's bytes (a cache, see below)
     root/ab/<id>.json               the response
     root/ab/<id>.mcap               the log (absent for a plan stored without one)
+    root/ab/<id>.figure.png         named artefacts (``ARTEFACT_NAMES``), added later by
+    root/ab/<id>.figure.svg           :meth:`PlanStore.put_artefact` (absent until then)
     root/ab/<id>.manifest.json      sha256 and size of each artefact: the commit marker
 
 A put writes every file of the plan to a temp file in its shard
@@ -64,6 +66,20 @@ and damage that bypasses the file system (bit rot on the medium, writes to the r
 device) changes no metadata, so it is found only when the remembered result expires,
 ``VERIFIED_TTL_S`` after the verification, or the process restarts.
 
+Named artefacts (the figures of a plan, rendered on first request): ``put_artefact``
+writes the artefact to a temp file and syncs it outside the lock; then, holding the
+lock, it reads the plan's current manifest, writes and syncs a new one that adds the
+artefact's sha256 and size, replaces the artefact and then the manifest (manifest last,
+as a put does) and updates the running total by the few files it replaced; the shard is
+fsynced before it returns. The manifest is synced under the lock (one small file, for
+a rare operation) so that no concurrent put or second artefact can be lost between
+reading the manifest and replacing it. A crash before it returns leaves either the old
+manifest (the new artefact unreferenced: counted, harmless, replaced by the next
+``put_artefact``) or the new one without the artefact's name (reported corrupt, as
+above). A damaged artefact raises CorruptPlanError; the plan's response and log are not
+affected. A put of the plan (re-POST) drops its named artefacts (they are rendered
+again); eviction and deletion remove them with the plan.
+
 Puts of the same id must carry identical bytes (plans are deterministic): the last
 replace wins. The store holds at most ``max_bytes`` (artefacts plus manifests) after
 each put, evicting least-recently-used plans; reads refresh recency.
@@ -87,7 +103,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any
 
 PLAN_ID_PATTERN = re.compile(r"^[0-9a-f]{64}$")
 """A plan id: the lowercase sha256 hex digest of the plan's canonical request."""
@@ -135,16 +151,34 @@ _READ_ATTEMPTS = 3
 _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
 """errno values meaning the disk or the quota is full."""
 
+ARTEFACT_NAMES = frozenset({"figure.png", "figure.svg"})
+"""Names of the artefacts :meth:`PlanStore.put_artefact` accepts (files ``<id>.<name>``)."""
+
 _SUFFIXES = ("json", "mcap", "manifest.json")
-"""A plan's files, ``<id>.<suffix>``, in the order they are replaced: manifest last."""
-_TEMP_KINDS = {"json": "json", "mcap": "mcap", "manifest.json": "manifest"}
+"""A plan's files written by a put, ``<id>.<suffix>``, in the order they are replaced:
+manifest last."""
+_ARTEFACT_SUFFIXES = tuple(sorted(ARTEFACT_NAMES))
+"""The suffixes of the named artefacts' files."""
+_ALL_SUFFIXES = ("json", "mcap", *_ARTEFACT_SUFFIXES, "manifest.json")
+"""Every file a plan can have, manifest last."""
+_TEMP_KINDS = {
+    "json": "json",
+    "mcap": "mcap",
+    "manifest.json": "manifest",
+    **{name: name.replace(".", "-") for name in _ARTEFACT_SUFFIXES},
+}
 """The kind in a temp file's name (``.<id>.<kind>.<random>.tmp``) for each suffix."""
 _SHARD_PATTERN = re.compile(r"^[0-9a-f]{2}$")
-_FILE_PATTERN = re.compile(r"^(?P<id>[0-9a-f]{64})\.(?P<kind>json|mcap|manifest\.json)$")
-_TEMP_PATTERN = re.compile(r"^\.[0-9a-f]{64}\.(?:json|mcap|manifest)\.\w+\.tmp$")
+_FILE_PATTERN = re.compile(
+    r"^(?P<id>[0-9a-f]{64})\.(?P<kind>json|mcap|figure\.png|figure\.svg|manifest\.json)$"
+)
+_TEMP_PATTERN = re.compile(
+    r"^\.[0-9a-f]{64}\.(?:json|mcap|figure-png|figure-svg|manifest)\.\w+\.tmp$"
+)
 _SHA256_PATTERN = re.compile(r"^[0-9a-f]{64}$")
 
-_Kind = Literal["response", "log"]
+_Kind = str
+"""What is read: ``"response"``, ``"log"`` or a name of ``ARTEFACT_NAMES``."""
 
 
 class StoreError(Exception):
@@ -172,7 +206,23 @@ class CorruptPlanError(StoreError):
 
 
 class StoreFullError(StoreError):
-    """The disk or the quota ran out (ENOSPC/EDQUOT) while storing a plan."""
+    """The store cannot take the plan now: the disk or the quota ran out (ENOSPC/EDQUOT),
+    or a shared store is out of memory; nothing of the put is left behind."""
+
+
+class StoreUnavailableError(StoreFullError):
+    """A shared store (Redis) cannot be reached, or did not answer in time.
+
+    A subclass of StoreFullError so that a caller that degrades on a full store (returns
+    the plan without storing it) degrades the same way when the store is down; readers
+    answer it with 503 ``store_unavailable``.
+    """
+
+
+def check_artefact_name(name: str) -> None:
+    """Raise ValueError unless ``name`` is one of ``ARTEFACT_NAMES``."""
+    if name not in ARTEFACT_NAMES:
+        raise ValueError(f"artefact name must be one of {sorted(ARTEFACT_NAMES)}; got {name!r}")
 
 
 def is_plan_id(value: str) -> bool:
@@ -222,16 +272,29 @@ class _Manifest:
     response: _Artefact
     log: _Artefact | None
     inode: int = 0
+    artefacts: dict[str, _Artefact] = field(default_factory=dict)
+    """The named artefacts (``ARTEFACT_NAMES``) stored with the plan so far."""
 
     def encode(self, plan_id: str) -> bytes:
-        """The manifest file's content."""
-        body = {
+        """The manifest file's content (``artefacts`` only when there are some, so a
+        plan's manifest without them is what it was before they existed)."""
+        body: dict[str, Any] = {
             "format": MANIFEST_FORMAT,
             "plan_id": plan_id,
             "response": self.response.to_json(),
             "log": None if self.log is None else self.log.to_json(),
         }
+        if self.artefacts:
+            body["artefacts"] = {n: a.to_json() for n, a in sorted(self.artefacts.items())}
         return json.dumps(body, sort_keys=True, separators=(",", ":")).encode("ascii")
+
+    def expected(self, kind: _Kind) -> _Artefact | None:
+        """The record of ``kind`` (response, log or an artefact's name); None if absent."""
+        if kind == "response":
+            return self.response
+        if kind == "log":
+            return self.log
+        return self.artefacts.get(kind)
 
     @classmethod
     def decode(cls, plan_id: str, content: bytes, inode: int) -> _Manifest | None:
@@ -250,7 +313,18 @@ class _Manifest:
         log = None if body["log"] is None else _Artefact.parse(body["log"])
         if body["log"] is not None and log is None:
             return None
-        return cls(response=response, log=log, inode=inode)
+        raw = body.get("artefacts", {})
+        if not isinstance(raw, dict) or not set(raw) <= ARTEFACT_NAMES:
+            return None
+        artefacts = {name: _Artefact.parse(value) for name, value in raw.items()}
+        if any(a is None for a in artefacts.values()):
+            return None
+        return cls(
+            response=response,
+            log=log,
+            inode=inode,
+            artefacts={n: a for n, a in artefacts.items() if a is not None},
+        )
 
 
 @dataclass
@@ -570,6 +644,8 @@ class PlanStore:
         """Eviction candidates from the last full scan, most recently used first."""
         self._verified = _Verified(VERIFIED_ENTRIES)
         """Artefacts found to match their manifest (see the module docstring)."""
+        self._full = False
+        """Whether the last put failed with a full disk (reported by :meth:`health`)."""
 
     @property
     def root(self) -> Path:
@@ -618,8 +694,10 @@ class PlanStore:
             # One directory fsync makes the three renames (and an old log's unlink)
             # durable; the put is acknowledged only after it.
             _fsync_dir(shard)
+            self._full = False
         except OSError as exc:
             if exc.errno in _FULL_ERRNOS:
+                self._full = True
                 raise StoreFullError(f"no space to store plan {plan_id}: {exc}") from exc
             raise
         finally:
@@ -671,7 +749,7 @@ class PlanStore:
         with self._locked() as locked:
             usage = locked.read_usage()
             manifest_path = self._path(plan_id, "manifest.json")
-            freed = sum(_size(self._path(plan_id, s)) for s in _SUFFIXES)
+            freed = sum(_size(self._path(plan_id, s)) for s in _ALL_SUFFIXES)
             try:
                 manifest_path.unlink()
             except FileNotFoundError:
@@ -679,11 +757,73 @@ class PlanStore:
             else:
                 existed = True
                 _fsync_dir(manifest_path.parent)
-            _unlink(self._path(plan_id, "json"))
-            _unlink(self._path(plan_id, "mcap"))
+            for suffix in _ALL_SUFFIXES[:-1]:
+                _unlink(self._path(plan_id, suffix))
             if usage is not None:
                 locked.write_usage(_Usage(total=max(0, usage.total - freed), puts=usage.puts))
         return existed
+
+    def put_artefact(self, plan_id: str, name: str, data: bytes) -> bool:
+        """Store a named artefact (``ARTEFACT_NAMES``) with a committed plan.
+
+        Whether it was stored: False if the plan is not committed (unknown or evicted).
+        Within the bound like every file (evicts other plans when over it); durable when
+        it returns (module docstring). Raises ValueError for an unknown name,
+        InvalidPlanIdError, StoreFullError when the disk is full.
+        """
+        _check_plan_id(plan_id)
+        check_artefact_name(name)
+        shard = self._shard(plan_id)
+        if self._load_manifest(plan_id) is None:
+            return False
+        temps: dict[str, Path] = {}
+        try:
+            fd = self._write_temp(shard, plan_id, name, data, temps)
+            try:
+                _sync_data(fd)
+            finally:
+                os.close(fd)
+            with self._locked() as locked:
+                manifest = self._load_manifest(plan_id)
+                if manifest is None:
+                    return False
+                artefacts = manifest.artefacts | {name: _Artefact.of(data)}
+                content = _Manifest(manifest.response, manifest.log, artefacts=artefacts).encode(
+                    plan_id
+                )
+                fd = self._write_temp(shard, plan_id, "manifest.json", content, temps)
+                try:
+                    _sync_data(fd)
+                finally:
+                    os.close(fd)
+                self._commit_artefact(locked, plan_id, name, len(data), content, temps)
+            _fsync_dir(shard)
+        except OSError as exc:
+            if exc.errno in _FULL_ERRNOS:
+                self._full = True
+                raise StoreFullError(f"no space to store {name} of plan {plan_id}: {exc}") from exc
+            raise
+        finally:
+            for temp in temps.values():
+                with contextlib.suppress(OSError):
+                    _unlink(temp)
+        return True
+
+    def get_artefact(self, plan_id: str, name: str) -> bytes | None:
+        """A named artefact of the plan; None if the plan or the artefact is not stored.
+
+        Raises CorruptPlanError if its bytes do not match the manifest (the plan's
+        response and log are unaffected), ValueError for an unknown name.
+        """
+        check_artefact_name(name)
+        return self._read(plan_id, name)
+
+    def health(self) -> tuple[bool, str | None, str | None]:
+        """(ok, code, detail): ``store_full`` while the last put of this object failed
+        with a full disk (cleared by the next put that succeeds); no file access."""
+        if self._full:
+            return False, "store_full", "the disk or quota of the plan store is full"
+        return True, None, None
 
     def stats(self) -> dict[str, int]:
         """``plans``: committed plans; ``bytes``: bytes the store counts against the bound.
@@ -733,7 +873,7 @@ class PlanStore:
         leaves it counting files that are there (its leftovers are removed by the next
         full scan) rather than missing them.
         """
-        old = sum(_size(self._path(plan_id, s)) for s in _SUFFIXES)
+        old = sum(_size(self._path(plan_id, s)) for s in _ALL_SUFFIXES)
         new = sum(len(data) for data in contents.values())
         usage = locked.read_usage()
         due = usage is None or not self._reconciled or usage.puts + 1 >= RECONCILE_PUTS
@@ -746,11 +886,40 @@ class PlanStore:
                     os.replace(temps.pop(suffix), self._path(plan_id, suffix))
             if "mcap" not in contents:
                 _unlink(self._path(plan_id, "mcap"))
+            for suffix in _ARTEFACT_SUFFIXES:  # the new manifest lists none
+                _unlink(self._path(plan_id, suffix))
         except BaseException:
             with contextlib.suppress(OSError):
                 locked.invalidate()
             raise
         if usage is None or due:
+            usage = self._reconcile(locked)
+        if usage.total > self._max_bytes:
+            self._evict(locked, usage, keep=plan_id)
+
+    def _commit_artefact(
+        self,
+        locked: _Locked,
+        plan_id: str,
+        name: str,
+        size: int,
+        manifest: bytes,
+        temps: dict[str, Path],
+    ) -> None:
+        """Replace the artefact, then the manifest; account; evict if over the bound."""
+        old = _size(self._path(plan_id, name)) + _size(self._path(plan_id, "manifest.json"))
+        usage = locked.read_usage()
+        if usage is not None and self._reconciled:
+            usage = _Usage(total=max(0, usage.total + size + len(manifest) - old), puts=usage.puts)
+            locked.write_usage(usage)
+        try:
+            os.replace(temps.pop(name), self._path(plan_id, name))
+            os.replace(temps.pop("manifest.json"), self._path(plan_id, "manifest.json"))
+        except BaseException:
+            with contextlib.suppress(OSError):
+                locked.invalidate()
+            raise
+        if usage is None or not self._reconciled:
             usage = self._reconcile(locked)
         if usage.total > self._max_bytes:
             self._evict(locked, usage, keep=plan_id)
@@ -805,12 +974,13 @@ class PlanStore:
         hashed again (module docstring).
         """
         _check_plan_id(plan_id)
-        path = self._path(plan_id, "json" if kind == "response" else "mcap")
+        suffix = {"response": "json", "log": "mcap"}.get(kind, kind)
+        path = self._path(plan_id, suffix)
         for _ in range(_READ_ATTEMPTS):
             manifest = self._load_manifest(plan_id)
             if manifest is None:
                 return None
-            expected = manifest.response if kind == "response" else manifest.log
+            expected = manifest.expected(kind)
             if expected is None:
                 return None
             try:
@@ -945,7 +1115,7 @@ class PlanStore:
             plan = _PlanFiles(
                 shard=self._shard(candidate.plan_id), manifest_mtime_ns=st.st_mtime_ns
             )
-            for suffix in ("json", "mcap"):
+            for suffix in _ALL_SUFFIXES[:-1]:
                 path = self._path(candidate.plan_id, suffix)
                 with contextlib.suppress(FileNotFoundError):
                     plan.sizes[path.name] = os.stat(path).st_size

@@ -916,3 +916,198 @@ def test_artefact_reads_are_clipped_and_checked(store: PlanStore) -> None:
         with pytest.raises(ValueError):
             artefact.read(-1, 1)
     artefact.close()  # idempotent
+
+
+# -- named artefacts (figures) ---------------------------------------------------------
+
+FIGURE = b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4
+"""Stand-in bytes of a rendered figure."""
+
+
+def figure_path(root: Path, pid: str, name: str = "figure.png") -> Path:
+    """Where a plan's named artefact is stored."""
+    return root / pid[:2] / f"{pid}.{name}"
+
+
+def test_artefact_round_trip_and_manifest(store: PlanStore, root: Path) -> None:
+    pid = plan_id("fig")
+    store.put(pid, response_of(pid), log_of(pid))
+    assert store.get_artefact(pid, "figure.png") is None
+    assert store.put_artefact(pid, "figure.png", FIGURE) is True
+    assert store.put_artefact(pid, "figure.svg", b"<svg/>") is True
+    assert store.get_artefact(pid, "figure.png") == FIGURE
+    assert store.get_artefact(pid, "figure.svg") == b"<svg/>"
+    manifest = json.loads(paths(root, pid)["manifest"].read_bytes())
+    assert manifest["artefacts"]["figure.png"] == {
+        "sha256": hashlib.sha256(FIGURE).hexdigest(),
+        "size": len(FIGURE),
+    }
+    assert store.get_response(pid) == response_of(pid)  # the rest is untouched
+    assert store.get_log(pid) == log_of(pid)
+    assert not temp_files(root)
+    # replacing an artefact keeps the other one
+    assert store.put_artefact(pid, "figure.png", FIGURE[::-1]) is True
+    assert store.get_artefact(pid, "figure.png") == FIGURE[::-1]
+    assert store.get_artefact(pid, "figure.svg") == b"<svg/>"
+
+
+def test_manifest_without_artefacts_is_unchanged(store: PlanStore, root: Path) -> None:
+    pid = plan_id("plain")
+    store.put(pid, b"{}", None)
+    assert "artefacts" not in json.loads(paths(root, pid)["manifest"].read_bytes())
+
+
+def test_artefact_of_unknown_plan_is_not_stored(store: PlanStore, root: Path) -> None:
+    pid = plan_id("nobody")
+    assert store.put_artefact(pid, "figure.png", FIGURE) is False
+    assert store.get_artefact(pid, "figure.png") is None
+    assert not all_files(root) - {root / ".lock", root / USAGE_NAME}
+
+
+@pytest.mark.parametrize("name", ["figure.jpg", "../x", "json", "manifest.json", ""])
+def test_unknown_artefact_names_are_refused(store: PlanStore, name: str) -> None:
+    pid = plan_id("names")
+    store.put(pid, b"{}", None)
+    with pytest.raises(ValueError, match="artefact name"):
+        store.put_artefact(pid, name, b"x")
+    with pytest.raises(ValueError, match="artefact name"):
+        store.get_artefact(pid, name)
+
+
+def test_artefact_of_malformed_id_is_refused(store: PlanStore) -> None:
+    with pytest.raises(InvalidPlanIdError):
+        store.put_artefact("../etc", "figure.png", b"x")
+    with pytest.raises(InvalidPlanIdError):
+        store.get_artefact("ABC", "figure.png")
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "delete"])
+def test_damaged_artefact_is_never_served(store: PlanStore, root: Path, damage: str) -> None:
+    pid = plan_id("bad-fig")
+    store.put(pid, response_of(pid), log_of(pid))
+    store.put_artefact(pid, "figure.png", FIGURE)
+    path = figure_path(root, pid)
+    if damage == "flip":
+        data = bytearray(path.read_bytes())
+        data[100] ^= 0x10
+        path.write_bytes(bytes(data))
+    elif damage == "truncate":
+        path.write_bytes(path.read_bytes()[:-1])
+    else:
+        path.unlink()
+    with pytest.raises(CorruptPlanError, match=pid):
+        PlanStore(root, max_bytes=BIG).get_artefact(pid, "figure.png")
+    assert store.get_response(pid) == response_of(pid)
+    assert store.get_log(pid) == log_of(pid)
+    # rendering it again repairs it
+    assert store.put_artefact(pid, "figure.png", FIGURE)
+    assert store.get_artefact(pid, "figure.png") == FIGURE
+
+
+def test_artefacts_are_counted_and_deleted_with_the_plan(store: PlanStore, root: Path) -> None:
+    pid = plan_id("count")
+    store.put(pid, response_of(pid), log_of(pid))
+    store.put_artefact(pid, "figure.png", FIGURE)
+    store.put_artefact(pid, "figure.svg", b"<svg/>")
+    on_disk = sum(p.stat().st_size for p in all_files(root) if p.parent != root)
+    assert store.stats() == {"plans": 1, "bytes": on_disk}
+    assert usage_total(root) == on_disk  # the running total, without a scan
+    assert store.delete(pid) is True
+    assert not figure_path(root, pid).exists()
+    assert not figure_path(root, pid, "figure.svg").exists()
+    assert store.stats() == {"plans": 0, "bytes": 0}
+    assert usage_total(root) == 0
+
+
+def test_re_put_drops_the_artefacts(store: PlanStore, root: Path) -> None:
+    pid = plan_id("re-put")
+    store.put(pid, response_of(pid), log_of(pid))
+    store.put_artefact(pid, "figure.png", FIGURE)
+    store.put(pid, response_of(pid), log_of(pid))
+    assert store.get_artefact(pid, "figure.png") is None
+    assert not figure_path(root, pid).exists()
+    assert usage_total(root) == store.stats()["bytes"]
+
+
+def test_artefacts_count_against_the_bound_and_are_evicted_with_their_plan(
+    tmp_path: Path, root: Path
+) -> None:
+    a, b, c = plan_id("ea"), plan_id("eb"), plan_id("ec")
+    one = plan_bytes(tmp_path, a)
+    s = PlanStore(root, max_bytes=3 * one + len(FIGURE) // 2)
+    for pid, age in ((a, 300), (b, 200)):
+        s.put(pid, response_of(pid), log_of(pid))
+        set_age(paths(root, pid)["manifest"], age)
+    s.put(c, response_of(c), log_of(c))
+    assert s.stats()["plans"] == 3
+    # The figure takes the store over the bound: the least recently used plan goes.
+    assert s.put_artefact(c, "figure.png", FIGURE)
+    assert s.get_response(a) is None
+    assert s.get_response(b) == response_of(b)
+    assert s.get_artefact(c, "figure.png") == FIGURE
+    assert s.stats()["bytes"] <= s.max_bytes
+    # Over the bound again: c, the only other plan, goes, and its figure with it.
+    assert s.put_artefact(b, "figure.svg", FIGURE)
+    assert s.get_response(c) is None
+    assert not figure_path(root, c).exists()
+    assert s.get_artefact(b, "figure.svg") == FIGURE
+    assert s.stats()["bytes"] <= s.max_bytes
+    assert usage_total(root) == s.stats()["bytes"]
+
+
+def test_reading_an_artefact_refreshes_recency(store: PlanStore, root: Path) -> None:
+    pid = plan_id("recent-fig")
+    store.put(pid, b"{}", None)
+    store.put_artefact(pid, "figure.svg", b"<svg/>")
+    set_age(paths(root, pid)["manifest"], 1000)
+    store.get_artefact(pid, "figure.svg")
+    assert time.time() - paths(root, pid)["manifest"].stat().st_mtime < 60
+
+
+def test_put_artefact_commits_manifest_last(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("order")
+    store.put(pid, b"{}", b"log")
+    replaced: list[str] = []
+    real = os.replace
+
+    def replace(src: Any, dst: Any) -> None:
+        replaced.append(Path(dst).name)
+        real(src, dst)
+
+    monkeypatch.setattr(service.store.os, "replace", replace)
+    store.put_artefact(pid, "figure.png", FIGURE)
+    assert replaced == [f"{pid}.figure.png", f"{pid}.manifest.json"]
+
+
+def test_a_killed_put_artefact_leaves_an_unreferenced_file_that_is_harmless(
+    store: PlanStore, root: Path
+) -> None:
+    pid = plan_id("killed")
+    store.put(pid, b"{}", b"log")
+    figure_path(root, pid).write_bytes(b"half a figure")  # renamed, manifest not yet
+    assert store.get_artefact(pid, "figure.png") is None  # not in the manifest
+    fresh = PlanStore(root, max_bytes=BIG)
+    assert fresh.put_artefact(pid, "figure.png", FIGURE)
+    assert fresh.get_artefact(pid, "figure.png") == FIGURE
+    assert usage_total(root) == fresh.stats()["bytes"]
+
+
+def test_health_reports_a_full_disk_until_a_put_succeeds(
+    store: PlanStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    assert store.health() == (True, None, None)
+    real = service.store._sync_data
+
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(service.store, "_sync_data", full)
+    with pytest.raises(StoreFullError):
+        store.put(plan_id("h"), b"{}", None)
+    ok, code, _ = store.health()
+    assert (ok, code) == (False, "store_full")
+    monkeypatch.setattr(service.store, "_sync_data", real)
+    store.put(plan_id("h"), b"{}", None)
+    assert store.health() == (True, None, None)
