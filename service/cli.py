@@ -246,7 +246,9 @@ def parse_request(body: bytes, settings: Settings) -> Request:
     if len(body) > settings.max_body_bytes:
         raise CliError("body_too_large", f"request body over {settings.max_body_bytes} bytes")
     if not body:
-        return _raise_schema([{"type": "missing", "loc": ("body",), "msg": "Field required"}])
+        return _raise_schema(
+            [{"type": "missing", "loc": ("body",), "msg": "Field required", "input": None}]
+        )
     adapter: TypeAdapter[Request] = TypeAdapter(PlanRequest)
     try:
         return adapter.validate_json(body)
@@ -355,6 +357,7 @@ def plan_local(body: bytes, out: Path, progress: Progress) -> Result:
     from service.settings import get_settings
 
     settings = get_settings()
+    out = output_dir(out)  # before seconds of planning, not after
     progress.step("checking the request")
     request = parse_request(body, settings)
     pid = plan_id(request)
@@ -375,7 +378,6 @@ def plan_local(body: bytes, out: Path, progress: Progress) -> Result:
     outputs = {"response.json": outcome.body, "log.mcap": outcome.log}
     outputs |= _figures(request, data, progress)
     progress.step("writing files")
-    out = output_dir(out)
     written = []
     for name, content in outputs.items():
         write_atomic(out / name, content)
@@ -457,6 +459,7 @@ def plan_remote(
             "--server",
             status=EXIT_IO,
         )
+    directory = output_dir(out) if out is not None else Path(".")
     progress.step(f"planning on {base}")
     status, response = _http("POST", f"{base}/plan", body=body, timeout=timeout, server=base)
     if status != 200:
@@ -471,12 +474,15 @@ def plan_remote(
             status=EXIT_SERVER,
         ) from None
     outputs = {"response.json": response}
-    if out is not None:
+    if out is not None and data.get("log_url") is None:
+        progress.warn("the server kept no log of this plan (log_url null: its store is full)")
+    elif out is not None:
         progress.step("downloading log.mcap")
         status, log = _http("GET", f"{base}/plans/{pid}/log.mcap", timeout=timeout, server=base)
         if status != 200:
             raise _http_failure(status, log)
         outputs["log.mcap"] = log
+    if out is not None:
         for fmt in FIGURE_FORMATS:
             progress.step(f"downloading figure.{fmt}")
             url = f"{base}/plans/{pid}/figure.{fmt}"
@@ -491,7 +497,6 @@ def plan_remote(
                 raise _http_failure(status, figure)
             outputs[f"figure.{fmt}"] = figure
     progress.step("writing files")
-    directory = output_dir(out) if out is not None else Path(".")
     written = []
     for name, content in outputs.items():
         write_atomic(directory / name, content)
