@@ -1,0 +1,631 @@
+"""A plan drawn as the paper draws it (Figs. 5-11), as PNG or SVG bytes.
+
+:func:`render_figure` takes the parsed 200 body of ``POST /plan`` (either system) and
+draws, on one page of fixed size:
+
+- **Inputs** ``u1, u2`` against time, evaluated densely from the closed-form schedule
+  (sinusoids per phase, or the Chebyshev series of a refined plan), the phase
+  boundaries marked and named;
+- **Chained states** ``xi1, xi2, xi3``, integrated from those inputs (the response's
+  samples are drawn on top as markers when they are few);
+- chained form only: the **Chained velocities** and the **Path in (xi1, xi2)**, the
+  closed loop whose holonomy is the change of ``xi3``;
+- arm only: the **Task pose** ``(x, y, theta)``, the **Joint angles** ``q``, the
+  **Joint speeds** ``q'``, the **Torques** ``tau1, tau2`` (from the samples), and the
+  **Arm (stroboscopic)** in the task plane: about a dozen poses at evenly spaced times,
+  lighter to darker, the path of the centre of percussion, start, goal, base and the
+  obstacles;
+- with ``plan["feedback"]`` (closed-loop tracking, when present): **Closed loop vs
+  reference**, the first three closed-loop states against the reference.
+
+The response carries no arm geometry. Pass ``arm_points`` (``planner.arm.manipulator.
+arm_points(arm, q)`` of the samples) to draw the arm exactly; without it the base, the
+lengths of links 1 and 2 and the percussion distance ``K`` are recovered from the
+samples (``chi`` is linear in them given ``q``), and link 3 is drawn with the default
+length when the recovered geometry is the default arm's, otherwise up to its centre of
+percussion (its length is not in the response). Obstacle outlines
+(``planner.options.obstacles.outline``) are drawn when given.
+
+matplotlib is imported on the first render, never at import time, and no pyplot state
+is used: each render builds its own ``Figure`` and canvas. matplotlib's rcParams are
+process-global, so the few this module sets (fixed SVG hash salt, SVG text kept as text)
+are applied under a lock, which serialises renders. The same plan gives the same bytes:
+fixed size, dpi, fonts and salt, and no date or software in the metadata.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+from numpy.polynomial import chebyshev
+
+from planner.arm.manipulator import DEFAULT_BASE, DEFAULT_LINK, PAPER_LINK3
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+    from matplotlib.typing import RcKeyType
+
+__all__ = [
+    "FIGURE_SIZE",
+    "PNG_DPI",
+    "STROBE_POSES",
+    "closed_form_samples",
+    "render_figure",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+FIGURE_SIZE = (12.0, 9.0)
+"""Width and height of the page, in."""
+
+PNG_DPI = 100
+"""PNG resolution: 1200 x 900 pixels."""
+
+STROBE_POSES = 12
+"""Poses of the stroboscopic drawing (fewer when the plan has fewer samples)."""
+
+DENSE_PER_PHASE = 600
+"""Evaluation points of the closed form per phase (a refined plan: 4 x this in all)."""
+
+SPARSE_SAMPLES = 60
+"""Trajectories with fewer samples are also drawn as markers, so the points show."""
+
+_RC: dict[RcKeyType, Any] = {
+    "svg.fonttype": "none",
+    "svg.hashsalt": "holoplan-figure",
+    "svg.image_inline": True,
+    "font.size": 9.0,
+    "axes.titlesize": 10.0,
+    "axes.titleweight": "bold",
+    "legend.fontsize": 8.0,
+    "axes.grid": True,
+    "grid.alpha": 0.35,
+    "lines.linewidth": 1.4,
+}
+_METADATA: dict[str, Any] = {
+    "png": {"Software": None},
+    "svg": {"Date": None, "Creator": None},
+}
+_LOCK = threading.Lock()
+
+_STATE_COLOURS = ("tab:blue", "tab:orange", "tab:green")
+_PHASE_LABELS = {"move_xi1": "ξ1", "move_xi2": "ξ2"}
+
+
+def render_figure(
+    plan: Mapping[str, Any],
+    fmt: Literal["png", "svg"],
+    *,
+    arm_points: npt.ArrayLike | None = None,
+    obstacles: Sequence[npt.ArrayLike] = (),
+) -> bytes:
+    """Draw a plan (the parsed 200 body of ``POST /plan``) as PNG or SVG bytes.
+
+    Parameters
+    ----------
+    plan : mapping
+        The response of either system; ``plan["feedback"]`` (``t`` (N), ``state_ref``
+        (N, 6), ``closed_loop.x`` (N + 1, 6)) adds the closed-loop panel.
+    fmt : {"png", "svg"}
+        PNG: 1200 x 900 pixels (``FIGURE_SIZE`` at ``PNG_DPI``); SVG: text kept as text.
+    arm_points : array_like, shape (N, 5, 2), m, optional
+        Arm only: base, joint 2, joint 3, centre of percussion and tip at each sample
+        (``planner.arm.manipulator.arm_points``). Without it they are reconstructed
+        (see the module docstring).
+    obstacles : sequence of array_like, each shape (M, 2), m
+        Arm only: obstacle outlines, drawn filled in the task plane.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``fmt`` or ``arm_points`` of the wrong shape.
+    """
+    if fmt not in ("png", "svg"):
+        raise ValueError(f"fmt must be 'png' or 'svg', not {fmt!r}")
+    points = None
+    if arm_points is not None:
+        points = np.asarray(arm_points, dtype=np.float64)
+        samples = len(plan["trajectory"]["t"])
+        if points.shape != (samples, 5, 2):
+            raise ValueError(f"arm_points must have shape ({samples}, 5, 2), not {points.shape}")
+    outlines = [np.asarray(o, dtype=np.float64).reshape(-1, 2) for o in obstacles]
+
+    import io
+
+    import matplotlib as mpl
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.backends.backend_svg import FigureCanvasSVG
+    from matplotlib.figure import Figure
+
+    with _LOCK, mpl.rc_context(_RC):
+        fig = Figure(figsize=FIGURE_SIZE, dpi=PNG_DPI, layout="constrained")
+        if plan["system"] == "manipulator":
+            _draw_arm_plan(fig, plan, points, outlines)
+        else:
+            _draw_chained_plan(fig, plan)
+        buffer = io.BytesIO()
+        canvas = FigureCanvasAgg(fig) if fmt == "png" else FigureCanvasSVG(fig)
+        canvas.print_figure(buffer, format=fmt, dpi=PNG_DPI, metadata=_METADATA[fmt])
+    return buffer.getvalue()
+
+
+# --- the closed form ---------------------------------------------------------------------
+
+
+def closed_form_samples(plan: Mapping[str, Any]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The plan's inputs and chained states on a dense grid, from its schedule.
+
+    Returns
+    -------
+    t : ndarray, shape (M,), s
+        Nondecreasing; each phase boundary appears twice (end of one phase, start of the
+        next), so a jump of the inputs is drawn as a vertical step.
+    u : ndarray, shape (M, 2)
+        ``u1, u2`` of the schedule's closed form (per s^2).
+    xi : ndarray, shape (M, 3)
+        ``xi1, xi2, xi3`` integrated from the first sample's state (trapezoidal rule,
+        relative error ~1e-5 at ``DENSE_PER_PHASE`` points per phase: for drawing).
+    """
+    duration = float(plan["duration"])
+    schedule = plan["schedule"]
+    cheb = schedule.get("chebyshev")
+    if cheb:
+        t = np.linspace(0.0, duration, 4 * DENSE_PER_PHASE + 1)
+        x = 2.0 * t / duration - 1.0
+        u = np.stack([chebyshev.chebval(x, cheb["u1"]), chebyshev.chebval(x, cheb["u2"])], axis=1)
+    else:
+        omega = float(schedule["omega"])
+        times: list[FloatArray] = []
+        inputs: list[FloatArray] = []
+        end = 0.0
+        for phase in schedule["phases"]:
+            t0, t1 = float(phase["t_start"]), float(phase["t_end"])
+            s = np.linspace(0.0, t1 - t0, DENSE_PER_PHASE + 1)
+            times.append(t0 + s)
+            inputs.append(
+                np.stack(
+                    [
+                        phase[k]["sin"] * np.sin(omega * s) + phase[k]["cos"] * np.cos(omega * s)
+                        for k in ("u1", "u2")
+                    ],
+                    axis=1,
+                )
+            )
+            end = t1
+        if end < duration or not times:  # a plan without phases holds its start
+            times.append(np.array([end, duration]))
+            inputs.append(np.zeros((2, 2)))
+        t = np.concatenate(times)
+        u = np.concatenate(inputs)
+    trajectory = plan["trajectory"]
+    xi0 = np.asarray(trajectory["xi"][0], dtype=np.float64)
+    xi_dot0 = np.asarray(trajectory["xi_dot"][0], dtype=np.float64)
+    dt = np.diff(t)
+    xi = np.empty((t.size, 3))
+    for axis, acceleration in ((0, u[:, 0]), (1, u[:, 1])):
+        velocity = xi_dot0[axis] + _cumulative(acceleration, dt)
+        xi[:, axis] = xi0[axis] + _cumulative(velocity, dt)
+    velocity3 = xi_dot0[2] + _cumulative(xi[:, 1] * u[:, 0], dt)
+    xi[:, 2] = xi0[2] + _cumulative(velocity3, dt)
+    return t, u, xi
+
+
+def _cumulative(values: FloatArray, dt: FloatArray) -> FloatArray:
+    """Cumulative trapezoidal integral, starting at 0."""
+    out = np.zeros(values.size)
+    out[1:] = np.cumsum(0.5 * (values[1:] + values[:-1]) * dt)
+    return out
+
+
+def _velocity_panel(
+    ax: Axes, plan: Mapping[str, Any], t: FloatArray, u: FloatArray, xi: FloatArray, unit: str
+) -> None:
+    xi_dot0 = np.asarray(plan["trajectory"]["xi_dot"][0], dtype=np.float64)
+    dt = np.diff(t)
+    xi_dot = np.stack(
+        [
+            xi_dot0[0] + _cumulative(u[:, 0], dt),
+            xi_dot0[1] + _cumulative(u[:, 1], dt),
+            xi_dot0[2] + _cumulative(xi[:, 1] * u[:, 0], dt),
+        ],
+        axis=1,
+    )
+    _mark_phases(ax, plan, names=False)
+    for i in range(3):
+        ax.plot(t, xi_dot[:, i], color=_STATE_COLOURS[i], label=f"$\\dot\\xi_{i + 1}$")
+    _time_axes(ax, plan, "Chained velocities", unit)
+    _headroom(ax)
+
+
+# --- layouts -----------------------------------------------------------------------------
+
+
+def _draw_chained_plan(fig: Figure, plan: Mapping[str, Any]) -> None:
+    feedback = plan.get("feedback")
+    grid = fig.add_gridspec(2, 3 if feedback else 2)
+    t, u, xi = closed_form_samples(plan)
+    _inputs(fig.add_subplot(grid[0, 0]), plan, t, u, "u (1/s²)")
+    _chained_states(fig.add_subplot(grid[0, 1]), plan, t, xi, "")
+    _velocity_panel(fig.add_subplot(grid[1, 0]), plan, t, u, xi, "ξ' (1/s)")
+    _path(fig.add_subplot(grid[1, 1]), plan, xi)
+    if feedback:
+        _closed_loop(
+            fig.add_subplot(grid[:, 2]), plan, feedback, ("$\\xi_1$", "$\\xi_2$", "$\\xi_3$"), "ξ"
+        )
+    _suptitle(fig, plan)
+
+
+def _draw_arm_plan(
+    fig: Figure,
+    plan: Mapping[str, Any],
+    points: FloatArray | None,
+    outlines: list[FloatArray],
+) -> None:
+    feedback = plan.get("feedback")
+    grid = fig.add_gridspec(3, 4)
+    t, u, xi = closed_form_samples(plan)
+    traj = plan["trajectory"]
+    ts = np.asarray(traj["t"], dtype=np.float64)
+    _inputs(fig.add_subplot(grid[0, 0]), plan, t, u, "$u_1$ (m/s²), $u_2$ (1/s²)")
+    _chained_states(fig.add_subplot(grid[0, 1]), plan, t, xi, "$\\xi_1, \\xi_3$ (m); $\\xi_2$ (1)")
+    chi = np.asarray(traj["chi"], dtype=np.float64)
+    _series(
+        fig.add_subplot(grid[1, 0]),
+        plan,
+        ts,
+        chi,
+        ("x", "y", "θ"),
+        "Task pose",
+        "x, y (m); θ (rad)",
+    )
+    q = np.asarray(traj["q"], dtype=np.float64)
+    _series(
+        fig.add_subplot(grid[1, 1]),
+        plan,
+        ts,
+        q,
+        ("$q_1$", "$q_2$", "$q_3$"),
+        "Joint angles",
+        "q (rad)",
+    )
+    tau = np.asarray(traj["tau"], dtype=np.float64)
+    _series(
+        fig.add_subplot(grid[2, 0]),
+        plan,
+        ts,
+        tau,
+        ("$\\tau_1$", "$\\tau_2$"),
+        "Torques",
+        "τ (N m)",
+        limits="tau",
+    )
+    q_dot = np.asarray(traj["q_dot"], dtype=np.float64)
+    _series(
+        fig.add_subplot(grid[2, 1]),
+        plan,
+        ts,
+        q_dot,
+        ("$\\dot q_1$", "$\\dot q_2$", "$\\dot q_3$"),
+        "Joint speeds",
+        "q' (rad/s)",
+        limits="q",
+    )
+    _strobe(fig.add_subplot(grid[0:2, 2:4]), plan, points, outlines)
+    if feedback:
+        _closed_loop(
+            fig.add_subplot(grid[2, 2:4]), plan, feedback, ("$q_1$", "$q_2$", "$q_3$"), "q (rad)"
+        )
+    else:
+        _velocity_panel(fig.add_subplot(grid[2, 2]), plan, t, u, xi, "ξ' (m/s; 1/s)")
+        _path(fig.add_subplot(grid[2, 3]), plan, xi)
+    _suptitle(fig, plan)
+
+
+def _suptitle(fig: Figure, plan: Mapping[str, Any]) -> None:
+    schedule = plan["schedule"]
+    system = "Chained form" if plan["system"] == "chained_form" else "Manipulator (passive joint 3)"
+    text = f"{system}: {float(plan['duration']):g} s"
+    holonomy = f"form ({schedule['form']}) {schedule['sign']}, a/b = {schedule['ratio']:g}"
+    if schedule.get("chebyshev"):
+        degree = schedule["chebyshev"]["degree"]
+        text += f", refined (Chebyshev), degree {degree}, from holonomy {holonomy}"
+    else:
+        text += f", holonomy {holonomy}"
+    validation = plan.get("validation") or {}
+    if "passed" in validation:
+        text += ", validation " + ("passed" if validation["passed"] else "FAILED")
+    fig.suptitle(text, fontsize=11)
+
+
+# --- panels ------------------------------------------------------------------------------
+
+
+def _boundaries(plan: Mapping[str, Any]) -> list[tuple[float, float, str]]:
+    return [
+        (float(p["t_start"]), float(p["t_end"]), str(p["name"])) for p in plan["schedule"]["phases"]
+    ]
+
+
+def _mark_phases(ax: Axes, plan: Mapping[str, Any], names: bool) -> None:
+    phases = _boundaries(plan)
+    for k, (t0, t1, name) in enumerate(phases):
+        if k % 2:
+            ax.axvspan(t0, t1, color="0.5", alpha=0.08, lw=0)
+        if k:
+            ax.axvline(t0, color="0.4", lw=0.8, ls=":")
+        if names:
+            label = _PHASE_LABELS.get(name, name.replace("holonomy_", "hol. "))
+            ax.text(
+                0.5 * (t0 + t1),
+                0.98,
+                label,
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                va="top",
+                fontsize=7,
+                color="0.3",
+            )
+
+
+def _time_axes(
+    ax: Axes, plan: Mapping[str, Any], title: str, ylabel: str, handles: list[Any] | None = None
+) -> None:
+    ax.set_title(title)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(ylabel)
+    ax.set_xlim(0.0, float(plan["duration"]))
+    if handles is None:
+        ax.legend(loc="lower left", ncols=3, framealpha=0.8)
+    else:
+        ax.legend(handles=handles, loc="lower left", ncols=3, framealpha=0.8)
+
+
+def _sparse(samples: int) -> dict[str, Any]:
+    return {"marker": "o", "markersize": 3} if samples < SPARSE_SAMPLES else {}
+
+
+def _inputs(ax: Axes, plan: Mapping[str, Any], t: FloatArray, u: FloatArray, unit: str) -> None:
+    _mark_phases(ax, plan, names=True)
+    for i in range(2):
+        ax.plot(t, u[:, i], color=_STATE_COLOURS[i], label=f"$u_{i + 1}$")
+    traj = plan["trajectory"]
+    if len(traj["t"]) < SPARSE_SAMPLES:
+        us = np.asarray(traj["u"], dtype=np.float64)
+        for i in range(2):
+            ax.plot(traj["t"], us[:, i], "o", ms=3, color=_STATE_COLOURS[i])
+    _limit_lines(ax, plan, "u")
+    title = "Inputs"
+    if plan["schedule"].get("chebyshev"):
+        title += ", refined (Chebyshev)"
+    _time_axes(ax, plan, title, unit)
+    _headroom(ax)
+
+
+def _chained_states(
+    ax: Axes, plan: Mapping[str, Any], t: FloatArray, xi: FloatArray, unit: str
+) -> None:
+    _mark_phases(ax, plan, names=False)
+    for i in range(3):
+        ax.plot(t, xi[:, i], color=_STATE_COLOURS[i], label=f"$\\xi_{i + 1}$")
+    traj = plan["trajectory"]
+    if len(traj["t"]) < SPARSE_SAMPLES:
+        xs = np.asarray(traj["xi"], dtype=np.float64)
+        for i in range(3):
+            ax.plot(traj["t"], xs[:, i], "o", ms=3, color=_STATE_COLOURS[i])
+    _time_axes(ax, plan, "Chained states", unit or "ξ")
+    _headroom(ax)
+
+
+def _series(
+    ax: Axes,
+    plan: Mapping[str, Any],
+    t: FloatArray,
+    values: FloatArray,
+    labels: tuple[str, ...],
+    title: str,
+    unit: str,
+    limits: str = "",
+) -> None:
+    _mark_phases(ax, plan, names=False)
+    style = _sparse(t.size)
+    for i, label in enumerate(labels):
+        ax.plot(t, values[:, i], color=_STATE_COLOURS[i], label=label, **style)
+    if limits:
+        _limit_lines(ax, plan, limits)
+    if style:  # the samples joined by straight lines: say how few they are
+        title += f" ({t.size} samples)"
+    _time_axes(ax, plan, title, unit)
+    _headroom(ax)
+
+
+def _headroom(ax: Axes) -> None:
+    """Room below the curves for the legend and above them for the phase names."""
+    low, high = ax.get_ylim()
+    span = high - low
+    ax.set_ylim(low - 0.28 * span, high + 0.14 * span)
+
+
+def _limit_lines(ax: Axes, plan: Mapping[str, Any], prefix: str) -> None:
+    """Dashed +-bound lines of the plan's ``limits`` named ``<prefix>1...``."""
+    limits = plan.get("limits") or {}
+    for bound in limits.get("bounds") or []:
+        name = str(bound.get("name", ""))
+        if not (name.startswith(prefix) and name[len(prefix) : len(prefix) + 1].isdigit()):
+            continue
+        index = int(name[len(prefix)]) - 1
+        colour = _STATE_COLOURS[index % 3]
+        for sign in (1.0, -1.0):
+            ax.axhline(sign * float(bound["limit"]), color=colour, lw=0.9, ls="--", alpha=0.7)
+
+
+def _path(ax: Axes, plan: Mapping[str, Any], xi: FloatArray) -> None:
+    ax.plot(xi[:, 0], xi[:, 1], color="tab:purple", label="path")
+    ax.plot(*xi[0, :2], "o", color="tab:green", label="start", zorder=3)
+    ax.plot(*xi[-1, :2], "*", ms=10, color="tab:red", label="goal", zorder=3)
+    ax.set_title("Path in (ξ1, ξ2)")
+    ax.set_xlabel("ξ1")
+    ax.set_ylabel("ξ2")
+    ax.legend(loc="best", framealpha=0.8)
+    area = plan["schedule"]["amplitudes"].get("holonomy_displacement")
+    if area is not None and not plan["schedule"].get("chebyshev"):
+        ax.text(
+            0.02,
+            0.98,
+            f"holonomy Δξ3 = {float(area):.4g}",
+            transform=ax.transAxes,
+            ha="left",
+            va="top",
+            fontsize=8,
+        )
+    ax.margins(0.1)
+
+
+def _closed_loop(
+    ax: Axes,
+    plan: Mapping[str, Any],
+    feedback: Mapping[str, Any],
+    labels: tuple[str, str, str],
+    unit: str,
+) -> None:
+    t = np.asarray(feedback["t"], dtype=np.float64)
+    t_x = np.append(t, float(plan["duration"]))
+    x = np.asarray(feedback["closed_loop"]["x"], dtype=np.float64)
+    ref = np.asarray(feedback["state_ref"], dtype=np.float64)
+    from matplotlib.lines import Line2D
+
+    _mark_phases(ax, plan, names=False)
+    handles: list[Any] = []
+    for i, label in enumerate(labels):
+        colour = _STATE_COLOURS[i]
+        ax.plot(t_x, x[:, i], color=colour, lw=2.2, alpha=0.55)
+        ax.plot(t, ref[:, i], color=colour, ls="--", lw=1.1)
+        handles.append(Line2D([], [], color=colour, lw=2.2, label=label))
+    handles.append(Line2D([], [], color="0.3", lw=2.2, alpha=0.55, label="closed loop"))
+    handles.append(Line2D([], [], color="0.3", lw=1.1, ls="--", label="reference"))
+    error = float(np.max(np.abs(x[:-1, :3] - ref[:, :3]))) if ref.size else 0.0
+    ax.text(
+        0.99,
+        0.98,
+        f"max |error| = {error:.3g}",
+        transform=ax.transAxes,
+        ha="right",
+        va="top",
+        fontsize=8,
+    )
+    _time_axes(ax, plan, "Closed loop vs reference", unit, handles)
+    _headroom(ax)
+
+
+# --- the arm in the task plane -----------------------------------------------------------
+
+
+def _reconstructed_points(plan: Mapping[str, Any]) -> FloatArray:
+    """Base, joint 2, joint 3, centre of percussion, tip at each sample, from q and chi.
+
+    ``(x, y) = base + l1 e(q1) + l2 e(q1 + q2) + K e(q1 + q2 + q3)`` is linear in
+    ``(base, l1, l2, K)``; a least-squares fit of the samples recovers them exactly when
+    the samples span them, otherwise the default arm is assumed.
+    """
+    traj = plan["trajectory"]
+    q = np.asarray(traj["q"], dtype=np.float64).reshape(-1, 3)
+    chi = np.asarray(traj["chi"], dtype=np.float64).reshape(-1, 3)
+    angles = np.cumsum(q, axis=1)
+    default_k = (PAPER_LINK3.inertia + PAPER_LINK3.mass * PAPER_LINK3.com**2) / (
+        PAPER_LINK3.mass * PAPER_LINK3.com
+    )
+    default = np.array([*DEFAULT_BASE, DEFAULT_LINK.length, DEFAULT_LINK.length, default_k])
+    design = np.zeros((2 * q.shape[0], 5))
+    design[0::2, 0] = 1.0
+    design[1::2, 1] = 1.0
+    design[0::2, 2:] = np.cos(angles)
+    design[1::2, 2:] = np.sin(angles)
+    target = chi[:, :2].ravel()
+    params = default
+    if design.shape[0] >= 5:
+        fit, _, rank, singular = np.linalg.lstsq(design, target, rcond=None)
+        residual = float(np.max(np.abs(design @ fit - target)))
+        scale = max(1.0, float(np.max(np.abs(target))))
+        if (
+            rank == 5
+            and singular[-1] > 1e-6 * singular[0]
+            and residual < 1e-6 * scale
+            and np.all(fit[2:] > 0)
+        ):
+            params = fit
+    base, (l1, l2, k) = params[:2], params[2:]
+    l3 = PAPER_LINK3.length if np.allclose(params, default, rtol=0, atol=1e-6) else k
+    e = np.stack([np.cos(angles), np.sin(angles)], axis=2)  # (N, 3, 2)
+    joint2 = base + l1 * e[:, 0]
+    joint3 = joint2 + l2 * e[:, 1]
+    return np.stack(
+        [
+            np.broadcast_to(base, joint2.shape),
+            joint2,
+            joint3,
+            joint3 + k * e[:, 2],
+            joint3 + l3 * e[:, 2],
+        ],
+        axis=1,
+    )
+
+
+def _strobe(
+    ax: Axes,
+    plan: Mapping[str, Any],
+    points: FloatArray | None,
+    outlines: list[FloatArray],
+) -> None:
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import ListedColormap, Normalize
+
+    if points is None:
+        points = _reconstructed_points(plan)
+    t = np.asarray(plan["trajectory"]["t"], dtype=np.float64)
+    duration = float(plan["duration"])
+    blues = ListedColormap(colormaps["Blues"](np.linspace(0.3, 1.0, 256)))
+    norm = Normalize(0.0, duration if duration > 0 else 1.0)
+    for k, outline in enumerate(outlines):
+        ax.fill(
+            outline[:, 0],
+            outline[:, 1],
+            color="0.55",
+            alpha=0.6,
+            lw=1.0,
+            ec="0.3",
+            label="obstacle" if k == 0 else None,
+            zorder=1,
+        )
+    indices = sorted({int(np.argmin(np.abs(t - s))) for s in np.linspace(0.0, t[-1], STROBE_POSES)})
+    for i in indices:
+        colour = blues(norm(t[i]))
+        ends = i in (indices[0], indices[-1])
+        link = points[i, [0, 1, 2, 4]]
+        ax.plot(link[:, 0], link[:, 1], "-", color=colour, lw=2.6 if ends else 1.4, zorder=2)
+        ax.plot(link[1:3, 0], link[1:3, 1], "o", color=colour, ms=4 if ends else 2.5, zorder=2)
+    path = points[:, 3]
+    ax.plot(
+        path[:, 0],
+        path[:, 1],
+        color="tab:orange",
+        lw=1.4,
+        label="centre of percussion",
+        zorder=3,
+        **_sparse(t.size),
+    )
+    ax.plot(*points[0, 0], "^", color="black", ms=9, label="base", zorder=4)
+    ax.plot(*path[0], "o", color="tab:green", ms=8, label="start", zorder=5)
+    ax.plot(*path[-1], "*", color="tab:red", ms=13, label="goal", zorder=5)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.margins(0.06)
+    ax.set_title("Arm (stroboscopic)")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="best", framealpha=0.85)
+    mappable = ScalarMappable(norm=norm, cmap=blues)
+    ax.figure.colorbar(mappable, ax=ax, label="t (s), pose", shrink=0.5, pad=0.01)
