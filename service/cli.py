@@ -29,11 +29,12 @@ import contextlib
 import json
 import secrets
 import sys
+import threading
 import time
 import urllib.error
 import urllib.parse
 import urllib.request
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NoReturn
@@ -122,6 +123,26 @@ class Progress:
         """A heartbeat of the current step, at most every :data:`HEARTBEAT_S` s."""
         if time.monotonic() - self.printed >= HEARTBEAT_S:
             self._print(f"{self.label}... (still)")
+
+    @contextlib.contextmanager
+    def ticking(self) -> Iterator[None]:
+        """Heartbeats from a thread while the caller blocks (on a server's answer)."""
+        if self.quiet:
+            yield
+            return
+        stop = threading.Event()
+
+        def beat() -> None:
+            while not stop.wait(HEARTBEAT_S / 5):
+                self.tick()
+
+        thread = threading.Thread(target=beat, name="holoplan-progress", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
 
     def _print(self, text: str) -> None:
         self.printed = time.monotonic()
@@ -461,7 +482,8 @@ def plan_remote(
         )
     directory = output_dir(out) if out is not None else Path(".")
     progress.step(f"planning on {base}")
-    status, response = _http("POST", f"{base}/plan", body=body, timeout=timeout, server=base)
+    with progress.ticking():
+        status, response = _http("POST", f"{base}/plan", body=body, timeout=timeout, server=base)
     if status != 200:
         raise _http_failure(status, response)
     try:
