@@ -1,0 +1,718 @@
+"""The plan store in Redis, shared by every replica of the service.
+
+Same contract as the file store (:mod:`service.store`): content-addressed by plan id,
+every artefact checksummed, bounded with least-recently-used eviction of whole plans,
+committed atomically, manifest last. Keys, with ``P`` the prefix (``holoplan:``) and the
+plan id in a hash tag so one plan's keys would share a cluster slot::
+
+    P plan:{<id>}:response      the response JSON (a string)
+    P plan:{<id>}:log           the MCAP log (absent for a plan stored without one)
+    P plan:{<id>}:figure.png    named artefacts (ARTEFACT_NAMES), added by put_artefact
+    P plan:{<id>}:figure.svg
+    P plan:{<id>}:manifest      sha256 and size of each artefact (and of each
+                                BLOCK_BYTES block of the log): the commit marker
+    P bytes                     running total of the bytes of every plan key
+    P recency                   sorted set: plan id -> time of its last use (LRU order)
+
+**Atomic writes.** A put, an artefact's put and a delete are each one Lua script
+(``EVALSHA``), which Redis runs atomically: the script removes what the plan had, evicts
+least-recently-used plans until the new total fits, writes the artefacts, then the
+manifest, the recency and the total. No reader ever sees half of it, and a client or
+service process killed mid-write leaves nothing (Redis has the whole script or none of
+it: a script's effects reach the AOF as one MULTI/EXEC, and a torn transaction at the
+end of the AOF is dropped when Redis loads it). A reader also verifies: a plan without a
+valid manifest does not exist, and an artefact whose sha256 or size differs from the
+manifest raises CorruptPlanError (never served).
+
+**Verified range reads.** The manifest keeps the sha256 of every ``BLOCK_BYTES`` block of
+the log besides the whole log's. :meth:`RedisPlanStore.open_log` hashes the whole log
+the first time this process opens it (a bounded LRU of verified (plan, sha256), trusted
+``VERIFIED_TTL_S``, as the file store does, so a re-POST finds a damaged log and
+recomputes it); every read of the returned reader then fetches (``GETRANGE``) only the
+blocks covering the range and checks each against its sha256, so no byte is served
+unverified whatever happened to the key since.
+
+**The bound: our own, not Redis's eviction.** ``max_bytes`` (HOLOPLAN_STORE_MAX_BYTES,
+the same on every replica) bounds the bytes of the plan keys, counted in ``P bytes`` by
+the scripts themselves (exact: every change goes through a script), O(1) per put plus
+O(log n) per plan evicted (``ZRANGE`` of the two least recent). Redis must run with
+``maxmemory-policy noeviction``, and ``maxmemory`` above ``max_bytes`` plus Redis's own
+overhead (see docs/deployment.md). Why not let Redis evict (``allkeys-lru``): Redis
+evicts keys, not plans, so it would drop a log and keep its manifest (the plan turns
+corrupt instead of gone), by an approximate LRU, and without telling anyone; with
+``noeviction`` the only plans that ever disappear are the ones this module evicts,
+whole, by the documented rule. If Redis still runs out of memory (``maxmemory`` set too
+low, or other data in the same Redis), Redis refuses the write (``OOM``) before the
+script runs: the put raises StoreFullError, nothing is written, and no plan already
+stored is lost; /healthz reports ``store: full``.
+
+**Unavailable.** Connections have short timeouts (``CONNECT_TIMEOUT_S``,
+``SOCKET_TIMEOUT_S``) and one retry on a fresh connection (a pooled connection is stale
+after Redis restarts). Any failure to talk to Redis raises StoreUnavailableError (a
+StoreFullError, so a put that cannot store degrades to returning the plan without a log);
+a Redis that is back is used again at the next call: the pool reconnects by itself.
+:meth:`RedisPlanStore.health` answers from a cache refreshed at most every
+``HEALTH_TTL_S`` with one ``INFO memory`` bounded by ``HEALTH_TIMEOUT_S``, and from the
+outcome of the last operation.
+
+**Acknowledged** (a put that returned) means Redis executed the script and replied.
+Whether that survives Redis dying is Redis's persistence: with ``appendonly yes`` and
+``appendfsync always`` Redis fsyncs the AOF before it replies, so every acknowledged
+plan survives a crash of Redis or of its machine; with ``everysec`` an acknowledged
+plan survives Redis being killed (the AOF was written before the reply) but a crash of
+the machine can lose the last second or two.
+
+Puts of the same id carry identical bytes (plans are deterministic), so a replica
+racing another on the same plan writes the same thing twice.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any, NoReturn
+
+import redis
+import redis.exceptions
+from redis.backoff import NoBackoff
+from redis.retry import Retry
+
+from service.store import (
+    ARTEFACT_NAMES,
+    MANIFEST_FORMAT,
+    CorruptPlanError,
+    InvalidPlanIdError,
+    StoreFullError,
+    StoreUnavailableError,
+    check_artefact_name,
+    is_plan_id,
+)
+
+KEY_PREFIX = "holoplan:"
+"""Prefix of every key the store uses (one Redis database may hold other data)."""
+
+BLOCK_BYTES = 1 << 20
+"""Bytes of the log blocks whose sha256 the manifest keeps: the unit of a range read."""
+
+CONNECT_TIMEOUT_S = 0.5
+"""Seconds to open a connection to Redis."""
+
+SOCKET_TIMEOUT_S = 2.0
+"""Seconds one command may take (a put of the largest plan moves ~70 MB)."""
+
+HEALTH_TTL_S = 1.0
+"""Seconds :meth:`RedisPlanStore.health` reuses its last answer."""
+
+HEALTH_TIMEOUT_S = 0.05
+"""Seconds the health probe waits for Redis (it runs on the event loop)."""
+
+VERIFIED_ENTRIES = 4096
+"""Logs a store object remembers having hashed in full (LRU)."""
+
+VERIFIED_TTL_S = 60.0
+"""Seconds a full verification of a log is trusted by :meth:`RedisPlanStore.open_log`."""
+
+RECENCY_RESOLUTION_S = 30.0
+"""A read refreshes its plan's recency at most this often per process: recency is a
+write (fsynced with ``appendfsync always``), and LRU needs no finer clock."""
+
+_PARTS = ("response", "log", *sorted(ARTEFACT_NAMES), "manifest")
+"""A plan's keys, ``P plan:{id}:<part>``, manifest last."""
+
+_Health = tuple[bool, str | None, str | None]
+
+_LUA_COMMON = """#!lua
+local prefix = ARGV[1]
+local id = ARGV[2]
+local now = ARGV[3]
+local max = tonumber(ARGV[4])
+local total_key = prefix .. 'bytes'
+local recency_key = prefix .. 'recency'
+local parts = {PARTS}
+local function key(pid, part) return prefix .. 'plan:{' .. pid .. '}:' .. part end
+local function drop(pid)
+  local freed = 0
+  for _, part in ipairs(parts) do
+    freed = freed + redis.call('STRLEN', key(pid, part))
+    redis.call('DEL', key(pid, part))
+  end
+  redis.call('ZREM', recency_key, pid)
+  return freed
+end
+local function evict(total, keep)
+  local evicted = 0
+  while total > max do
+    local ids = redis.call('ZRANGE', recency_key, 0, 1)
+    local victim = ids[1]
+    if victim == keep then victim = ids[2] end
+    if not victim then break end
+    total = total - drop(victim)
+    evicted = evicted + 1
+  end
+  return total, evicted
+end
+local total = tonumber(redis.call('GET', total_key) or '0')
+""".replace("PARTS", ", ".join(f"'{p}'" for p in _PARTS))
+"""Shared head of the scripts: ARGV[1..4] = prefix, plan id, now, max_bytes."""
+
+_PUT = (
+    _LUA_COMMON
+    + """
+-- ARGV[5] response, ARGV[6] log, ARGV[7] '1' if there is a log, ARGV[8] manifest
+total = total - drop(id)
+local new = #ARGV[5] + #ARGV[8]
+if ARGV[7] == '1' then new = new + #ARGV[6] end
+local evicted
+total, evicted = evict(total + new, id)
+redis.call('SET', key(id, 'response'), ARGV[5])
+if ARGV[7] == '1' then redis.call('SET', key(id, 'log'), ARGV[6]) end
+redis.call('SET', key(id, 'manifest'), ARGV[8])
+redis.call('ZADD', recency_key, now, id)
+redis.call('SET', total_key, string.format('%d', math.max(total, 0)))
+return evicted
+"""
+)
+"""Store a plan: drop what it had, evict, write the artefacts, then the manifest."""
+
+_PUT_ARTEFACT = (
+    _LUA_COMMON
+    + """
+-- ARGV[5] name, ARGV[6] data, ARGV[7] the manifest it extends, ARGV[8] the new manifest
+local current = redis.call('GET', key(id, 'manifest'))
+if not current then return -1 end
+if current ~= ARGV[7] then return -2 end
+local old = redis.call('STRLEN', key(id, ARGV[5])) + #current
+local evicted
+total, evicted = evict(total - old + #ARGV[6] + #ARGV[8], id)
+redis.call('SET', key(id, ARGV[5]), ARGV[6])
+redis.call('SET', key(id, 'manifest'), ARGV[8])
+redis.call('ZADD', recency_key, now, id)
+redis.call('SET', total_key, string.format('%d', math.max(total, 0)))
+return evicted
+"""
+)
+"""Add an artefact to a stored plan, if its manifest is still the one read (-1: no such
+plan; -2: the manifest changed since, read it again)."""
+
+_DELETE = (
+    _LUA_COMMON
+    + """
+local existed = redis.call('EXISTS', key(id, 'manifest'))
+total = total - drop(id)
+redis.call('SET', total_key, string.format('%d', math.max(total, 0)))
+return existed
+"""
+)
+"""Remove a plan's keys; 1 if it had a manifest."""
+
+_ARTEFACT_ATTEMPTS = 5
+"""Tries of put_artefact when concurrent writers change the manifest under it."""
+
+
+def _bytes(value: object) -> bytes | None:
+    """A reply of Redis as bytes (the client never decodes: ``decode_responses`` is off)."""
+    if value is None or isinstance(value, bytes):
+        return value
+    raise TypeError(f"unexpected reply from Redis: {type(value).__name__}")
+
+
+def _check_plan_id(plan_id: str) -> None:
+    if not is_plan_id(plan_id):
+        raise InvalidPlanIdError(plan_id)
+
+
+@dataclass(frozen=True)
+class _Record:
+    """What the manifest records about one artefact."""
+
+    sha256: str
+    size: int
+
+    @classmethod
+    def of(cls, data: bytes) -> _Record:
+        """The record of ``data``."""
+        return cls(hashlib.sha256(data).hexdigest(), len(data))
+
+    @classmethod
+    def parse(cls, value: Any) -> _Record | None:
+        """The record in a decoded manifest entry; None if malformed."""
+        if not isinstance(value, dict):
+            return None
+        sha, size = value.get("sha256"), value.get("size")
+        if not isinstance(sha, str) or len(sha) != 64:
+            return None
+        if not isinstance(size, int) or isinstance(size, bool) or size < 0:
+            return None
+        return cls(sha, size)
+
+    def to_json(self) -> dict[str, Any]:
+        """The manifest entry."""
+        return {"sha256": self.sha256, "size": self.size}
+
+
+@dataclass(frozen=True)
+class _Manifest:
+    """A plan's commit marker in Redis (the file store's, plus the log's block hashes)."""
+
+    response: _Record
+    log: _Record | None
+    blocks: tuple[str, ...] = ()
+    """sha256 of each BLOCK_BYTES block of the log."""
+    artefacts: dict[str, _Record] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, response: bytes, log: bytes | None) -> _Manifest:
+        """The manifest of a plan about to be put."""
+        blocks: tuple[str, ...] = ()
+        if log is not None:
+            view = memoryview(log)
+            blocks = tuple(
+                hashlib.sha256(view[i : i + BLOCK_BYTES]).hexdigest()
+                for i in range(0, len(log), BLOCK_BYTES)
+            )
+        return cls(_Record.of(response), None if log is None else _Record.of(log), blocks)
+
+    def encode(self, plan_id: str) -> bytes:
+        """The manifest's value."""
+        body: dict[str, Any] = {
+            "format": MANIFEST_FORMAT,
+            "plan_id": plan_id,
+            "response": self.response.to_json(),
+            "log": None
+            if self.log is None
+            else self.log.to_json() | {"block": BLOCK_BYTES, "blocks": list(self.blocks)},
+        }
+        if self.artefacts:
+            body["artefacts"] = {n: a.to_json() for n, a in sorted(self.artefacts.items())}
+        return json.dumps(body, sort_keys=True, separators=(",", ":")).encode("ascii")
+
+    @classmethod
+    def decode(cls, plan_id: str, content: bytes) -> _Manifest | None:
+        """The manifest in ``content``; None if it is not a valid manifest of ``plan_id``."""
+        try:
+            body = json.loads(content)
+        except (UnicodeDecodeError, ValueError):
+            return None
+        if not isinstance(body, dict) or body.get("format") != MANIFEST_FORMAT:
+            return None
+        if body.get("plan_id") != plan_id or "log" not in body:
+            return None
+        response = _Record.parse(body.get("response"))
+        if response is None:
+            return None
+        log, blocks = None, ()
+        if body["log"] is not None:
+            log = _Record.parse(body["log"])
+            raw = body["log"].get("blocks")
+            if log is None or body["log"].get("block") != BLOCK_BYTES or not isinstance(raw, list):
+                return None
+            if len(raw) != -(-log.size // BLOCK_BYTES) or not all(
+                isinstance(b, str) and len(b) == 64 for b in raw
+            ):
+                return None
+            blocks = tuple(raw)
+        artefacts_raw = body.get("artefacts", {})
+        if not isinstance(artefacts_raw, dict) or not set(artefacts_raw) <= ARTEFACT_NAMES:
+            return None
+        artefacts = {n: _Record.parse(v) for n, v in artefacts_raw.items()}
+        if any(a is None for a in artefacts.values()):
+            return None
+        return cls(response, log, blocks, {n: a for n, a in artefacts.items() if a is not None})
+
+    def expected(self, part: str) -> _Record | None:
+        """The record of ``part`` (response, log or an artefact's name); None if absent."""
+        if part == "response":
+            return self.response
+        if part == "log":
+            return self.log
+        return self.artefacts.get(part)
+
+
+class _Lru:
+    """A bounded LRU of keys and the monotonic time they were added."""
+
+    def __init__(self, entries: int) -> None:
+        self._entries = entries
+        self._lock = threading.Lock()
+        self._seen: OrderedDict[tuple[str, str], float] = OrderedDict()
+
+    def age(self, key: tuple[str, str]) -> float | None:
+        """Seconds since ``key`` was added; None if it is not remembered."""
+        with self._lock:
+            at = self._seen.get(key)
+            if at is None:
+                return None
+            self._seen.move_to_end(key)
+            return time.monotonic() - at
+
+    def add(self, key: tuple[str, str]) -> None:
+        """Remember ``key`` as of now."""
+        with self._lock:
+            self._seen[key] = time.monotonic()
+            self._seen.move_to_end(key)
+            while len(self._seen) > self._entries:
+                self._seen.popitem(last=False)
+
+    def discard(self, key: tuple[str, str]) -> None:
+        """Forget ``key``."""
+        with self._lock:
+            self._seen.pop(key, None)
+
+
+class RedisLog:
+    """An open log in Redis: its size, and verified reads of any byte range.
+
+    Each read fetches the ``BLOCK_BYTES`` blocks covering the range with ``GETRANGE`` and
+    checks every one against its sha256 in the manifest (CorruptPlanError otherwise).
+    """
+
+    def __init__(
+        self, store: RedisPlanStore, plan_id: str, manifest: _Manifest, data: bytes | None
+    ) -> None:
+        assert manifest.log is not None
+        self._store = store
+        self._plan_id = plan_id
+        self._manifest = manifest
+        self._data = data
+        self._closed = False
+
+    @property
+    def size(self) -> int:
+        """Bytes of the log."""
+        assert self._manifest.log is not None
+        return self._manifest.log.size
+
+    def read(self, offset: int = 0, length: int | None = None) -> bytes:
+        """``length`` bytes from ``offset`` (None: to the end), clipped to the log."""
+        if offset < 0 or (length is not None and length < 0):
+            raise ValueError(f"offset and length must be >= 0; got {offset}, {length}")
+        if self._closed:
+            raise ValueError("read of a closed log")
+        end = self.size if length is None else min(self.size, offset + length)
+        if offset >= end:
+            return b""
+        if self._data is not None:
+            return self._data[offset:end]
+        first, last = offset // BLOCK_BYTES, (end - 1) // BLOCK_BYTES
+        start = first * BLOCK_BYTES
+        stop = min(self.size, (last + 1) * BLOCK_BYTES)
+        data = self._store._getrange(self._plan_id, start, stop - 1)
+        if len(data) != stop - start:
+            self._store._forget(self._plan_id, self._manifest)
+            raise CorruptPlanError(self._plan_id, f"the log is shorter than {self.size} bytes")
+        view = memoryview(data)
+        for block in range(first, last + 1):
+            at = (block - first) * BLOCK_BYTES
+            digest = hashlib.sha256(view[at : at + BLOCK_BYTES]).hexdigest()
+            if digest != self._manifest.blocks[block]:
+                self._store._forget(self._plan_id, self._manifest)
+                raise CorruptPlanError(
+                    self._plan_id, f"block {block} of the log does not match its manifest"
+                )
+        return bytes(view[offset - start : end - start])
+
+    def close(self) -> None:
+        """Drop the reader (idempotent)."""
+        self._closed = True
+        self._data = None
+
+    def __enter__(self) -> RedisLog:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class RedisPlanStore:
+    """Plans in one Redis shared by every replica (see the module docstring).
+
+    Parameters
+    ----------
+    url : str
+        ``redis://[user:password@]host:port/db`` (or ``rediss://``).
+    max_bytes : int
+        Bound on the bytes of all plan keys (artefacts and manifests), B.
+    prefix : str
+        Prefix of every key.
+    """
+
+    def __init__(self, url: str, *, max_bytes: int, prefix: str = KEY_PREFIX) -> None:
+        if isinstance(max_bytes, bool) or not isinstance(max_bytes, int) or max_bytes <= 0:
+            raise ValueError(f"max_bytes must be a positive int; got {max_bytes!r}")
+        self._url = url
+        self._max_bytes = max_bytes
+        self._prefix = prefix
+        self._redis = redis.Redis.from_url(
+            url,
+            socket_connect_timeout=CONNECT_TIMEOUT_S,
+            socket_timeout=SOCKET_TIMEOUT_S,
+            retry=Retry(NoBackoff(), 1),
+        )
+        self._probe = redis.Redis.from_url(
+            url,
+            socket_connect_timeout=HEALTH_TIMEOUT_S,
+            socket_timeout=HEALTH_TIMEOUT_S,
+            retry=Retry(NoBackoff(), 0),
+        )
+        self._put_script = self._redis.register_script(_PUT)
+        self._artefact_script = self._redis.register_script(_PUT_ARTEFACT)
+        self._delete_script = self._redis.register_script(_DELETE)
+        self._verified = _Lru(VERIFIED_ENTRIES)
+        self._touched = _Lru(VERIFIED_ENTRIES)
+        self._health_lock = threading.Lock()
+        self._health: tuple[_Health, float] = ((True, None, None), float("-inf"))
+        """The last health and the monotonic time it was found."""
+
+    @property
+    def max_bytes(self) -> int:
+        """Bound on the store's size, B."""
+        return self._max_bytes
+
+    @property
+    def url(self) -> str:
+        """The Redis URL."""
+        return self._url
+
+    # -- public API --------------------------------------------------------------------
+
+    def put(self, plan_id: str, response_json: bytes, log_mcap: bytes | None) -> None:
+        """Store a plan's response and log (None: no log) atomically, then evict to the bound.
+
+        Raises InvalidPlanIdError, StoreFullError when Redis is out of memory (nothing
+        written), StoreUnavailableError when Redis cannot be reached.
+        """
+        _check_plan_id(plan_id)
+        manifest = _Manifest.of(response_json, log_mcap).encode(plan_id)
+        args = [
+            *self._head(plan_id),
+            response_json,
+            b"" if log_mcap is None else log_mcap,
+            b"1" if log_mcap is not None else b"0",
+            manifest,
+        ]
+        with self._errors():
+            self._put_script(keys=[], args=args)
+        self._note((True, None, None))
+
+    def get_response(self, plan_id: str) -> bytes | None:
+        """The plan's response JSON, verified; None if no such plan is stored.
+
+        Raises CorruptPlanError if it does not match the manifest.
+        """
+        return self._get(plan_id, "response")
+
+    def get_log(self, plan_id: str) -> bytes | None:
+        """The plan's whole log, verified; None if unknown or stored without a log."""
+        log = self.open_log(plan_id)
+        if log is None:
+            return None
+        with log:
+            return log.read()
+
+    def open_log(self, plan_id: str) -> RedisLog | None:
+        """The plan's log, verified; None if the plan is unknown or has no log.
+
+        Hashes the whole log if this object has not within ``VERIFIED_TTL_S`` (the
+        reader then holds its bytes); reads of the reader verify their blocks anyway.
+        """
+        _check_plan_id(plan_id)
+        manifest = self._manifest(plan_id)
+        if manifest is None or manifest.log is None:
+            return None
+        self._touch(plan_id)
+        age = self._verified.age((plan_id, manifest.log.sha256))
+        if age is not None and age < VERIFIED_TTL_S:
+            return RedisLog(self, plan_id, manifest, None)
+        with self._errors():
+            data = _bytes(self._redis.get(self._key(plan_id, "log")))
+        self._check(plan_id, "log", manifest.log, data)
+        assert data is not None
+        self._verified.add((plan_id, manifest.log.sha256))
+        return RedisLog(self, plan_id, manifest, data)
+
+    def has_log(self, plan_id: str) -> bool:
+        """Whether the plan is stored with a log (from the manifest alone)."""
+        return self.log_size(plan_id) is not None
+
+    def log_size(self, plan_id: str) -> int | None:
+        """The log's size from the manifest; None if unknown or without a log."""
+        _check_plan_id(plan_id)
+        manifest = self._manifest(plan_id)
+        return None if manifest is None or manifest.log is None else manifest.log.size
+
+    def delete(self, plan_id: str) -> bool:
+        """Remove the plan and its artefacts atomically; whether it was stored."""
+        _check_plan_id(plan_id)
+        with self._errors():
+            existed = self._delete_script(keys=[], args=self._head(plan_id))
+        return bool(existed)
+
+    def put_artefact(self, plan_id: str, name: str, data: bytes) -> bool:
+        """Store a named artefact with a stored plan, atomically, manifest last.
+
+        Whether it was stored (False: no such plan). Evicts other plans when over the
+        bound. Raises ValueError for an unknown name, StoreFullError or
+        StoreUnavailableError as :meth:`put` does.
+        """
+        _check_plan_id(plan_id)
+        check_artefact_name(name)
+        for _ in range(_ARTEFACT_ATTEMPTS):
+            with self._errors():
+                current = _bytes(self._redis.get(self._key(plan_id, "manifest")))
+            if current is None:
+                return False
+            manifest = _Manifest.decode(plan_id, current)
+            if manifest is None:
+                return False
+            extended = _Manifest(
+                manifest.response,
+                manifest.log,
+                manifest.blocks,
+                manifest.artefacts | {name: _Record.of(data)},
+            ).encode(plan_id)
+            with self._errors():
+                outcome = self._artefact_script(
+                    keys=[], args=[*self._head(plan_id), name, data, current, extended]
+                )
+            if outcome == -1:
+                return False
+            if outcome != -2:
+                self._note((True, None, None))
+                return True
+        raise StoreUnavailableError(f"the manifest of plan {plan_id} kept changing")
+
+    def get_artefact(self, plan_id: str, name: str) -> bytes | None:
+        """A named artefact, verified; None if the plan or the artefact is not stored."""
+        check_artefact_name(name)
+        return self._get(plan_id, name)
+
+    def stats(self) -> dict[str, int]:
+        """``plans``: stored plans; ``bytes``: the running total against the bound."""
+        with self._errors():
+            pipe = self._redis.pipeline(transaction=True)
+            pipe.zcard(self._prefix + "recency")
+            pipe.get(self._prefix + "bytes")
+            plans, total = pipe.execute()
+        return {"plans": int(plans), "bytes": int(total or 0)}
+
+    def health(self) -> _Health:
+        """(ok, code, detail), cached ``HEALTH_TTL_S``; refreshed by one ``INFO memory``
+        that waits at most ``HEALTH_TIMEOUT_S``. ``store_full``: Redis is over its
+        ``maxmemory`` (writes refused); ``store_unavailable``: it cannot be reached."""
+        now = time.monotonic()
+        health, at = self._health
+        if now - at < HEALTH_TTL_S or not self._health_lock.acquire(blocking=False):
+            return health
+        try:
+            try:
+                info = self._probe.info("memory")
+            except redis.exceptions.RedisError as exc:
+                health = (False, "store_unavailable", f"Redis cannot be reached: {exc}")
+            else:
+                used, limit = int(info.get("used_memory", 0)), int(info.get("maxmemory", 0))
+                if limit and used > limit:
+                    health = (False, "store_full", f"Redis uses {used} of maxmemory {limit} B")
+                elif health[1] == "store_full" and now - at < HEALTH_TTL_S * 5:
+                    pass  # a put was refused OOM just now: keep saying so a while
+                else:
+                    health = (True, None, None)
+            self._health = (health, now)
+            return health
+        finally:
+            self._health_lock.release()
+
+    def close(self) -> None:
+        """Close the connection pools."""
+        self._redis.close()
+        self._probe.close()
+
+    # -- internals ---------------------------------------------------------------------
+
+    def _key(self, plan_id: str, part: str) -> str:
+        return f"{self._prefix}plan:{{{plan_id}}}:{part}"
+
+    def _head(self, plan_id: str) -> list[str | int | bytes]:
+        """ARGV[1..4] of every script."""
+        return [self._prefix, plan_id, repr(time.time()), self._max_bytes]
+
+    def _note(self, health: _Health) -> None:
+        """Record the outcome of an operation as the store's health, as of now."""
+        self._health = (health, time.monotonic())
+
+    @contextlib.contextmanager
+    def _errors(self) -> Iterator[None]:
+        """Turn Redis's failures into StoreFullError (OOM) or StoreUnavailableError."""
+        try:
+            yield
+        except redis.exceptions.RedisError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: redis.exceptions.RedisError) -> NoReturn:
+        if isinstance(exc, redis.exceptions.OutOfMemoryError) or str(exc).startswith("OOM"):
+            self._note((False, "store_full", f"Redis is out of memory: {exc}"))
+            raise StoreFullError(f"Redis refused the write: {exc}") from exc
+        self._note((False, "store_unavailable", f"Redis cannot be used: {exc}"))
+        raise StoreUnavailableError(f"Redis cannot be used: {exc}") from exc
+
+    def _manifest(self, plan_id: str) -> _Manifest | None:
+        with self._errors():
+            content = _bytes(self._redis.get(self._key(plan_id, "manifest")))
+        return None if content is None else _Manifest.decode(plan_id, content)
+
+    def _get(self, plan_id: str, part: str) -> bytes | None:
+        """A verified artefact (manifest and value read in one MGET); refreshes recency."""
+        _check_plan_id(plan_id)
+        with self._errors():
+            replies = self._redis.mget([self._key(plan_id, "manifest"), self._key(plan_id, part)])
+        content, data = _bytes(replies[0]), _bytes(replies[1])
+        if content is None:
+            return None
+        manifest = _Manifest.decode(plan_id, content)
+        if manifest is None:
+            return None
+        expected = manifest.expected(part)
+        if expected is None:
+            return None
+        self._check(plan_id, part, expected, data)
+        self._touch(plan_id)
+        assert data is not None
+        return data
+
+    @staticmethod
+    def _check(plan_id: str, part: str, expected: _Record, data: bytes | None) -> None:
+        if data is None:
+            raise CorruptPlanError(plan_id, f"{part} is missing")
+        if len(data) != expected.size or hashlib.sha256(data).hexdigest() != expected.sha256:
+            raise CorruptPlanError(
+                plan_id, f"{part} does not match its manifest ({len(data)} bytes)"
+            )
+
+    def _getrange(self, plan_id: str, start: int, end: int) -> bytes:
+        with self._errors():
+            data = _bytes(self._redis.getrange(self._key(plan_id, "log"), start, end))
+        return data or b""
+
+    def _forget(self, plan_id: str, manifest: _Manifest) -> None:
+        if manifest.log is not None:
+            self._verified.discard((plan_id, manifest.log.sha256))
+
+    def _touch(self, plan_id: str) -> None:
+        """Refresh the plan's recency (best effort: a full Redis refuses even this)."""
+        age = self._touched.age((plan_id, ""))
+        if age is not None and age < RECENCY_RESOLUTION_S:
+            return
+        with contextlib.suppress(redis.exceptions.RedisError):
+            self._redis.zadd(self._prefix + "recency", {plan_id: time.time()}, xx=True)
+            self._touched.add((plan_id, ""))
