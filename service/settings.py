@@ -23,6 +23,12 @@ class Settings(BaseSettings):
     workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes.")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
     store_path: Path = Field(Path("var/plans"), description="Directory of the plan store.")
+    store_url: str | None = Field(
+        None,
+        description="Where plans are stored: file: (the directory store_path, the default "
+        "when unset), file:/path, or redis://host:port/db (one Redis that replicas share; "
+        "see docs/deployment.md).",
+    )
     store_max_bytes: int = Field(
         512 * 1024 * 1024, ge=1024, description="Size bound of the store; LRU eviction beyond."
     )
