@@ -1,0 +1,380 @@
+"""Monte Carlo robustness of a plan with and without its tracking feedback.
+
+Each sample draws a true system and a start state, then simulates it under the
+controller designed on the nominal model (:func:`planner.options.feedback.design_feedback`)
+and open loop under the same zero-order hold (the feedforward alone), with the same
+kernels as :func:`planner.options.feedback.closed_loop_check`: all samples, closed and
+open loop, in one stack through one RK4 loop.
+
+Draws (deterministic for a ``seed``: ``numpy.random.default_rng(seed)``, always in this
+order and always all of them, so that changing one magnitude changes no other draw):
+per link ``mass``, ``inertia``, ``com`` (relative, uniform in ``[-e, e]``), ``com_offset``
+(m, uniform), ``length`` (m, uniform); the start errors ``q0`` (rad) and ``q_dot0``
+(rad/s) per joint (for the chained form: ``xi(0)`` and ``xi'(0)``); ``input_gain`` per
+input (relative); then, only when ``noise > 0``, the Gaussian measurement errors (standard
+deviation ``noise`` per state component and step).
+
+Statistics are over samples, of the max-norm of the final pose error (x, y in m and
+theta in rad together, as in :class:`~planner.options.feedback.LoopReport`), of the
+max-norm of the final joint speeds, and of each joint's peak torque.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from numbers import Integral
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.arm.manipulator import Arm, Link
+from planner.core.deadline import Deadline, check
+from planner.errors import InvalidInputError
+from planner.options.feedback import (
+    DEFAULT_MAX_SUBSTEP,
+    Backend,
+    Feedback,
+    arm_parameters,
+    final_errors,
+    simulate_batch,
+)
+
+__all__ = [
+    "DEFAULT_MAX_SAMPLES",
+    "Percentiles",
+    "Perturbation",
+    "RobustnessOptions",
+    "RobustnessReport",
+    "RunStatistics",
+    "run_robustness",
+]
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_MAX_SAMPLES = 1024
+"""Most samples :func:`run_robustness` accepts by default."""
+
+_ARM_ONLY = ("mass", "inertia", "com", "com_offset", "length")
+_RELATIVE = ("mass", "inertia", "com", "input_gain")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobustnessOptions:
+    """The Monte Carlo: how many samples and how large each error (all default 0).
+
+    Parameters
+    ----------
+    samples : int
+        Number of samples (>= 1 for :func:`run_robustness`).
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    mass, inertia, com : float
+        Relative errors per link, uniform in ``[-e, e]``, ``e < 1`` (arm only).
+    com_offset : float, m
+        Absolute centre-of-mass error per link, uniform (arm only).
+    length : float, m
+        Absolute length error per link, uniform, below the shortest link (arm only).
+    q0 : float, rad
+        Start-angle error per joint, uniform (chained form: ``xi(0)``).
+    q_dot0 : float, rad/s
+        Start-rate error per joint, uniform (chained form: ``xi'(0)``).
+    input_gain : float
+        Relative error of each applied input (torque), uniform, ``e < 1``.
+    noise : float
+        Standard deviation of the measurement error per state component and control
+        step (rad, rad/s; Gaussian).
+    delay_steps : int
+        Whole control steps of measurement delay.
+
+    Raises
+    ------
+    InvalidInputError
+        A negative or non-finite magnitude, a relative error >= 1, a negative or
+        non-integer count; ``argument`` ``"robustness.<field>"``.
+    """
+
+    samples: int = 0
+    seed: int = 0
+    mass: float = 0.0
+    inertia: float = 0.0
+    com: float = 0.0
+    com_offset: float = 0.0
+    length: float = 0.0
+    q0: float = 0.0
+    q_dot0: float = 0.0
+    input_gain: float = 0.0
+    noise: float = 0.0
+    delay_steps: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("samples", "seed", "delay_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, Integral) or value < 0:
+                raise InvalidInputError(
+                    f"{name} must be a non-negative integer, got {value!r}",
+                    argument=f"robustness.{name}",
+                )
+            object.__setattr__(self, name, int(value))
+        for name in (
+            "mass",
+            "inertia",
+            "com",
+            "com_offset",
+            "length",
+            "q0",
+            "q_dot0",
+            "input_gain",
+            "noise",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise InvalidInputError(
+                    f"{name} must be a number, got {value!r}", argument=f"robustness.{name}"
+                )
+            number = float(value)
+            if not (math.isfinite(number) and number >= 0.0):
+                raise InvalidInputError(
+                    f"{name} must be non-negative and finite, got {value!r}",
+                    argument=f"robustness.{name}",
+                )
+            if name in _RELATIVE and number >= 1.0:
+                raise InvalidInputError(
+                    f"{name} is a relative error and must be below 1, got {value!r}",
+                    argument=f"robustness.{name}",
+                )
+            object.__setattr__(self, name, number)
+
+
+@dataclass(frozen=True)
+class Percentiles:
+    """p50, p95 and max of one figure over the samples (``numpy.percentile``, linear)."""
+
+    p50: float
+    p95: float
+    max: float
+
+    @classmethod
+    def of(cls, values: FloatArray) -> Percentiles:
+        """Of values (S,)."""
+        p50, p95 = np.percentile(values, [50.0, 95.0])
+        return cls(float(p50), float(p95), float(np.max(values)))
+
+
+@dataclass(frozen=True)
+class RunStatistics:
+    """Closed- or open-loop figures over the samples.
+
+    Attributes
+    ----------
+    final_pose_error : Percentiles
+        Max-norm of the final pose error (m and rad; chained: of ``xi``).
+    final_speed : Percentiles
+        Max-norm of the final joint rates, rad/s (chained: of ``xi'``).
+    peak_torque1, peak_torque2 : Percentiles
+        Largest ``|tau1|``, ``|tau2|`` applied in a sample, N m (chained: ``u``).
+    """
+
+    final_pose_error: Percentiles
+    final_speed: Percentiles
+    peak_torque1: Percentiles
+    peak_torque2: Percentiles
+
+
+@dataclass(frozen=True, eq=False)
+class Perturbation:
+    """The draws of one sample.
+
+    Attributes
+    ----------
+    index : int
+        Sample number.
+    mass, inertia, com : ndarray, shape (3,)
+        Relative errors per link.
+    com_offset, length : ndarray, shape (3,), m
+    q0 : ndarray, shape (3,)
+        Start-angle error, rad (chained: ``xi(0)``).
+    q_dot0 : ndarray, shape (3,)
+        Start-rate error, rad/s (chained: ``xi'(0)``).
+    input_gain : ndarray, shape (2,)
+        Relative input errors.
+    arm : Arm or None
+        The true arm of the sample (None: chained form).
+    """
+
+    index: int
+    mass: FloatArray
+    inertia: FloatArray
+    com: FloatArray
+    com_offset: FloatArray
+    length: FloatArray
+    q0: FloatArray
+    q_dot0: FloatArray
+    input_gain: FloatArray
+    arm: Arm | None
+
+
+@dataclass(frozen=True, eq=False)
+class RobustnessReport:
+    """Outcome of :func:`run_robustness`.
+
+    Attributes
+    ----------
+    samples : int
+    closed_loop, open_loop : RunStatistics
+    worst : Perturbation
+        The draws of the sample with the largest closed-loop final pose error.
+    closed_pose_errors, open_pose_errors : ndarray, shape (S,)
+        Per sample max-norm final pose errors.
+    """
+
+    samples: int
+    closed_loop: RunStatistics
+    open_loop: RunStatistics
+    worst: Perturbation
+    closed_pose_errors: FloatArray
+    open_pose_errors: FloatArray
+
+
+def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
+    links = []
+    for i, link in enumerate(nominal.links):
+        try:
+            links.append(
+                Link(
+                    length=link.length + draws["length"][s, i],
+                    mass=link.mass * (1.0 + draws["mass"][s, i]),
+                    com=link.com * (1.0 + draws["com"][s, i]) + draws["com_offset"][s, i],
+                    inertia=link.inertia * (1.0 + draws["inertia"][s, i]),
+                )
+            )
+        except InvalidInputError as exc:
+            name = {"length": "length", "com": "com_offset"}.get(exc.argument or "", "mass")
+            raise InvalidInputError(
+                f"a drawn link is not physical ({exc}): reduce robustness.{name}",
+                argument=f"robustness.{name}",
+            ) from None
+    return Arm(links=(links[0], links[1], links[2]), base=nominal.base)
+
+
+def _statistics(pose: FloatArray, speed: FloatArray, peaks: FloatArray) -> RunStatistics:
+    return RunStatistics(
+        final_pose_error=Percentiles.of(pose),
+        final_speed=Percentiles.of(speed),
+        peak_torque1=Percentiles.of(peaks[:, 0]),
+        peak_torque2=Percentiles.of(peaks[:, 1]),
+    )
+
+
+def run_robustness(
+    feedback: Feedback,
+    options: RobustnessOptions,
+    *,
+    max_samples: int = DEFAULT_MAX_SAMPLES,
+    max_substep: float = DEFAULT_MAX_SUBSTEP,
+    backend: Backend = "numba",
+    deadline: Deadline | None = None,
+) -> RobustnessReport:
+    """Monte Carlo of the true system, with the feedback and without (open loop).
+
+    Parameters
+    ----------
+    feedback : Feedback
+        Designed on the nominal model.
+    options : RobustnessOptions
+    max_samples : int, default 1024
+        Most samples accepted.
+    max_substep : float, s
+        Longest RK4 substep of the simulation.
+    backend : {"numba", "numpy"}
+    deadline : Deadline, optional
+        Checked every few hundred control steps ("the robustness analysis").
+
+    Returns
+    -------
+    RobustnessReport
+
+    Raises
+    ------
+    InvalidInputError
+        ``robustness.samples`` below 1 or above ``max_samples``; an arm-only error for
+        the chained form; a draw that makes a link unphysical.
+    """
+    samples = options.samples
+    if not 1 <= samples <= max_samples:
+        raise InvalidInputError(
+            f"samples must lie in [1, {max_samples}], got {samples}",
+            argument="robustness.samples",
+        )
+    if feedback.kind == "chained":
+        for name in _ARM_ONLY:
+            if getattr(options, name) != 0.0:
+                raise InvalidInputError(
+                    f"{name} is an arm parameter; the chained form has none",
+                    argument=f"robustness.{name}",
+                )
+    if options.delay_steps >= feedback.steps:
+        raise InvalidInputError(
+            f"delay_steps must be below the {feedback.steps} control steps",
+            argument="robustness.delay_steps",
+        )
+    check(deadline, "the robustness analysis")
+    rng = np.random.default_rng(options.seed)
+    draws: dict[str, FloatArray] = {}
+    for name, width in (
+        ("mass", 3),
+        ("inertia", 3),
+        ("com", 3),
+        ("com_offset", 3),
+        ("length", 3),
+        ("q0", 3),
+        ("q_dot0", 3),
+        ("input_gain", 2),
+    ):
+        unit = rng.uniform(-1.0, 1.0, (samples, width))
+        draws[name] = float(getattr(options, name)) * unit + 0.0  # + 0.0: no -0.0
+    noise = None
+    if options.noise > 0.0:
+        measured = options.noise * rng.standard_normal((samples, feedback.steps, 6))
+        noise = np.concatenate([measured, np.zeros_like(measured)])  # open loop measures nothing
+    arms: list[Arm] | None = None
+    params = np.zeros((2 * samples, 14))
+    if feedback.arm is not None:
+        arms = [_perturbed_arm(feedback.arm, draws, s) for s in range(samples)]
+        params[:samples] = np.array([arm_parameters(arm) for arm in arms])
+        params[samples:] = params[:samples]
+    start = feedback.start_state + np.concatenate([draws["q0"], draws["q_dot0"]], axis=1)
+    closed = np.zeros(2 * samples, dtype=np.bool_)
+    closed[:samples] = True
+    gain = np.vstack([draws["input_gain"], draws["input_gain"]])
+    batch = simulate_batch(
+        feedback,
+        params,
+        np.vstack([start, start]),
+        closed,
+        input_gain=gain,
+        noise=noise,
+        delay_steps=options.delay_steps,
+        max_substep=max_substep,
+        backend=backend,
+        deadline=deadline,
+        what="the robustness analysis",
+    )
+    final = batch.states[:, -1]
+    errors = final_errors(feedback, final, None if arms is None else arms + arms)
+    pose = np.max(np.abs(errors), axis=1)
+    speed = np.max(np.abs(final[:, 3:]), axis=1)
+    peaks = np.max(np.abs(batch.applied), axis=1)
+    worst = int(np.argmax(pose[:samples]))
+    return RobustnessReport(
+        samples=samples,
+        closed_loop=_statistics(pose[:samples], speed[:samples], peaks[:samples]),
+        open_loop=_statistics(pose[samples:], speed[samples:], peaks[samples:]),
+        worst=Perturbation(
+            index=worst,
+            **{name: draws[name][worst].copy() for name in draws},
+            arm=None if arms is None else arms[worst],
+        ),
+        closed_pose_errors=pose[:samples],
+        open_pose_errors=pose[samples:],
+    )
