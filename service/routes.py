@@ -19,7 +19,7 @@ from starlette.concurrency import run_in_threadpool
 
 from planner.core.deadline import Deadline, check
 from service.admission import Admission, AdmissionSlot
-from service.errors import ServiceError, error_body
+from service.errors import RETRY_AFTER_S, ServiceError, error_body
 from service.planning import (
     canonical_json,
     check_request,
@@ -32,10 +32,11 @@ from service.settings import Settings, get_settings
 from service.store import (
     CorruptPlanError,
     InvalidPlanIdError,
-    PlanStore,
     StoreFullError,
+    StoreUnavailableError,
     is_plan_id,
 )
+from service.stores import Store, open_store
 
 logger = logging.getLogger("holoplan")
 router = APIRouter()
@@ -231,16 +232,17 @@ _ERRORS = _errors(PLAN_ID_EXAMPLES)
 
 
 @lru_cache(maxsize=8)
-def _store(root: Path, max_bytes: int) -> PlanStore:
-    return PlanStore(root, max_bytes=max_bytes)
+def _store(url: str | None, root: Path, max_bytes: int) -> Store:
+    return open_store(url, store_path=root, max_bytes=max_bytes)
 
 
-def get_store(settings: SettingsDep) -> PlanStore:
-    """The plan store configured by ``settings`` (one per path and size)."""
-    return _store(settings.store_path, settings.store_max_bytes)
+def get_store(settings: SettingsDep) -> Store:
+    """The plan store configured by ``settings`` (``store_url``, default the directory
+    ``store_path``): one per process and configuration, shared by its threads."""
+    return _store(settings.store_url, settings.store_path, settings.store_max_bytes)
 
 
-StoreDep = Annotated[PlanStore, Depends(get_store)]
+StoreDep = Annotated[Store, Depends(get_store)]
 
 
 def get_admission(request: Request) -> Admission:
@@ -268,8 +270,12 @@ def _checked_id(plan_id: str) -> str:
     return plan_id
 
 
-def _cached(store: PlanStore, pid: str) -> bytes | None:
-    """The stored body if the plan and its log are intact; a damaged entry is dropped."""
+def _cached(store: Store, pid: str) -> bytes | None:
+    """The stored body if the plan and its log are intact; a damaged entry is dropped.
+
+    None too when the store cannot be reached: the plan is computed (and its put
+    degrades to no log).
+    """
     try:
         body = store.get_response(pid)
         if body is not None and store.has_log(pid):
@@ -280,7 +286,11 @@ def _cached(store: PlanStore, pid: str) -> bytes | None:
         return body
     except CorruptPlanError:
         logger.warning("stored plan %s failed its checksum; recomputing", pid)
-        store.delete(pid)
+        with contextlib.suppress(StoreUnavailableError):
+            store.delete(pid)
+        return None
+    except StoreUnavailableError as exc:
+        logger.warning("plan store unavailable (%s): computing plan %s", exc, pid)
         return None
 
 
@@ -371,6 +381,13 @@ def _store_errors(pid: str) -> Iterator[None]:
             "the stored plan failed its checksum and is not served; POST the request again",
             argument="plan_id",
         ) from None
+    except StoreUnavailableError:
+        raise ServiceError(
+            503,
+            "store_unavailable",
+            "the plan store cannot be reached; retry later",
+            headers={"Retry-After": str(RETRY_AFTER_S), "Cache-Control": "no-store"},
+        ) from None
 
 
 def _not_found(pid: str) -> ServiceError:
@@ -442,7 +459,7 @@ def head_log(
     return _log(_checked_id(plan_id), store, range_header, with_body=False)
 
 
-def _log(pid: str, store: PlanStore, range_header: str | None, *, with_body: bool) -> Response:
+def _log(pid: str, store: Store, range_header: str | None, *, with_body: bool) -> Response:
     """The log, whole or one range; the log is hashed only if this file was not verified
     before, and only the bytes served are read."""
     with _store_errors(pid):
@@ -491,7 +508,13 @@ def _unsatisfiable(size: int) -> Response:
     )
 
 
+_STORE_STATES = {None: "ok", "store_unavailable": "unavailable", "store_full": "full"}
+"""/healthz's ``store`` for each code of a store's health()."""
+
+
 @router.get("/healthz", response_model=Health, summary="Liveness")
-async def healthz() -> Health:
-    """Cheap liveness check (touches neither the planner nor the store)."""
-    return Health(status="ok", version=holoplan_version())
+async def healthz(settings: SettingsDep) -> Health:
+    """Cheap liveness check: the planner is not touched, and the store's state is its
+    cached health (a shared store is probed at most once a second, for <= 50 ms)."""
+    _, code, _ = get_store(settings).health()
+    return Health(status="ok", version=holoplan_version(), store=_STORE_STATES.get(code, "ok"))

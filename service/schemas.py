@@ -622,3 +622,8 @@ class Health(BaseModel):
 
     status: Literal["ok"]
     version: str
+    store: Literal["ok", "unavailable", "full"] | None = Field(
+        None,
+        description="State of the plan store: unavailable (cannot be reached) or full "
+        "(refuses writes): plans are then returned with log_url null and not stored.",
+    )
