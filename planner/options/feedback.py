@@ -1064,13 +1064,17 @@ def kinematic_arm(true_arm: Arm, nominal: Arm) -> Arm:
 def final_errors(
     feedback: Feedback, final: FloatArray, true_arms: Sequence[Arm] | None
 ) -> FloatArray:
-    """Final pose errors (S, 3) of final states (S, 6) (see :class:`LoopReport`)."""
+    """Final pose errors (S, 3) of final states (S, 6) (see :class:`LoopReport`); inf for
+    a run that diverged (non-finite state)."""
     if feedback.kind == "chained" or feedback.arm is None or true_arms is None:
-        return final[:, :3] - feedback.goal
-    errors = np.empty((final.shape[0], 3))
+        chained: FloatArray = final[:, :3] - feedback.goal
+        return np.where(np.isfinite(chained), chained, np.inf)
+    errors = np.full((final.shape[0], 3), np.inf)  # a run that diverged: inf
     for s, true_arm in enumerate(true_arms):
-        errors[s] = task_pose(kinematic_arm(true_arm, feedback.arm), final[s, :3]) - feedback.goal
-    errors[:, 2] = wrap_angle(errors[:, 2])
+        if np.all(np.isfinite(final[s, :3])):
+            pose = task_pose(kinematic_arm(true_arm, feedback.arm), final[s, :3])
+            errors[s] = pose - feedback.goal
+            errors[s, 2] = wrap_angle(errors[s, 2])
     return errors
 
 

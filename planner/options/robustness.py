@@ -318,6 +318,14 @@ def run_robustness(
             f"delay_steps must be below the {feedback.steps} control steps",
             argument="robustness.delay_steps",
         )
+    if feedback.arm is not None:
+        shortest = min(link.length for link in feedback.arm.links)
+        if not options.length < shortest:
+            raise InvalidInputError(
+                f"length error {options.length!r} m must be below the shortest link, "
+                f"{shortest!r} m",
+                argument="robustness.length",
+            )
     check(deadline, "the robustness analysis")
     rng = np.random.default_rng(options.seed)
     draws: dict[str, FloatArray] = {}
