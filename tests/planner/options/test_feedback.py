@@ -19,6 +19,7 @@ from planner.options.feedback import (
     closed_loop_check,
     design_feedback,
     discretise,
+    final_errors,
     warm_up,
 )
 
@@ -140,9 +141,7 @@ def test_numpy_and_numba_backends_agree(solution: Any, feedback: Feedback) -> No
     np.testing.assert_allclose(feedback.gains, reference.gains, rtol=0, atol=1e-10 * scale)
     np.testing.assert_allclose(feedback.transition, reference.transition, rtol=0, atol=1e-12)
     fast = closed_loop_check(feedback, arm=PERTURBED["link3_mass_plus_1pc"][0])
-    slow = closed_loop_check(
-        feedback, arm=PERTURBED["link3_mass_plus_1pc"][0], backend="numpy"
-    )
+    slow = closed_loop_check(feedback, arm=PERTURBED["link3_mass_plus_1pc"][0], backend="numpy")
     for a, b in zip(fast, slow, strict=True):
         np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-10)
         np.testing.assert_allclose(a.torques, b.torques, rtol=0, atol=1e-8)
@@ -265,3 +264,9 @@ def test_chained_form_has_no_arm(chained_feedback: Feedback) -> None:
     with pytest.raises(InvalidInputError) as info:
         closed_loop_check(chained_feedback, arm=Arm())
     assert info.value.argument == "arm"
+
+
+def test_a_diverged_run_reports_inf(feedback: Feedback, chained_feedback: Feedback) -> None:
+    final = np.full((1, 6), np.nan)
+    assert np.all(np.isinf(final_errors(feedback, final, [Arm()])))
+    assert np.all(np.isinf(final_errors(chained_feedback, final, None)))

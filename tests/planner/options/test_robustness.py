@@ -1,0 +1,165 @@
+"""Monte Carlo robustness: the Section 4 plan with its LQR against open loop, the chained
+form, determinism, the worst sample, speed, bad input."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from planner import Arm, Holonomy, Problem, TaskPose, solve
+from planner.core.deadline import Deadline
+from planner.errors import DeadlineExceededError, InvalidInputError
+from planner.options.feedback import Feedback, closed_loop_check, design_feedback, warm_up
+from planner.options.robustness import RobustnessOptions, RobustnessReport, run_robustness
+
+SECTION4_MC = RobustnessOptions(
+    samples=64, seed=1, mass=0.02, inertia=0.02, com_offset=1e-3, q0=0.01
+)
+"""2 % mass and inertia, 1 mm (absolute) centre of mass, 0.01 rad start angles."""
+
+
+@pytest.fixture(scope="module")
+def solution() -> Any:
+    warm_up()
+    return solve(
+        Problem(
+            start=TaskPose(0, 0, 0),
+            goal=TaskPose(1, 1, 0),
+            arm=Arm(),
+            duration=3.0,
+            holonomy=Holonomy(form="48", sign="upper"),
+        )
+    )
+
+
+@pytest.fixture(scope="module")
+def feedback(solution: Any) -> Feedback:
+    return design_feedback(solution.arm_plan)
+
+
+@pytest.fixture(scope="module")
+def report(feedback: Feedback) -> RobustnessReport:
+    run_robustness(feedback, RobustnessOptions(samples=1))  # compiled before timing
+    return run_robustness(feedback, SECTION4_MC)
+
+
+def test_section4_monte_carlo(report: RobustnessReport) -> None:
+    closed, open_loop = report.closed_loop, report.open_loop
+    assert report.samples == 64
+    assert closed.final_pose_error.p95 <= 5e-3
+    assert closed.final_pose_error.p50 <= closed.final_pose_error.p95 <= closed.final_pose_error.max
+    assert closed.final_speed.max < 5e-3
+    assert open_loop.final_pose_error.p50 > 0.1  # the feedforward alone is lost
+    assert open_loop.peak_torque1.max == pytest.approx(30.97, abs=0.05)
+    assert closed.peak_torque1.max < 40.0
+
+
+def test_worst_sample_reproduces(feedback: Feedback, report: RobustnessReport) -> None:
+    worst = report.worst
+    assert worst.index == int(np.argmax(report.closed_pose_errors))
+    assert worst.arm is not None
+    closed, open_loop = closed_loop_check(
+        feedback, arm=worst.arm, state_error=np.concatenate([worst.q0, worst.q_dot0])
+    )
+    assert closed.final_pose_error_max == pytest.approx(report.closed_loop.final_pose_error.max)
+    assert open_loop.final_pose_error_max == pytest.approx(report.open_pose_errors[worst.index])
+    assert np.all(np.abs(worst.mass) <= 0.02) and np.all(np.abs(worst.com_offset) <= 1e-3)
+    np.testing.assert_array_equal(worst.length, 0.0)
+
+
+def test_deterministic_for_a_seed(feedback: Feedback, report: RobustnessReport) -> None:
+    again = run_robustness(feedback, SECTION4_MC)
+    np.testing.assert_array_equal(again.closed_pose_errors, report.closed_pose_errors)
+    other = run_robustness(
+        feedback, RobustnessOptions(samples=64, seed=2, mass=0.02, inertia=0.02, q0=0.01)
+    )
+    assert not np.array_equal(other.closed_pose_errors, report.closed_pose_errors)
+
+
+def test_speed(feedback: Feedback) -> None:
+    """64 samples, closed and open loop, 3 s at 1 kHz: <= 1 s here (2 s of slack for a
+    loaded machine)."""
+    start = time.perf_counter()
+    run_robustness(feedback, SECTION4_MC)
+    assert time.perf_counter() - start < 3.0
+
+
+def test_numpy_reference_agrees(feedback: Feedback) -> None:
+    options = RobustnessOptions(
+        samples=3,
+        seed=5,
+        mass=0.02,
+        inertia=0.02,
+        com=0.01,
+        length=0.01,
+        q_dot0=0.01,
+        input_gain=0.01,
+        noise=1e-5,
+        delay_steps=1,
+    )
+    fast = run_robustness(feedback, options)
+    slow = run_robustness(feedback, options, backend="numpy")
+    np.testing.assert_allclose(fast.closed_pose_errors, slow.closed_pose_errors, atol=1e-11)
+    np.testing.assert_allclose(fast.open_pose_errors, slow.open_pose_errors, atol=1e-8)
+
+
+def test_noise_and_delay_stay_bounded(feedback: Feedback) -> None:
+    result = run_robustness(
+        feedback, RobustnessOptions(samples=8, seed=3, noise=1e-5, delay_steps=2, q0=0.005)
+    )
+    assert result.closed_loop.final_pose_error.max < 1e-3
+
+
+def test_chained_form(solution: Any) -> None:
+    fb = design_feedback(solution.plan)
+    result = run_robustness(
+        fb, RobustnessOptions(samples=32, seed=0, q0=0.01, q_dot0=0.01, input_gain=0.02, noise=1e-4)
+    )
+    assert result.closed_loop.final_pose_error.p95 < 1e-3
+    assert result.open_loop.final_pose_error.p50 > 1e-2
+    assert result.worst.arm is None
+    with pytest.raises(InvalidInputError) as info:
+        run_robustness(fb, RobustnessOptions(samples=4, mass=0.01))
+    assert info.value.argument == "robustness.mass"
+
+
+@pytest.mark.parametrize(
+    ("options", "argument"),
+    [
+        ({"samples": -1}, "robustness.samples"),
+        ({"samples": 1.5}, "robustness.samples"),
+        ({"seed": -3}, "robustness.seed"),
+        ({"mass": -0.01}, "robustness.mass"),
+        ({"inertia": 1.0}, "robustness.inertia"),
+        ({"com": float("nan")}, "robustness.com"),
+        ({"length": -1e-3}, "robustness.length"),
+        ({"q0": -0.1}, "robustness.q0"),
+        ({"q_dot0": float("inf")}, "robustness.q_dot0"),
+        ({"noise": -1.0}, "robustness.noise"),
+        ({"delay_steps": -1}, "robustness.delay_steps"),
+    ],
+)
+def test_bad_options(options: dict[str, Any], argument: str) -> None:
+    with pytest.raises(InvalidInputError) as info:
+        RobustnessOptions(**options)
+    assert info.value.argument == argument
+
+
+def test_bad_runs(feedback: Feedback) -> None:
+    for options, kwargs in (
+        (RobustnessOptions(samples=0), {}),
+        (RobustnessOptions(samples=65), {"max_samples": 64}),
+        (RobustnessOptions(samples=2, length=2.0), {}),
+        (RobustnessOptions(samples=2, delay_steps=5000), {}),
+    ):
+        with pytest.raises(InvalidInputError) as info:
+            run_robustness(feedback, options, **kwargs)
+        assert (info.value.argument or "").startswith("robustness.")
+
+
+def test_deadline(feedback: Feedback) -> None:
+    with pytest.raises(DeadlineExceededError, match="the robustness analysis"):
+        run_robustness(feedback, RobustnessOptions(samples=2), deadline=Deadline(-1.0))
