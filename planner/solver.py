@@ -544,7 +544,7 @@ def _check(problem: Problem, bounds: Bounds) -> None:
         if given:
             name = given[0]
             raise ConflictingOptionsError(
-                f"'select' chooses {name} itself: leave '{name}' out of the problem",
+                f"'select' chooses {name} itself: leave '{name}' out",
                 argument=name.split(".")[0],
             )
     elif _smooth_only(problem) and holonomy.form is not None and holonomy.form not in SMOOTH_FORMS:
@@ -576,7 +576,7 @@ def _check(problem: Problem, bounds: Bounds) -> None:
             if value is not None:
                 raise ConflictingOptionsError(
                     "with obstacles the ratio and the sign are chosen for clearance: leave "
-                    f"'{name}' out of the problem",
+                    f"'{name}' out",
                     argument=name.split(".")[0],
                 )
     if not (problem.clearance_margin >= 0.0 and math.isfinite(problem.clearance_margin)):

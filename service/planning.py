@@ -12,14 +12,15 @@ import hashlib
 import json
 import math
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any, TypeVar, cast
+from typing import Any, Literal, TypeVar, cast
 
 import numpy as np
 import orjson
 from numpy.typing import NDArray
-from pydantic import BaseModel
+from pydantic import BaseModel, TypeAdapter
 
 from planner.arm.arm_plan import ArmTrajectory
 from planner.arm.arm_plan import JointPose as ArmJointPose
@@ -48,6 +49,7 @@ from planner.solver import (
 )
 from service import schemas as s
 from service.errors import ServiceError
+from service.figure import render_figure
 from service.mcap_log import write_plan_log
 from service.settings import Settings
 
@@ -375,6 +377,7 @@ def _common(pid: str, solution: Solution) -> dict[str, Any]:
             torque_effort=solution.torque_effort,
         ),
         "log_url": f"/plans/{pid}/log.mcap",
+        "figure_url": f"/plans/{pid}/figure.png",
         "smoothness": s.Smoothness(continuous=not jumps, input_jumps=jumps),
         "selection": _selection(solution.selection),
         "limits": _limits_report(solution.limits, solution.duration_from_limits),
@@ -388,7 +391,9 @@ def _common(pid: str, solution: Solution) -> dict[str, Any]:
     }
 
 
-def _chained_response(pid: str, solution: Solution, validation: Validation) -> Response:
+def _chained_response(
+    pid: str, request: Request, solution: Solution, validation: Validation
+) -> Response:
     traj = solution.trajectory
     end = solution.plan.final_state
     return s.ChainedPlanResponse(
@@ -403,7 +408,9 @@ def _chained_response(pid: str, solution: Solution, validation: Validation) -> R
     )
 
 
-def _arm_response(pid: str, solution: Solution, validation: Validation) -> Response:
+def _arm_response(
+    pid: str, request: Request, solution: Solution, validation: Validation
+) -> Response:
     traj = solution.trajectory
     arm_plan = solution.arm_plan
     check = solution.arm_check
@@ -412,8 +419,11 @@ def _arm_response(pid: str, solution: Solution, validation: Validation) -> Respo
     assert check is not None and full is not None
     clearance = solution.clearance
     end = len(traj.t) - 1
+    assert isinstance(request, s.ManipulatorRequest)
     return s.ManipulatorPlanResponse(
         system="manipulator",
+        arm=request.arm,
+        obstacles=request.obstacles,
         elbow=arm_plan.elbow,
         chart_rotation=arm_plan.chart_rotation,
         clearance=None
@@ -559,6 +569,25 @@ def _log(request: Request, solution: Solution, response: Response, deadline: Dea
     )
 
 
+def figure(data: Mapping[str, Any], fmt: Literal["png", "svg"]) -> bytes:
+    """The figure of a plan from its response alone (``data``, parsed): the arm and the
+    obstacles are the response's own echo of the request."""
+    arm_points_: FloatArray | None = None
+    outlines: list[FloatArray] = []
+    if data.get("system") == "manipulator":
+        arm = _arm(s.ArmSpec.model_validate(data["arm"]))
+        q = np.asarray(data["trajectory"]["q"], dtype=np.float64)
+        arm_points_ = arm_points(arm, q)
+        adapter: TypeAdapter[list[s.CircleObstacle | s.PolygonObstacle]] = TypeAdapter(
+            list[s.Obstacle]
+        )
+        outlines = [
+            outline(_obstacle(o), CIRCLE_OUTLINE_POINTS)
+            for o in adapter.validate_python(data["obstacles"])
+        ]
+    return render_figure(data, fmt, arm_points=arm_points_, obstacles=outlines)
+
+
 def drawing(request: Request, q: FloatArray) -> tuple[FloatArray | None, list[FloatArray]]:
     """What a figure of an arm plan draws beside its samples: the arm's points at the
     joint angles ``q`` (N, 3) (base, joint 2, joint 3, centre of percussion, tip; shape
@@ -598,7 +627,7 @@ def plan_request(
     check_response_size(request.system, solution.times.size, settings)
     validation = solution.validate(deadline=deadline)
     build = _arm_response if solution.arm_plan is not None else _chained_response
-    response = build(pid, solution, validation)
+    response = build(pid, request, solution, validation)
     log = _log(request, solution, response, deadline)
     check(deadline, "the response")
     return PlanOutcome(pid, response, encode(response), log)

@@ -10,8 +10,9 @@ from collections.abc import Callable, Iterator
 from functools import lru_cache
 from importlib.resources import files
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
+import orjson
 from fastapi import APIRouter, Body, Depends, Header, Request
 from fastapi.openapi.models import Example
 from fastapi.responses import Response
@@ -23,6 +24,7 @@ from service.errors import RETRY_AFTER_S, ServiceError, error_body
 from service.planning import (
     canonical_json,
     check_request,
+    figure,
     holoplan_version,
     plan_id,
     plan_request,
@@ -426,6 +428,77 @@ def byte_range(header: str, size: int) -> tuple[int, int] | None:
     if first > last or first >= size:
         return None
     return first, last
+
+
+FIGURE_MEDIA_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
+
+
+@router.get(
+    "/plans/{plan_id}/figure.{fmt}",
+    responses={
+        200: {
+            "content": {media: {} for media in FIGURE_MEDIA_TYPES.values()},
+            "description": "The plan drawn as the paper's Figs. 5-11 (PNG or SVG).",
+        },
+        **_ERRORS,
+        503: _response(
+            "Every planning worker is busy (busy; a first render shares them), or the "
+            "render ran out of time (plan_timeout).",
+            TIMEOUT_EXAMPLES,
+        ),
+    },
+    response_class=Response,
+    summary="The plan as a figure (rendered on first request, then stored with the plan)",
+)
+async def get_figure(
+    plan_id: str,
+    fmt: Literal["png", "svg"],
+    client: Request,
+    store: StoreDep,
+    admission: AdmissionDep,
+) -> Response:
+    """Inputs with the phase boundaries, the chained states and, for the arm, the task
+    pose, joint angles, torques and a stroboscopic drawing; the same bytes every time.
+
+    The first request renders it in the planning pool (about a second) and stores it with
+    the plan, under the same size bound and eviction; later ones read it back.
+    """
+    pid = _checked_id(plan_id)
+    name = f"figure.{fmt}"
+
+    def stored() -> bytes | None:
+        with _store_errors(pid):
+            try:
+                return store.get_artefact(pid, name)
+            except CorruptPlanError:
+                return None  # rendered again and replaced below
+
+    data = await run_in_threadpool(stored)
+    if data is None:
+        body = await run_in_threadpool(_read, store.get_response, pid)
+
+        def render(deadline: Deadline) -> bytes:
+            image = figure(orjson.loads(body), fmt)
+            check(deadline, "the figure")
+            try:
+                store.put_artefact(pid, name, image)
+            except StoreFullError:  # served all the same, rendered again next time
+                logger.warning("figure of plan %s not stored: store full or unavailable", pid)
+            return image
+
+        data = await admission.run(pid, render, client)
+    return Response(
+        content=data,
+        media_type=FIGURE_MEDIA_TYPES[fmt],
+        headers={
+            "Cache-Control": "public, max-age=31536000, immutable",
+            "ETag": f'"{pid}-{fmt}"',
+            "Content-Disposition": f'inline; filename="holoplan-{pid[:12]}.{fmt}"',
+            # an SVG is a document: its text and lines carry inline style attributes
+            "Content-Security-Policy": "default-src 'none'; style-src 'unsafe-inline'; "
+            "frame-ancestors 'none'",
+        },
+    )
 
 
 @router.get(

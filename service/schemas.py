@@ -563,6 +563,10 @@ class _PlanResponse(BaseModel):
     limits: LimitsReport | None = Field(description="Set with 'limits'.")
     refinement: RefinementReport | None = Field(description="Set with 'refine'.")
     form_choice: FormChoiceReport
+    figure_url: str = Field(
+        description="The plan drawn as the paper does (inputs, states; for the arm also "
+        "pose, joints, torques and a stroboscopic drawing): PNG; '.svg' for SVG."
+    )
 
 
 class ChainedPlanResponse(_PlanResponse):
@@ -592,6 +596,8 @@ class ManipulatorPlanResponse(_PlanResponse):
     """A validated arm plan."""
 
     system: Literal["manipulator"]
+    arm: ArmSpec = Field(description="The arm planned for (the request's, defaults filled).")
+    obstacles: list[Obstacle] = Field(description="The request's obstacles.")
     elbow: Literal["up", "down"]
     chart_rotation: float = Field(
         description="phi, rad: 'schedule' and 'xi' are in the chained coordinates of the task "
