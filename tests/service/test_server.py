@@ -148,5 +148,10 @@ def test_keep_alive_request_within_deadlines(deadline_server: str) -> None:
     with socket.create_connection((host, int(port)), timeout=5) as sock:
         for _ in range(2):
             sock.sendall(b"GET /healthz HTTP/1.1\r\nHost: t\r\n\r\n")
-            assert sock.recv(4096).startswith(b"HTTP/1.1 200 ")
+            data = b""
+            while not data.endswith(b"}"):  # the whole response: headers, then the JSON body
+                chunk = sock.recv(4096)
+                assert chunk, f"closed after {data!r}"
+                data += chunk
+            assert data.startswith(b"HTTP/1.1 200 ")
             time.sleep(0.5)  # beyond the header deadline, within keep-alive (5 s)
