@@ -74,9 +74,17 @@ from planner.options.checks import (
     input_jumps,
     orientation_check,
 )
+from planner.options.feedback import (
+    Feedback,
+    FeedbackOptions,
+    LoopReport,
+    closed_loop_check,
+    design_feedback,
+)
 from planner.options.limits import LimitReport, arm_limits, chained_limits
 from planner.options.obstacles import Circle, Obstacle
 from planner.options.refine import RefinedPlan, refine
+from planner.options.robustness import RobustnessOptions, RobustnessReport, run_robustness
 from planner.options.selection import PHASE_ORDERS, Candidate, select_plan
 from planner.options.torque import arm_torque_cost, refine_torque, torque_effort
 
@@ -93,6 +101,7 @@ __all__ = [
     "Limits",
     "Problem",
     "Solution",
+    "Tracking",
     "Validation",
     "ValidationOptions",
     "estimate_cost",
@@ -174,6 +183,8 @@ class Bounds:
     max_samples: int = 100_001
     max_input: float = 1e12
     max_cost: float = math.inf
+    max_feedback_rate: float = 1e4
+    max_robustness_samples: int = 1024
 
 
 # Cost model: CPU microseconds on the reference machine (2 cores, one used), measured
@@ -199,6 +210,10 @@ COST_REFINE = 3e4
 """us: the effort refinement."""
 COST_REFINE_TORQUE = 8e6
 """us: the torque refinement (SLSQP, at most its iteration budget)."""
+COST_FEEDBACK_STEP = 30.0
+"""us per control step: discretisation, Riccati, closed and open loop, response and log."""
+COST_ROBUSTNESS_STEP = 2.0
+"""us per control step and Monte Carlo sample (closed and open loop, vectorised)."""
 COST_POSE_EDGE = 0.1
 """us per (sample, obstacle edge): the link-obstacle distances (a circle counts 1)."""
 COST_POSE = 1.5
@@ -237,13 +252,17 @@ def _edges(obstacles: Sequence[Obstacle]) -> int:
     return sum(1 if isinstance(o, Circle) else len(o.vertices) for o in distinct)
 
 
-def estimate_cost(problem: Problem, *, samples: int | None = None) -> Cost:
+def estimate_cost(
+    problem: Problem, *, samples: int | None = None, duration: float | None = None
+) -> Cost:
     """The work ``problem`` asks for, before any of it is done (CPU us, upper figures).
 
-    ``samples``: the sample count when known (a given duration); None leaves the
-    per-sample factor out (an open duration: :func:`solve` adds it once the duration is
-    computed, before the final plan).
+    ``samples`` and ``duration`` (s): when known (a given duration); None leaves the
+    per-sample and per-control-step factors out (an open duration: :func:`solve` adds
+    them once the duration is computed, before the final plan).
     """
+    if duration is None:
+        duration = problem.duration
     is_arm = problem.arm is not None
     factors: dict[str, float] = {}
     fields: dict[str, str] = {}
@@ -282,6 +301,16 @@ def estimate_cost(problem: Problem, *, samples: int | None = None) -> Cost:
         per_candidate = COST_CANDIDATE_ARM + screen * (COST_POSE + COST_POSE_EDGE * edges)
         certify = CERTIFY_WORST * (COST_POSE + COST_POSE_EDGE * edges)
         add("obstacles", builds * (count * per_candidate + certify), "obstacles")
+    if (problem.feedback is not None or problem.robustness is not None) and duration is not None:
+        rate = (problem.feedback or FeedbackOptions()).rate
+        steps = math.ceil(duration * rate)
+        add("feedback", steps * COST_FEEDBACK_STEP, "feedback.rate")
+        if problem.robustness is not None:
+            add(
+                "robustness",
+                problem.robustness.samples * steps * COST_ROBUSTNESS_STEP,
+                "robustness.samples",
+            )
     criterion = refine_criterion(problem)
     if criterion is not None:
         add(
@@ -333,6 +362,33 @@ class Problem:
     theta_margin: float | None = None
     sample_rate: float = 100.0
     validation: ValidationOptions = field(default_factory=ValidationOptions)
+    feedback: FeedbackOptions | None = None
+    robustness: RobustnessOptions | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Tracking:
+    """A plan's feedback controller and what it does (see :mod:`planner.options.feedback`).
+
+    Attributes
+    ----------
+    feedback : Feedback
+        Reference and gains per control step.
+    closed_loop, open_loop : LoopReport
+        The nominal system (the planned arm or chained form) under the controller, and
+        under the feedforward alone with the same hold.
+    robustness : RobustnessReport or None
+        The Monte Carlo over model errors, with ``robustness``.
+    worst_closed_loop : LoopReport or None
+        The worst robustness sample simulated again with its draws (the noise
+        realisation is drawn afresh), for the log.
+    """
+
+    feedback: Feedback
+    closed_loop: LoopReport
+    open_loop: LoopReport
+    robustness: RobustnessReport | None
+    worst_closed_loop: LoopReport | None
 
 
 @dataclass(frozen=True)
@@ -434,6 +490,7 @@ class Solution:
     clearance: Clearance | None
     times: FloatArray
     trajectory: Trajectory | ArmTrajectory
+    tracking: Tracking | None = None
 
     @property
     def duration(self) -> float:
@@ -1041,7 +1098,7 @@ def solve(
         _check_duration(problem, limits_given, duration, computed=True)
         n = sample_count(duration, problem.sample_rate)
         note = f" at the duration {duration:.6g} s computed from the limits"
-        _check_cost(estimate_cost(problem, samples=n), limits_given, note)
+        _check_cost(estimate_cost(problem, samples=n, duration=duration), limits_given, note)
         built, report = build(duration)
     final = built.final
     enforce = problem.limits is not None and problem.limits.enforce
@@ -1072,6 +1129,7 @@ def solve(
     else:
         trajectory = final.evaluate(t)
     check(deadline, "the sampling")
+    tracking = _tracking(problem, limits_given, built, deadline)
     return Solution(
         problem=problem,
         plan=final,
@@ -1085,4 +1143,38 @@ def solve(
         clearance=clearance,
         times=t,
         trajectory=trajectory,
+        tracking=tracking,
     )
+
+
+def _tracking(
+    problem: Problem, bounds: Bounds, built: _Built, deadline: Deadline | None
+) -> Tracking | None:
+    """The feedback controller along the final plan, its checks and the Monte Carlo."""
+    if problem.feedback is None and problem.robustness is None:
+        return None
+    options = problem.feedback or FeedbackOptions()
+    target: ArmPlan | ChainedMotion = built.arm_plan if built.arm_plan is not None else built.final
+    feedback = design_feedback(
+        target, options, max_rate=bounds.max_feedback_rate, deadline=deadline
+    )
+    closed, open_ = closed_loop_check(feedback, deadline=deadline)
+    report = None
+    worst = None
+    if problem.robustness is not None:
+        mc = problem.robustness
+        report = run_robustness(
+            feedback, mc, max_samples=bounds.max_robustness_samples, deadline=deadline
+        )
+        w = report.worst
+        worst, _ = closed_loop_check(
+            feedback,
+            arm=w.arm,
+            state_error=np.concatenate([w.q0, w.q_dot0]),
+            input_gain=w.input_gain,
+            noise=mc.noise,
+            seed=mc.seed + w.index,
+            delay_steps=mc.delay_steps,
+            deadline=deadline,
+        )
+    return Tracking(feedback, closed, open_, report, worst)

@@ -31,8 +31,10 @@ from planner.core.sampling import sample_count
 from planner.core.simulate import SimulationResult
 from planner.options.checks import InputJump as PlannerJump
 from planner.options.checks import OrientationCheck
+from planner.options.feedback import FeedbackOptions, LoopReport
 from planner.options.limits import LimitReport
 from planner.options.obstacles import Circle, ConvexPolygon, Obstacle, outline
+from planner.options.robustness import Percentiles, RobustnessOptions, RunStatistics
 from planner.options.selection import Candidate
 from planner.solver import (
     Bounds,
@@ -157,6 +159,8 @@ def bounds(settings: Settings) -> Bounds:
         max_samples=settings.max_samples,
         max_input=settings.max_input,
         max_cost=settings.max_cost,
+        max_feedback_rate=settings.max_feedback_rate,
+        max_robustness_samples=settings.max_robustness_samples,
     )
 
 
@@ -196,6 +200,17 @@ def problem(request: Request) -> Problem:
         "limits": _limits(request.limits),
         "sample_rate": request.sample_rate,
         "validation": ValidationOptions(**request.validation.model_dump()),
+        "feedback": None
+        if request.feedback is None
+        else FeedbackOptions(
+            rate=request.feedback.rate,
+            q=request.feedback.q,
+            r=request.feedback.r,
+            q_final=request.feedback.q_final,
+        ),
+        "robustness": None
+        if request.robustness is None
+        else RobustnessOptions(**request.robustness.model_dump()),
     }
     if isinstance(request, s.ChainedFormRequest):
         return Problem(start=tuple(request.start), goal=tuple(request.goal), **common)
@@ -220,18 +235,18 @@ def _finite(value: float) -> float:
     return value if math.isfinite(value) else sys.float_info.max
 
 
-Sampled = TypeVar("Sampled", bound=s.ChainedTrajectory)
+Sampled = TypeVar("Sampled", bound=BaseModel)
 
 
-def _trajectory(model: type[Sampled], **arrays: FloatArray) -> Sampled:
-    """The trajectory model holding the sample arrays themselves (no list copies).
+def _trajectory(model: type[Sampled], **arrays: Any) -> Sampled:
+    """A response model holding the planner's sample arrays themselves (no list copies).
 
     Built without validation: the arrays come from the planner, shape (N,) or (N, k),
     finite float64, and :func:`encode` writes them; :class:`PlanOutcome.data` and the
     tests read them back through the model's schema.
     """
-    values: dict[str, Any] = dict(arrays)
-    return cast(Sampled, model.model_construct(None, **values))
+    built: Sampled = model.model_construct(None, **arrays)
+    return built
 
 
 def _schedule(solution: Solution) -> s.Schedule:
@@ -361,6 +376,76 @@ def _simulation(sim: SimulationResult, validation: Validation) -> dict[str, Any]
     }
 
 
+def _loop(report: LoopReport) -> s.LoopReport:
+    return _trajectory(
+        s.LoopReport,
+        final_pose_error=report.final_pose_error.tolist(),
+        final_pose_error_max=report.final_pose_error_max,
+        final_speeds=report.final_speeds.tolist(),
+        final_speed_max=report.final_speed_max,
+        max_deviation=report.max_deviation.tolist(),
+        max_position_deviation=report.max_position_deviation,
+        max_rate_deviation=report.max_rate_deviation,
+        peak_torques=report.peak_torques.tolist(),
+        states=report.states,
+        torques=report.torques,
+    )
+
+
+def _spread(p: Percentiles) -> s.Spread:
+    return s.Spread(p50=p.p50, p95=p.p95, max=p.max)
+
+
+def _run(stats: RunStatistics) -> s.RunReport:
+    return s.RunReport(
+        final_pose_error=_spread(stats.final_pose_error),
+        final_speed=_spread(stats.final_speed),
+        peak_torque1=_spread(stats.peak_torque1),
+        peak_torque2=_spread(stats.peak_torque2),
+    )
+
+
+def _tracking(solution: Solution) -> dict[str, Any]:
+    tracking = solution.tracking
+    if tracking is None:
+        return {"feedback": None, "robustness": None}
+    fb = tracking.feedback
+    feedback = _trajectory(
+        s.FeedbackReport,
+        rate=fb.rate,
+        t=fb.t,
+        state_ref=fb.state_ref,
+        tau_ref=fb.tau_ref,
+        gains=fb.gains,
+        closed_loop=_loop(tracking.closed_loop),
+        open_loop=_loop(tracking.open_loop),
+    )
+    report = tracking.robustness
+    robustness = None
+    if report is not None:
+        options = solution.problem.robustness
+        assert options is not None
+        w = report.worst
+        robustness = s.RobustnessReport(
+            samples=report.samples,
+            seed=options.seed,
+            closed_loop=_run(report.closed_loop),
+            open_loop=_run(report.open_loop),
+            worst=s.WorstSample(
+                index=w.index,
+                mass=w.mass.tolist(),
+                inertia=w.inertia.tolist(),
+                com=w.com.tolist(),
+                com_offset=w.com_offset.tolist(),
+                length=w.length.tolist(),
+                q0=w.q0.tolist(),
+                q_dot0=w.q_dot0.tolist(),
+                input_gain=w.input_gain.tolist(),
+            ),
+        )
+    return {"feedback": feedback, "robustness": robustness}
+
+
 def _common(pid: str, solution: Solution) -> dict[str, Any]:
     """The fields both systems' responses have."""
     final = solution.plan
@@ -382,6 +467,7 @@ def _common(pid: str, solution: Solution) -> dict[str, Any]:
         "selection": _selection(solution.selection),
         "limits": _limits_report(solution.limits, solution.duration_from_limits),
         "refinement": _refinement(solution),
+        **_tracking(solution),
         "form_choice": s.FormChoiceReport(
             form=form.form,
             sign=form.sign,

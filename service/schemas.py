@@ -55,6 +55,56 @@ class ValidationOptions(BaseModel):
     )
 
 
+Vector6 = Annotated[list[Finite], Field(min_length=6, max_length=6)]
+
+
+class FeedbackSpec(BaseModel):
+    """A finite-horizon time-varying LQR along the plan, applied with a zero-order hold.
+
+    x = (q1, q2, q3, q1', q2', q3') for the arm (inputs tau1, tau2), (xi, xi') for the
+    chained form (inputs u1, u2); tau_k = tau_ref_k - K_k (x_k - x_ref_k) on
+    [t_k, t_k+1). Weights are diagonal, in the state's and input's units; each > 0.
+    """
+
+    model_config = _CLOSED
+    rate: Positive = Field(
+        1000.0, description="Controller rate, Hz (the last step may be shorter)."
+    )
+    q: Vector6 | None = Field(
+        None, description="State-error weights; default 1e6 on angles, 1e3 on rates."
+    )
+    r: Vector2 | None = Field(None, description="Input weights; default (1, 1).")
+    q_final: Vector6 | None = Field(
+        None, description="Final-state weights; default 1e6 on angles, 1e4 on rates."
+    )
+
+
+class RobustnessSpec(BaseModel):
+    """A seeded Monte Carlo of the plan under model error, closed loop and open loop.
+
+    Each magnitude e >= 0 is drawn uniformly in [-e, e] per link or component (noise:
+    Gaussian standard deviation); 0 leaves that error out.
+    """
+
+    model_config = _CLOSED
+    samples: Annotated[int, Field(strict=True, ge=1)] = Field(
+        description="Monte Carlo samples (at most the server's max_robustness_samples)."
+    )
+    seed: Annotated[int, Field(strict=True, ge=0, le=2**63 - 1)] = 0
+    mass: Finite = Field(0.0, description="Relative mass error per link.")
+    inertia: Finite = Field(0.0, description="Relative inertia error per link.")
+    com: Finite = Field(0.0, description="Relative centre-of-mass distance error per link.")
+    com_offset: Finite = Field(0.0, description="Absolute centre-of-mass error per link, m.")
+    length: Finite = Field(0.0, description="Link length error, m.")
+    q0: Finite = Field(0.0, description="Start angle error, rad (chained: of xi(0)).")
+    q_dot0: Finite = Field(0.0, description="Start rate error, rad/s (chained: of xi'(0)).")
+    input_gain: Finite = Field(0.0, description="Relative error of the applied inputs.")
+    noise: Finite = Field(0.0, description="Standard deviation of the measured state.")
+    delay_steps: Annotated[int, Field(strict=True, ge=0, le=1000)] = Field(
+        0, description="Measurement delay, whole control steps."
+    )
+
+
 class _PlanOptions(BaseModel):
     model_config = _CLOSED
     duration: Positive | None = Field(
@@ -88,6 +138,16 @@ class _PlanOptions(BaseModel):
         description="Inputs with no jumps: restricts 'select' to smooth forms, makes "
         "'refine' start and end at zero input, and without either uses the smooth form "
         "'rectangle' (an explicit non-smooth form is refused).",
+    )
+    feedback: FeedbackSpec | None = Field(
+        None,
+        description="Design a tracking controller along the plan and check it on the full "
+        "nonlinear dynamics (see 'feedback' in the response). {} gives the defaults.",
+    )
+    robustness: RobustnessSpec | None = Field(
+        None,
+        description="Monte Carlo of the plan under model error with the controller "
+        "(the default one unless 'feedback' is given) and without it.",
     )
     refine: StrictBool | Literal["effort", "torque"] = Field(
         False,
@@ -551,6 +611,79 @@ class FormChoiceReport(BaseModel):
     )
 
 
+class LoopReport(BaseModel):
+    """A closed- or open-loop simulation of the full nonlinear system, zero-order hold.
+
+    Arm: pose error (x, y in m, theta in rad) of the tool point, joint speeds rad/s,
+    torques N m; chained form: xi, xi', u.
+    """
+
+    final_pose_error: list[float] = Field(description="Signed, at t_f.")
+    final_pose_error_max: float
+    final_speeds: list[float]
+    final_speed_max: float
+    max_deviation: list[float] = Field(description="Max over steps of |x_k - x_ref_k|.")
+    max_position_deviation: float
+    max_rate_deviation: float
+    peak_torques: list[float]
+    states: list[list[float]] = Field(description="x at every t_k and at t_f, (N+1, 6).")
+    torques: list[list[float]] = Field(description="Applied input on every step, (N, 2).")
+
+
+class FeedbackReport(BaseModel):
+    """The tracking controller: reference and gains per control step, and its checks."""
+
+    rate: float = Field(description="Hz")
+    t: list[float] = Field(description="Start of each step k, s.")
+    state_ref: list[list[float]] = Field(description="x_ref_k, (N, 6); angles unwrapped q.")
+    tau_ref: list[list[float]] = Field(description="Feedforward (step average), (N, 2).")
+    gains: list[list[list[float]]] = Field(description="K_k, (N, 2, 6).")
+    closed_loop: LoopReport
+    open_loop: LoopReport
+
+
+class Spread(BaseModel):
+    """Over the Monte Carlo samples."""
+
+    p50: float
+    p95: float
+    max: float
+
+
+class RunReport(BaseModel):
+    """Closed- or open-loop figures over the samples (max-norms)."""
+
+    final_pose_error: Spread
+    final_speed: Spread
+    peak_torque1: Spread
+    peak_torque2: Spread
+
+
+class WorstSample(BaseModel):
+    """The draws of the sample with the largest closed-loop final pose error."""
+
+    index: int
+    mass: list[float]
+    inertia: list[float]
+    com: list[float]
+    com_offset: list[float]
+    length: list[float]
+    q0: list[float]
+    q_dot0: list[float]
+    input_gain: list[float]
+
+
+class RobustnessReport(BaseModel):
+    """The Monte Carlo: the true (perturbed) system under the nominal controller, and
+    under the feedforward alone."""
+
+    samples: int
+    seed: int
+    closed_loop: RunReport
+    open_loop: RunReport
+    worst: WorstSample
+
+
 class _PlanResponse(BaseModel):
     id: str = Field(description="sha256 of the canonical request, defaults filled.")
     duration: float
@@ -563,6 +696,8 @@ class _PlanResponse(BaseModel):
     limits: LimitsReport | None = Field(description="Set with 'limits'.")
     refinement: RefinementReport | None = Field(description="Set with 'refine'.")
     form_choice: FormChoiceReport
+    feedback: FeedbackReport | None = Field(None, description="Set with 'feedback'.")
+    robustness: RobustnessReport | None = Field(None, description="Set with 'robustness'.")
     figure_url: str = Field(
         description="The plan drawn as the paper does (inputs, states; for the arm also "
         "pose, joints, torques and a stroboscopic drawing): PNG; '.svg' for SVG."

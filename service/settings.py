@@ -68,6 +68,12 @@ class Settings(BaseSettings):
         ge=64 * 1024,
         description="Largest estimated response body, bytes; beyond, 422 response_too_large.",
     )
+    max_feedback_rate: float = Field(
+        10_000.0, gt=0, description="Highest feedback.rate, Hz (422 invalid_input beyond)."
+    )
+    max_robustness_samples: int = Field(
+        256, ge=1, description="Most robustness.samples per request (422 beyond)."
+    )
     timeout_memory: float = Field(
         300.0,
         ge=0,

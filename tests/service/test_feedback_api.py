@@ -1,0 +1,87 @@
+"""POST /plan with 'feedback' and 'robustness': the contract and its refusals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from .conftest import CHAINED, SECTION4, make_client
+
+ARM = SECTION4 | {"sample_rate": 10.0}
+
+
+@pytest.fixture(scope="module")
+def arm_body(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    with make_client(tmp_path_factory.mktemp("fb") / "s") as client:
+        response = client.post(
+            "/plan",
+            json=ARM | {"feedback": {}, "robustness": {"samples": 8, "seed": 3, "mass": 0.02}},
+        )
+        assert response.status_code == 200, response.text[:500]
+        return response.json()
+
+
+def test_feedback_has_reference_gains_and_both_loops(arm_body: dict) -> None:
+    fb = arm_body["feedback"]
+    n = len(fb["t"])
+    assert fb["rate"] == 1000.0 and n == 3000
+    assert np.array(fb["state_ref"]).shape == (n, 6)
+    assert np.array(fb["tau_ref"]).shape == (n, 2)
+    assert np.array(fb["gains"]).shape == (n, 2, 6)
+    closed, open_ = fb["closed_loop"], fb["open_loop"]
+    assert np.array(closed["states"]).shape == (n + 1, 6)
+    assert np.array(closed["torques"]).shape == (n, 2)
+    assert closed["final_pose_error_max"] < 1e-5  # the nominal arm, closed loop
+    assert closed["final_pose_error_max"] < open_["final_pose_error_max"]
+    # the reference starts at the plan's start and the gains are not zero
+    np.testing.assert_allclose(fb["state_ref"][0][:3], arm_body["trajectory"]["q"][0], atol=1e-12)
+    assert np.abs(np.array(fb["gains"])).max() > 1.0
+
+
+def test_robustness_reports_both_loops_and_the_worst_sample(arm_body: dict) -> None:
+    mc = arm_body["robustness"]
+    assert mc["samples"] == 8 and mc["seed"] == 3
+    closed, open_ = mc["closed_loop"], mc["open_loop"]
+    for run in (closed, open_):
+        spread = run["final_pose_error"]
+        assert spread["p50"] <= spread["p95"] <= spread["max"]
+    assert closed["final_pose_error"]["max"] < 1e-2 < open_["final_pose_error"]["p50"]
+    worst = mc["worst"]
+    assert 0 <= worst["index"] < 8 and max(abs(m) for m in worst["mass"]) <= 0.02
+
+
+def test_the_monte_carlo_is_deterministic_for_a_seed(tmp_path: Path) -> None:
+    body = CHAINED | {"robustness": {"samples": 4, "seed": 7, "q0": 0.01}}
+    with make_client(tmp_path / "a") as a, make_client(tmp_path / "b") as b:
+        assert a.post("/plan", json=body).content == b.post("/plan", json=body).content
+
+
+@pytest.mark.parametrize(
+    ("change", "argument"),
+    [
+        ({"feedback": {"q": [1, 1, 1, 1, 1, 0]}}, "feedback.q"),
+        ({"feedback": {"r": [-1, 1]}}, "feedback.r"),
+        ({"feedback": {"rate": 20_000}}, "feedback.rate"),
+        ({"feedback": {"rate": 1.0}}, "feedback.rate"),  # below the plan's resolution
+        ({"robustness": {"samples": 10_000}}, "robustness.samples"),
+        ({"robustness": {"samples": 4, "mass": -0.1}}, "robustness.mass"),
+    ],
+)
+def test_bad_feedback_input_is_a_422_naming_the_field(
+    tmp_path: Path, change: dict, argument: str
+) -> None:
+    with make_client(tmp_path / "s") as client:
+        response = client.post("/plan", json=CHAINED | change)
+    assert response.status_code == 422, response.text[:300]
+    body = response.json()
+    assert body["argument"] == argument, body
+
+
+def test_a_robustness_run_past_the_deadline_is_a_503_and_nothing_is_stored(tmp_path: Path) -> None:
+    body = ARM | {"robustness": {"samples": 256, "mass": 0.02}}
+    with make_client(tmp_path / "s", request_timeout=0.3) as client:
+        response = client.post("/plan", json=body)
+        assert response.status_code == 503 and response.json()["code"] == "plan_timeout"
+    assert not list((tmp_path / "s").rglob("*.json"))
