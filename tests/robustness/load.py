@@ -137,6 +137,10 @@ def run_server(
         "HOLOPLAN_STORE_PATH": str(store),
         "HOLOPLAN_STORE_MAX_BYTES": str(store_max_bytes),
         "HOLOPLAN_LOG_LEVEL": "warning",
+        # the load and fault tests drive up to 32 clients at once and expect every plan
+        # computed: a pool that large (tests/robustness/test_bounded_work.py tests the
+        # default pool and its 503 busy)
+        "HOLOPLAN_PLANNING_WORKERS": "32",
     }
     environ |= env or {}
     log_path = workdir / f"server-{port}.log"
