@@ -110,7 +110,7 @@ def render_figure(
     ----------
     plan : mapping
         The response of either system; ``plan["feedback"]`` (``t`` (N), ``state_ref``
-        (N, 6), ``closed_loop.x`` (N + 1, 6)) adds the closed-loop panel.
+        (N, 6), ``closed_loop.states`` (N + 1, 6)) adds the closed-loop panel.
     fmt : {"png", "svg"}
         PNG: 1200 x 900 pixels (``FIGURE_SIZE`` at ``PNG_DPI``); SVG: text kept as text.
     arm_points : array_like, shape (N, 5, 2), m, optional
@@ -494,7 +494,7 @@ def _closed_loop(
 ) -> None:
     t = np.asarray(feedback["t"], dtype=np.float64)
     t_x = np.append(t, float(plan["duration"]))
-    x = np.asarray(feedback["closed_loop"]["x"], dtype=np.float64)
+    x = np.asarray(feedback["closed_loop"]["states"], dtype=np.float64)
     ref = np.asarray(feedback["state_ref"], dtype=np.float64)
     from matplotlib.lines import Line2D
 

@@ -112,7 +112,7 @@ def _with_feedback(plan: dict[str, Any]) -> dict[str, Any]:
     out["feedback"] = {
         "t": t.tolist(),
         "state_ref": ref[:-1].tolist(),
-        "closed_loop": {"x": x.tolist(), "tau": np.asarray(traj["tau"][:-1]).tolist()},
+        "closed_loop": {"states": x.tolist(), "torques": np.asarray(traj["tau"][:-1]).tolist()},
     }
     return out
 
@@ -215,7 +215,7 @@ def test_feedback_on_the_chained_form(plans: dict[str, dict[str, Any]]) -> None:
         "feedback": {
             "t": traj["t"][:-1],
             "state_ref": ref[:-1].tolist(),
-            "closed_loop": {"x": ref.tolist(), "tau": [[0.0, 0.0]] * (len(ref) - 1)},
+            "closed_loop": {"states": ref.tolist(), "torques": [[0.0, 0.0]] * (len(ref) - 1)},
         },
     }
     text = _svg_text(render_figure(fed, "svg"))
