@@ -173,6 +173,12 @@ with urllib.request.urlopen(base + body["log_url"], timeout=30) as r:
     log = r.read()
 assert log.startswith(MCAP_MAGIC), f"log is not MCAP: {log[:8]!r}"
 print(f"POST /plan -> 200, validation passed, {len(log)} byte MCAP log")
+with urllib.request.urlopen(base + body["figure_url"], timeout=60) as r:
+    assert r.status == 200, f"GET {body['figure_url']}: {r.status}"
+    assert r.headers["Content-Type"] == "image/png", r.headers["Content-Type"]
+    png = r.read()
+assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 20_000, f"figure: {png[:8]!r}"
+print(f"GET {body['figure_url']} -> {len(png)} byte PNG")
 
 # /proc/net/tcp: local address 0100007F:PORT (127.0.0.1), state 0A (LISTEN), then uid.
 uids = {
