@@ -6,6 +6,8 @@
   schema named ``holoplan.<TopicName>`` and one JSON message per sample;
 * optionally ``/scene``: a ``foxglove.SceneUpdate`` per sample drawing the planar arm
   (a line strip through its points, a sphere at each) in frame ``world``;
+* optionally channels of the same kind as ``series``' on time bases of their own
+  (``timed_series``: a feedback controller's steps), merged with the others by log time;
 * the plan summary as metadata record ``plan`` and the request as attachment
   ``request.json``.
 
@@ -27,9 +29,10 @@ points is written once though the scene shows it twice. What remains is mostly
 ``float.__repr__`` itself and zstd.
 
 Memory: the file is written as it is made, a block of samples (every channel's
-messages) at a time, each chunk compressed into the one output buffer as soon as it is
-full; a log's peak is about its size plus one block and one chunk (the arm's largest
-log, 33 MiB, peaks at about 42 MiB where materialising every message took 500 MiB).
+messages; the time bases merged by time) at a time, each chunk compressed into the one
+output buffer as soon as it is full; a log's peak is about its size plus one block and
+one chunk (the arm's largest log, 33 MiB, peaks at about 42 MiB where materialising
+every message took 500 MiB).
 
 ``service/foxglove_schemas/SceneUpdate.json`` is the official schema of npm
 ``@foxglove/schemas`` 2.1.0 (``require("@foxglove/schemas/jsonschema").SceneUpdate``
@@ -48,7 +51,7 @@ import json
 import re
 import struct
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -149,6 +152,9 @@ def write_plan_log(
     arm_points: NDArray[np.float64] | None = None,
     outlines: Sequence[NDArray[np.float64]] = (),
     deadline: Deadline | None = None,
+    timed_series: Sequence[
+        tuple[NDArray[np.float64], Mapping[str, Mapping[str, NDArray[np.float64]]]]
+    ] = (),
 ) -> bytes:
     """Encode sampled plan signals as an MCAP file.
 
@@ -172,6 +178,22 @@ def write_plan_log(
     outlines : sequence of ndarray, shape (M_j, 2), m, optional
         Closed outlines drawn in every scene message (obstacles), as LINE_LOOPs of
         entity ``obstacles``; only with ``arm_points``.
+    deadline : Deadline, optional
+        Checked before each block of samples is made and before each chunk is written.
+    timed_series : sequence of (ndarray, shape (M,), s; mapping of topic to (mapping of
+            field to ndarray, shape (M,))), optional
+        Signals on their own time base (a controller's steps): each group ``(t2,
+        topics)`` is written like ``series`` (one channel per topic, same schemas and
+        messages), with one message per topic at each of its times ``t2``, M >= 1,
+        checked like ``t``; message ``j`` has sequence number ``j``. Topics are unique
+        across ``series``, every group and ``/scene`` (with ``arm_points``). Channel ids
+        follow ``series``, ``/scene``, then the groups in the given order.
+
+    Messages are in log-time order in the file (as streaming readers want them). Ties
+    go to the main time base ``t`` first, its samples in order, each sample's messages
+    in ``series`` order then ``/scene``; then to each group of ``timed_series`` in the
+    given order, its steps in order, each step's messages in topic order. Without
+    ``timed_series`` that is simply sample by sample.
 
     Returns
     -------
@@ -181,13 +203,14 @@ def write_plan_log(
     Raises
     ------
     ValueError
-        A shape is wrong, a name is not allowed, ``t`` decreases, or any value is NaN
-        or infinite (JSON has no such numbers; Foxglove's parser rejects them), in the
+        A shape is wrong, a name is not allowed or taken twice (a topic, or the schema
+        name it gives), ``t`` or a group's times decrease, or any value is NaN or
+        infinite (JSON has no such numbers; Foxglove's parser rejects them), in the
         arrays or in ``request``.
     TypeError
         ``metadata`` is not str to str, or ``request`` is not JSON-serialisable.
     """
-    times = _times(t)
+    times = _times(t, "t")
     n = times.size
     channels = [_series_channel(topic, fields, n) for topic, fields in series.items()]
     names = [channel.schema_name for channel in channels]
@@ -199,15 +222,33 @@ def write_plan_log(
         channels.append(_scene_channel(arm_points, n, outlines))
     elif outlines:
         raise ValueError("outlines: drawn in the scene, which needs arm_points")
+    sources = [_Source(_log_times(times), channels)]
+    topics = {channel.topic: "series" for channel in channels}
+    schema_names = {channel.schema_name: channel.topic for channel in channels}
+    for k, (group_t, group) in enumerate(timed_series):
+        where = f"timed_series[{k}]"
+        group_times = _times(group_t, f"{where} t")
+        if not group:
+            raise ValueError(f"{where}: expected at least one topic")
+        group_channels = []
+        for topic, fields in group.items():
+            if topic in topics:
+                raise ValueError(f"{where}: topic {topic!r} is already in {topics[topic]}")
+            channel = _series_channel(topic, fields, group_times.size, where)
+            if channel.schema_name in schema_names:
+                raise ValueError(
+                    f"{where}: topic {topic!r} gives schema name {channel.schema_name!r}, "
+                    f"clashing with topic {schema_names[channel.schema_name]!r}"
+                )
+            topics[topic] = where
+            schema_names[channel.schema_name] = topic
+            group_channels.append(channel)
+        sources.append(_Source(_log_times(group_times), group_channels))
     request_bytes = _canonical_json(request, "request").encode()
     plan_metadata = _metadata(metadata)
 
     return _encode(
-        request=request_bytes,
-        metadata=plan_metadata,
-        channels=channels,
-        log_times=np.rint(times * NS_PER_S).astype(np.uint64),
-        deadline=deadline,
+        request=request_bytes, metadata=plan_metadata, sources=sources, deadline=deadline
     )
 
 
@@ -237,28 +278,45 @@ class _Channel:
         return [(template % row).encode() for row in zip(secs, nsecs, *columns, strict=True)]
 
 
-def _times(t: NDArray[np.float64]) -> NDArray[np.float64]:
+@dataclass(frozen=True)
+class _Source:
+    """Channels sampled on one time base: one message of each channel per time, the
+    message of sample ``i`` with sequence number ``i``."""
+
+    log_times: NDArray[np.uint64]
+    """Log and publish times of the samples, non-decreasing, ns."""
+    channels: Sequence[_Channel]
+
+
+def _times(t: NDArray[np.float64], where: str) -> NDArray[np.float64]:
     times = np.asarray(t, dtype=np.float64)
     if times.ndim != 1 or times.size == 0:
-        raise ValueError(f"t: expected shape (N,) with N >= 1, got {times.shape}")
-    _check_finite(times, "t")
+        raise ValueError(f"{where}: expected shape (N,) with N >= 1, got {times.shape}")
+    _check_finite(times, where)
     if times[0] < 0.0 or times[-1] > MAX_LOG_TIME_S:
-        raise ValueError(f"t: expected times in [0, {MAX_LOG_TIME_S:g}] s")
+        raise ValueError(f"{where}: expected times in [0, {MAX_LOG_TIME_S:g}] s")
     if np.any(np.diff(times) < 0.0):
-        raise ValueError("t: expected non-decreasing times")
+        raise ValueError(f"{where}: expected non-decreasing times")
     return times
 
 
-def _series_channel(topic: str, fields: Mapping[str, NDArray[np.float64]], n: int) -> _Channel:
+def _log_times(times: NDArray[np.float64]) -> NDArray[np.uint64]:
+    """Log times, ns, of sample times in s (non-decreasing, as the times are)."""
+    return np.rint(times * NS_PER_S).astype(np.uint64)
+
+
+def _series_channel(
+    topic: str, fields: Mapping[str, NDArray[np.float64]], n: int, argument: str = "series"
+) -> _Channel:
     if _TOPIC.fullmatch(topic) is None:
         raise ValueError(
-            f"series: topic {topic!r} is not lower-case '/'-separated words like '/task_state'"
+            f"{argument}: topic {topic!r} is not lower-case '/'-separated words like '/task_state'"
         )
     if not fields:
-        raise ValueError(f"series[{topic!r}]: expected at least one field")
+        raise ValueError(f"{argument}[{topic!r}]: expected at least one field")
     columns: list[NDArray[np.float64]] = []
     for field, values in fields.items():
-        where = f"series[{topic!r}][{field!r}]"
+        where = f"{argument}[{topic!r}][{field!r}]"
         if _FIELD.fullmatch(field) is None or field == _TIMESTAMP_FIELD:
             raise ValueError(f"{where}: field names are identifiers other than 'timestamp'")
         array = np.asarray(values, dtype=np.float64)
@@ -280,7 +338,7 @@ def _series_channel(topic: str, fields: Mapping[str, NDArray[np.float64]], n: in
     return _Channel(
         topic=topic,
         schema_name=name,
-        schema=_canonical_json(schema, "series", sort_keys=False).encode(),
+        schema=_canonical_json(schema, argument, sort_keys=False).encode(),
         template=_template(message),
         columns=columns,
     )
@@ -437,14 +495,19 @@ def _check_finite(array: NDArray[np.float64], where: str) -> None:
 # Memory: the messages are made BLOCK_SAMPLES samples at a time (every channel's), cut
 # into the chunks they fill, and dropped once those chunks are compressed into the
 # output; only the open chunk's records wait for the next block. So a log's peak is its
-# output plus about one block and one chunk, whatever its length. Where the chunks are
-# cut depends on the record sizes only, never on the blocks: BLOCK_SAMPLES changes no
-# byte of the file.
+# output plus about one block and one chunk, whatever its length. With several time
+# bases (sources), a block is the next BLOCK_SAMPLES samples of their merge by time, ties
+# in source order, found among the next BLOCK_SAMPLES of each (``_blocks``). Where the
+# chunks are cut depends on the record sizes only, never on the blocks: BLOCK_SAMPLES
+# changes no byte of the file. Message indexes and the statistics' message counts list
+# channels in the order of their first message (in a chunk, in the file), as mcap's
+# writer does.
 
 BLOCK_SAMPLES = 512
-"""Samples whose messages (every channel's) are made at a time: ~1.4 MB of records for
-the arm. The 100,001-sample arm log peaks (tracemalloc) 8.6 MiB above its own 33 MiB
-with it, 7.5 MiB with 128 and 15.8 MiB with 4096, in the same time."""
+"""Samples whose messages (every channel's) are made at a time, counted over all time
+bases: ~1.4 MB of records for the arm. The 100,001-sample arm log peaks (tracemalloc)
+8.6 MiB above its own 33 MiB with it, 7.5 MiB with 128 and 15.8 MiB with 4096, in the
+same time."""
 
 _MESSAGE_HEADER = np.dtype(
     [
@@ -478,15 +541,16 @@ def _encode(
     *,
     request: bytes,
     metadata: dict[str, str],
-    channels: Sequence[_Channel],
-    log_times: NDArray[np.uint64],
+    sources: Sequence[_Source],
     deadline: Deadline | None = None,
 ) -> bytes:
-    """The MCAP file: one message per channel and sample, samples in time order.
+    """The MCAP file: one message per channel and sample of each source, in time order.
 
-    The message of channel ``c`` (id ``c + 1``, schema id ``c + 1``) at sample ``i`` is
-    ``channels[c].messages``'s, logged and published at ``log_times[i]`` ns with
-    sequence number ``i``.
+    Channels are numbered from 1 (each with its own schema, of the same id) source by
+    source. The message of a source's channel at its sample ``i`` is the channel's
+    ``messages``'s, logged and published at the source's ``log_times[i]`` ns with
+    sequence number ``i``. Samples are merged by log time, ties in source order, each
+    sample's messages in channel order.
     """
     out = _Output()
     out.add(MCAP_MAGIC)
@@ -515,6 +579,7 @@ def _encode(
     )
     schemas, channel_records = [], []
     definitions = bytearray()
+    channels = [channel for source in sources for channel in source.channels]
     for number, channel in enumerate(channels, start=1):
         schemas.append(
             Schema(
@@ -532,24 +597,42 @@ def _encode(
         )
         definitions += _record(schemas[-1]) + _record(channel_records[-1])
 
-    chunks = _Chunks(out, bytes(definitions), len(channels), deadline)
-    if channels:
-        for start in range(0, log_times.size, BLOCK_SAMPLES):
-            check(deadline, "the log")
-            chunks.add(_Block(channels, log_times, start, start + BLOCK_SAMPLES))
+    chunks = _Chunks(out, bytes(definitions), deadline)
+    first_ids = np.cumsum([1] + [len(source.channels) for source in sources])
+    counts: dict[int, int] = {}
+    written = [
+        (source, int(first_id))
+        for source, first_id in zip(sources, first_ids, strict=False)
+        if source.channels
+    ]
+    for source, first_id in written:
+        for number in range(first_id, first_id + len(source.channels)):
+            counts[number] = source.log_times.size
+    for parts, order in _blocks([source.log_times for source, _ in written]):
+        check(deadline, "the log")
+        chunks.add(
+            _Block([(*written[s], start, stop) for s, (start, stop) in enumerate(parts)], order)
+        )
     chunks.finish()
     out.add(_record(DataEnd(data_section_crc=out.crc)))
 
+    if chunks.indexes:
+        start_time = min(index.message_start_time for index in chunks.indexes)
+        end_time = max(index.message_end_time for index in chunks.indexes)
+    else:  # no channel: the main time base's span, as for a log of messages
+        start_time = int(sources[0].log_times.min())
+        end_time = int(sources[0].log_times.max())
     statistics = Statistics(
-        message_count=log_times.size * len(channels),
+        message_count=sum(counts.values()),
         schema_count=len(schemas),
         channel_count=len(channel_records),
         attachment_count=1,
         metadata_count=1,
         chunk_count=len(chunks.indexes),
-        message_start_time=int(log_times.min()),
-        message_end_time=int(log_times.max()),
-        channel_message_counts=dict.fromkeys(range(1, len(channels) + 1), log_times.size),
+        message_start_time=start_time,
+        message_end_time=end_time,
+        # In the order of each channel's first message, as mcap's writer counts them.
+        channel_message_counts={number: counts[number] for number in chunks.seen},
     )
     summary_start = out.offset
     summary = bytearray()
@@ -613,36 +696,95 @@ class _Output:
         return value
 
 
-class _Block:
-    """The message records of samples ``start:stop`` (clipped to the log), in file
-    order: sample-major, channel-minor, so that streaming readers see the messages in
-    log-time order.
+def _blocks(
+    times: Sequence[NDArray[np.uint64]],
+) -> Iterator[tuple[list[tuple[int, int]], NDArray[np.intp] | None]]:
+    """The samples of time bases ``times``, merged by time (ties in the order of
+    ``times``), BLOCK_SAMPLES at a time: each block as the range ``(start, stop)`` it
+    takes of every time base, and which time base each of its samples is from, in
+    merged order (None when all are from one).
 
-    Offsets (``starts``, ``ends``) are in bytes from the block's first record, as if its
-    records were written back to back.
+    The first BLOCK_SAMPLES merged samples are among the next BLOCK_SAMPLES of each
+    time base, so each block merges only those: whatever the block size, the samples
+    come in the same order.
+    """
+    block = BLOCK_SAMPLES
+    positions = [0] * len(times)
+    while True:
+        candidates = [
+            base[position : position + block]
+            for base, position in zip(times, positions, strict=True)
+        ]
+        sizes = [candidate.size for candidate in candidates]
+        busy = [index for index, size in enumerate(sizes) if size]
+        if not busy:
+            return
+        order: NDArray[np.intp] | None = None
+        if len(busy) == 1:
+            taken = [0] * len(times)
+            taken[busy[0]] = sizes[busy[0]]
+        else:
+            labels = np.repeat(np.arange(len(times)), sizes)
+            order = labels[np.argsort(np.concatenate(candidates), kind="stable")[:block]]
+            taken = np.bincount(order, minlength=len(times)).tolist()
+        yield [(p, p + k) for p, k in zip(positions, taken, strict=True)], order
+        positions = [p + k for p, k in zip(positions, taken, strict=True)]
+
+
+class _Block:
+    """The message records of a block of samples, in file order: sample by sample in the
+    merged order of ``_blocks``, each sample's messages in channel order, so that
+    streaming readers see the messages in log-time order.
+
+    ``parts`` holds, for each time base, its source, its first channel's id and the
+    range ``(start, stop)`` of its samples in the block; ``order`` says which part each
+    sample of the block is from (None: all from one). Offsets (``starts``, ``ends``) are
+    in bytes from the block's first record, as if its records were written back to back.
     """
 
     def __init__(
-        self, channels: Sequence[_Channel], log_times: NDArray[np.uint64], start: int, stop: int
+        self, parts: Sequence[tuple[_Source, int, int, int]], order: NDArray[np.intp] | None
     ) -> None:
-        times = log_times[start:stop]
-        samples = times.size
-        secs: list[int] = (times // NS_PER_S).tolist()
-        nsecs: list[int] = (times % NS_PER_S).tolist()
-        payloads = [channel.messages(secs, nsecs, start) for channel in channels]
-        self.data: list[bytes] = list(itertools.chain.from_iterable(zip(*payloads, strict=True)))
-        del payloads
-        self.count = len(self.data)
-        n_channels = len(channels)
-        sizes = np.fromiter(map(len, self.data), dtype=np.uint64, count=self.count)
+        data: list[bytes] = []
+        ids, sequences, log_times = [], [], []
+        for source, first_id, start, stop in parts:
+            times = source.log_times[start:stop]
+            samples = times.size
+            n_channels = len(source.channels)
+            secs: list[int] = (times // NS_PER_S).tolist()
+            nsecs: list[int] = (times % NS_PER_S).tolist()
+            payloads = [channel.messages(secs, nsecs, start) for channel in source.channels]
+            data += itertools.chain.from_iterable(zip(*payloads, strict=True))
+            del payloads
+            ids.append(
+                np.tile(np.arange(first_id, first_id + n_channels, dtype=np.uint16), samples)
+            )
+            sequences.append(np.repeat(np.arange(start, stop, dtype=np.uint32), n_channels))
+            log_times.append(np.repeat(times, n_channels))
+        self.count = len(data)
         header = np.empty(self.count, dtype=_MESSAGE_HEADER)
+        header["channel_id"] = np.concatenate(ids)
+        header["sequence"] = np.concatenate(sequences)
+        header["log_time"] = np.concatenate(log_times)
+        if order is not None:
+            # Message m of the block is message permutation[m] of the parts, back to back.
+            widths = np.array([len(source.channels) for source, *_ in parts], dtype=np.intp)
+            lengths = np.array([stop - start for *_, start, stop in parts], dtype=np.intp)
+            firsts = np.cumsum(widths * lengths) - widths * lengths
+            ranks = np.empty(order.size, dtype=np.intp)
+            for part in range(len(parts)):
+                mine = order == part
+                ranks[mine] = np.arange(np.count_nonzero(mine))
+            counts = widths[order]
+            ends = np.cumsum(counts)
+            permutation = np.repeat(firsts[order] + ranks * counts - (ends - counts), counts)
+            permutation += np.arange(self.count)
+            data = [data[m] for m in permutation.tolist()]
+            header = header[permutation]
+        self.data = data
+        sizes = np.fromiter(map(len, self.data), dtype=np.uint64, count=self.count)
         header["opcode"] = Opcode.MESSAGE
         header["length"] = sizes + _MESSAGE_FIELDS_SIZE
-        header["channel_id"] = np.tile(np.arange(1, n_channels + 1, dtype=np.uint16), samples)
-        header["sequence"] = np.repeat(
-            np.arange(start, start + samples, dtype=np.uint32), n_channels
-        )
-        header["log_time"] = np.repeat(times, n_channels)
         header["publish_time"] = header["log_time"]
         self.header = header
         record_sizes = sizes + np.uint64(_MESSAGE_HEADER.itemsize)
@@ -667,11 +809,8 @@ class _Chunks:
     that takes its uncompressed size (opening included) past CHUNK_SIZE.
     """
 
-    def __init__(
-        self, out: _Output, opening: bytes, n_channels: int, deadline: Deadline | None
-    ) -> None:
+    def __init__(self, out: _Output, opening: bytes, deadline: Deadline | None) -> None:
         self._out = out
-        self._n_channels = n_channels
         self._deadline = deadline
         self._parts: list[bytes] = [opening]
         """The open chunk's uncompressed records so far."""
@@ -683,6 +822,8 @@ class _Chunks:
         """Log times, channel ids and offsets in the chunk of its messages so far."""
         self.indexes: list[ChunkIndex] = []
         """The index of each chunk written."""
+        self.seen: dict[int, None] = {}
+        """The ids of the channels with a message written, in the order of their first."""
 
     def add(self, block: _Block) -> None:
         """Add the block's messages, writing every chunk they fill."""
@@ -738,7 +879,10 @@ class _Chunks:
         chunk_length = out.offset - chunk_start
         index_offsets: dict[int, int] = {}
         index_start = out.offset
-        for channel_id in dict.fromkeys(ids[: self._n_channels].tolist()):
+        # One message index per channel, in the order of the channel's first message.
+        present, firsts = np.unique(ids, return_index=True)
+        for channel_id in present[np.argsort(firsts)].tolist():
+            self.seen.setdefault(channel_id)
             mine = ids == channel_id
             entries = np.empty(int(mine.sum()), dtype=_INDEX_ENTRY)
             entries["log_time"] = times[mine]
