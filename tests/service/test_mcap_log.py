@@ -696,3 +696,328 @@ def test_obstacle_outlines_are_drawn_in_every_scene_message(inputs: dict[str, An
         write_plan_log(**{**inputs, "arm_points": None}, outlines=[square])
     with pytest.raises(ValueError, match="outlines"):
         write_plan_log(**inputs, outlines=[square[:2]])
+
+
+# --- signals on their own time base (timed_series) ------------------------------------
+
+TIMED_FIELDS = {
+    "/feedback": ("e_x", "e_y", "e_theta"),
+    "/control": ("u1", "u2"),
+}
+GAIN_FIELDS = {"/gains": ("k1", "k2")}
+
+
+def make_timed(
+    t: np.ndarray, steps: int, seed: int = 0
+) -> list[tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]]:
+    """A controller at ~1 kHz over ``t``'s span, some steps exactly at samples of ``t``
+    and some repeated; and a group of three steps, all tied with ``t``'s first sample."""
+    rng = np.random.default_rng(seed)
+    own = np.cumsum(np.concatenate([[0.0], rng.uniform(0.0, 2e-3, steps - 1)]))
+    own *= t[-1] / own[-1] if own[-1] > 0 else 1.0
+    ties = rng.choice(t, size=min(steps // 4, t.size))
+    t2 = np.sort(np.concatenate([own[: steps - ties.size], ties]))
+    t2[1::7] = t2[0::7][: t2[1::7].size]  # repeated times too
+    t2 = np.sort(t2)
+    controller = {
+        topic: {field: rng.standard_normal(steps) * 10.0 ** rng.integers(-9, 9) for field in fields}
+        for topic, fields in TIMED_FIELDS.items()
+    }
+    controller["/control"]["u1"][: len(AWKWARD_FLOATS)] = AWKWARD_FLOATS[:steps]
+    gains = {
+        topic: {f: rng.standard_normal(3) for f in fields} for topic, fields in GAIN_FIELDS.items()
+    }
+    return [(t2, controller), (np.full(3, t[0]), gains)]
+
+
+def timed_inputs(n: int = N, steps: int = 200, seed: int = 0) -> dict[str, Any]:
+    inputs = make_inputs(n=n, seed=seed)
+    return {**inputs, "timed_series": make_timed(inputs["t"], steps, seed)}
+
+
+def expected_file_order(arguments: Mapping[str, Any]) -> list[tuple[str, int, int]]:
+    """(topic, sequence, log time) of every message in the order the docstring promises:
+    by log time; ties to the main time base (series then /scene per sample), then the
+    timed groups in order, each sample's messages in topic order."""
+    main = [*arguments["series"]] + (["/scene"] if arguments.get("arm_points") is not None else [])
+    sources = [(arguments["t"], main)]
+    sources += [(t2, list(group)) for t2, group in arguments.get("timed_series", ())]
+    samples = sorted(
+        (ns, s, i)
+        for s, (times, _) in enumerate(sources)
+        for i, ns in enumerate(expected_ns(np.asarray(times)))
+    )
+    return [(topic, i, ns) for ns, s, i in samples for topic in sources[s][1]]
+
+
+@pytest.fixture(scope="module")
+def timed() -> dict[str, Any]:
+    return timed_inputs()
+
+
+@pytest.fixture(scope="module")
+def timed_log(timed: dict[str, Any]) -> bytes:
+    return write_plan_log(**timed)
+
+
+def test_no_timed_series_changes_no_byte(log: bytes, inputs: dict[str, Any]) -> None:
+    assert write_plan_log(**inputs, timed_series=()) == log
+    assert write_plan_log(**inputs, timed_series=[]) == log
+
+
+def test_timed_series_are_channels_after_the_series_and_scene(
+    timed_log: bytes, timed: dict[str, Any]
+) -> None:
+    summary = make_reader(io.BytesIO(timed_log)).get_summary()
+    assert summary is not None
+    channels = sorted(summary.channels.values(), key=lambda c: c.id)
+    assert [c.topic for c in channels] == [*TOPIC_FIELDS, "/scene", *TIMED_FIELDS, *GAIN_FIELDS]
+    timed_names = {"/feedback": "holoplan.Feedback", "/control": "holoplan.Control"}
+    for channel in channels[len(TOPIC_FIELDS) + 1 :]:
+        schema = summary.schemas[channel.schema_id]
+        assert (channel.message_encoding, schema.encoding) == ("json", "jsonschema")
+        assert schema.name == {**timed_names, "/gains": "holoplan.Gains"}[channel.topic]
+        properties = json.loads(schema.data)["properties"]
+        fields = {**TIMED_FIELDS, **GAIN_FIELDS}[channel.topic]
+        assert list(properties) == ["timestamp", *fields]
+        # the same schema as the series channel of that topic would have
+        alone = write_plan_log(
+            request={},
+            metadata={},
+            t=np.zeros(1),
+            series={channel.topic: dict.fromkeys(fields, np.zeros(1))},
+        )
+        (same,) = make_reader(io.BytesIO(alone)).get_summary().schemas.values()  # type: ignore[union-attr]
+        assert (same.name, same.data) == (schema.name, schema.data)
+    statistics = summary.statistics
+    assert statistics is not None
+    steps, gain_steps = (t2.size for t2, _ in timed["timed_series"])
+    counts = {c.topic: statistics.channel_message_counts[c.id] for c in channels}
+    assert counts == {
+        **dict.fromkeys([*TOPIC_FIELDS, "/scene"], N),
+        **dict.fromkeys(TIMED_FIELDS, steps),
+        **dict.fromkeys(GAIN_FIELDS, gain_steps),
+    }
+    assert statistics.message_count == sum(counts.values())
+    every_time = [ns for _, _, ns in expected_file_order(timed)]
+    assert (statistics.message_start_time, statistics.message_end_time) == (
+        min(every_time),
+        max(every_time),
+    )
+
+
+def test_timed_series_read_back_exactly_in_log_time_order(
+    timed_log: bytes, timed: dict[str, Any]
+) -> None:
+    expected = expected_file_order(timed)
+    (controller_t, _), (gains_t, _) = timed["timed_series"]
+    main_ns, controller_ns = expected_ns(timed["t"]), expected_ns(controller_t)
+    # ties across the time bases, and within the controller's
+    assert len(set(main_ns) & set(controller_ns)) > 10
+    assert set(expected_ns(gains_t)) <= set(main_ns) & set(controller_ns)
+    assert len(set(controller_ns)) < len(controller_ns) - 10
+    ns_ties = [ns for _, _, ns in expected]
+    # The file's own order (a streaming reader's), CRCs checked.
+    streamed = list(StreamReader(io.BytesIO(timed_log), validate_crcs=True).records)
+    topics = {r.id: r.topic for r in streamed if isinstance(r, Channel)}
+    in_file = [
+        (topics[r.channel_id], r.sequence, r.log_time) for r in streamed if isinstance(r, Message)
+    ]
+    assert in_file == expected
+    # The indexed reader: every message of every channel, values and times exact.
+    by_topic = messages_by_topic(timed_log)
+    sources = [(timed["t"], timed["series"]), *timed["timed_series"]]
+    for times, group in sources:
+        ns = expected_ns(times)
+        for topic, fields in group.items():
+            records = by_topic.pop(topic)
+            assert [m.sequence for m, _ in records] == list(range(len(ns)))
+            assert [m.log_time for m, _ in records] == ns
+            assert [m.publish_time for m, _ in records] == ns
+            stamps = [d["timestamp"] for _, d in records]
+            assert [s["sec"] * 1_000_000_000 + s["nsec"] for s in stamps] == ns
+            for field, values in fields.items():
+                assert [d[field].hex() for _, d in records] == [v.hex() for v in values.tolist()]
+            for message, decoded in records:
+                assert list(decoded) == ["timestamp", *fields]
+                assert message.data == json.dumps(decoded, separators=(",", ":")).encode()
+    assert list(by_topic) == ["/scene"]
+    log_times = [m.log_time for _, _, m in make_reader(io.BytesIO(timed_log)).iter_messages()]
+    assert log_times == sorted(ns_ties)
+
+
+def test_timed_series_messages_validate_against_their_schema(timed_log: bytes) -> None:
+    reader = make_reader(io.BytesIO(timed_log))
+    for schema, _, message in reader.iter_messages(topics=[*TIMED_FIELDS, *GAIN_FIELDS]):
+        assert schema is not None
+        assert schema_errors(json.loads(message.data), json.loads(schema.data)) == []
+
+
+def test_timed_series_alone_and_before_the_main_time_base() -> None:
+    t = np.array([1.0, 2.0])
+    group = (np.array([0.0, 0.5, 1.0, 3.0]), {"/control": {"u": np.arange(4.0)}})
+    data = write_plan_log(request={}, metadata={}, t=t, series={}, timed_series=[group])
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert [c.topic for c in summary.channels.values()] == ["/control"]
+    assert summary.statistics.message_start_time == 0
+    assert summary.statistics.message_end_time == 3 * 10**9
+    series = {"/joints": {"q": np.array([5.0, 6.0])}}
+    data = write_plan_log(request={}, metadata={}, t=t, series=series, timed_series=[group])
+    order = [
+        (channel.topic, message.log_time)
+        for _, channel, message in make_reader(io.BytesIO(data)).iter_messages()
+    ]
+    ns = 10**9
+    assert order == [
+        ("/control", 0),
+        ("/control", ns // 2),
+        ("/joints", ns),
+        ("/control", ns),
+        ("/joints", 2 * ns),
+        ("/control", 3 * ns),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("n", "steps", "delay"),
+    [(1, 1, 0.0), (N, 200, 0.0), (N, 200, 0.25), (3001, 4000, 0.0)],
+    ids=["one sample", "one chunk", "controller first", "several chunks"],
+)
+def test_timed_file_is_byte_for_byte_what_the_mcap_writer_writes(
+    n: int, steps: int, delay: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    arguments = timed_inputs(n=n, steps=steps, seed=n)
+    arguments["t"] = arguments["t"] + delay  # delayed: the controller's channels log first
+    data = write_plan_log(**arguments)
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    assert summary is not None and summary.statistics is not None
+    first = next(iter(summary.statistics.channel_message_counts))
+    assert summary.channels[first].topic == ("/feedback" if delay else "/inputs")
+    if n > N:
+        chunks = [
+            r
+            for r in StreamReader(io.BytesIO(data), emit_chunks=True).records
+            if isinstance(r, Chunk)
+        ]
+        assert len(chunks) > 2
+    assert rewritten_by_mcap(data, monkeypatch) == data
+
+
+def test_timed_block_size_changes_no_byte(monkeypatch: pytest.MonkeyPatch) -> None:
+    n, steps = 6001, 9000
+    arguments = {**timed_inputs(n=n, steps=steps, seed=11), "outlines": [OBSTACLE]}
+    streamed = write_plan_log(**arguments)
+    chunks = [
+        r
+        for r in StreamReader(io.BytesIO(streamed), emit_chunks=True).records
+        if isinstance(r, Chunk)
+    ]
+    assert len(chunks) > 4
+    assert n > mcap_log.BLOCK_SAMPLES
+    for block in (1, 7, 1000, n + steps + 3):  # the last: every message made at once
+        monkeypatch.setattr(mcap_log, "BLOCK_SAMPLES", block)
+        assert write_plan_log(**arguments) == streamed, f"BLOCK_SAMPLES={block}"
+
+
+def test_largest_arm_log_with_a_controller_peaks_near_its_own_size() -> None:
+    # The largest plan (100,001 samples) with a 30,000-step controller group.
+    arguments = {**timed_inputs(n=100_001, steps=30_000, seed=5), "outlines": [OBSTACLE]}
+    tracemalloc.start()
+    try:
+        log = write_plan_log(**arguments)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(log) > 30 * 2**20
+    assert peak - len(log) < 24 * 2**20, (peak, len(log))
+
+
+def test_deadline_is_checked_per_block_and_chunk_with_timed_series() -> None:
+    n, steps = 3001, 2500
+    arguments = timed_inputs(n=n, steps=steps, seed=n)
+    counting = CountingDeadline(limit=10**9)
+    data = write_plan_log(**arguments, deadline=counting)
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    assert summary is not None
+    samples = n + sum(t2.size for t2, _ in arguments["timed_series"])
+    blocks = -(-samples // mcap_log.BLOCK_SAMPLES)
+    assert counting.checks == blocks + len(summary.chunk_indexes)
+    with pytest.raises(CancelledError, match="the log"):
+        write_plan_log(**arguments, deadline=CountingDeadline(limit=2))
+
+
+def test_pymcap_cli_doctor_accepts_a_log_with_timed_series(
+    timed_log: bytes, timed: dict[str, Any], tmp_path: Path
+) -> None:
+    tool = pymcap_cli()
+    if tool is None:
+        pytest.skip("pymcap-cli is not installed (test-only: pip install pymcap-cli)")
+    for name, data in (
+        ("timed.mcap", timed_log),
+        ("chunks.mcap", write_plan_log(**timed_inputs(n=3001, steps=4000, seed=2))),
+    ):
+        path = tmp_path / name
+        path.write_bytes(data)
+        report = mcap_doctor(tool, path)
+        assert report["returncode"] == 0, report["findings"]
+        assert report["summary"]["errors"] == 0 and report["summary"]["warnings"] == 0
+    assert mcap_doctor(tool, tmp_path / "timed.mcap")["summary"]["messages"] == len(
+        expected_file_order(timed)
+    )
+
+
+def _timed(t2: Any = None, **fields: Any) -> dict[str, Any]:
+    group = {"/control": fields or {"u": np.zeros(4)}}
+    return {"timed_series": [(np.arange(4.0) if t2 is None else t2, group)]}
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        (_timed(np.zeros((4, 1))), r"^timed_series\[0\] t: expected shape \(N,\) with N >= 1"),
+        (_timed(np.array([]), u=np.zeros(0)), r"^timed_series\[0\] t: expected shape \(N,\)"),
+        (_timed(np.array([0.0, 2.0, 1.0, 3.0])), r"^timed_series\[0\] t: expected non-decreasing"),
+        (_timed(np.array([-1.0, 0.0, 1.0, 2.0])), r"^timed_series\[0\] t: expected times in"),
+        (_timed(np.array([0.0, np.nan, 1.0, 2.0])), r"^timed_series\[0\] t: NaN or infinite"),
+        (_timed(u=np.array([0.0, 1.0, np.nan, 2.0])), r"\['/control'\]\['u'\]: NaN or infinite"),
+        (_timed(u=np.array([0.0, np.inf, 1.0, 2.0])), r"\['/control'\]\['u'\]: NaN or infinite"),
+        (_timed(u=np.zeros(3)), r"^timed_series\[0\]\['/control'\]\['u'\]: expected shape \(4,\)"),
+        (_timed(timestamp=np.zeros(4)), r"identifiers other than 'timestamp'"),
+        ({"timed_series": [(np.arange(4.0), {})]}, r"^timed_series\[0\]: expected at least one"),
+        (
+            {"timed_series": [(np.arange(4.0), {"/control": {}})]},
+            r"^timed_series\[0\]\['/control'\]: expected at least one field",
+        ),
+        (
+            {"timed_series": [(np.arange(4.0), {"control": {"u": np.zeros(4)}})]},
+            r"^timed_series\[0\]: topic 'control' is not",
+        ),
+        (
+            {"timed_series": [(np.arange(4.0), {"/joints": {"u": np.zeros(4)}})]},
+            r"^timed_series\[0\]: topic '/joints' is already in series",
+        ),
+        (
+            {
+                "arm_points": np.zeros((3, 2, 2)),
+                "timed_series": [(np.arange(4.0), {"/scene": {"u": np.zeros(4)}})],
+            },
+            r"^timed_series\[0\]: topic '/scene' is already in series",
+        ),
+        (
+            {"timed_series": [_timed()["timed_series"][0], _timed()["timed_series"][0]]},
+            r"^timed_series\[1\]: topic '/control' is already in timed_series\[0\]",
+        ),
+        (
+            {
+                "series": {"/jo_ints": {"q": np.zeros(3)}},
+                "timed_series": [(np.arange(4.0), {"/jo/ints": {"u": np.zeros(4)}})],
+            },
+            r"^timed_series\[0\]: .* 'holoplan.JoInts', clashing with topic '/jo_ints'",
+        ),
+    ],
+)
+def test_malformed_timed_series_are_rejected(changes: dict[str, Any], match: str) -> None:
+    arguments = {"request": {}, "metadata": {}, "t": np.arange(3.0), "series": _series()}
+    with pytest.raises(ValueError, match=match):
+        write_plan_log(**{**arguments, **changes})
