@@ -15,7 +15,7 @@ import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any, Literal, TypeVar, cast
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import orjson
@@ -610,6 +610,7 @@ def _log(request: Request, solution: Solution, response: Response, deadline: Dea
         "/chained_state": _state_fields(traj.xi, traj.xi_dot, "xi"),
     }
     metadata = _metadata(response)
+    timed = _feedback_channels(solution)
     if not isinstance(traj, ArmTrajectory):
         return write_plan_log(
             request=request.model_dump(mode="json"),
@@ -617,6 +618,7 @@ def _log(request: Request, solution: Solution, response: Response, deadline: Dea
             t=traj.t,
             series=series,
             deadline=deadline,
+            timed_series=timed,
         )
     arm_plan = solution.arm_plan
     assert arm_plan is not None and isinstance(response, s.ManipulatorPlanResponse)
@@ -652,7 +654,45 @@ def _log(request: Request, solution: Solution, response: Response, deadline: Dea
         arm_points=arm_points(arm_plan.arm, traj.q),
         outlines=[outline(o, CIRCLE_OUTLINE_POINTS) for o in obstacles],
         deadline=deadline,
+        timed_series=timed,
     )
+
+
+def _held(torques: FloatArray) -> FloatArray:
+    """Step torques (N, 2) at the N step starts and at t_f (the last step's, still held)."""
+    return np.vstack([torques, torques[-1:]])
+
+
+TimedSeries = list[tuple[FloatArray, dict[str, dict[str, FloatArray]]]]
+
+
+def _feedback_channels(solution: Solution) -> TimedSeries:
+    """The controller's channels, on its own time base: ``/feedback`` at every step start
+    (reference x_ref, feedforward, gains K[i][j]) and ``/closed_loop`` at every step start
+    and t_f (the nominal closed-loop state and held torques, and the worst Monte Carlo
+    sample's), so Foxglove plots reference against closed loop."""
+    tracking = solution.tracking
+    if tracking is None:
+        return []
+    fb = tracking.feedback
+    names = ("q1", "q2", "q3", "q1_dot", "q2_dot", "q3_dot")
+    if solution.arm_plan is None:
+        names = ("xi1", "xi2", "xi3", "xi1_dot", "xi2_dot", "xi3_dot")
+    inputs = ("tau1", "tau2") if solution.arm_plan is not None else ("u1", "u2")
+    reference: dict[str, FloatArray] = {f"{n}_ref": fb.state_ref[:, i] for i, n in enumerate(names)}
+    reference |= {f"{n}_ref": fb.tau_ref[:, i] for i, n in enumerate(inputs)}
+    reference |= {f"k{i + 1}_{j + 1}": fb.gains[:, i, j] for i in range(2) for j in range(6)}
+    closed = tracking.closed_loop
+    loop: dict[str, FloatArray] = {n: closed.states[:, i] for i, n in enumerate(names)}
+    held = _held(closed.torques)
+    loop |= {n: held[:, i] for i, n in enumerate(inputs)}
+    worst = tracking.worst_closed_loop
+    if worst is not None:
+        loop |= {f"worst_{n}": worst.states[:, i] for i, n in enumerate(names)}
+        worst_held = _held(worst.torques)
+        loop |= {f"worst_{n}": worst_held[:, i] for i, n in enumerate(inputs)}
+    ends = np.append(fb.t, fb.duration)
+    return [(fb.t, {"/feedback": reference}), (ends, {"/closed_loop": loop})]
 
 
 def figure(data: Mapping[str, Any], fmt: Literal["png", "svg"]) -> bytes:

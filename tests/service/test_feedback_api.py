@@ -85,3 +85,22 @@ def test_a_robustness_run_past_the_deadline_is_a_503_and_nothing_is_stored(tmp_p
         response = client.post("/plan", json=body)
         assert response.status_code == 503 and response.json()["code"] == "plan_timeout"
     assert not list((tmp_path / "s").rglob("*.json"))
+
+
+def test_the_log_plots_reference_against_closed_loop(tmp_path: Path) -> None:
+    from .test_plan_logs import read_log
+
+    body = ARM | {"feedback": {"rate": 500}, "robustness": {"samples": 4, "mass": 0.02}}
+    with make_client(tmp_path / "s") as client:
+        plan = client.post("/plan", json=body).json()
+        log = client.get(plan["log_url"]).content
+    _, messages, times, _, _ = read_log(log)
+    fb = plan["feedback"]
+    n = len(fb["t"])
+    assert len(messages["/feedback"]) == n and len(messages["/closed_loop"]) == n + 1
+    first = messages["/feedback"][0]
+    assert first["q1_ref"] == fb["state_ref"][0][0] and first["k2_6"] == fb["gains"][0][1][5]
+    last = messages["/closed_loop"][-1]
+    assert last["q3"] == fb["closed_loop"]["states"][-1][2]
+    assert "worst_q1" in last and "worst_tau2" in last
+    assert times["/closed_loop"][-1] == round(plan["duration"] * 1e9)
