@@ -26,27 +26,47 @@ from bisect import bisect_right
 from collections.abc import Callable
 from typing import NamedTuple
 
+import numpy as np
+from numpy.typing import NDArray
+
 from planner.arm.arm_plan import ArmPlan, motion_singularity_error, motion_unreachable_error
 from planner.arm.manipulator import (
     SINGULAR_MARGIN,
     ArmConstants,
     Triple,
     angle_terms,
+    bias_terms,
     elbow_sign,
     elbow_terms,
     forward_dynamics_terms,
     inverse_dynamics_terms,
+    jacobian_dot_terms,
     joint_acceleration_terms,
     joint_rate_terms,
     mass_bias_terms,
+    mass_matrix_terms,
+    reach,
     unreachable,
     wrist_terms,
 )
-from planner.arm.transform import task_acceleration_terms, task_state_terms
+from planner.arm.transform import _cos_squared, task_acceleration_terms, task_state_terms
+from planner.core.compiled import jitable
 from planner.core.motion import PointState
 from planner.errors import InvalidInputError, TimeOutOfRangeError
 
-__all__ = ["ArmPoint", "PointwiseArmPlan", "Vector", "pointwise_forward_dynamics"]
+__all__ = [
+    "OK",
+    "SINGULAR",
+    "UNREACHABLE",
+    "ArmPoint",
+    "PointTerms",
+    "PointwiseArmPlan",
+    "Vector",
+    "arm_point_terms",
+    "pointwise_forward_dynamics",
+]
+
+FloatArray = NDArray[np.float64]
 
 Vector = tuple[float, float, float]
 """Three floats: one task, joint or chained vector."""
@@ -139,26 +159,41 @@ class PointwiseArmPlan:
         """
         if not 0.0 <= t <= self.duration:
             raise TimeOutOfRangeError(f"t must lie in [0, {self.duration}]; got {t}", argument="t")
-        arm = self.constants
         xi, xi_dot, u = self.chained_state(t)
-        x, y, theta, x_dot, y_dot, theta_dot = task_state_terms(math, arm.k, xi, xi_dot)
-        x_ddot, y_ddot, theta_ddot = task_acceleration_terms(math, xi[1], xi_dot[1], *u)
-        if self._phi != 0.0:  # planner.arm.charts.from_chart and rate_from_chart
-            c, s = self._cos_phi, self._sin_phi
-            x, y, theta = c * x - s * y, s * x + c * y, theta + self._phi
-            x_dot, y_dot = c * x_dot - s * y_dot, s * x_dot + c * y_dot
-            x_ddot, y_ddot = c * x_ddot - s * y_ddot, s * x_ddot + c * y_ddot
-        chi_dot = (x_dot, y_dot, theta_dot)
-        chi_ddot = (x_ddot, y_ddot, theta_ddot)
-        q = self._start_q if t == 0.0 else self._joint_path(t, x, y, theta)
-        angles = angle_terms(math, *q)
-        if abs(angles[6]) < SINGULAR_MARGIN:
+        status, detail, chi, chi_dot, chi_ddot, q, q_dot, q_ddot, tau = arm_point_terms(
+            self.constants,
+            self._sign,
+            self.rotation,
+            self._start_q,
+            self._offset,
+            self._q1_reference(t),
+            t,
+            xi,
+            xi_dot,
+            u,
+        )
+        if status == UNREACHABLE:
+            raise motion_unreachable_error(t, detail, self.constants)
+        if status == SINGULAR:
             raise motion_singularity_error(t)
-        q_dot = joint_rate_terms(arm, angles, chi_dot)
-        q_ddot = joint_acceleration_terms(arm, angles, q_dot, chi_ddot)
-        inertia, bias = mass_bias_terms(math, arm, q, q_dot)
-        tau = inverse_dynamics_terms(inertia, bias, q_ddot)
-        return ArmPoint(t, xi, xi_dot, u, (x, y, theta), chi_dot, chi_ddot, q, q_dot, q_ddot, tau)
+        return ArmPoint(t, xi, xi_dot, u, chi, chi_dot, chi_ddot, q, q_dot, q_ddot, tau)
+
+    @property
+    def rotation(self) -> Vector:
+        """``(phi, cos phi, sin phi)`` of the plan's chart rotation (rad)."""
+        return (self._phi, self._cos_phi, self._sin_phi)
+
+    @property
+    def joint_tables(self) -> tuple[float, Vector, Vector, FloatArray, FloatArray]:
+        """``(elbow sign, start q, 2 pi offsets, q1 track times, q1 track)`` for the kernels."""
+        track_t, track_q1 = self.plan.q1_track
+        return (
+            self._sign,
+            self._start_q,
+            self._offset,
+            np.array(track_t, dtype=np.float64),
+            np.array(track_q1, dtype=np.float64),
+        )
 
     def _q1_reference(self, t: float) -> float:
         """:attr:`ArmPlan.q1_track` interpolated at ``t`` (as ``numpy.interp``)."""
@@ -166,19 +201,74 @@ class PointwiseArmPlan:
         k = min(max(bisect_right(ts, t) - 1, 0), len(ts) - 2)
         return qs[k] + (qs[k + 1] - qs[k]) * (t - ts[k]) / (ts[k + 1] - ts[k])
 
-    def _joint_path(self, t: float, x: float, y: float, theta: float) -> Vector:
-        """:meth:`ArmPlan.joint_path` of one task pose: IK, q1 unwrapped, 2 pi offsets."""
-        arm = self.constants
+
+OK, UNREACHABLE, SINGULAR = 0, 1, 2
+"""Status of :func:`arm_point_terms`: a point, joint 3 out of reach, a singular arm."""
+
+_ZERO: Vector = (0.0, 0.0, 0.0)
+
+PointTerms = tuple[int, float, Vector, Vector, Vector, Vector, Vector, Vector, Vector]
+"""``(status, detail, chi, chi', chi'', q, q', q'', tau)`` of :func:`arm_point_terms`."""
+
+
+@jitable
+def arm_point_terms(
+    arm: ArmConstants,
+    sign: float,
+    rotation: Vector,
+    start_q: Vector,
+    offset: Vector,
+    q1_reference: float,
+    t: float,
+    xi: Vector,
+    xi_dot: Vector,
+    u: tuple[float, float],
+) -> PointTerms:
+    """The arm at one time from the chained state: the pipeline of :class:`PointwiseArmPlan`.
+
+    Inverse of (68), task acceleration, chart rotation, inverse kinematics on the branch
+    ``sign`` with ``q1`` unwrapped towards ``q1_reference`` (the plan's q1 track at
+    ``t``) and the plan's 2 pi ``offset``, joint rates and accelerations, inverse
+    dynamics; ``start_q`` at ``t = 0``. Plain float arithmetic over the kernels of
+    :mod:`planner.arm.transform` and :mod:`planner.arm.manipulator`: Python runs it for
+    :class:`PointwiseArmPlan`, numba compiles it into the full-dynamics check.
+
+    Returns
+    -------
+    PointTerms
+        ``status`` :data:`OK`, or :data:`UNREACHABLE` (``detail`` = joint 3's distance
+        from the base, m) or :data:`SINGULAR` (``detail`` = ``sin q2``), the vectors then
+        zero.
+    """
+    x, y, theta, x_dot, y_dot, theta_dot = task_state_terms(math, arm.k, xi, xi_dot)
+    x_ddot, y_ddot, theta_ddot = task_acceleration_terms(math, xi[1], xi_dot[1], u[0], u[1])
+    phi, c, s = rotation
+    if phi != 0.0:  # planner.arm.charts.from_chart and rate_from_chart
+        x, y, theta = c * x - s * y, s * x + c * y, theta + phi
+        x_dot, y_dot = c * x_dot - s * y_dot, s * x_dot + c * y_dot
+        x_ddot, y_ddot = c * x_ddot - s * y_ddot, s * x_ddot + c * y_ddot
+    chi_dot = (x_dot, y_dot, theta_dot)
+    chi_ddot = (x_ddot, y_ddot, theta_ddot)
+    q = start_q
+    if t != 0.0:  # ArmPlan.joint_path of one pose: IK, q1 unwrapped, 2 pi offsets
         px, py, r = wrist_terms(math, arm, x, y, theta)
         if unreachable(arm, r):
-            raise motion_unreachable_error(t, r, arm)
-        q1, q2, _ = elbow_terms(math, arm, self._sign, px, py, r, theta)
-        q1 += _TWO_PI * round((self._q1_reference(t) - q1) / _TWO_PI)
+            return (UNREACHABLE, r, _ZERO, _ZERO, _ZERO, _ZERO, _ZERO, _ZERO, _ZERO)
+        q1, q2, _ = elbow_terms(math, arm, sign, px, py, r, theta)
+        q1 += _TWO_PI * round((q1_reference - q1) / _TWO_PI)
         q3 = theta - q1 - q2
-        o1, o2, o3 = self._offset
-        return q1 + o1, q2 + o2, q3 + o3
+        q = (q1 + offset[0], q2 + offset[1], q3 + offset[2])
+    angles = angle_terms(math, q[0], q[1], q[2])
+    if abs(angles[6]) < SINGULAR_MARGIN:
+        return (SINGULAR, angles[6], _ZERO, _ZERO, _ZERO, _ZERO, _ZERO, _ZERO, _ZERO)
+    q_dot = joint_rate_terms(arm, angles, chi_dot)
+    q_ddot = joint_acceleration_terms(arm, angles, q_dot, chi_ddot)
+    inertia, bias = mass_bias_terms(math, arm, q, q_dot)
+    tau = inverse_dynamics_terms(inertia, bias, q_ddot)
+    return (OK, 0.0, (x, y, theta), chi_dot, chi_ddot, q, q_dot, q_ddot, tau)
 
 
+@jitable
 def pointwise_forward_dynamics(
     arm: ArmConstants, q: Triple[float], q_dot: Triple[float], tau: Triple[float]
 ) -> Triple[float]:
@@ -200,3 +290,24 @@ def pointwise_forward_dynamics(
     """
     inertia, bias = mass_bias_terms(math, arm, q, q_dot)
     return forward_dynamics_terms(inertia, bias, tau)
+
+
+for _kernel in (
+    task_state_terms,
+    task_acceleration_terms,
+    _cos_squared,
+    reach,
+    unreachable,
+    wrist_terms,
+    elbow_terms,
+    angle_terms,
+    jacobian_dot_terms,
+    joint_rate_terms,
+    joint_acceleration_terms,
+    mass_matrix_terms,
+    bias_terms,
+    mass_bias_terms,
+    inverse_dynamics_terms,
+    forward_dynamics_terms,
+):  # the kernels these two call, made callable from compiled code as they are
+    jitable(_kernel)
