@@ -7,11 +7,24 @@ boundary where the inputs (and so the torques) may jump. The passive joint gets 
 torque at all, so landing on the goal checks the transforms (68)-(69), the kinematics
 and the dynamics together.
 
-The right-hand side runs in Python floats: the torques come from
-:class:`planner.arm.pointwise.PointwiseArmPlan` (the same kernels as
-:meth:`ArmPlan.evaluate`, without numpy's per-call overhead, on the chained motion's own
-``state_at``), the dynamics (66) from :func:`planner.arm.pointwise.pointwise_forward_dynamics`.
-The restarts are the chained motion's :meth:`~planner.core.motion.ChainedMotion.input_pieces`.
+Two backends run the same method, tolerances and restarts (the chained motion's
+:meth:`~planner.core.motion.ChainedMotion.input_pieces`):
+
+* ``"compiled"`` (default, for a :class:`~planner.core.plan.ChainedPlan` motion): the
+  driver of :func:`planner.core.compiled.dop853_pieces` (scipy's DOP853 for numba) on a
+  compiled right-hand side: the chained closed form at ``t``
+  (:func:`planner.core.compiled.plan_state_terms`), the arm at ``t``
+  (:func:`planner.arm.pointwise.arm_point_terms`: inverse of (68), inverse kinematics,
+  joint rates and accelerations, inverse dynamics) for the planned torques, and the
+  forward dynamics (66) (:func:`planner.arm.pointwise.pointwise_forward_dynamics`), all
+  the planner's own kernels compiled as they are.
+* ``"scipy"`` (and any other chained motion): scipy's ``solve_ivp`` on a Python-float
+  right-hand side: the torques from :class:`planner.arm.pointwise.PointwiseArmPlan` on
+  the chained motion's own ``state_at``, the same kernels.
+
+A time at which the compiled torques fail (out of reach, singular) is re-evaluated by
+``plan.evaluate`` so the caller sees the plan's own error; should rounding have tipped
+the check instead, the run is repeated by the scipy backend.
 """
 
 from __future__ import annotations
@@ -19,19 +32,31 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from planner.arm.arm_plan import ArmPlan
+from planner.arm.arm_plan import ArmPlan, TaskPose, plan_arm
 from planner.arm.charts import wrap_angle
-from planner.arm.manipulator import jacobian, task_pose
-from planner.arm.pointwise import PointwiseArmPlan, pointwise_forward_dynamics
+from planner.arm.manipulator import Arm, jacobian, task_pose
+from planner.arm.pointwise import (
+    OK,
+    PointwiseArmPlan,
+    arm_point_terms,
+    pointwise_forward_dynamics,
+)
+from planner.core import compiled
+from planner.core.compiled import jit, plan_state_terms, plan_tables
 from planner.core.deadline import Deadline
+from planner.core.plan import ChainedPlan
 from planner.core.simulate import (
     DEFAULT_ATOL,
     DEFAULT_RTOL,
+    Backend,
     IntegrationStoppedError,
+    PiecewiseRun,
+    integrate_compiled,
     integrate_pieces,
     tolerance,
 )
@@ -45,6 +70,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 DEFAULT_MAX_NFEV = 100_000
 """Right-hand-side evaluations after which the integration gives up (near-singular arms
@@ -95,6 +121,45 @@ def _chi_error(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.abs(diff)
 
 
+def _run_scipy(
+    plan: ArmPlan,
+    y0: FloatArray,
+    t_out: FloatArray,
+    *,
+    rtol: float,
+    atol: float,
+    max_nfev: int,
+    deadline: Deadline | None,
+) -> tuple[PiecewiseRun, int]:
+    """scipy's DOP853 on the Python-float right-hand side, and its evaluation count."""
+    constants = plan.arm.constants
+    duration = plan.duration
+    torques = _torques(plan)
+    calls = [0]
+
+    def rhs(t: float, y: FloatArray) -> FloatArray:
+        calls[0] += 1
+        if calls[0] > max_nfev:
+            raise IntegrationStoppedError(f"gave up after {max_nfev} evaluations")
+        tau1, tau2 = torques(min(max(t, 0.0), duration))
+        q1, q2, q3, w1, w2, w3 = y.tolist()
+        a1, a2, a3 = pointwise_forward_dynamics(
+            constants, (q1, q2, q3), (w1, w2, w3), (tau1, tau2, 0.0)
+        )
+        return np.array([w1, w2, w3, a1, a2, a3])
+
+    run = integrate_pieces(
+        [(piece.name, piece.t_start, piece.t_end, rhs) for piece in plan.chained.input_pieces()],
+        y0,
+        t_out,
+        rtol=rtol,
+        atol=atol,
+        deadline=deadline,
+        what="the full-dynamics validation",
+    )
+    return run, (max_nfev if calls[0] > max_nfev else run.nfev)  # a budget stop: all of it
+
+
 def _torques(plan: ArmPlan) -> Callable[[float], tuple[float, float]]:
     """``t -> (tau1, tau2)`` of the plan (N m), pointwise in floats.
 
@@ -115,6 +180,137 @@ def _torques(plan: ArmPlan) -> Callable[[float], tuple[float, float]]:
     return pointwise
 
 
+@jit  # called, not inlined: five call sites in the driver, ~0.5 us of work per call
+def _arm_rhs(
+    piece: int, t: float, y: FloatArray, out: FloatArray, args: Any
+) -> int:  # pragma: no cover - compiled
+    """(66) under the planned torques at ``t`` (clamped to the motion); 0, or the
+    :func:`arm_point_terms` status where the torques fail."""
+    arm, sign, rotation, start_q, offset, track_t, track_q1, tables = args
+    starts, coefficients, states, omega, duration = tables
+    tt = min(max(t, 0.0), duration)
+    xi, xi_dot, u = plan_state_terms(starts, coefficients, states, omega, duration, tt)
+    q1_reference = np.interp(tt, track_t, track_q1)
+    point = arm_point_terms(arm, sign, rotation, start_q, offset, q1_reference, tt, xi, xi_dot, u)
+    if point[0] != OK:
+        return point[0]
+    tau = point[8]
+    a1, a2, a3 = pointwise_forward_dynamics(
+        arm, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (tau[0], tau[1], 0.0)
+    )
+    out[0] = y[3]
+    out[1] = y[4]
+    out[2] = y[5]
+    out[3] = a1
+    out[4] = a2
+    out[5] = a3
+    return 0
+
+
+_integrate_arm = compiled.dop853_pieces(_arm_rhs)
+
+
+@jit
+def _run_arm(
+    bounds: FloatArray,
+    t_out: FloatArray,
+    states: FloatArray,
+    y: FloatArray,
+    f: FloatArray,
+    work: FloatArray,
+    counters: IntArray,
+    rtol: float,
+    atol: float,
+    max_evals: int,
+    chunk: int,
+    arm: Any,
+    sign: float,
+    rotation: tuple[float, float, float],
+    start_q: tuple[float, float, float],
+    offset: tuple[float, float, float],
+    track_t: FloatArray,
+    track_q1: FloatArray,
+    tables: Any,
+) -> int:  # pragma: no cover - compiled
+    return _integrate_arm(
+        (arm, sign, rotation, start_q, offset, track_t, track_q1, tables),
+        bounds,
+        t_out,
+        states,
+        y,
+        f,
+        work,
+        counters,
+        rtol,
+        atol,
+        max_evals,
+        chunk,
+    )
+
+
+def _compiled_args(plan: ArmPlan) -> tuple[Any, ...] | None:
+    """The arguments of :func:`_run_arm` after ``chunk``, or None for the scipy backend."""
+    chained = plan.chained
+    if not isinstance(chained, ChainedPlan) or not chained.segments:
+        return None
+    pointwise = PointwiseArmPlan(plan)
+    sign, start_q, offset, track_t, track_q1 = pointwise.joint_tables
+    return (
+        pointwise.constants,
+        sign,
+        pointwise.rotation,
+        start_q,
+        offset,
+        track_t,
+        track_q1,
+        plan_tables(chained),
+    )
+
+
+def _run_compiled(
+    plan: ArmPlan,
+    args: tuple[Any, ...],
+    y0: FloatArray,
+    t_out: FloatArray,
+    *,
+    rtol: float,
+    atol: float,
+    max_nfev: int,
+    deadline: Deadline | None,
+) -> tuple[PiecewiseRun, int] | None:
+    """The compiled run and its evaluation count, or None to run scipy instead."""
+    pieces = [(p.name, p.t_start, p.t_end) for p in plan.chained.input_pieces()]
+    run, code, failed_at = integrate_compiled(
+        _run_arm,
+        args,
+        pieces,
+        y0,
+        t_out,
+        rtol=rtol,
+        atol=atol,
+        max_evals=max_nfev,
+        deadline=deadline,
+        what="the full-dynamics validation",
+    )
+    if code == compiled.BUDGET_SPENT:
+        name = run.failure.split(":", 1)[0] if run.failure else pieces[-1][0]
+        failure = f"{name}: gave up after {max_nfev} evaluations"
+        return PiecewiseRun(run.states, run.final, max_nfev, failure), max_nfev
+    if code >= compiled.RHS_FAILED:
+        plan.evaluate(min(max(failed_at, 0.0), plan.duration))  # raises the plan's own error
+        return None  # rounding tipped the pointwise check: let the scipy backend decide
+    return run, run.nfev
+
+
+def _warm_up() -> None:
+    """:func:`_run_arm` on a short holonomy plan of the default arm."""
+    plan = plan_arm(Arm(), TaskPose(0.0, 0.0, 0.0), TaskPose(0.01, 0.0, 0.0), 1.0)
+    simulate_arm(plan, max_nfev=64)
+
+
+compiled.register_warm_up("planner.arm.multibody", _warm_up)
+
+
 def simulate_arm(
     plan: ArmPlan,
     times: ArrayLike | None = None,
@@ -123,6 +319,7 @@ def simulate_arm(
     atol: float = DEFAULT_ATOL,
     max_nfev: int = DEFAULT_MAX_NFEV,
     deadline: Deadline | None = None,
+    backend: Backend = "compiled",
 ) -> ArmSimulationResult:
     """Integrate (66) under the plan's torques and compare with its claims.
 
@@ -139,6 +336,9 @@ def simulate_arm(
         Past it (or once cancelled) the integration stops with
         :class:`~planner.errors.DeadlineExceededError` (machine speed never changes a
         result: it either completes or raises).
+    backend : {"compiled", "scipy"}
+        The integrator (module docstring); a chained motion other than a
+        :class:`~planner.core.plan.ChainedPlan` is integrated by scipy either way.
 
     Returns
     -------
@@ -149,35 +349,21 @@ def simulate_arm(
     chained = plan.chained
     t_out = np.sort(chained.boundaries if times is None else evaluation_times(times, plan.duration))
     arm = plan.arm
-    constants = arm.constants
-    duration = plan.duration
-    torques = _torques(plan)
-    calls = [0]
-
-    def rhs(t: float, y: FloatArray) -> FloatArray:
-        calls[0] += 1
-        if calls[0] > max_nfev:
-            raise IntegrationStoppedError(f"gave up after {max_nfev} evaluations")
-        tau1, tau2 = torques(min(max(t, 0.0), duration))
-        q1, q2, q3, w1, w2, w3 = y.tolist()
-        a1, a2, a3 = pointwise_forward_dynamics(
-            constants, (q1, q2, q3), (w1, w2, w3), (tau1, tau2, 0.0)
+    y0 = np.concatenate([plan.start_q, np.zeros(3)])
+    args = _compiled_args(plan) if backend == "compiled" else None
+    outcome = None
+    if args is not None:
+        outcome = _run_compiled(
+            plan, args, y0, t_out, rtol=rtol, atol=atol, max_nfev=max_nfev, deadline=deadline
         )
-        return np.array([w1, w2, w3, a1, a2, a3])
-
-    run = integrate_pieces(
-        [(piece.name, piece.t_start, piece.t_end, rhs) for piece in chained.input_pieces()],
-        np.concatenate([plan.start_q, np.zeros(3)]),
-        t_out,
-        rtol=rtol,
-        atol=atol,
-        deadline=deadline,
-        what="the full-dynamics validation",
-    )
+    if outcome is None:
+        outcome = _run_scipy(
+            plan, y0, t_out, rtol=rtol, atol=atol, max_nfev=max_nfev, deadline=deadline
+        )
+    run, nfev = outcome
     success = run.failure is None
     message = run.failure or "ok"
     out, y = run.states, run.final
-    nfev = max_nfev if calls[0] > max_nfev else run.nfev  # a budget stop: all of it
     planned = plan.evaluate(t_out)
     passive = float(np.max(np.abs(planned.tau[:, 2])))
     if not success:
