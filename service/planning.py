@@ -128,11 +128,18 @@ RESPONSE_BYTES_PER_SAMPLE = {"chained_form": 140, "manipulator": 420}
 """Upper JSON size of one trajectory sample (every channel, shortest floats), bytes."""
 RESPONSE_BYTES_FIXED = 1_000_000
 """Upper size of the rest of a response (schedule, up to 1404 candidates), bytes."""
+RESPONSE_BYTES_PER_STEP = 1_000
+"""Upper JSON size of one feedback step (reference, gains, both loops), bytes."""
 
 
-def check_response_size(system: str, samples: int, settings: Settings) -> None:
-    """422 ``response_too_large`` if the body would exceed ``max_response_bytes``."""
-    size = RESPONSE_BYTES_FIXED + samples * RESPONSE_BYTES_PER_SAMPLE[system]
+def check_response_size(system: str, samples: int, settings: Settings, steps: int = 0) -> None:
+    """422 ``response_too_large`` if the body would exceed ``max_response_bytes``
+    (``samples`` trajectory samples, ``steps`` feedback control steps)."""
+    size = (
+        RESPONSE_BYTES_FIXED
+        + samples * RESPONSE_BYTES_PER_SAMPLE[system]
+        + steps * RESPONSE_BYTES_PER_STEP
+    )
     if size > settings.max_response_bytes:
         fits = (settings.max_response_bytes - RESPONSE_BYTES_FIXED) // RESPONSE_BYTES_PER_SAMPLE[
             system
@@ -140,7 +147,8 @@ def check_response_size(system: str, samples: int, settings: Settings) -> None:
         raise ServiceError(
             422,
             "response_too_large",
-            f"{samples} samples make a response of about {size / 2**20:.0f} MiB, over the "
+            f"{samples} samples and {steps} feedback steps make a response of about "
+            f"{size / 2**20:.0f} MiB, over the "
             f"{settings.max_response_bytes / 2**20:.0f} MiB limit: at most {fits} samples "
             "(lower sample_rate or duration)",
             argument="sample_rate",
@@ -734,8 +742,13 @@ def check_request(request: Request, settings: Settings) -> None:
     once computed)."""
     check_problem(problem(request), bounds(settings))
     if request.duration is not None:
+        tracked = request.feedback is not None or request.robustness is not None
+        rate = request.feedback.rate if request.feedback is not None else 1000.0
         check_response_size(
-            request.system, sample_count(request.duration, request.sample_rate), settings
+            request.system,
+            sample_count(request.duration, request.sample_rate),
+            settings,
+            math.ceil(request.duration * rate) if tracked else 0,
         )
 
 
@@ -750,7 +763,8 @@ def plan_request(
     if deadline is None:
         deadline = Deadline(settings.request_timeout)
     solution = solve(problem(request), bounds=bounds(settings), deadline=deadline)
-    check_response_size(request.system, solution.times.size, settings)
+    steps = 0 if solution.tracking is None else solution.tracking.feedback.t.size
+    check_response_size(request.system, solution.times.size, settings, steps)
     validation = solution.validate(deadline=deadline)
     build = _arm_response if solution.arm_plan is not None else _chained_response
     response = build(pid, request, solution, validation)

@@ -127,14 +127,18 @@ ERROR_EXAMPLES: dict[str, Example] = {
     "motion_unreachable": _error(
         "Both ends reachable, the motion between them is not",
         "motion_unreachable",
-        "the motion leaves the arm's workspace: pose 106 is unreachable: joint 3 would be "
-        "2.418289344148842 m from the base, outside [0.0, 2.0] m (or at the base)",
+        "the motion leaves the arm's workspace at t = 1.0546875 s: joint 3 would be "
+        "2.116527886281453 m from the base (joint 1), outside the [0.0, 2.0] m links 1 and 2 "
+        "reach (or at the base); the path does not depend on the duration, so a longer "
+        "duration never helps; another holonomy form, ratio, sign or phase order (or "
+        "`select`) changes the path",
     ),
     "unreachable_pose": _error(
         "Goal out of the arm's reach",
         "unreachable_pose",
-        "goal pose is out of reach: pose 0 is unreachable: joint 3 would be "
-        "3.4475534803683607 m from the base, outside [0.0, 2.0] m (or at the base)",
+        "goal pose is out of reach: the pose (x, y, theta) = (3.0, 3.0, 0.0) is out of reach: "
+        "joint 3 would be 3.4475534803683607 m from the base (joint 1), outside the [0.0, 2.0] "
+        "m links 1 and 2 reach (or at the base); bring (x, y) nearer the base or turn theta",
         "goal",
     ),
     "request_invalid": _error(
@@ -157,7 +161,7 @@ ERROR_EXAMPLES: dict[str, Example] = {
     "conflicting_options": _error(
         "'select' with an explicit ratio",
         "conflicting_options",
-        "'select' chooses ratio itself: leave 'ratio' out of the request",
+        "'select' chooses ratio itself: leave 'ratio' out",
         "ratio",
     ),
     "duration_required": _error(
@@ -170,8 +174,25 @@ ERROR_EXAMPLES: dict[str, Example] = {
     "duration_out_of_range": _error(
         "Duration over the server's maximum",
         "duration_out_of_range",
-        "duration must lie in [0.001, 3600.0] s; got 100000.0",
+        "duration must lie in [0.001, 3600.0] s; got 100000.0 (given)",
         "duration",
+    ),
+    "too_expensive": _error(
+        "An obstacle search too large for the budget, refused before any work",
+        "too_expensive",
+        "the request would cost about 79.3 s of CPU, over the budget of 30 s (obstacles "
+        "77.9 s, plan 0.6 s, select 0.432 s, chart_rotation 0.4 s, samples 0.0233 s): reduce "
+        "'obstacles' first",
+        "obstacles",
+    ),
+    "limits_violated": _error(
+        "The given duration breaks a limit",
+        "limits_violated",
+        "at duration 4 s the plan breaks its limits: u1 peaks at 12.8595 (limit 3) at "
+        "t = 2.75 s; ... The shortest duration that meets them is 8.28148 s (u1 binds): give "
+        "that duration, leave the duration out to get it, or set limits.enforce false to get "
+        "this plan with its report",
+        "limits",
     ),
 }
 """Error bodies of POST /plan's 422 (tests/service/test_openapi.py reproduces each)."""
@@ -205,10 +226,16 @@ TOO_LARGE_EXAMPLES: dict[str, Example] = {
 }
 TIMEOUT_EXAMPLES: dict[str, Example] = {
     "plan_timeout": _error(
-        "The arm's full-dynamics validation ran out of time",
+        "The plan's work ran out of its deadline",
         "plan_timeout",
-        "the full-dynamics validation did not finish in time (64 evaluations); retry later "
-        "or lower sample_rate/duration",
+        "the obstacle search did not finish within the deadline of 30 s; nothing was "
+        "stored. Retry later, or make the request cheaper (fewer samples, obstacles or "
+        "candidates)",
+    ),
+    "busy": _error(
+        "Every planning worker is busy (sent before the body is read)",
+        "busy",
+        "all 2 planning workers are busy; retry in 5 s",
     ),
 }
 

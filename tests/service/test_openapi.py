@@ -37,6 +37,24 @@ ERROR_REQUESTS: dict[str, dict[str, Any]] = {
     "conflicting_options": CHAINED | {"select": "effort", "ratio": 2.0},
     "duration_required": OPEN,
     "duration_out_of_range": CHAINED | {"duration": 1e5},
+    "too_expensive": {k: v for k, v in ARM.items() if k != "holonomy"}
+    | {
+        "select": "effort",
+        "obstacles": [
+            {
+                "type": "polygon",
+                "vertices": [
+                    [
+                        1.0 + 0.01 * k + 0.05 * math.cos(2 * math.pi * i / 64),
+                        1.5 + 0.05 * math.sin(2 * math.pi * i / 64),
+                    ]
+                    for i in range(64)
+                ],
+            }
+            for k in range(20)
+        ],
+    },
+    "limits_violated": CHAINED | {"limits": {"u1_max": 3.0, "u2_max": 3.0}},
 }
 """A POST /plan body that fails as each 422 example says."""
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-
 from pathlib import Path
 
 import pytest
@@ -99,3 +98,26 @@ def test_response_is_the_model_and_its_bytes_are_deterministic(
     # sorted keys, compact: the bytes are canonical
     assert list(data) == sorted(data) and b": " not in first.body and b", " not in first.body
     assert data["trajectory"]["t"] == list(model.trajectory.t)
+
+
+def test_a_response_over_the_size_bound_is_refused_before_the_work(tmp_path: Path) -> None:
+    from .conftest import make_client
+
+    small = 2 * 1024 * 1024
+    request = {
+        "system": "chained_form",
+        "start": [0, 0, 0],
+        "goal": [1, 1, 1],
+        "duration": 10.0,
+        "sample_rate": 10_000.0,
+    }
+    with make_client(tmp_path / "s", max_response_bytes=small) as client:
+        refused = client.post("/plan", json=request)
+        assert refused.status_code == 422
+        body = refused.json()
+        assert (body["code"], body["argument"]) == ("response_too_large", "sample_rate")
+        assert "at most" in body["detail"]
+        open_duration = {k: v for k, v in request.items() if k != "duration"}
+        late = client.post("/plan", json=open_duration | {"limits": {"u1_max": 3.0, "u2_max": 3.0}})
+        assert late.json()["code"] == "response_too_large"  # once the duration is known
+        assert client.post("/plan", json=request | {"sample_rate": 100.0}).status_code == 200
