@@ -25,8 +25,14 @@ RUN python3 -m pip install -r requirements.lock
 
 COPY planner/ planner/
 COPY service/ service/
+# The compiled kernels' cache, built here so the first request is as fast as the next
+# (numba keys it on this CPU, Python, numba and the planner's sources: a different host
+# CPU recompiles at startup, slower but correct). Readable by the unprivileged user.
+ENV HOLOPLAN_NUMBA_CACHE_DIR=/opt/numba-cache
 RUN python3 -m pip install --no-deps . \
-    && cd / && rm -rf /src
+    && cd / && rm -rf /src \
+    && python3 -c "from service.planning import warm_up; print(f'kernels compiled in {warm_up():.1f} s')" \
+    && chmod -R a+rX /opt/numba-cache
 
 # An unprivileged user owning the plan store.
 RUN useradd --system --uid 10001 --user-group --home-dir /data --no-create-home holoplan \

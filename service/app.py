@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 from collections.abc import AsyncIterator, Callable
 from importlib.resources import files
 from pathlib import Path
@@ -19,7 +20,7 @@ from service.admission import AdmissionSlot, PlanningGate
 from service.errors import register_error_handlers
 from service.headers import SecurityHeaders, page_csp
 from service.limits import BodySizeLimit
-from service.planning import holoplan_version
+from service.planning import holoplan_version, warm_up
 from service.routes import router
 from service.settings import Settings, get_settings
 
@@ -156,6 +157,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        seconds = warm_up()  # before the first request: healthy means compiled
+        # uvicorn's own logger: configured (and shown) wherever uvicorn runs the app
+        logging.getLogger("uvicorn.error").info("compiled kernels ready in %.2f s", seconds)
         yield
         slot.shutdown()  # running plans stop at their next deadline check
 

@@ -12,6 +12,7 @@ import hashlib
 import json
 import math
 import sys
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
@@ -26,9 +27,11 @@ from planner.arm.arm_plan import ArmTrajectory
 from planner.arm.arm_plan import JointPose as ArmJointPose
 from planner.arm.arm_plan import TaskPose as ArmTaskPose
 from planner.arm.manipulator import Arm, Link, arm_points
+from planner.core import compiled
 from planner.core.deadline import Deadline, check
 from planner.core.sampling import sample_count
 from planner.core.simulate import SimulationResult
+from planner.options import feedback as feedback_kernels
 from planner.options.checks import InputJump as PlannerJump
 from planner.options.checks import OrientationCheck
 from planner.options.feedback import FeedbackOptions, LoopReport
@@ -731,6 +734,15 @@ def drawing(request: Request, q: FloatArray) -> tuple[FloatArray | None, list[Fl
         return None, []
     outlines = [outline(_obstacle(o), CIRCLE_OUTLINE_POINTS) for o in request.obstacles]
     return arm_points(_arm(request.arm), q), outlines
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) every compiled kernel: the validations' and the
+    feedback's; seconds it took. The app calls it at startup, before serving."""
+    start = time.perf_counter()
+    compiled.warm_up()
+    feedback_kernels.warm_up()
+    return time.perf_counter() - start
 
 
 # ---------------------------------------------------------------------------- entry

@@ -74,6 +74,12 @@ class Settings(BaseSettings):
     max_robustness_samples: int = Field(
         256, ge=1, description="Most robustness.samples per request (422 beyond)."
     )
+    numba_cache_dir: Path | None = Field(
+        None,
+        description="Directory of the compiled kernels' cache (numba's NUMBA_CACHE_DIR, "
+        "set from this when the service is imported; None: numba's default, beside the "
+        "sources). The container ships a warm one.",
+    )
     timeout_memory: float = Field(
         300.0,
         ge=0,

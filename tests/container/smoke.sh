@@ -147,6 +147,13 @@ until python3 -c "import urllib.request as u; u.urlopen('$base_url/healthz', tim
     sleep 1
 done
 log "server healthy"
+# The image's warm kernel cache is used: startup compiled nothing (a cold compile takes
+# about 10 s; loading the cache well under 2).
+ready=$(grep -o 'compiled kernels ready in [0-9.]* s' "$workdir/server.log" | grep -o '[0-9.]*' | head -n 1)
+[[ -n $ready ]] || { cat "$workdir/server.log" >&2; echo "no warm-up line in the server log" >&2; exit 1; }
+python3 -c "import sys; sys.exit(0 if float('$ready') < 2.0 else 1)" \
+    || { echo "startup took $ready s to compile: the image's kernel cache was not used" >&2; exit 1; }
+log "compiled kernels loaded from the image's cache in $ready s"
 
 # --- checks --------------------------------------------------------------------------
 # From outside: plan, validation, log download, and the owner of the listening socket.
