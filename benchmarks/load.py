@@ -133,6 +133,7 @@ async def _run(
         "seconds_bound": seconds,
         "wall_seconds": wall,
         "requests_per_second": len(lat) / wall if wall > 0 else float("nan"),
+        "ok_per_second": statuses.get(200, 0) / wall if wall > 0 else float("nan"),
         "statuses": {str(k): v for k, v in sorted(statuses.items())},
         "latency": summarize(lat).as_dict() if lat else None,
         "p50": percentile(lat, 50),

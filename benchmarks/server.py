@@ -10,6 +10,7 @@ import sys
 import tempfile
 import time
 import urllib.request
+from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
 
@@ -56,12 +57,23 @@ class Server:
     """``python -m service`` with HOLOPLAN_PORT, HOLOPLAN_WORKERS and a fresh store.
 
     Use as a context manager; the store and the server's output live in a temporary
-    directory removed on exit.
+    directory removed on exit. ``env`` adds to (or overrides) the server's environment
+    (e.g. ``HOLOPLAN_STORE_URL``, ``NUMBA_CACHE_DIR``); ``poll`` is the interval of the
+    /healthz probes while it starts, s (``startup_seconds`` is accurate to about that).
     """
 
-    def __init__(self, *, workers: int, log_level: str = "info") -> None:
+    def __init__(
+        self,
+        *,
+        workers: int,
+        log_level: str = "info",
+        env: Mapping[str, str] | None = None,
+        poll: float = 0.1,
+    ) -> None:
         self.workers = workers
         self.log_level = log_level
+        self.extra_env = dict(env or {})
+        self.poll = poll
         self.port = free_port()
         self._tmp = tempfile.TemporaryDirectory(prefix="holoplan-bench-")
         self.store = Path(self._tmp.name) / "plans"
@@ -80,6 +92,7 @@ class Server:
                 "HOLOPLAN_LOG_LEVEL": self.log_level,
             }
         )
+        env.update(self.extra_env)
         t0 = time.perf_counter()
         with self.output.open("wb") as log:
             self.proc = subprocess.Popen(
@@ -96,7 +109,7 @@ class Server:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited: {self.output.read_text()[-2000:]}")
             try:
-                with urllib.request.urlopen(f"{self.url}/healthz", timeout=1) as r:
+                with urllib.request.urlopen(f"{self.url}/healthz", timeout=self.poll + 1) as r:
                     if r.status == 200 and len(self.worker_pids()) >= self.workers:
                         break
             except OSError:
@@ -104,7 +117,7 @@ class Server:
             if time.perf_counter() > deadline:
                 self.__exit__(None, None, None)
                 raise RuntimeError("server did not start in time")
-            time.sleep(0.1)
+            time.sleep(self.poll)
         self.startup_seconds = time.perf_counter() - t0
         return self
 
