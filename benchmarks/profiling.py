@@ -58,10 +58,11 @@ def profile(
     }
 
 
-def cumulative(prof: dict[str, Any], name: str) -> tuple[float, int]:
-    """(cumulative seconds, calls) of the profiled function whose key contains ``name``
-    (the one with the largest cumulative time if several match)."""
-    matches = [v for k, v in prof["functions"].items() if name in k]
+def cumulative(prof: dict[str, Any], *names: str) -> tuple[float, int]:
+    """(cumulative seconds, calls) of the profiled function whose key (``file:line(name)``)
+    contains every one of ``names`` (the one with the largest cumulative time if several
+    match)."""
+    matches = [v for k, v in prof["functions"].items() if all(n in k for n in names)]
     if not matches:
         return 0.0, 0
     best = max(matches, key=lambda v: v["cumtime"])
@@ -69,17 +70,19 @@ def cumulative(prof: dict[str, Any], name: str) -> tuple[float, int]:
 
 
 class RouteHarness:
-    """The POST /plan route function called directly (no HTTP), with a private store.
+    """What the POST /plan route runs in its planning pool, called directly (no HTTP).
 
-    Parses the body with the app's own ``PlanRequest`` schema and calls
-    ``service.routes.create_plan`` with settings pointing at a temporary store, so a
-    profile shows planning, validation, serialisation, the MCAP writer and the store.
+    Parses the body with the app's own ``PlanRequest`` schema, then ``plan_id``,
+    ``check_request``, ``plan_request`` and ``store.put`` with settings pointing at a
+    temporary file store, so a profile shows planning, validation, the response model,
+    the MCAP writer and the store (not the ASGI stack or the pool's hand-off).
     """
 
     def __init__(self) -> None:
         from pydantic import TypeAdapter
 
-        from service.routes import create_plan, get_store
+        from service.planning import check_request, plan_id, plan_request
+        from service.routes import get_store
         from service.schemas import PlanRequest
         from service.settings import Settings
 
@@ -87,13 +90,18 @@ class RouteHarness:
         self.settings = Settings(store_path=Path(self._tmp.name) / "plans")
         self.store = get_store(self.settings)
         self.adapter: Any = TypeAdapter(PlanRequest)
-        self._create = create_plan
+        self._plan_id = plan_id
+        self._check = check_request
+        self._plan = plan_request
 
     def post(self, body: dict[str, Any]) -> bytes:
-        """The response body POST /plan would send for ``body``."""
+        """The response body POST /plan would send for ``body`` (the plan stored)."""
         request = self.adapter.validate_python(body)
-        response = self._create(request, self.settings, self.store)
-        return bytes(response.body)
+        pid = self._plan_id(request)
+        self._check(request, self.settings)
+        outcome = self._plan(request, self.settings, pid)
+        self.store.put(pid, outcome.body, outcome.log)
+        return bytes(outcome.body)
 
     def close(self) -> None:
         """Remove the temporary store."""
