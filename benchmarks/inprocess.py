@@ -62,7 +62,8 @@ class _Step:
     fn: Callable[[], object]
     batched: bool
     heavy: bool = False
-    """Seconds-long integration: its first call needs no separate warm-up."""
+    """Seconds-long step: its first call needs no separate warm-up (none is, now that the
+    validations are compiled: every step is called once before timing)."""
     inner: int = 1
 
 
@@ -78,13 +79,10 @@ def _steps(
                 f"sample_{rate:g}hz", lambda rate=rate: p.evaluate(chained.sample_times(rate)), True
             )
         )
-    arm = isinstance(p, ArmPlan)
     steps.append(_Step("validate_chained", lambda: simulate(chained, t_service), False))
     if isinstance(p, ArmPlan) and full_dynamics_step:
-        steps.append(
-            _Step("validate_full_dynamics", lambda: simulate_arm(p, t_service), False, heavy=True)
-        )
-    steps.append(_Step("validated_plan", lambda: validated_plan(case), False, heavy=arm))
+        steps.append(_Step("validate_full_dynamics", lambda: simulate_arm(p, t_service), False))
+    steps.append(_Step("validated_plan", lambda: validated_plan(case), False))
     if isinstance(p, ChainedPlan):
         seed = p
         steps.append(_Step("refine", lambda: refine(seed), False))
@@ -193,6 +191,14 @@ def measure_case(
         },
         "refined": refined,
     }
+
+
+def ipopt_solver(case: Case, shooting: MultipleShooting) -> Callable[[], object]:
+    """One IPOPT solve of ``case`` (its chained endpoints, the usual guess), as a callable:
+    the same solve the case's in-process rounds time."""
+    start, goal = case.chained_endpoints()
+    guess = shooting.initial_guess(start, goal)
+    return lambda: shooting.solve(start, goal, case.duration, guess)
 
 
 def zero_guess_attempt(case: Case, shooting: MultipleShooting) -> dict[str, Any]:

@@ -16,6 +16,10 @@ from benchmarks.inprocess import validated_plan
 from benchmarks.server import Server, cpu_seconds
 from benchmarks.timing import summarize, time_once
 
+PLANNING_WORKERS = 32
+"""HOLOPLAN_PLANNING_WORKERS of the load-test server: at least the highest concurrency, so
+a request waits for a CPU instead of being refused 503 busy (the default, the CPU count,
+refuses most of them at concurrency 8 with 2 CPUs); the service's own load tests run so."""
 GOAL_STEP = 1e-9
 """Added to the goal's xi3 per distinct request: a new plan id, the same work."""
 _SERIAL = itertools.count(1)
@@ -73,6 +77,7 @@ def throughput(
     """GET /healthz, POST /plan identical (cached) and distinct, at each concurrency."""
     out: dict[str, Any] = {
         "workers": workers,
+        "planning_workers": PLANNING_WORKERS,
         "log_level": "info",
         "levels": list(levels),
         "bounds": {k: list(v) for k, v in bounds.items()},
@@ -80,7 +85,8 @@ def throughput(
     }
     cached_body = json.dumps(case.request(), separators=(",", ":")).encode()
     distinct = DistinctBodies(case)
-    with Server(workers=workers) as server:
+    env = {"HOLOPLAN_PLANNING_WORKERS": str(PLANNING_WORKERS)}
+    with Server(workers=workers, env=env) as server:
         out["startup_seconds"] = server.startup_seconds
         out["memory_at_start_kib"] = {str(k): v for k, v in server.memory().items()}
         load.fetch(server.port, "POST", "/plan", cached_body)  # store it
@@ -119,20 +125,32 @@ def throughput(
     return out
 
 
-def paired_latency(case: Case, *, workers: int, rounds: int, per_round: int) -> dict[str, Any]:
+def paired_latency(
+    case: Case,
+    *,
+    workers: int,
+    rounds: int,
+    per_round: int,
+    ipopt: Callable[[], object] | None = None,
+) -> dict[str, Any]:
     """POST /plan (distinct, concurrency 1) against the in-process validated plan, paired.
 
-    Each round times ``per_round`` in-process validated plans and ``per_round`` distinct
-    POSTs back to back; the ratio of the two medians is taken per round.
+    Each round times ``per_round`` in-process validated plans, ``per_round`` distinct
+    POSTs back to back and (with ``ipopt``, one IPOPT solve of the same case) one IPOPT
+    solve; the ratios of the medians (POST / in-process, POST / IPOPT) are taken per round.
     """
     distinct = DistinctBodies(case)
     http: list[float] = []
     local: list[float] = []
+    solves: list[float] = []
     ratios: list[float] = []
+    over_ipopt: list[float] = []
     with Server(workers=workers) as server:
-        for _ in range(3):  # warm-up both paths
+        for _ in range(3 * workers):  # warm-up both paths (every worker's first call)
             validated_plan(case)
             load.fetch(server.port, "POST", "/plan", distinct.next_body())
+        if ipopt is not None:
+            ipopt()
         conn_port = server.port
         for _ in range(rounds):
             a = [time_once(lambda: validated_plan(case))[0] for _ in range(per_round)]
@@ -145,7 +163,12 @@ def paired_latency(case: Case, *, workers: int, rounds: int, per_round: int) -> 
             local += a
             http += b
             ratios.append(statistics.median(b) / statistics.median(a))
-    return {
+            if ipopt is not None:
+                solve = time_once(ipopt)[0]
+                solves.append(solve)
+                over_ipopt.append(statistics.median(b) / solve)
+    out: dict[str, Any] = {
+        "case": case.name,
         "workers": workers,
         "rounds": rounds,
         "per_round": per_round,
@@ -155,6 +178,11 @@ def paired_latency(case: Case, *, workers: int, rounds: int, per_round: int) -> 
         "ratio_http_over_in_process": summarize(ratios).as_dict(),
         "samples": {"in_process": local, "http": http, "ratios": ratios},
     }
+    if ipopt is not None:
+        out["ipopt_solve"] = summarize(solves).as_dict()
+        out["ratio_http_over_ipopt"] = summarize(over_ipopt).as_dict()
+        out["samples"] |= {"ipopt": solves, "ratios_over_ipopt": over_ipopt}
+    return out
 
 
 def memory(
