@@ -28,7 +28,20 @@ from typing import Any
 # the environment can override it, and the report records the value used.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from benchmarks import figure, flatness, inprocess, profiling, report, service_load, targets
+from benchmarks import (
+    cold_start,
+    figure,
+    flatness,
+    inprocess,
+    profiling,
+    rendering,
+    report,
+    search,
+    service_load,
+    store_latency,
+    targets,
+    tracking,
+)
 from benchmarks.cases import CASES
 from benchmarks.multiple_shooting import MultipleShooting
 from benchmarks.timing import summarize
@@ -65,12 +78,27 @@ class Config:
     """Time the arm's full-dynamics check on its own (it is in the validated plan anyway)."""
     profile_arm: bool = True
     """Profile the arm if it is the worst case (seconds under the profiler)."""
+    feedback_rounds: int = 12
+    """Rounds of (feedback design, IPOPT solve, 64-sample Monte Carlo)."""
+    search_rounds: int = 5
+    """Timed calls of the obstacle search with select."""
+    figure_renders: int = 4
+    """Timed renders per system and format (after one warm render)."""
+    store_plans: int = 150
+    """Distinct POST /plan per store (file, Redis), interleaved."""
+    arm_paired_rounds: int = 5
+    arm_per_round: int = 3
+    """Paired arm latency: rounds of (validated plans, POSTs, one IPOPT solve)."""
+    cold_start: bool = True
+    """Measure process start to healthy with an empty and a warm numba cache."""
+    profile_select_calls: int = 2
+    """Calls of the obstacle search under the profiler."""
 
 
 FULL = Config(
     mode="full",
     rounds_chained=15,
-    rounds_arm=5,
+    rounds_arm=15,
     zero_guess=True,
     flat_repeats=5,
     flat_nfev=20_000,
@@ -98,7 +126,7 @@ FULL = Config(
 QUICK = Config(
     mode="quick",
     rounds_chained=2,
-    rounds_arm=1,
+    rounds_arm=2,
     zero_guess=False,
     flat_repeats=0,
     flat_nfev=300,
@@ -117,8 +145,13 @@ QUICK = Config(
     profile_plan_calls=100,
     profile_validated_calls=1,
     profile_route_calls=3,
-    arm_full_dynamics_step=False,
-    profile_arm=False,
+    feedback_rounds=2,
+    search_rounds=1,
+    figure_renders=1,
+    store_plans=20,
+    arm_paired_rounds=1,
+    arm_per_round=2,
+    profile_select_calls=1,
 )
 PACKAGES = (
     "numpy",
@@ -194,6 +227,12 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
     if cfg.zero_guess:
         results["ipopt_zero_guess"] = inprocess.zero_guess_attempt(CASES[1], shooting)
 
+    case_a, arm = CASES[0], CASES[-1]
+    _log("feedback and Monte Carlo of the Section 4 plan, paired with IPOPT", t0)
+    results["feedback"] = tracking.measure(arm, shooting, cfg.feedback_rounds)
+    _log("obstacle search with select", t0)
+    results["search"] = search.measure(cfg.search_rounds)
+
     _log("flatsys point_to_point", t0)
     results["flatsys"] = []
     for case in CASES:
@@ -214,7 +253,6 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
             variants.append(d)
         results["flatsys"].append({"case": case.name, "variants": variants})
 
-    case_a, arm = CASES[0], CASES[-1]
     _log("HTTP: throughput and latency", t0)
     results["http"] = service_load.throughput(
         case_a,
@@ -226,8 +264,25 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
     )
     _log("HTTP: paired latency", t0)
     results["paired_latency"] = service_load.paired_latency(
-        case_a, workers=2, rounds=cfg.paired_rounds, per_round=cfg.per_round
+        case_a,
+        workers=2,
+        rounds=cfg.paired_rounds,
+        per_round=cfg.per_round,
+        ipopt=inprocess.ipopt_solver(case_a, shooting),
     )
+    _log("HTTP: paired latency, arm", t0)
+    results["paired_latency_arm"] = service_load.paired_latency(
+        arm,
+        workers=2,
+        rounds=cfg.arm_paired_rounds,
+        per_round=cfg.arm_per_round,
+        ipopt=inprocess.ipopt_solver(arm, shooting),
+    )
+    _log("HTTP: file store against Redis store", t0)
+    results["store"] = store_latency.measure(case_a, plans=cfg.store_plans)
+    if cfg.cold_start:
+        _log("cold start: empty and warm numba cache", t0)
+        results["cold_start"] = cold_start.measure(case_a, arm)
     _log("HTTP: memory", t0)
     results["memory"] = service_load.memory(
         case_a, plans=cfg.memory_plans, warmup=10, concurrency=2, seconds=cfg.memory_seconds
@@ -240,6 +295,9 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
         base_rate=100.0,
         reps=cfg.scaling_reps,
     )
+
+    _log("figures: render time", t0)
+    results["figures"] = rendering.measure(cfg.figure_renders)
 
     results["targets"] = targets.judge(results)
     _log("profiles of missed targets", t0)
@@ -283,66 +341,95 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _share(prof: dict[str, Any], names: dict[str, tuple[str, ...]]) -> str:
+    """``label time (share)`` per cumulative entry of ``names`` (label -> substrings of
+    the profile key ``file:line(function)``)."""
+    calls = prof["calls"]
+    total = prof["seconds_per_call_profiled"] * calls
+    parts = []
+    for label, key in names.items():
+        seconds, _ = profiling.cumulative(prof, *key)
+        parts.append(f"{label} {report.t(seconds / calls)} ({seconds / max(total, 1e-12):.0%})")
+    return ", ".join(parts)
+
+
+def _top_self(prof: dict[str, Any]) -> str:
+    """The function with the largest self time and its share of all self time."""
+    name, top = max(prof["functions"].items(), key=lambda kv: kv[1]["tottime"])
+    total = sum(v["tottime"] for v in prof["functions"].values())
+    return f"`{name}` ({top['tottime'] / max(total, 1e-12):.0%} of the self time)"
+
+
 def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
     missed = {g["id"]: g for g in results["targets"] if not g["met"]}
     out: dict[str, Any] = {}
     by_name = {c.name: c for c in CASES}
     case_a = by_name["A"]
     measured = {c["case"]: c for c in results["cases"]}
-    if "plan_vs_ipopt" in missed:
-        worst = missed["plan_vs_ipopt"]["worst"]["case"]
-        prof = profiling.profile(by_name[worst].plan, calls=cfg.profile_plan_calls)
+    for target_id in ("plan_chained", "plan_arm"):
+        if target_id not in missed:
+            continue
+        worst = missed[target_id]["worst"]["case"]
+        case = by_name[worst]
+        prof = profiling.profile(case.plan, calls=cfg.profile_plan_calls)
         per_plan = measured[worst]["summary"]["plan"]["median"]
         ipopt = measured[worst]["summary"]["ipopt_solve"]["median"]
-        top_name, top = max(prof["functions"].items(), key=lambda kv: kv[1]["tottime"])
-        total = sum(v["tottime"] for v in prof["functions"].values())
-        prop, _ = profiling.cumulative(prof, "propagate_period")
-        prof["title"] = f"plan computation, case {worst}"
+        bound = missed[target_id]["bound"]
+        prof["title"] = f"plan computation, case {report.case_label(worst)}"
         prof["explanation"] = (
             f"One plan is {prof['total_calls'] / prof['calls']:.0f} Python function calls "
-            f"({report.t(per_plan)} without the profiler); 1e4x under one IPOPT solve "
-            f"({report.t(ipopt)}) would mean {report.t(ipopt / 1e4)} per plan, the cost of a "
-            f"few numpy calls. Largest self time: `{top_name}` "
-            f"({top['tottime'] / max(total, 1e-12):.0%}); the closed-form propagation over "
-            f"the segments (`propagate_period`) is {prop / max(total, 1e-12):.0%} of the "
-            "total. It works on (1, 3)-shaped arrays, so the time is interpreter and numpy "
-            "call overhead, not arithmetic; the rest is argument checks and building the "
-            "frozen dataclasses."
+            f"({report.t(per_plan)} without the profiler; the target is {report.t(bound)}, "
+            f"and 1e4x under one IPOPT solve ({report.t(ipopt)}) would be "
+            f"{report.t(ipopt / 1e4)}). Largest self time: {_top_self(prof)}. Cumulative: "
+            + _share(
+                prof,
+                {"the closed-form chained response (`_response`)": ("chained.py:", "(_response)")}
+                | (
+                    {
+                        "the chained plan inside `plan_arm`": ("plan.py:", "(plan)"),
+                        "the followability check (`check_followable`)": ("(check_followable)",),
+                    }
+                    if case.is_arm
+                    else {}
+                ),
+            )
+            + ". The plan is not compiled: it works on (1, 3)-shaped arrays and builds "
+            "frozen dataclasses, so the time is interpreter and numpy call overhead (a few "
+            "µs per numpy call), not arithmetic; 10 µs is a handful of numpy calls."
         )
-        out["plan"] = prof
-    if "validated_vs_ipopt" in missed:
-        ratios = missed["validated_vs_ipopt"]["ratios"]
-        eligible = {k: v for k, v in ratios.items() if cfg.profile_arm or k != "arm"}
-        worst = max(eligible, key=lambda k: eligible[k])
+        out[target_id] = prof
+    for target_id in ("validated_chained", "validated_arm"):
+        if target_id not in missed:
+            continue
+        ratios = missed[target_id]["values"]
+        worst = max(ratios, key=lambda k: ratios[k])
         case = by_name[worst]
-        calls = 1 if case.is_arm else cfg.profile_validated_calls
-        prof = profiling.profile(lambda: inprocess.validated_plan(case), calls=calls)
-        prof["title"] = f"validated plan, case {worst}"
+        if case.is_arm and not cfg.profile_arm:
+            continue
+        calls = max(1, cfg.profile_validated_calls // (4 if case.is_arm else 1))
+        prof = profiling.profile(lambda c=case: inprocess.validated_plan(c), calls=calls)
+        per = measured[worst]["summary"]["validated_plan"]["median"]
+        ipopt = measured[worst]["summary"]["ipopt_solve"]["median"]
+        bound = missed[target_id]["bound"]
+        names = {
+            "plan": ("(plan_arm)",) if case.is_arm else ("plan.py:", "(plan)"),
+            "sampling (`evaluate`)": ("(evaluate)",),
+            "chained validation (`simulate`)": ("simulate.py:", "(simulate)"),
+        }
         if case.is_arm:
-            rhs, n_eval = profiling.cumulative(prof, "(rhs)")
-            ivp, _ = profiling.cumulative(prof, "solve_ivp")
-            prof["explanation"] = (
-                "The full-dynamics check evaluates the planned torques (chained closed form, "
-                "IK, joint rates and accelerations, inverse dynamics) and the forward "
-                "dynamics in Python floats (`planner.arm.pointwise`) inside every right-hand-side "
-                f"evaluation of DOP853 at 1e-12: {n_eval / calls:.0f} evaluations per plan, "
-                f"{report.t(rhs / calls)} of the {report.t(prof['seconds_per_call_profiled'])} "
-                f"(solve_ivp in total {report.t(ivp / calls)}), i.e. about "
-                f"{report.t(rhs / max(n_eval, 1))} per evaluation under the profiler; the "
-                "rest is scipy's own stepper. It needs that many evaluations because the "
-                "arm's dynamics at 1e-12 take ~400 steps of 12 stages; compiled code (or a "
-                "looser tolerance) is what would close the remaining gap."
-            )
-        else:
-            ivp, _ = profiling.cumulative(prof, "solve_ivp")
-            prof["explanation"] = (
-                f"DOP853 at 1e-12 in scipy's pure-Python stepper: {report.t(ivp / calls)} of "
-                f"{report.t(prof['seconds_per_call_profiled'])} per validated plan is "
-                "`solve_ivp` (steps, dense output at the samples, one Python RHS call per "
-                "stage)."
-            )
-        out["validated"] = prof
-    if "http_latency" in missed or "throughput" in missed:
+            names["full dynamics (`simulate_arm`)"] = ("(simulate_arm)",)
+        prof["title"] = f"validated plan, case {report.case_label(worst)}"
+        prof["explanation"] = (
+            f"{report.t(per)} per validated plan without the profiler against "
+            f"{report.t(bound * ipopt)} allowed ({bound:g} x {report.t(ipopt)}). Under the "
+            f"profiler: {_share(prof, names)}. Largest self time: {_top_self(prof)}. "
+            "The DOP853 integrations run in compiled kernels (one opaque call each, their "
+            "time is the self time of the Python function that calls them); what remains "
+            "around them is Python and numpy call overhead of the plan, the sampling and "
+            "the argument checks."
+        )
+        out[target_id] = prof
+    if {"http_chained", "http_arm", "throughput"} & missed.keys():
         harness = profiling.RouteHarness()
         counter = itertools.count(1)
         try:
@@ -354,15 +441,14 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             )
         finally:
             harness.close()
-        calls = prof["calls"]
         parts = {
-            "planning + sampling + validation": profiling.cumulative(prof, "simulate.py")[0],
-            "MCAP log": profiling.cumulative(prof, "write_plan_log")[0],
-            "store put (syncs)": profiling.cumulative(prof, "store.py")[0],
-            "JSON body": profiling.cumulative(prof, "canonical_json")[0],
+            "solve": ("solver.py:", "(solve)"),
+            "validation": ("solver.py:", "(validate)"),
+            "response model": ("(_chained_response)",),
+            "MCAP log": ("(write_plan_log)",),
+            "JSON body": ("planning.py:", "(encode)"),
+            "store put (syncs)": ("store.py:", "(put)"),
         }
-        route, _ = profiling.cumulative(prof, "create_plan")
-        share = ", ".join(f"{k} {report.t(v / calls)}" for k, v in parts.items())
         http = results["http"]
         cpu: dict[str, list[float]] = {}
         for r in http["runs"]:
@@ -371,21 +457,67 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
                     sum(r["worker_cpu_seconds"].values()) / r["requests"]
                 )
         cpu_text = ", ".join(f"{k} {report.t(min(v))}" for k, v in cpu.items())
-        prof["title"] = "POST /plan route (case A, distinct), called in-process"
+        paired = results["paired_latency"]
+        prof["title"] = "POST /plan work (case A, distinct), called in-process"
         prof["explanation"] = (
-            f"The route costs {report.t(route / calls)} per request under the profiler, of "
-            f"which {share}. Validation is the one simulate call (scipy's DOP853 stepper "
-            "in Python, ~2000 right-hand sides at 1e-12); the MCAP log is packed in bulk; "
-            "the store fdatasyncs three files and fsyncs the shard directory once per plan "
-            "(its size is a running total, not a rescan). "
-            f"Server CPU per request measured under load (lowest over concurrency): "
-            f"{cpu_text}: a plan is that many /healthz requests of work, which bounds the "
-            "throughput share whatever the worker count."
+            "What the route runs in its planning pool, called directly (`plan_id`, "
+            "`check_request`, `plan_request`, `store.put` on a file store): "
+            f"{report.t(prof['seconds_per_call_profiled'])} per request under the profiler, "
+            f"of which {_share(prof, parts)}. Over HTTP the median was "
+            f"{report.t(paired['http_post_distinct']['median'])} against "
+            f"{report.t(paired['in_process_validated']['median'])} for the in-process "
+            "validated plan: the rest is the response model, the MCAP log, the store's "
+            "fdatasyncs and the ASGI stack. Server CPU per request under load (lowest over "
+            f"concurrency): {cpu_text}; a plan costs that many /healthz requests of work, "
+            "which bounds the throughput share whatever the worker count."
         )
         out["route"] = prof
+    if "select" in missed:
+        prof = profiling.profile(
+            search.solve, calls=cfg.profile_select_calls, sort="cumulative", top=22
+        )
+        s = results["search"]
+        n = s.get("candidates", 0)
+        prof["title"] = "obstacle search with select (README example 3, select: effort)"
+        prof["explanation"] = (
+            f"{report.t(s['summary']['median'])} per search without the profiler against "
+            f"{report.t(targets.SELECT_SECONDS)}; it plans and judges {n} candidates (forms, "
+            "signs, phase orders, ratios a/b), each with its shortest duration under the "
+            "torque limits and its certified clearance, i.e. "
+            f"{report.t(s['summary']['median'] / max(n, 1))} per candidate. Largest self "
+            f"time: {_top_self(prof)}. The search is plain Python over the candidates (no "
+            "compiled kernel, no pruning before the per-candidate limit search); the "
+            "table shows where the cumulative time goes."
+        )
+        out["select"] = prof
+    for target_id in ("feedback", "robustness"):
+        if target_id in missed:
+            out[target_id] = _tracking_profile(target_id, by_name["arm"])
     for prof in out.values():
         prof.pop("functions", None)
     return out
+
+
+def _tracking_profile(target_id: str, arm: Any) -> dict[str, Any]:
+    """cProfile of the feedback design or of the Monte Carlo of the Section 4 plan."""
+    import planner
+    from planner.options.feedback import FeedbackOptions, design_feedback
+    from planner.options.robustness import RobustnessOptions, run_robustness
+
+    solution = planner.solve(tracking.section4_problem(arm))
+    options = FeedbackOptions(rate=tracking.FEEDBACK_RATE)
+    fb = design_feedback(solution.arm_plan, options)
+    mc = RobustnessOptions(**tracking.ROBUSTNESS)  # type: ignore[arg-type]
+    if target_id == "feedback":
+        prof = profiling.profile(
+            lambda: design_feedback(solution.arm_plan, options), calls=3, sort="cumulative"
+        )
+        prof["title"] = f"feedback design at {tracking.FEEDBACK_RATE:g} Hz"
+    else:
+        prof = profiling.profile(lambda: run_robustness(fb, mc), calls=3, sort="cumulative")
+        prof["title"] = f"{tracking.ROBUSTNESS['samples']}-sample Monte Carlo"
+    prof["explanation"] = f"Largest self time: {_top_self(prof)}."
+    return prof
 
 
 def _notes(results: dict[str, Any]) -> list[str]:
@@ -419,6 +551,11 @@ def _notes(results: dict[str, Any]) -> list[str]:
         "numbers are a floor for this setup, not uvicorn's best.",
         "Memory: VmRSS / VmHWM from /proc of the single worker process of a "
         "`HOLOPLAN_WORKERS=1` server.",
+        "numba: the validations, the feedback and the Monte Carlo run compiled kernels "
+        "(`numba.njit(cache=True)`); the benchmark process and every server except the "
+        "cold-start ones use numba's default cache (the planner's `__pycache__`, filled by "
+        "earlier runs), and every timed step is called once first, so no timed call "
+        "compiles. The cold-start part alone starts from an empty cache directory.",
     ]
 
 
@@ -446,8 +583,8 @@ def main(argv: list[str] | None = None) -> int:
     for g in results["targets"]:
         verdict = "met" if g["met"] else "MISSED"
         print(
-            f"{verdict:6s} {g['target']}: worst {g['worst']['case']} "
-            f"{report.ratio(g['worst']['ratio'])}"
+            f"{verdict:6s} {g['target']}: worst {report.case_label(str(g['worst']['case']))} "
+            f"{report.value(g, g['worst']['value'])}"
         )
     print(f"report: {out / 'benchmarks.md'}")
     return 0

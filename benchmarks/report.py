@@ -50,8 +50,24 @@ def nbytes(n: float) -> str:
     return f"{int(n)} B"
 
 
-def _case_label(case: str) -> str:
+def case_label(case: str) -> str:
+    """The table label of a case name."""
     return "arm (Sec. 4)" if case == "arm" else case
+
+
+def value(target: dict[str, Any], x: float) -> str:
+    """A target's measured value in its unit (ratio, seconds or share)."""
+    unit = target.get("unit", "x")
+    if unit == "s":
+        return t(x)
+    if unit == "share":
+        return f"{x:.1%}"
+    return ratio(x)
+
+
+def bound(target: dict[str, Any]) -> str:
+    """A target's bound with its direction."""
+    return ("≥ " if target.get("at_least") else "≤ ") + value(target, target["bound"])
 
 
 def render(r: dict[str, Any]) -> str:
@@ -83,7 +99,12 @@ def render(r: dict[str, Any]) -> str:
     _inprocess(r, w)
     _peers(r, w)
     _refinement(r, w)
+    _feedback(r, w)
+    _search(r, w)
     _http(r, w)
+    _store(r, w)
+    _cold_start(r, w)
+    _figures(r, w)
     _memory(r, w)
     _scaling(r, w)
     _profiles(r, w)
@@ -94,17 +115,40 @@ def render(r: dict[str, Any]) -> str:
 def _targets(r: dict[str, Any], w: Any) -> None:
     w("## Targets")
     w("")
-    w("| target | measured | verdict |")
-    w("|---|---|---|")
-    for g in r["targets"]:
-        fmt = (lambda x: f"{x:.1%}") if g["id"] == "throughput" else ratio
-        parts = ", ".join(f"{_case_label(k)} {fmt(v)}" for k, v in g["ratios"].items())
-        verdict = "**met**" if g["met"] else "**missed**"
-        w(
-            f"| {g['target']} | {parts} (worst: {_case_label(str(g['worst']['case']))} "
-            f"{fmt(g['worst']['ratio'])}) | {verdict} |"
-        )
+    w(
+        'Issue "compiled kernels" (plan, validated plan, POST /plan, throughput, obstacle '
+        'search), issue "executable plans" (feedback, Monte Carlo) and the refinement '
+        "targets; every ratio to IPOPT is paired per round with one IPOPT solve of the same "
+        "case in this run. A missed target's profile is in "
+        "[Profiles of the missed targets](#profiles-of-the-missed-targets)."
+    )
     w("")
+    w("| target | bound | measured | verdict |")
+    w("|---|---|---|---|")
+    for g in r["targets"]:
+        items = g["values"]
+        parts = ", ".join(f"{case_label(k)} {value(g, v)}" for k, v in items.items())
+        if len(items) > 1:
+            parts += (
+                f" (worst: {case_label(str(g['worst']['case']))} {value(g, g['worst']['value'])})"
+            )
+        for label, extra in g.get("also", {}).items():
+            parts += f"; {label}: " + ", ".join(
+                f"{case_label(k)} {ratio(v)}" for k, v in extra.items()
+            )
+        verdict = "**met**" if g["met"] else "**missed**"
+        w(f"| {g['target']} | {bound(g)} | {parts} | {verdict} |")
+    w("")
+    missed = [g for g in r["targets"] if not g["met"]]
+    if missed:
+        w(
+            f"Missed: {len(missed)} of {len(r['targets'])} ("
+            + "; ".join(
+                f"{g['id']}: {value(g, g['worst']['value'])} against {bound(g)}" for g in missed
+            )
+            + ")."
+        )
+        w("")
 
 
 def _inprocess(r: dict[str, Any], w: Any) -> None:
@@ -129,17 +173,17 @@ def _inprocess(r: dict[str, Any], w: Any) -> None:
         s = c["summary"]
         full = spread(s["validate_full_dynamics"]) if "validate_full_dynamics" in s else "-"
         w(
-            f"| {_case_label(c['case'])} | {spread(s['plan'])} | {spread(s['sample_100hz'])} | "
+            f"| {case_label(c['case'])} | {spread(s['plan'])} | {spread(s['sample_100hz'])} | "
             f"{spread(s['sample_1000hz'])} | {spread(s['validate_chained'])} | {full} | "
             f"{spread(s['validated_plan'])} | {spread(s['ipopt_solve'])} |"
         )
     w("")
     w(
         "Rounds: "
-        + ", ".join(f"{_case_label(c['case'])} {c['rounds']}" for c in r["cases"])
+        + ", ".join(f"{case_label(c['case'])} {c['rounds']}" for c in r["cases"])
         + "; samples per plan at 100 Hz / 1 kHz: "
         + ", ".join(
-            f"{_case_label(c['case'])} {c['sample_counts']['100']}/{c['sample_counts']['1000']}"
+            f"{case_label(c['case'])} {c['sample_counts']['100']}/{c['sample_counts']['1000']}"
             for c in r["cases"]
         )
         + "."
@@ -173,7 +217,7 @@ def _peers(r: dict[str, Any], w: Any) -> None:
     for c in r["cases"]:
         s = c["summary"]
         h = c["holoplan"]
-        label = _case_label(c["case"])
+        label = case_label(c["case"])
         w(
             f"| {label} | holoplan (plan) | {spread(s['plan'])} | {sci(h['final_error'])} | "
             f"{sci(h['effort'])} | {sci(max(h['peak_input']))} | validated |"
@@ -212,7 +256,7 @@ def _peers(r: dict[str, Any], w: Any) -> None:
     }
     w(
         "holoplan's effort relative to IPOPT's minimum-effort answer: "
-        + ", ".join(f"{_case_label(k)} {ratio(v)}" for k, v in effort.items())
+        + ", ".join(f"{case_label(k)} {ratio(v)}" for k, v in effort.items())
         + " (the holonomy schedule is exact and closed-form, not effort-optimal)."
     )
     w("")
@@ -251,7 +295,7 @@ def _refinement(r: dict[str, Any], w: Any) -> None:
             x = c["refined"][variant]
             q = c["ratios"][f"{step}_over_ipopt"]
             w(
-                f"| {_case_label(c['case'])} | {variant} | {spread(c['summary'][step])} | "
+                f"| {case_label(c['case'])} | {variant} | {spread(c['summary'][step])} | "
                 f"{q['median']:.3g} [{q['q1']:.3g}, {q['q3']:.3g}] | {x['effort']:.6g} | "
                 f"{x['effort_over_ipopt']:.4f} | {ratio(x['seed_over_effort'])} | "
                 f"{sci(max(x['peak_input']))} | {x['peak_over_ipopt']:.3g} | "
@@ -286,7 +330,9 @@ def _http(r: dict[str, Any], w: Any) -> None:
     w("## HTTP service")
     w("")
     w(
-        f"A real `python -m service` (uvicorn, **{h['workers']} workers**, log level "
+        f"A real `python -m service` (uvicorn, **{h['workers']} workers**, "
+        f"`HOLOPLAN_PLANNING_WORKERS={h.get('planning_workers', 'default')}` so a request "
+        "beyond the CPUs waits instead of being refused 503 busy, log level "
         f"{h['log_level']}, fresh store in a temporary directory) on 127.0.0.1 of this "
         f"{r['meta']['cpus']}-CPU machine; a closed-loop asyncio keep-alive driver in the "
         "benchmark process (it shares the CPUs with the server), connections opened 20 ms "
@@ -296,7 +342,8 @@ def _http(r: dict[str, Any], w: Any) -> None:
         "`count` requests and about `seconds` of wall time, after a warm-up. *plan cached*: "
         "the identical case A request every time, served from the content-addressed plan "
         "store; *plan distinct*: case A with the goal's xi3 raised by 1e-9 per request, so "
-        "each one is planned, validated, serialised, logged and stored."
+        "each one is planned, validated, serialised, logged and stored. *requests/s* counts "
+        "200 responses only, and the share is of /healthz's at the same concurrency."
     )
     w("")
     w(
@@ -304,12 +351,14 @@ def _http(r: dict[str, Any], w: Any) -> None:
         "| CPU s per worker | worker CPU per request |"
     )
     w("|---|---|---|---|---|---|---|---|---|")
-    health = {
-        x["concurrency"]: x["requests_per_second"] for x in h["runs"] if x["workload"] == "healthz"
-    }
+
+    def ok(x: dict[str, Any]) -> float:
+        return float(x.get("ok_per_second", x["requests_per_second"]))
+
+    health = {x["concurrency"]: ok(x) for x in h["runs"] if x["workload"] == "healthz"}
     for x in h["runs"]:
         share = (
-            x["requests_per_second"] / health[x["concurrency"]]
+            ok(x) / health[x["concurrency"]]
             if x["workload"] != "healthz" and x["concurrency"] in health
             else None
         )
@@ -319,7 +368,7 @@ def _http(r: dict[str, Any], w: Any) -> None:
         w(
             f"| {x['workload'].replace('_', ' ')} | {x['concurrency']} | {x['requests']}"
             f"{f' ({bad} non-200)' if bad else ''} | {t(x['p50'])} | {t(x['p99'])} | "
-            f"{x['requests_per_second']:.1f} | {f'{share:.1%}' if share is not None else '-'} | "
+            f"{ok(x):.1f} | {f'{share:.1%}' if share is not None else '-'} | "
             f"{cpu} | {t(per)} |"
         )
     w("")
@@ -329,16 +378,186 @@ def _http(r: dict[str, Any], w: Any) -> None:
         + f"; {h['plans_stored']} plans in the store at the end."
     )
     w("")
-    p = r["paired_latency"]
     w(
-        f"Paired latency (target 3): {p['rounds']} rounds of {p['per_round']} in-process "
-        f"validated plans then {p['per_round']} distinct POSTs (case A, one at a time; "
-        f"{p['note']}): in-process {spread(p['in_process_validated'])}, POST /plan "
-        f"{spread(p['http_post_distinct'])}, ratio "
-        f"{p['ratio_http_over_in_process']['median']:.3g} "
-        f"[{p['ratio_http_over_in_process']['q1']:.3g}, "
-        f"{p['ratio_http_over_in_process']['q3']:.3g}]."
+        "Paired latency: each round times `per_round` in-process validated plans, then "
+        "`per_round` distinct POSTs (one at a time, each on a fresh loopback connection; "
+        "the connect is not timed), then one IPOPT solve of the same case; the ratios of "
+        "the round's medians are taken per round (targets *POST /plan* and *arm POST "
+        "/plan*)."
     )
+    w("")
+    w(
+        "| case | rounds x per round | in-process validated | POST /plan | IPOPT solve | "
+        "POST / in-process | POST / IPOPT |"
+    )
+    w("|---|---|---|---|---|---|---|")
+    for key in ("paired_latency", "paired_latency_arm"):
+        p = r.get(key)
+        if not p:
+            continue
+        q = p["ratio_http_over_in_process"]
+        o = p.get("ratio_http_over_ipopt")
+        w(
+            f"| {case_label(p.get('case', 'A'))} | {p['rounds']} x {p['per_round']} | "
+            f"{spread(p['in_process_validated'])} | {spread(p['http_post_distinct'])} | "
+            f"{spread(p['ipopt_solve']) if 'ipopt_solve' in p else '-'} | {_q(q)} | "
+            f"{_q(o) if o else '-'} |"
+        )
+    w("")
+
+
+def _q(s: dict[str, Any]) -> str:
+    """``median [q1, q3]`` of a summary of ratios."""
+    return f"{s['median']:.3g} [{s['q1']:.3g}, {s['q3']:.3g}]"
+
+
+def _feedback(r: dict[str, Any], w: Any) -> None:
+    f = r.get("feedback")
+    if not f:
+        return
+    mc = f["monte_carlo"]
+    o = f["robustness_options"]
+    w("## Feedback and robustness")
+    w("")
+    w(
+        "The Section 4 plan (`planner.solve(Problem(start=TaskPose(0,0,0), "
+        'goal=TaskPose(1,1,0), arm=Arm(), duration=3.0, holonomy=Holonomy(form="48", '
+        'sign="upper")))`). *feedback*: `design_feedback(solution.arm_plan, '
+        f"FeedbackOptions(rate={f['rate']:g}))`, the time-varying LQR along the plan "
+        f"({f['steps']} control steps: RK4 variational discretisation and the Riccati "
+        "recursion); *Monte Carlo*: `run_robustness(feedback, RobustnessOptions("
+        + ", ".join(f"{k}={v}" for k, v in o.items())
+        + "))`, closed and open loop per sample. Paired per round with one IPOPT solve of "
+        "the arm case (the NLP and guess of the 'arm (Sec. 4)' row). "
+        f"`planner.options.feedback.warm_up()` ran first ({t(f['warm_up_seconds'])}: "
+        "numba compiling the kernels, or loading them from its cache), so no timed call "
+        f"compiles. {f['rounds']} rounds."
+    )
+    w("")
+    w("| step | median [q1, q3] | min | max |")
+    w("|---|---|---|---|")
+    for key, label in (
+        ("feedback", f"feedback gains at {f['rate']:g} Hz"),
+        ("robustness", f"Monte Carlo, {o['samples']} samples"),
+        ("ipopt_solve", "IPOPT solve (arm case)"),
+    ):
+        x = f["summary"][key]
+        w(f"| {label} | {spread(x)} | {t(x['min'])} | {t(x['max'])} |")
+    w(f"| feedback / IPOPT (paired) | {_q(f['feedback_over_ipopt'])} | - | - |")
+    w("")
+    closed, open_ = mc.get("closed_loop"), mc.get("open_loop")
+    if closed and open_:
+        w(
+            f"Final pose error over the {mc['samples']} samples (max-norm, m and rad): closed "
+            f"loop p50 {sci(closed['p50'])}, p95 {sci(closed['p95'])}, max {sci(closed['max'])}; "
+            f"open loop p50 {sci(open_['p50'])}, p95 {sci(open_['p95'])}, max "
+            f"{sci(open_['max'])}."
+        )
+        w("")
+
+
+def _search(r: dict[str, Any], w: Any) -> None:
+    s = r.get("search")
+    if not s:
+        return
+    w("## Obstacle search with select")
+    w("")
+    chosen = s.get("chosen") or {}
+    w(
+        "README example 3 with `select`: the arm, the form left out, `limits` "
+        '{"tau1_max": 20, "tau2_max": 5} (the shortest duration that meets them), the '
+        'circle (1.6, 0.1) r 0.08, `select: "effort"`; `planner.solve` of it in process '
+        f"(no validation), {s['rounds']} calls after one warm call: "
+        f"**{spread(s['summary'])}** (min {t(s['summary']['min'])}). "
+        f"{s.get('candidates', '?')} candidates; chosen: form {chosen.get('form', '?')}, "
+        f"{chosen.get('sign', '?')}, order {chosen.get('phase_order', '?')}, ratio "
+        f"{chosen.get('ratio', float('nan')):.3g}; duration {s['duration']:.4g} s, clearance "
+        f"{s.get('clearance', float('nan')) * 1e3:.1f} mm."
+    )
+    w("")
+
+
+def _store(r: dict[str, Any], w: Any) -> None:
+    s = r.get("store")
+    if not s:
+        return
+    w("## File store against Redis store")
+    w("")
+    if "skipped" in s:
+        w(f"Skipped: {s['skipped']}.")
+        w("")
+        return
+    w(
+        f"Two real servers ({s['workers']} worker each) in the same run: one on a fresh file "
+        "store, one on a fresh loopback `redis-server` "
+        f"({s['redis_config']}) through `HOLOPLAN_STORE_URL=redis://127.0.0.1:PORT/0`; "
+        f"{s['plans']} distinct case A POSTs per store (100 Hz), one at a time, interleaved "
+        "file / Redis, each on a fresh connection, after a warm-up."
+    )
+    w("")
+    w("| store | median [q1, q3] | p99 | max | not stored (log_url null) |")
+    w("|---|---|---|---|---|")
+    for name in ("file", "redis"):
+        x = s[name]
+        w(
+            f"| {name} | {spread(x['latency'])} | {t(x['p99'])} | {t(x['latency']['max'])} | "
+            f"{s['not_stored'][name]} |"
+        )
+    w("")
+    w(f"Redis / file median: {s['redis_over_file_median']:.3g}.")
+    w("")
+
+
+def _cold_start(r: dict[str, Any], w: Any) -> None:
+    c = r.get("cold_start")
+    if not c:
+        return
+    w("## Cold start")
+    w("")
+    w(
+        "`python -m service` (1 worker) from process launch until `GET /healthz` answers "
+        f"200 (probed every {c['poll_seconds'] * 1e3:.0f} ms), with `{c['variable']}` "
+        "pointing at a fresh empty directory, then again on the same directory (warm). "
+        "After /healthz, the first POST /plan of case A and then of the arm are timed: "
+        "compilation that the start did not do lands there. Files in the cache directory "
+        "are counted right after /healthz and at the end."
+    )
+    w("")
+    w(
+        "| numba cache | launch to healthy | first POST (case A) | first POST (arm) | "
+        "cache files at healthy | cache files at end |"
+    )
+    w("|---|---|---|---|---|---|")
+    for key in ("empty", "warm"):
+        x = c[key]
+        w(
+            f"| {key} | **{t(x['healthy_seconds'])}** | {t(x['first_post_chained_seconds'])} | "
+            f"{t(x['first_post_arm_seconds'])} | {x['cache_files_at_healthy']} | "
+            f"{x['cache_files']} ({nbytes(x['cache_bytes'])}) |"
+        )
+    w("")
+
+
+def _figures(r: dict[str, Any], w: Any) -> None:
+    f = r.get("figures")
+    if not f:
+        return
+    w("## Figures")
+    w("")
+    w(
+        '`service.planning.figure(data, "png" | "svg")` in process, `data` the parsed '
+        "response of `service.planning.plan_request` at "
+        f"{f['sample_rate']:g} Hz (what `GET /plans/{{id}}/figure.png|svg` renders on first "
+        f"request); one warm render, then {f['renders']} timed. No target."
+    )
+    w("")
+    w("| system | format | samples | render median [q1, q3] | size |")
+    w("|---|---|---|---|---|")
+    for x in f["rows"]:
+        w(
+            f"| {x['system']} | {x['format']} | {x['samples']} | {spread(x['render'])} | "
+            f"{nbytes(x['bytes'])} |"
+        )
     w("")
 
 
