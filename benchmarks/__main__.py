@@ -186,13 +186,26 @@ def _machine() -> str:
     return f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPUs {model}".strip()
 
 
+OUTPUTS = ("docs/benchmarks.md", "docs/benchmarks.json", "docs/scaling.png")
+"""What a full run writes: not counted as modified sources."""
+
+
 def _git() -> dict[str, Any]:
+    """HEAD and whether tracked files other than this tool's outputs differ from it."""
     try:
         head = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
         ).stdout.strip()
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ".",
+                *(f":!{p}" for p in OUTPUTS),
+            ],
             cwd=REPO,
             capture_output=True,
             text=True,
@@ -210,6 +223,7 @@ def _log(msg: str, t0: float) -> None:
 def run(cfg: Config, out: Path) -> dict[str, Any]:
     """Every measurement of ``cfg``; returns the results dict and writes the report."""
     t0 = time.perf_counter()
+    git = _git()  # the sources measured: as they are when the run starts
     results: dict[str, Any] = {}
     shooting = MultipleShooting()
     results["ipopt_build_seconds"] = shooting.build_seconds
@@ -318,7 +332,7 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
         "python": platform.python_version(),
         "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS", "default"),
         "versions": _versions(),
-        "git": _git(),
+        "git": git,
         "config": {k: v for k, v in cfg.__dict__.items()},
     }
     (out / "benchmarks.json").write_text(
@@ -380,7 +394,8 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             f"One plan is {prof['total_calls'] / prof['calls']:.0f} Python function calls "
             f"({report.t(per_plan)} without the profiler; the target is {report.t(bound)}, "
             f"and 1e4x under one IPOPT solve ({report.t(ipopt)}) would be "
-            f"{report.t(ipopt / 1e4)}). Largest self time: {_top_self(prof)}. Cumulative: "
+            f"{report.t(ipopt / 1e4)}). Largest self time: {_top_self(prof)}. "
+            "Cumulative (nested calls overlap): "
             + _share(
                 prof,
                 {"the closed-form chained response (`_response`)": ("chained.py:", "(_response)")}
@@ -393,9 +408,17 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
                     else {}
                 ),
             )
-            + ". The plan is not compiled: it works on (1, 3)-shaped arrays and builds "
-            "frozen dataclasses, so the time is interpreter and numpy call overhead (a few "
-            "µs per numpy call), not arithmetic; 10 µs is a handful of numpy calls."
+            + ". "
+            + (
+                "`plan_arm` checks when it plans that the arm can follow the motion "
+                "(`ArmPlan.check_followable`: inverse kinematics at 129 times plus the "
+                "boundaries), which is most of it; like the chained plan it is not compiled. "
+                if case.is_arm
+                else ""
+            )
+            + "The plan works on (1, 3)-shaped arrays and builds frozen dataclasses, so the "
+            "time is interpreter and numpy call overhead (a few µs per numpy call), not "
+            f"arithmetic; {report.t(bound)} is a handful of numpy calls."
         )
         out[target_id] = prof
     for target_id in ("validated_chained", "validated_arm"):
@@ -466,8 +489,9 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             f"of which {_share(prof, parts)}. Over HTTP the median was "
             f"{report.t(paired['http_post_distinct']['median'])} against "
             f"{report.t(paired['in_process_validated']['median'])} for the in-process "
-            "validated plan: the rest is the response model, the MCAP log, the store's "
-            "fdatasyncs and the ASGI stack. Server CPU per request under load (lowest over "
+            "validated plan: the difference is the response model, the MCAP log and the "
+            "store's fdatasyncs (above), plus the ASGI stack, the pool's hand-off and the "
+            "loopback. Server CPU per request under load (lowest over "
             f"concurrency): {cpu_text}; a plan costs that many /healthz requests of work, "
             "which bounds the throughput share whatever the worker count."
         )
@@ -485,9 +509,17 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             "signs, phase orders, ratios a/b), each with its shortest duration under the "
             "torque limits and its certified clearance, i.e. "
             f"{report.t(s['summary']['median'] / max(n, 1))} per candidate. Largest self "
-            f"time: {_top_self(prof)}. The search is plain Python over the candidates (no "
-            "compiled kernel, no pruning before the per-candidate limit search); the "
-            "table shows where the cumulative time goes."
+            f"time: {_top_self(prof)}. Cumulative (nested calls overlap): "
+            + _share(
+                prof,
+                {
+                    "the candidates' selection (`select_plan`)": ("(select_plan)",),
+                    "the followability checks (`check_followable`)": ("(check_followable)",),
+                    "sampling the plans (`ArmPlan.evaluate`)": ("arm_plan.py:", "(evaluate)"),
+                },
+            )
+            + ". The search runs in Python (the compiled kernels are the validations'), "
+            "one followability check per candidate it plans."
         )
         out["select"] = prof
     for target_id in ("feedback", "robustness"):
