@@ -505,9 +505,9 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
         prof["title"] = "obstacle search with select (README example 3, select: effort)"
         prof["explanation"] = (
             f"{report.t(s['summary']['median'])} per search without the profiler against "
-            f"{report.t(targets.SELECT_SECONDS)}; it plans and judges {n} candidates (forms, "
-            "signs, phase orders, ratios a/b), each with its shortest duration under the "
-            "torque limits and its certified clearance, i.e. "
+            f"{report.t(targets.SELECT_SECONDS)}; it reports {n} candidates (forms, signs, "
+            "phase orders, ratios a/b), judged against the torque limits and the obstacle, "
+            "i.e. "
             f"{report.t(s['summary']['median'] / max(n, 1))} per candidate. Largest self "
             f"time: {_top_self(prof)}. Cumulative (nested calls overlap): "
             + _share(
