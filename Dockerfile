@@ -27,7 +27,8 @@ COPY planner/ planner/
 COPY service/ service/
 # The compiled kernels' cache, built here so the first request is as fast as the next
 # (numba keys it on this CPU, Python, numba and the planner's sources: a different host
-# CPU recompiles at startup, slower but correct). Readable by the unprivileged user.
+# CPU recompiles at startup, slower but correct). Owned by the unprivileged user below:
+# numba uses a cache directory only if it can write there.
 ENV HOLOPLAN_NUMBA_CACHE_DIR=/opt/numba-cache
 RUN python3 -m pip install --no-deps . \
     && cd / && rm -rf /src \
@@ -37,7 +38,7 @@ RUN python3 -m pip install --no-deps . \
 # An unprivileged user owning the plan store.
 RUN useradd --system --uid 10001 --user-group --home-dir /data --no-create-home holoplan \
     && mkdir -p /data/plans \
-    && chown -R holoplan:holoplan /data
+    && chown -R holoplan:holoplan /data /opt/numba-cache
 
 WORKDIR /data
 USER holoplan
