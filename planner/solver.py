@@ -829,6 +829,23 @@ def refine_criterion(problem: Problem) -> str | None:
     return "effort" if problem.refine is True else str(problem.refine)
 
 
+_REFINE_INPUT_LIMIT = 1e100
+"""per s^2: a seed with larger inputs has an effort that overflows float64 in the
+refinement (its squares), so it is refused before (the caller's max_input is usually far
+lower and refuses it anyway, after)."""
+
+
+def _check_input(motion: ChainedMotion, max_input: float) -> None:
+    """AmplitudeOverflowError if the motion's inputs exceed ``max_input`` (per s^2)."""
+    peak = max(motion.peak_input)
+    if not peak <= max_input:
+        raise AmplitudeOverflowError(
+            f"the plan needs |u| up to {peak:.3g} per s^2, over the limit "
+            f"{max_input:g}: lengthen the duration or shorten the move",
+            argument="duration",
+        )
+
+
 def _refined(
     problem: Problem,
     seed: ChainedPlan,
@@ -838,6 +855,7 @@ def _refined(
     criterion = refine_criterion(problem)
     if criterion is None:
         return None
+    _check_input(seed, _REFINE_INPUT_LIMIT)
     if criterion == "torque":
         assert arm is not None  # _check: torque needs the arm
         return refine_torque(arm[0], arm[1], seed, smooth=problem.smooth, deadline=deadline)
@@ -1104,13 +1122,7 @@ def solve(
     enforce = problem.limits is not None and problem.limits.enforce
     if report is not None and not report.satisfied and enforce:
         raise _violation(report, final.duration)
-    peak = max(final.peak_input)
-    if not peak <= limits_given.max_input:
-        raise AmplitudeOverflowError(
-            f"the plan needs |u| up to {peak:.3g} per s^2, over the limit "
-            f"{limits_given.max_input:g}: lengthen the duration or shorten the move",
-            argument="duration",
-        )
+    _check_input(final, limits_given.max_input)
     check(deadline, "the sampling")
     t = final.sample_times(problem.sample_rate)
     trajectory: Trajectory | ArmTrajectory

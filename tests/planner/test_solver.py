@@ -164,3 +164,15 @@ def test_refine_torque_lowers_the_torque_effort_and_still_lands() -> None:
     assert by_effort.torque_effort is not None and by_torque.torque_effort is not None
     assert by_torque.torque_effort < 0.5 * by_effort.torque_effort
     assert by_torque.validate().passed
+
+
+@pytest.mark.parametrize("refine", [True, "effort"])
+def test_a_seed_too_large_to_refine_is_an_input_overflow_not_a_crash(refine: object) -> None:
+    # found by schemathesis: xi2 = 1.3e152 made the refinement's effort overflow (a 500)
+    from planner.errors import AmplitudeOverflowError
+
+    problem = Problem(
+        start=(0.0, 1.3336993175481732e152, 0.0), goal=(0.0, 0.0, 0.0), duration=0.25, refine=refine
+    )  # type: ignore[arg-type]
+    with pytest.raises(AmplitudeOverflowError, match="per s\\^2"):
+        solve(problem)

@@ -57,6 +57,7 @@ OPERATIONS = (
     ("POST", "/plan"),
     ("GET", "/plans/{plan_id}"),
     ("GET", "/plans/{plan_id}/log.mcap"),
+    ("GET", "/plans/{plan_id}/figure.{fmt}"),
     ("GET", "/healthz"),
 )
 """Every operation of the schema (test_every_operation_is_covered keeps this honest)."""
@@ -97,6 +98,8 @@ RUNS: dict[tuple[str, str], tuple[int, int]] = {
     ("GET /plans/{plan_id}", "stored"): (10, 3),
     ("GET /plans/{plan_id}/log.mcap", "positive"): (200, 150),
     ("GET /plans/{plan_id}/log.mcap", "stored"): (150, 100),
+    ("GET /plans/{plan_id}/figure.{fmt}", "positive"): (100, 60),
+    ("GET /plans/{plan_id}/figure.{fmt}", "negative"): (60, 30),
     ("GET /healthz", "positive"): (5, 1),
 }
 assert sum(minimum for _, minimum in RUNS.values()) >= MIN_TOTAL_REQUESTS
