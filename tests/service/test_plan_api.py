@@ -76,11 +76,19 @@ def test_same_request_after_defaults_gives_same_id_body_and_log(tmp_path) -> Non
     other = make_client(tmp_path / "c").post("/plan", json=CHAINED | {"ratio": 2.0})
     assert other.json()["id"] != pid
     # the default's values, given: the same plan, reported as given rather than default
-    given = make_client(tmp_path / "d").post(
-        "/plan",
-        json=CHAINED | {"holonomy": {"form": "42", "sign": "upper"}, "ratio": 1.0,
-                        "phase_order": ["xi1", "xi2", "xi3"]},
-    ).json()
+    given = (
+        make_client(tmp_path / "d")
+        .post(
+            "/plan",
+            json=CHAINED
+            | {
+                "holonomy": {"form": "42", "sign": "upper"},
+                "ratio": 1.0,
+                "phase_order": ["xi1", "xi2", "xi3"],
+            },
+        )
+        .json()
+    )
     default = ra.json()
     assert given["trajectory"] == default["trajectory"] and given["schedule"] == default["schedule"]
     assert (given["form_choice"]["rule"], default["form_choice"]["rule"]) == ("given", "default")
