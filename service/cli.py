@@ -339,31 +339,18 @@ def _planner_failure(exc: Exception) -> CliError:
 
 
 def _figures(request: Request, data: dict[str, Any], progress: Progress) -> dict[str, bytes]:
-    """figure.png and figure.svg of a plan (:func:`service.figure.render_figure`, with the
-    arm's points and the obstacles' outlines from the request); none, with a note on
-    stderr, where this holoplan has no figure renderer (or matplotlib is missing)."""
-    import numpy as np
+    """figure.png and figure.svg of a plan, as the service draws them
+    (:func:`service.planning.figure`); none, with a note on stderr, where matplotlib is
+    missing."""
+    del request  # the response holds all a figure needs (it echoes the arm and obstacles)
+    from service.planning import figure
 
-    from service.planning import drawing
-
-    try:
-        from service.figure import render_figure
-    except ModuleNotFoundError:
-        progress.warn("figure renderer not available: no figure written")
-        return {}
-    arm_points, outlines = (
-        drawing(request, np.asarray(data["trajectory"]["q"], dtype=np.float64))
-        if data["system"] == "manipulator"
-        else (None, [])
-    )
     figures: dict[str, bytes] = {}
     fmt: Literal["png", "svg"]
     for fmt in FIGURE_FORMATS:
         progress.step(f"drawing figure.{fmt}")
         try:
-            figures[f"figure.{fmt}"] = render_figure(
-                data, fmt, arm_points=arm_points, obstacles=outlines
-            )
+            figures[f"figure.{fmt}"] = figure(data, fmt)
         except ModuleNotFoundError as exc:  # matplotlib, imported on the first render
             progress.warn(f"figure renderer not available ({exc.name} missing): no figure written")
             return {}

@@ -3,11 +3,8 @@
 :func:`render_figure` takes the parsed 200 body of ``POST /plan`` (either system) and
 draws, on one page of fixed size:
 
-- **Inputs** ``u1, u2`` against time, evaluated densely from the closed-form schedule
-  (sinusoids per phase, or the Chebyshev series of a refined plan), the phase
-  boundaries marked and named;
-- **Chained states** ``xi1, xi2, xi3``, integrated from those inputs (the response's
-  samples are drawn on top as markers when they are few);
+- **Inputs** ``u1, u2`` against time, the phase boundaries marked and named;
+- **Chained states** ``xi1, xi2, xi3``;
 - chained form only: the **Chained velocities** and the **Path in (xi1, xi2)**, the
   closed loop whose holonomy is the change of ``xi3``;
 - arm only: the **Task pose** ``(x, y, theta)``, the **Joint angles** ``q``, the
@@ -18,13 +15,11 @@ draws, on one page of fixed size:
 - with ``plan["feedback"]`` (closed-loop tracking, when present): **Closed loop vs
   reference**, the first three closed-loop states against the reference.
 
-The response carries no arm geometry. Pass ``arm_points`` (``planner.arm.manipulator.
-arm_points(arm, q)`` of the samples) to draw the arm exactly; without it the base, the
-lengths of links 1 and 2 and the percussion distance ``K`` are recovered from the
-samples (``chi`` is linear in them given ``q``), and link 3 is drawn with the default
-length when the recovered geometry is the default arm's, otherwise up to its centre of
-percussion (its length is not in the response). Obstacle outlines
-(``planner.options.obstacles.outline``) are drawn when given.
+Nothing is computed here but the drawing: the curves are the response's samples, or
+``dense`` samples of the same plan that the caller evaluated with the planner
+(:func:`service.planning.figure` does); the links are ``arm_points`` the caller computed
+(``planner.arm.manipulator.arm_points``), without which only the centre-of-percussion
+path is drawn; obstacle outlines (``planner.options.obstacles.outline``) when given.
 
 matplotlib is imported on the first render, never at import time, and no pyplot state
 is used: each render builds its own ``Figure`` and canvas. matplotlib's rcParams are
@@ -37,13 +32,10 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from numpy.polynomial import chebyshev
-
-from planner.arm.manipulator import DEFAULT_BASE, DEFAULT_LINK, PAPER_LINK3
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -54,7 +46,7 @@ __all__ = [
     "FIGURE_SIZE",
     "PNG_DPI",
     "STROBE_POSES",
-    "closed_form_samples",
+    "Dense",
     "render_figure",
 ]
 
@@ -68,9 +60,6 @@ PNG_DPI = 100
 
 STROBE_POSES = 12
 """Poses of the stroboscopic drawing (fewer when the plan has fewer samples)."""
-
-DENSE_PER_PHASE = 600
-"""Evaluation points of the closed form per phase (a refined plan: 4 x this in all)."""
 
 SPARSE_SAMPLES = 60
 """Trajectories with fewer samples are also drawn as markers, so the points show."""
@@ -103,6 +92,7 @@ def render_figure(
     *,
     arm_points: npt.ArrayLike | None = None,
     obstacles: Sequence[npt.ArrayLike] = (),
+    dense: Dense | None = None,
 ) -> bytes:
     """Draw a plan (the parsed 200 body of ``POST /plan``) as PNG or SVG bytes.
 
@@ -115,10 +105,12 @@ def render_figure(
         PNG: 1200 x 900 pixels (``FIGURE_SIZE`` at ``PNG_DPI``); SVG: text kept as text.
     arm_points : array_like, shape (N, 5, 2), m, optional
         Arm only: base, joint 2, joint 3, centre of percussion and tip at each sample
-        (``planner.arm.manipulator.arm_points``). Without it they are reconstructed
-        (see the module docstring).
+        (``planner.arm.manipulator.arm_points``). Without it the links are not drawn.
     obstacles : sequence of array_like, each shape (M, 2), m
         Arm only: obstacle outlines, drawn filled in the task plane.
+    dense : Dense, optional
+        The plan's chained samples on a fine grid (the caller evaluates the plan); the
+        response's own samples otherwise.
 
     Raises
     ------
@@ -142,99 +134,40 @@ def render_figure(
     from matplotlib.backends.backend_svg import FigureCanvasSVG
     from matplotlib.figure import Figure
 
+    curves = dense if dense is not None else _samples(plan)
     with _LOCK, mpl.rc_context(_RC):
         fig = Figure(figsize=FIGURE_SIZE, dpi=PNG_DPI, layout="constrained")
         if plan["system"] == "manipulator":
-            _draw_arm_plan(fig, plan, points, outlines)
+            _draw_arm_plan(fig, plan, curves, points, outlines)
         else:
-            _draw_chained_plan(fig, plan)
+            _draw_chained_plan(fig, plan, curves)
         buffer = io.BytesIO()
         canvas = FigureCanvasAgg(fig) if fmt == "png" else FigureCanvasSVG(fig)
         canvas.print_figure(buffer, format=fmt, dpi=PNG_DPI, metadata=_METADATA[fmt])
     return buffer.getvalue()
 
 
-# --- the closed form ---------------------------------------------------------------------
+# --- the curves ----------------------------------------------------------------------
 
 
-def closed_form_samples(plan: Mapping[str, Any]) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The plan's inputs and chained states on a dense grid, from its schedule.
+class Dense(NamedTuple):
+    """Chained samples of a plan: ``t`` (M,) s, ``u`` (M, 2), ``xi`` and ``xi_dot`` (M, 3)."""
 
-    Returns
-    -------
-    t : ndarray, shape (M,), s
-        Nondecreasing; each phase boundary appears twice (end of one phase, start of the
-        next), so a jump of the inputs is drawn as a vertical step.
-    u : ndarray, shape (M, 2)
-        ``u1, u2`` of the schedule's closed form (per s^2).
-    xi : ndarray, shape (M, 3)
-        ``xi1, xi2, xi3`` integrated from the first sample's state (trapezoidal rule,
-        relative error ~1e-5 at ``DENSE_PER_PHASE`` points per phase: for drawing).
-    """
-    duration = float(plan["duration"])
-    schedule = plan["schedule"]
-    cheb = schedule.get("chebyshev")
-    if cheb:
-        t = np.linspace(0.0, duration, 4 * DENSE_PER_PHASE + 1)
-        x = 2.0 * t / duration - 1.0
-        u = np.stack([chebyshev.chebval(x, cheb["u1"]), chebyshev.chebval(x, cheb["u2"])], axis=1)
-    else:
-        omega = float(schedule["omega"])
-        times: list[FloatArray] = []
-        inputs: list[FloatArray] = []
-        end = 0.0
-        for phase in schedule["phases"]:
-            t0, t1 = float(phase["t_start"]), float(phase["t_end"])
-            s = np.linspace(0.0, t1 - t0, DENSE_PER_PHASE + 1)
-            times.append(t0 + s)
-            inputs.append(
-                np.stack(
-                    [
-                        phase[k]["sin"] * np.sin(omega * s) + phase[k]["cos"] * np.cos(omega * s)
-                        for k in ("u1", "u2")
-                    ],
-                    axis=1,
-                )
-            )
-            end = t1
-        if end < duration or not times:  # a plan without phases holds its start
-            times.append(np.array([end, duration]))
-            inputs.append(np.zeros((2, 2)))
-        t = np.concatenate(times)
-        u = np.concatenate(inputs)
-    trajectory = plan["trajectory"]
-    xi0 = np.asarray(trajectory["xi"][0], dtype=np.float64)
-    xi_dot0 = np.asarray(trajectory["xi_dot"][0], dtype=np.float64)
-    dt = np.diff(t)
-    xi = np.empty((t.size, 3))
-    for axis, acceleration in ((0, u[:, 0]), (1, u[:, 1])):
-        velocity = xi_dot0[axis] + _cumulative(acceleration, dt)
-        xi[:, axis] = xi0[axis] + _cumulative(velocity, dt)
-    velocity3 = xi_dot0[2] + _cumulative(xi[:, 1] * u[:, 0], dt)
-    xi[:, 2] = xi0[2] + _cumulative(velocity3, dt)
-    return t, u, xi
+    t: FloatArray
+    u: FloatArray
+    xi: FloatArray
+    xi_dot: FloatArray
 
 
-def _cumulative(values: FloatArray, dt: FloatArray) -> FloatArray:
-    """Cumulative trapezoidal integral, starting at 0."""
-    out = np.zeros(values.size)
-    out[1:] = np.cumsum(0.5 * (values[1:] + values[:-1]) * dt)
-    return out
+def _samples(plan: Mapping[str, Any]) -> Dense:
+    """The response's own samples as :class:`Dense`."""
+    traj = plan["trajectory"]
+    return Dense(*(np.asarray(traj[k], dtype=np.float64) for k in ("t", "u", "xi", "xi_dot")))
 
 
 def _velocity_panel(
-    ax: Axes, plan: Mapping[str, Any], t: FloatArray, u: FloatArray, xi: FloatArray, unit: str
+    ax: Axes, plan: Mapping[str, Any], t: FloatArray, xi_dot: FloatArray, unit: str
 ) -> None:
-    xi_dot0 = np.asarray(plan["trajectory"]["xi_dot"][0], dtype=np.float64)
-    dt = np.diff(t)
-    xi_dot = np.stack(
-        [
-            xi_dot0[0] + _cumulative(u[:, 0], dt),
-            xi_dot0[1] + _cumulative(u[:, 1], dt),
-            xi_dot0[2] + _cumulative(xi[:, 1] * u[:, 0], dt),
-        ],
-        axis=1,
-    )
     _mark_phases(ax, plan, names=False)
     for i in range(3):
         ax.plot(t, xi_dot[:, i], color=_STATE_COLOURS[i], label=f"$\\dot\\xi_{i + 1}$")
@@ -245,13 +178,13 @@ def _velocity_panel(
 # --- layouts -----------------------------------------------------------------------------
 
 
-def _draw_chained_plan(fig: Figure, plan: Mapping[str, Any]) -> None:
+def _draw_chained_plan(fig: Figure, plan: Mapping[str, Any], curves: Dense) -> None:
     feedback = plan.get("feedback")
     grid = fig.add_gridspec(2, 3 if feedback else 2)
-    t, u, xi = closed_form_samples(plan)
+    t, u, xi, xi_dot = curves
     _inputs(fig.add_subplot(grid[0, 0]), plan, t, u, "u (1/s²)")
     _chained_states(fig.add_subplot(grid[0, 1]), plan, t, xi, "")
-    _velocity_panel(fig.add_subplot(grid[1, 0]), plan, t, u, xi, "ξ' (1/s)")
+    _velocity_panel(fig.add_subplot(grid[1, 0]), plan, t, xi_dot, "ξ' (1/s)")
     _path(fig.add_subplot(grid[1, 1]), plan, xi)
     if feedback:
         _closed_loop(
@@ -263,12 +196,13 @@ def _draw_chained_plan(fig: Figure, plan: Mapping[str, Any]) -> None:
 def _draw_arm_plan(
     fig: Figure,
     plan: Mapping[str, Any],
+    curves: Dense,
     points: FloatArray | None,
     outlines: list[FloatArray],
 ) -> None:
     feedback = plan.get("feedback")
     grid = fig.add_gridspec(3, 4)
-    t, u, xi = closed_form_samples(plan)
+    t, u, xi, xi_dot = curves
     traj = plan["trajectory"]
     ts = np.asarray(traj["t"], dtype=np.float64)
     _inputs(fig.add_subplot(grid[0, 0]), plan, t, u, "$u_1$ (m/s²), $u_2$ (1/s²)")
@@ -321,7 +255,7 @@ def _draw_arm_plan(
             fig.add_subplot(grid[2, 2:4]), plan, feedback, ("$q_1$", "$q_2$", "$q_3$"), "q (rad)"
         )
     else:
-        _velocity_panel(fig.add_subplot(grid[2, 2]), plan, t, u, xi, "ξ' (m/s; 1/s)")
+        _velocity_panel(fig.add_subplot(grid[2, 2]), plan, t, xi_dot, "ξ' (m/s; 1/s)")
         _path(fig.add_subplot(grid[2, 3]), plan, xi)
     _suptitle(fig, plan)
 
@@ -524,56 +458,6 @@ def _closed_loop(
 # --- the arm in the task plane -----------------------------------------------------------
 
 
-def _reconstructed_points(plan: Mapping[str, Any]) -> FloatArray:
-    """Base, joint 2, joint 3, centre of percussion, tip at each sample, from q and chi.
-
-    ``(x, y) = base + l1 e(q1) + l2 e(q1 + q2) + K e(q1 + q2 + q3)`` is linear in
-    ``(base, l1, l2, K)``; a least-squares fit of the samples recovers them exactly when
-    the samples span them, otherwise the default arm is assumed.
-    """
-    traj = plan["trajectory"]
-    q = np.asarray(traj["q"], dtype=np.float64).reshape(-1, 3)
-    chi = np.asarray(traj["chi"], dtype=np.float64).reshape(-1, 3)
-    angles = np.cumsum(q, axis=1)
-    default_k = (PAPER_LINK3.inertia + PAPER_LINK3.mass * PAPER_LINK3.com**2) / (
-        PAPER_LINK3.mass * PAPER_LINK3.com
-    )
-    default = np.array([*DEFAULT_BASE, DEFAULT_LINK.length, DEFAULT_LINK.length, default_k])
-    design = np.zeros((2 * q.shape[0], 5))
-    design[0::2, 0] = 1.0
-    design[1::2, 1] = 1.0
-    design[0::2, 2:] = np.cos(angles)
-    design[1::2, 2:] = np.sin(angles)
-    target = chi[:, :2].ravel()
-    params = default
-    if design.shape[0] >= 5:
-        fit, _, rank, singular = np.linalg.lstsq(design, target, rcond=None)
-        residual = float(np.max(np.abs(design @ fit - target)))
-        scale = max(1.0, float(np.max(np.abs(target))))
-        if (
-            rank == 5
-            and singular[-1] > 1e-6 * singular[0]
-            and residual < 1e-6 * scale
-            and np.all(fit[2:] > 0)
-        ):
-            params = fit
-    base, (l1, l2, k) = params[:2], params[2:]
-    l3 = PAPER_LINK3.length if np.allclose(params, default, rtol=0, atol=1e-6) else k
-    e = np.stack([np.cos(angles), np.sin(angles)], axis=2)  # (N, 3, 2)
-    joint2 = base + l1 * e[:, 0]
-    joint3 = joint2 + l2 * e[:, 1]
-    return np.stack(
-        [
-            np.broadcast_to(base, joint2.shape),
-            joint2,
-            joint3,
-            joint3 + k * e[:, 2],
-            joint3 + l3 * e[:, 2],
-        ],
-        axis=1,
-    )
-
-
 def _strobe(
     ax: Axes,
     plan: Mapping[str, Any],
@@ -584,9 +468,8 @@ def _strobe(
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import ListedColormap, Normalize
 
-    if points is None:
-        points = _reconstructed_points(plan)
     t = np.asarray(plan["trajectory"]["t"], dtype=np.float64)
+    path = np.asarray(plan["trajectory"]["chi"], dtype=np.float64)[:, :2]
     duration = float(plan["duration"])
     blues = ListedColormap(colormaps["Blues"](np.linspace(0.3, 1.0, 256)))
     norm = Normalize(0.0, duration if duration > 0 else 1.0)
@@ -602,13 +485,13 @@ def _strobe(
             zorder=1,
         )
     indices = sorted({int(np.argmin(np.abs(t - s))) for s in np.linspace(0.0, t[-1], STROBE_POSES)})
-    for i in indices:
+    for i in indices if points is not None else ():
+        assert points is not None
         colour = blues(norm(t[i]))
         ends = i in (indices[0], indices[-1])
         link = points[i, [0, 1, 2, 4]]
         ax.plot(link[:, 0], link[:, 1], "-", color=colour, lw=2.6 if ends else 1.4, zorder=2)
         ax.plot(link[1:3, 0], link[1:3, 1], "o", color=colour, ms=4 if ends else 2.5, zorder=2)
-    path = points[:, 3]
     ax.plot(
         path[:, 0],
         path[:, 1],
@@ -618,7 +501,8 @@ def _strobe(
         zorder=3,
         **_sparse(t.size),
     )
-    ax.plot(*points[0, 0], "^", color="black", ms=9, label="base", zorder=4)
+    if points is not None:
+        ax.plot(*points[0, 0], "^", color="black", ms=9, label="base", zorder=4)
     ax.plot(*path[0], "o", color="tab:green", ms=8, label="start", zorder=5)
     ax.plot(*path[-1], "*", color="tab:red", ms=13, label="goal", zorder=5)
     ax.set_aspect("equal", adjustable="datalim")

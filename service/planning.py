@@ -29,7 +29,9 @@ from planner.arm.arm_plan import TaskPose as ArmTaskPose
 from planner.arm.manipulator import Arm, Link, arm_points
 from planner.core import compiled
 from planner.core.deadline import Deadline, check
-from planner.core.sampling import sample_count
+from planner.core.motion import ChainedMotion
+from planner.core.plan import plan
+from planner.core.sampling import grid_with_boundaries, sample_count
 from planner.core.simulate import SimulationResult
 from planner.options import feedback as feedback_kernels
 from planner.options.checks import InputJump as PlannerJump
@@ -37,6 +39,7 @@ from planner.options.checks import OrientationCheck
 from planner.options.feedback import FeedbackOptions, LoopReport
 from planner.options.limits import LimitReport
 from planner.options.obstacles import Circle, ConvexPolygon, Obstacle, outline
+from planner.options.refine import RefinedPlan
 from planner.options.robustness import Percentiles, RobustnessOptions, RunStatistics
 from planner.options.selection import Candidate
 from planner.solver import (
@@ -54,7 +57,7 @@ from planner.solver import (
 )
 from service import schemas as s
 from service.errors import ServiceError
-from service.figure import render_figure
+from service.figure import Dense, render_figure
 from service.mcap_log import write_plan_log
 from service.settings import Settings
 
@@ -722,18 +725,36 @@ def figure(data: Mapping[str, Any], fmt: Literal["png", "svg"]) -> bytes:
             outline(_obstacle(o), CIRCLE_OUTLINE_POINTS)
             for o in adapter.validate_python(data["obstacles"])
         ]
-    return render_figure(data, fmt, arm_points=arm_points_, obstacles=outlines)
+    return render_figure(data, fmt, arm_points=arm_points_, obstacles=outlines, dense=_dense(data))
 
 
-def drawing(request: Request, q: FloatArray) -> tuple[FloatArray | None, list[FloatArray]]:
-    """What a figure of an arm plan draws beside its samples: the arm's points at the
-    joint angles ``q`` (N, 3) (base, joint 2, joint 3, centre of percussion, tip; shape
-    (N, 5, 2), m) and the obstacles' outlines ((M, 2) each, m); (None, []) for the
-    chained form."""
-    if not isinstance(request, s.ManipulatorRequest):
-        return None, []
-    outlines = [outline(_obstacle(o), CIRCLE_OUTLINE_POINTS) for o in request.obstacles]
-    return arm_points(_arm(request.arm), q), outlines
+FIGURE_GRID = 2401
+"""Times (plus every boundary) at which a figure's curves are evaluated."""
+
+
+def _dense(data: Mapping[str, Any]) -> Dense:
+    """The plan's chained samples on a fine grid, evaluated by the planner from the
+    response's own schedule (the same form, sign, ratio, order, ends and duration give
+    the same plan); a refined plan's from its Chebyshev series."""
+    schedule = data["schedule"]
+    duration = float(data["duration"])
+    start = data["trajectory"]["xi"][0]
+    goal = data["final_state"]["xi"]
+    seed = plan(
+        start,
+        goal,
+        duration,
+        form=schedule["form"],
+        sign=schedule["sign"],
+        ratio=schedule["ratio"],
+        phase_order=schedule["phase_order"],
+    )
+    motion: ChainedMotion = seed
+    cheb = schedule.get("chebyshev")
+    if cheb is not None:
+        motion = RefinedPlan.from_inputs(seed, cheb["u1"], cheb["u2"])
+    traj = motion.evaluate(grid_with_boundaries(motion, FIGURE_GRID))
+    return Dense(traj.t, traj.u, traj.xi, traj.xi_dot)
 
 
 def warm_up() -> float:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,6 +139,41 @@ class RefinedPlan:
     position_coefficients: FloatArray
     velocity_coefficients: FloatArray
     start_efforts: tuple[float, ...]
+
+    @classmethod
+    def from_inputs(
+        cls,
+        seed: ChainedPlan,
+        u1: Sequence[float],
+        u2: Sequence[float],
+        *,
+        smooth: bool = False,
+    ) -> RefinedPlan:
+        """The refined plan whose inputs are the Chebyshev series ``u1``, ``u2`` (per s^2,
+        in ``2 t / duration - 1``, as :attr:`input_coefficients`; e.g. a response's
+        ``schedule.chebyshev``) from ``seed``'s start over its duration.
+
+        The states are the series' exact double integrals, as :func:`refine` makes them;
+        ``goal`` is where they end.
+        """
+        if len(u1) != len(u2) or len(u1) < 1:
+            raise InvalidInputError("u1 and u2 must be series of one degree", argument="u1")
+        duration = float(seed.duration)
+        v = np.array([u1, u2], dtype=np.float64) * duration**2
+        u, pos, vel = _closed_form(v, seed.start.copy(), duration)
+        end = [float(cheb.chebval(1.0, pos[i])) for i in range(3)]
+        return cls(
+            start=seed.start.copy(),
+            goal=np.array(end),
+            duration=duration,
+            degree=len(u1) - 1,
+            smooth=smooth,
+            seed_effort=seed.effort,
+            input_coefficients=u,
+            position_coefficients=pos,
+            velocity_coefficients=vel,
+            start_efforts=(),
+        )
 
     @property
     def boundaries(self) -> FloatArray:

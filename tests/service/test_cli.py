@@ -148,7 +148,7 @@ def test_arm_figure_draws_the_request_geometry(
     """The renderer gets the arm's points and the obstacles' outlines of the request."""
     import numpy as np
 
-    from service import figure
+    from service import planning
 
     calls: list[dict[str, Any]] = []
 
@@ -156,7 +156,7 @@ def test_arm_figure_draws_the_request_geometry(
         calls.append({"plan": plan, "fmt": fmt} | kwargs)
         return b"figure"
 
-    monkeypatch.setattr(figure, "render_figure", fake)
+    monkeypatch.setattr(planning, "render_figure", fake)
     path = write_request(tmp_path, ARM_OBSTACLE)
     assert cli.main(["plan", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 0
     assert [c["fmt"] for c in calls] == ["png", "svg"]

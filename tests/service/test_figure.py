@@ -19,8 +19,8 @@ from PIL import Image
 from planner.arm.manipulator import Arm, arm_points
 from planner.options.obstacles import Circle, outline
 from service import schemas
-from service.figure import FIGURE_SIZE, PNG_DPI, closed_form_samples, render_figure
-from service.planning import plan_id, plan_request
+from service.figure import FIGURE_SIZE, PNG_DPI, render_figure
+from service.planning import _dense, figure, plan_id, plan_request
 from service.settings import Settings
 
 EXAMPLES = Path(__file__).parents[2] / "service" / "examples"
@@ -229,8 +229,9 @@ def test_given_arm_points_and_obstacles(plans: dict[str, dict[str, Any]]) -> Non
     points = arm_points(Arm(), np.asarray(plan["trajectory"]["q"]))
     assert np.allclose(points[:, 3], np.asarray(plan["trajectory"]["chi"])[:, :2], atol=1e-9)
     drawn = render_figure(plan, "svg", arm_points=points)
-    # The default arm's geometry is recovered from q and chi: the same drawing.
-    assert drawn == _render(plans, "arm_obstacle", "svg")
+    # without arm points only the centre-of-percussion path is drawn: no base, no links
+    bare = _render(plans, "arm_obstacle", "svg")
+    assert ">base</text>" in drawn.decode() and ">base</text>" not in bare.decode()
     circle = outline(Circle(center=(1.6, 0.1), radius=0.08))
     with_obstacle = render_figure(plan, "svg", arm_points=points, obstacles=[circle])
     assert "obstacle" in with_obstacle.decode() and "obstacle" not in drawn.decode()
@@ -244,23 +245,20 @@ def test_bad_arguments_are_refused(plans: dict[str, dict[str, Any]]) -> None:
 
 
 @pytest.mark.parametrize("name", ["chained_example", "chained", "arm_obstacle", "refined"])
-def test_the_drawn_closed_form_is_the_plan(plans: dict[str, dict[str, Any]], name: str) -> None:
-    """The dense inputs and states drawn agree with the response's own samples."""
+def test_the_dense_curves_are_the_plan(plans: dict[str, dict[str, Any]], name: str) -> None:
+    """The planner's dense evaluation (what service.planning.figure draws) passes through
+    the response's own samples, exactly."""
     plan = plans[name]
-    t, u, xi = closed_form_samples(plan)
-    assert t[0] == 0.0 and t[-1] == plan["duration"] and np.all(np.diff(t) >= 0)
+    dense = _dense(plan)
+    t = dense.t
+    assert t[0] == 0.0 and t[-1] == plan["duration"] and np.all(np.diff(t) > 0)
     samples = np.asarray(plan["trajectory"]["t"])
     for i in range(3):
-        drawn = np.interp(samples, t, xi[:, i])
-        assert np.allclose(drawn, np.asarray(plan["trajectory"]["xi"])[:, i], atol=1e-4)
-    assert np.allclose(xi[-1], plan["final_state"]["xi"], atol=1e-4)
-    # u where it does not jump (the dense grid repeats each boundary)
-    edges = {float(p["t_start"]) for p in plan["schedule"]["phases"]} | {plan["duration"]}
-    peak = max(1.0, float(np.max(np.abs(u))))
-    for k, s in enumerate(samples):
-        if min(abs(s - e) for e in edges) > 1e-9:
-            drawn_u = [np.interp(s, t, u[:, j]) for j in range(2)]
-            assert np.allclose(drawn_u, plan["trajectory"]["u"][k], atol=1e-3 * peak)
+        drawn = np.interp(samples, t, dense.xi[:, i])
+        assert np.allclose(drawn, np.asarray(plan["trajectory"]["xi"])[:, i], atol=1e-6)
+    assert np.allclose(dense.xi[-1], plan["final_state"]["xi"], atol=1e-12)
+    png = figure(plan, "png")
+    assert png.startswith(b"\x89PNG") and png == figure(plan, "png")
 
 
 def test_importing_the_module_does_not_import_matplotlib() -> None:
