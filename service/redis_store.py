@@ -88,12 +88,12 @@ from service.store import (
     ARTEFACT_NAMES,
     MANIFEST_FORMAT,
     CorruptPlanError,
-    InvalidPlanIdError,
     StoreFullError,
     StoreUnavailableError,
+    _check_plan_id,
     check_artefact_name,
-    is_plan_id,
 )
+from service.store import _Artefact as _Record  # one record format for both stores
 
 KEY_PREFIX = "holoplan:"
 """Prefix of every key the store uses (one Redis database may hold other data)."""
@@ -221,40 +221,6 @@ def _bytes(value: object) -> bytes | None:
     if value is None or isinstance(value, bytes):
         return value
     raise TypeError(f"unexpected reply from Redis: {type(value).__name__}")
-
-
-def _check_plan_id(plan_id: str) -> None:
-    if not is_plan_id(plan_id):
-        raise InvalidPlanIdError(plan_id)
-
-
-@dataclass(frozen=True)
-class _Record:
-    """What the manifest records about one artefact."""
-
-    sha256: str
-    size: int
-
-    @classmethod
-    def of(cls, data: bytes) -> _Record:
-        """The record of ``data``."""
-        return cls(hashlib.sha256(data).hexdigest(), len(data))
-
-    @classmethod
-    def parse(cls, value: Any) -> _Record | None:
-        """The record in a decoded manifest entry; None if malformed."""
-        if not isinstance(value, dict):
-            return None
-        sha, size = value.get("sha256"), value.get("size")
-        if not isinstance(sha, str) or len(sha) != 64:
-            return None
-        if not isinstance(size, int) or isinstance(size, bool) or size < 0:
-            return None
-        return cls(sha, size)
-
-    def to_json(self) -> dict[str, Any]:
-        """The manifest entry."""
-        return {"sha256": self.sha256, "size": self.size}
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from numpy.polynomial import legendre
 from numpy.typing import ArrayLike, NDArray
 from scipy import linalg, optimize
 
+from planner.core.compiled import clenshaw
 from planner.core.deadline import Deadline, check
 from planner.core.motion import BoundaryInputs, InputPiece, Inputs, PointState
 from planner.core.plan import ChainedPlan
@@ -297,12 +298,8 @@ class RefinedPlan:
 
 
 def _clenshaw(c: list[float], x: float) -> float:
-    """sum_k c[k] T_k(x) by Clenshaw's recurrence, on floats."""
-    b1 = b2 = 0.0
-    x2 = 2.0 * x
-    for ck in reversed(c[1:]):
-        b1, b2 = ck + x2 * b1 - b2, b1
-    return c[0] + x * b1 - b2
+    """sum_k c[k] T_k(x) on floats: the compiled kernels' own recurrence."""
+    return float(clenshaw(c, len(c), x))
 
 
 ROOT_IMAG_TOLERANCE = 1e-8
