@@ -22,7 +22,18 @@ __all__ = [
 def finite_vector(value: Any, name: str, length: int) -> NDArray[np.float64]:
     """``value`` as a float array of shape (length,), or InvalidInputError naming ``name``."""
     try:
+        if (
+            type(value) in (list, tuple)
+            and len(value) == length
+            and all(type(v) in (float, int) for v in value)
+            and all(map(math.isfinite, value))
+        ):  # the common case, without numpy's per-call overhead
+            return np.array(value, dtype=np.float64)
         arr = np.asarray(value, dtype=np.float64)
+    except OverflowError:  # an int beyond float64
+        raise InvalidInputError(
+            f"{name} must be finite: it holds an integer beyond float64's range", argument=name
+        ) from None
     except (TypeError, ValueError):
         raise InvalidInputError(
             f"{name} must be a sequence of {length} numbers", argument=name

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planner.core.arguments import finite_vector, positive_scalar
-from planner.core.chained import propagate, propagate_period, response
+from planner.core.chained import propagate, response
 from planner.core.holonomy import DEFAULT_FORM, HolonomyForm, Sign, check_sign, holonomy_form
 from planner.core.motion import BoundaryInputs, InputPiece, Inputs, PointState
 from planner.core.sampling import sample_times
@@ -363,12 +363,17 @@ def plan(
     hsign = check_sign(sign)
     order = _phase_order(phase_order)
 
-    with np.errstate(over="ignore", invalid="ignore"):
-        d1 = float(xi_goal[0] - xi0[0])
-        d2 = float(xi_goal[1] - xi0[1])
-        xi2_during_xi1 = xi0[1] if order.index("xi1") < order.index("xi2") else xi_goal[1]
-        d3 = float(xi_goal[2] - xi0[2] - xi2_during_xi1 * d1)
-    if not all(math.isfinite(d) for d in (d1, d2, d3)):
+    # Python floats from here on: numpy calls on 3-vectors would cost more than the maths.
+    x1, x2, x3 = xi0.tolist()
+    g1, g2, g3 = xi_goal.tolist()
+    try:
+        d1 = g1 - x1
+        d2 = g2 - x2
+        xi2_during_xi1 = x2 if order.index("xi1") < order.index("xi2") else g2
+        d3 = g3 - x3 - xi2_during_xi1 * d1
+    except OverflowError:  # pragma: no cover - float arithmetic gives inf, not an error
+        d1 = d2 = d3 = math.inf
+    if not (math.isfinite(d1) and math.isfinite(d2) and math.isfinite(d3)):
         raise AmplitudeOverflowError(
             "the displacement between start and goal overflows float64", argument="goal"
         )
@@ -400,42 +405,45 @@ def plan(
             for k, (sin_c, cos_c) in enumerate(hform.coefficients(a3, b3, omega, hsign), 1):
                 shapes.append((f"holonomy_{k}", phase, sin_c, cos_c))
 
-    segments = tuple(
-        Segment(
-            name=name,
-            phase=phase,
-            t_start=k * duration / n_periods,
-            t_end=(k + 1) * duration / n_periods if k + 1 < n_periods else duration,
-            u_sin=(float(sin_c[0]) + 0.0, float(sin_c[1]) + 0.0),
-            u_cos=(float(cos_c[0]) + 0.0, float(cos_c[1]) + 0.0),
+    # Each period's exact end state, by the closed form on floats (sin = 0, cos = 1
+    # exactly after a period): the same operations, so the same digits, as on arrays.
+    tau = 2.0 * math.pi / omega
+    state: _State = (x1, x2, x3, 0.0, 0.0, 0.0)
+    rows: list[_State] = [state]
+    segments: list[Segment] = []
+    finite = True
+    for k, (name, phase, sin_c, cos_c) in enumerate(shapes):
+        s1, s2 = float(sin_c[0]) + 0.0, float(sin_c[1]) + 0.0
+        c1, c2 = float(cos_c[0]) + 0.0, float(cos_c[1]) + 0.0
+        finite = finite and all(map(math.isfinite, (s1, s2, c1, c2)))
+        segments.append(
+            Segment(
+                name=name,
+                phase=phase,
+                t_start=k * duration / n_periods,
+                t_end=(k + 1) * duration / n_periods if k + 1 < n_periods else duration,
+                u_sin=(s1, s2),
+                u_cos=(c1, c2),
+            )
         )
-        for k, (name, phase, sin_c, cos_c) in enumerate(shapes)
-    )
-    coefficients = [c for s in segments for c in (*s.u_sin, *s.u_cos)]
-    if not all(math.isfinite(c) for c in coefficients):
+        if finite:
+            try:
+                state = response(state, (s1, s2, c1, c2), omega, tau, 0.0, 1.0)[:6]
+            except (OverflowError, ZeroDivisionError):
+                state = (math.inf,) * 6
+            rows.append(state)
+    if not finite:
         raise AmplitudeOverflowError(
             "the input amplitudes overflow float64: lengthen the duration or shorten the move",
             argument="duration",
         )
-
-    states = np.zeros((len(segments) + 1, 6))
-    states[0, :3] = xi0
-    with np.errstate(over="ignore", invalid="ignore"):
-        for k, seg in enumerate(segments):
-            xi, xi_dot, _ = propagate_period(
-                states[k : k + 1, :3],
-                states[k : k + 1, 3:],
-                np.array([seg.u_sin]),
-                np.array([seg.u_cos]),
-                omega,
-            )
-            states[k + 1, :3] = xi[0]
-            states[k + 1, 3:] = xi_dot[0]
-    if not np.all(np.isfinite(states)):
+    if not all(map(math.isfinite, state)):  # a non-finite state stays non-finite
         raise AmplitudeOverflowError(
             "the planned states overflow float64: lengthen the duration or shorten the move",
             argument="duration",
         )
+    states = np.array(rows)
+    segments_ = tuple(segments)
     return ChainedPlan(
         start=xi0,
         goal=xi_goal,
@@ -446,7 +454,7 @@ def plan(
         sign=hsign,
         ratio=ratio,
         phase_order=order,
-        segments=segments,
+        segments=segments_,
         amplitudes=amplitudes,
         segment_states=states,
     )

@@ -20,6 +20,7 @@ from planner import (
     plan,
     simulate,
 )
+from planner.core.chained import propagate_period
 from planner.core.holonomy import SIGNS
 from planner.errors import AmplitudeOverflowError, TimeOutOfRangeError
 from planner.options.checks import input_jumps
@@ -219,6 +220,9 @@ def test_random_problems_land(start, goal, duration, form, sign, order, ratio) -
         ({"phase_order": "xi1xi2xi3"}, PhaseOrderError, "phase_order"),
         ({"goal": [1e308, 0, 0], "start": [-1e308, 0, 0]}, AmplitudeOverflowError, "goal"),
         ({"goal": [1e200, 0, 0], "duration": 1e-110}, AmplitudeOverflowError, "duration"),
+        ({"goal": [10**400, 0, 0]}, InvalidInputError, "goal"),
+        ({"goal": [1e150, 1e150, 0], "duration": 1e-100}, AmplitudeOverflowError, "duration"),
+        ({"goal": [1.0, 1e300, 1.0], "duration": 1e-5}, AmplitudeOverflowError, "duration"),
     ],
 )
 def test_bad_arguments_raise_and_name_the_argument(kwargs, error, argument) -> None:
@@ -226,6 +230,29 @@ def test_bad_arguments_raise_and_name_the_argument(kwargs, error, argument) -> N
     with pytest.raises(error) as exc:
         plan(args.pop("start"), args.pop("goal"), args.pop("duration"), **args)
     assert exc.value.argument == argument
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    start=vec3,
+    goal=vec3,
+    duration=st.floats(0.01, 100),
+    form=st.sampled_from(sorted(HOLONOMY_FORMS)),
+    sign=st.sampled_from(SIGNS),
+    order=st.sampled_from(ORDERS),
+    ratio=st.floats(0.01, 100),
+)
+def test_boundary_states_on_floats_are_the_vectorised_closed_form(
+    start, goal, duration, form, sign, order, ratio
+) -> None:
+    """plan() propagates on Python floats; the array path gives the same digits."""
+    p = plan(start, goal, duration, form=form, sign=sign, phase_order=order, ratio=ratio)
+    for k, seg in enumerate(p.segments):
+        z = p.segment_states[k : k + 1]
+        xi, xi_dot, _ = propagate_period(
+            z[:, :3], z[:, 3:], np.array([seg.u_sin]), np.array([seg.u_cos]), p.omega
+        )
+        assert np.array_equal(np.concatenate([xi[0], xi_dot[0]]), p.segment_states[k + 1])
 
 
 def test_evaluation_outside_the_plan_is_refused() -> None:
