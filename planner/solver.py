@@ -733,11 +733,24 @@ def _plan_with(
     )
 
 
-def _follows(ends: ArmEndpoints, phi: float) -> Callable[[ChainedPlan], bool]:
-    """Whether the arm can follow a chained plan (reachable, regular) on a grid."""
+def _follows(
+    ends: ArmEndpoints, phi: float, followed: set[tuple[object, ...]] | None = None
+) -> Callable[[ChainedPlan], bool]:
+    """Whether the arm can follow a chained plan (reachable, regular) on a grid.
+
+    The path does not depend on the duration (the grids are fractions of it), so a
+    plan whose form, sign, ratio and order in chart ``phi`` is in ``followed`` (a set
+    shared across durations: the open-duration scout and the final build) is not
+    checked again; one that passes is added.
+    """
 
     def feasible(chained: ChainedPlan) -> bool:
+        key = (phi, chained.form.name, chained.sign, chained.ratio, chained.phase_order)
+        if followed is not None and key in followed:
+            return True
         assemble(ends, phi, chained).check_followable(FEASIBILITY_SAMPLES)  # raises if not
+        if followed is not None:
+            followed.add(key)
         return True
 
     return feasible
@@ -752,6 +765,8 @@ class _ArmPath:
         self.deadline = deadline
         self.phi: float | None = None
         self.form: FormChoice | None = None
+        self.followed: set[tuple[object, ...]] = set()
+        """Paths found followable (see :func:`_follows`)."""
 
     def _candidates(self) -> list[FormChoice]:
         p = self.problem
@@ -907,7 +922,7 @@ def _build_arm(
             duration,
             problem.select,
             forms=_selectable(problem),
-            feasible=_follows(ends, phi),
+            feasible=_follows(ends, phi, path.followed),
             torque_cost=arm_torque_cost(ends, phi) if problem.select == "torque" else None,
             deadline=deadline,
         )

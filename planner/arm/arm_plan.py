@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
 from planner.arm.charts import from_chart, rate_from_chart, to_chart, wrap_angle
+from planner.arm.follow import SINGULAR, UNREACHABLE, follow_failure
 from planner.arm.manipulator import (
     SINGULAR_MARGIN,
     Arm,
@@ -33,6 +34,7 @@ from planner.arm.manipulator import (
     Elbow,
     check_elbow,
     elbow_of,
+    elbow_sign,
     inverse_dynamics,
     joint_accelerations,
     joint_angles,
@@ -251,15 +253,37 @@ class ArmPlan:
             raise motion_unreachable_error(float(t[k]), float(r[k]), constants) from None
 
     def check_followable(self, samples: int = FOLLOW_CHECK_SAMPLES) -> None:
-        """Raise now if the arm cannot follow the motion: evaluated at ``samples`` times
-        plus every boundary, after the unwrapped q1 track (:attr:`q1_track`) is built.
+        """Raise now if the arm cannot follow the motion, as :meth:`evaluate` at ``samples``
+        times plus every boundary would find: every pose there within reach, then every
+        pose on the q1 track's grid (:data:`Q1_TRACK_SAMPLES` times plus every
+        boundary), then the arm regular at the ``samples`` times; compiled
+        (:mod:`planner.arm.follow`) for a ChainedPlan, by :meth:`evaluate` itself for
+        any other motion.
 
         Raises
         ------
         MotionUnreachableError, ArmSingularityError
             Naming the time (s) and the joint.
         """
-        self.evaluate(grid_with_boundaries(self.chained, samples))
+        chained = self.chained
+        if not (isinstance(chained, ChainedPlan) and chained.segments):
+            self.evaluate(grid_with_boundaries(chained, samples))
+            return
+        constants = self.arm.constants
+        outcome, t, detail = follow_failure(
+            chained,
+            constants,
+            elbow_sign(self.elbow),
+            self.chart_rotation,
+            float(self.start_q[1]),
+            float(self.q_offset[1]),
+            Q1_TRACK_SAMPLES,
+            samples,
+        )
+        if outcome == UNREACHABLE:
+            raise motion_unreachable_error(t, detail, constants)
+        if outcome == SINGULAR:
+            raise motion_singularity_error(t)
 
     @functools.cached_property
     def q1_track(self) -> tuple[FloatArray, FloatArray]:

@@ -97,13 +97,19 @@ def jit_inline(function: _F) -> _F:
     return cast(_F, numba.njit(cache=True, inline="always", **_OPTIONS)(function))
 
 
+_JITABLE: set[Callable[..., Any]] = set()
+"""Functions :func:`jitable` has registered."""
+
+
 def jitable(function: _F) -> _F:
     """The same Python function, also callable from compiled code (``register_jitable``).
 
     It is compiled into each compiled caller (and cached with it); Python callers keep
     calling the plain function.
     """
-    register_jitable(**_OPTIONS)(function)
+    if function not in _JITABLE:  # once: a second registration would add a second overload
+        register_jitable(**_OPTIONS)(function)
+        _JITABLE.add(function)
     return function
 
 
