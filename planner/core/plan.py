@@ -20,6 +20,7 @@ duration is shared equally among the periods that remain.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 from bisect import bisect_right
 from collections.abc import Callable, Sequence
@@ -292,14 +293,22 @@ class ChainedPlan:
         return (max(p[0] for p in peaks), max(p[1] for p in peaks))
 
 
+_PERMUTATIONS: dict[tuple[str, ...], tuple[Phase, ...]] = {
+    p: p for p in itertools.permutations(PHASES)
+}
+_HOLONOMY_NAMES = tuple(f"holonomy_{k}" for k in range(1, 9))
+"""Segment names of a holonomy phase, in order (a form has at most 8 periods)."""
+
+
 def _phase_order(order: Sequence[str]) -> tuple[Phase, ...]:
     items = tuple(order) if isinstance(order, (list, tuple)) else ()
-    if len(items) != len(PHASES) or set(items) != set(PHASES):
+    try:
+        return _PERMUTATIONS[items]
+    except (KeyError, TypeError):  # not a permutation (or unhashable items)
         raise PhaseOrderError(
             f"phase_order must be a permutation of {list(PHASES)}; got {order!r}",
             argument="phase_order",
-        )
-    return tuple(p for p in items if p in PHASES)
+        ) from None
 
 
 def _holonomy_amplitudes(displacement: float, gain: float, ratio: float) -> tuple[float, float]:
@@ -366,20 +375,17 @@ def plan(
     # Python floats from here on: numpy calls on 3-vectors would cost more than the maths.
     x1, x2, x3 = xi0.tolist()
     g1, g2, g3 = xi_goal.tolist()
-    try:
-        d1 = g1 - x1
-        d2 = g2 - x2
-        xi2_during_xi1 = x2 if order.index("xi1") < order.index("xi2") else g2
-        d3 = g3 - x3 - xi2_during_xi1 * d1
-    except OverflowError:  # pragma: no cover - float arithmetic gives inf, not an error
-        d1 = d2 = d3 = math.inf
+    d1 = g1 - x1
+    d2 = g2 - x2
+    xi2_during_xi1 = x2 if order.index("xi1") < order.index("xi2") else g2
+    d3 = g3 - x3 - xi2_during_xi1 * d1
     if not (math.isfinite(d1) and math.isfinite(d2) and math.isfinite(d3)):
         raise AmplitudeOverflowError(
             "the displacement between start and goal overflows float64", argument="goal"
         )
     moves = {"xi1": d1, "xi2": d2, "xi3": d3}
     active = [p for p in order if moves[p] != 0.0]
-    n_periods = sum(len(hform.periods) if p == "xi3" else 1 for p in active)
+    n_periods = len(active) + (len(hform.periods) - 1 if d3 != 0.0 else 0)
     period = duration / n_periods if n_periods else duration
     omega = 2.0 * math.pi / period
 
@@ -402,8 +408,10 @@ def plan(
         elif phase == "xi2":
             shapes.append(("move_xi2", phase, (0.0, b2 * w2), (0.0, 0.0)))
         else:
-            for k, (sin_c, cos_c) in enumerate(hform.coefficients(a3, b3, omega, hsign), 1):
-                shapes.append((f"holonomy_{k}", phase, sin_c, cos_c))
+            for name, (sin_c, cos_c) in zip(
+                _HOLONOMY_NAMES, hform.coefficients(a3, b3, omega, hsign), strict=False
+            ):
+                shapes.append((name, phase, sin_c, cos_c))
 
     # Each period's exact end state, by the closed form on floats (sin = 0, cos = 1
     # exactly after a period): the same operations, so the same digits, as on arrays.
@@ -412,20 +420,11 @@ def plan(
     rows: list[_State] = [state]
     segments: list[Segment] = []
     finite = True
-    for k, (name, phase, sin_c, cos_c) in enumerate(shapes):
-        s1, s2 = float(sin_c[0]) + 0.0, float(sin_c[1]) + 0.0
-        c1, c2 = float(cos_c[0]) + 0.0, float(cos_c[1]) + 0.0
+    for k, (name, phase, (s1, s2), (c1, c2)) in enumerate(shapes):
+        s1, s2, c1, c2 = s1 + 0.0, s2 + 0.0, c1 + 0.0, c2 + 0.0  # no -0.0
         finite = finite and all(map(math.isfinite, (s1, s2, c1, c2)))
-        segments.append(
-            Segment(
-                name=name,
-                phase=phase,
-                t_start=k * duration / n_periods,
-                t_end=(k + 1) * duration / n_periods if k + 1 < n_periods else duration,
-                u_sin=(s1, s2),
-                u_cos=(c1, c2),
-            )
-        )
+        t_end = (k + 1) * duration / n_periods if k + 1 < n_periods else duration
+        segments.append(Segment(name, phase, k * duration / n_periods, t_end, (s1, s2), (c1, c2)))
         if finite:
             try:
                 state = response(state, (s1, s2, c1, c2), omega, tau, 0.0, 1.0)[:6]
