@@ -375,6 +375,8 @@ def _top_self(prof: dict[str, Any]) -> str:
 
 
 def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
+    from planner.arm import arm_plan
+
     missed = {g["id"]: g for g in results["targets"] if not g["met"]}
     out: dict[str, Any] = {}
     by_name = {c.name: c for c in CASES}
@@ -398,11 +400,18 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             "Cumulative (nested calls overlap): "
             + _share(
                 prof,
-                {"the closed-form chained response (`_response`)": ("chained.py:", "(_response)")}
+                {
+                    "the closed form of each period's end (`response`, on floats)": (
+                        "chained.py:",
+                        "(response)",
+                    ),
+                    "the argument checks (`finite_vector`)": ("(finite_vector)",),
+                }
                 | (
                     {
                         "the chained plan inside `plan_arm`": ("plan.py:", "(plan)"),
                         "the followability check (`check_followable`)": ("(check_followable)",),
+                        "its compiled scan (`planner.arm.follow._scan`)": ("follow.py:", "(_scan)"),
                     }
                     if case.is_arm
                     else {}
@@ -411,14 +420,18 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             + ". "
             + (
                 "`plan_arm` checks when it plans that the arm can follow the motion "
-                "(`ArmPlan.check_followable`: inverse kinematics at 129 times plus the "
-                "boundaries), which is most of it; like the chained plan it is not compiled. "
+                "(`ArmPlan.check_followable`: one compiled scan, joint 3's reach at the "
+                f"{arm_plan.FOLLOW_CHECK_SAMPLES} check times and the "
+                f"{arm_plan.Q1_TRACK_SAMPLES} times of the q1 track plus the boundaries, "
+                "and |sin q2| at the check times), which is most of it: the target predates "
+                "the check, and the check's ~4,200 evaluations of the chained state, the "
+                "inverse of (68) and inverse kinematics cost ~80 ns each compiled. "
                 if case.is_arm
                 else ""
             )
-            + "The plan works on (1, 3)-shaped arrays and builds frozen dataclasses, so the "
-            "time is interpreter and numpy call overhead (a few µs per numpy call), not "
-            f"arithmetic; {report.t(bound)} is a handful of numpy calls."
+            + "The chained plan is built on Python floats (the closed form of each "
+            "period's end, one frozen Segment per period, the argument checks): what remains "
+            "is interpreter time, a few hundred ns per step, not arithmetic."
         )
         out[target_id] = prof
     for target_id in ("validated_chained", "validated_arm"):
@@ -515,11 +528,13 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
                 {
                     "the candidates' selection (`select_plan`)": ("(select_plan)",),
                     "the followability checks (`check_followable`)": ("(check_followable)",),
+                    "their compiled scans (`_scan`)": ("follow.py:", "(_scan)"),
                     "sampling the plans (`ArmPlan.evaluate`)": ("arm_plan.py:", "(evaluate)"),
                 },
             )
-            + ". The search runs in Python (the compiled kernels are the validations'), "
-            "one followability check per candidate it plans."
+            + ". One compiled followability scan per candidate path (a path found "
+            "followable at the open duration's scout is not scanned again at the final "
+            "duration: the path does not depend on the duration); the rest is Python."
         )
         out["select"] = prof
     for target_id in ("feedback", "robustness"):
