@@ -252,13 +252,20 @@ class ArmPlan:
             k = int(np.flatnonzero(unreachable(constants, r))[0])
             raise motion_unreachable_error(float(t[k]), float(r[k]), constants) from None
 
-    def check_followable(self, samples: int = FOLLOW_CHECK_SAMPLES) -> None:
-        """Raise now if the arm cannot follow the motion, as :meth:`evaluate` at ``samples``
-        times plus every boundary would find: every pose there within reach, then every
-        pose on the q1 track's grid (:data:`Q1_TRACK_SAMPLES` times plus every
-        boundary), then the arm regular at the ``samples`` times; compiled
-        (:mod:`planner.arm.follow`) for a ChainedPlan, by :meth:`evaluate` itself for
-        any other motion.
+    def check_followable(
+        self,
+        samples: int = FOLLOW_CHECK_SAMPLES,
+        *,
+        times: FloatArray | None = None,
+        track: bool = True,
+    ) -> None:
+        """Raise now if the arm cannot follow the motion, as :meth:`evaluate` at the check's
+        times (``times``, else ``samples`` times plus every boundary) would find: every
+        pose there within reach, then every pose on the q1 track's grid
+        (:data:`Q1_TRACK_SAMPLES` times plus every boundary; skipped if ``track`` is
+        False, for a plan whose track grid has passed), then the arm regular at the
+        check's times; compiled (:mod:`planner.arm.follow`) for a ChainedPlan, by
+        :meth:`evaluate` itself for any other motion.
 
         Raises
         ------
@@ -266,8 +273,9 @@ class ArmPlan:
             Naming the time (s) and the joint.
         """
         chained = self.chained
+        grid = grid_with_boundaries(chained, samples) if times is None else times
         if not (isinstance(chained, ChainedPlan) and chained.segments):
-            self.evaluate(grid_with_boundaries(chained, samples))
+            self.evaluate(grid)
             return
         constants = self.arm.constants
         outcome, t, detail = follow_failure(
@@ -277,13 +285,28 @@ class ArmPlan:
             self.chart_rotation,
             float(self.start_q[1]),
             float(self.q_offset[1]),
-            Q1_TRACK_SAMPLES,
-            samples,
+            grid,
+            Q1_TRACK_SAMPLES if track else 0,
         )
         if outcome == UNREACHABLE:
             raise motion_unreachable_error(t, detail, constants)
         if outcome == SINGULAR:
             raise motion_singularity_error(t)
+
+    def link_angles(self, t: FloatArray) -> FloatArray:
+        """Joint angles (N, 3) at times ``t`` (N,), s, up to multiples of 2 pi: where the
+        links are, without :meth:`evaluate`'s unwrapping, rates or torques (q1 in
+        (-pi, pi], on the plan's branch; ``start_q`` at t = 0). Check the times with
+        :meth:`check_followable` first.
+
+        Raises
+        ------
+        MotionUnreachableError
+        """
+        chi = self._task(t)[0]
+        q = self._motion_ik(t, chi)
+        q[t == 0.0] = self.start_q
+        return q
 
     @functools.cached_property
     def q1_track(self) -> tuple[FloatArray, FloatArray]:

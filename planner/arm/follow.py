@@ -68,25 +68,29 @@ def _scan(
     rotation: tuple[float, float, float],
     start_q2: float,
     offset_q2: float,
+    coarse: FloatArray,
     fine: int,
-    coarse: int,
 ) -> tuple[int, float, float]:  # pragma: no cover - compiled; tested against evaluate
     """``(outcome, t, detail)``: the first failure (``detail`` r, m, or sin q2), or FOLLOWS.
 
-    Grid 0 is the check's (``coarse`` points): reachability and the smallest margin;
-    grid 1 the q1 track's (``fine``): reachability, in the order ``evaluate`` checks.
+    Grid 0 is the check's (the sorted times ``coarse``): reachability and the smallest
+    margin; grid 1 the q1 track's (``fine`` uniform points and the boundaries; none if
+    ``fine`` is 0): reachability, in the order ``evaluate`` checks.
     """
     phi, c, s = rotation
     n_bounds = starts.size + 1
     best_margin = math.inf
     best_t = 0.0
     for grid in range(2):
-        n = coarse if grid == 0 else fine
-        step = duration / (n - 1)
+        n = coarse.size if grid == 0 else fine
+        count = n if grid == 0 else (n + n_bounds if n > 0 else 0)
+        step = duration / (n - 1) if grid == 1 and n > 1 else 0.0
         first_t = math.inf
         first_r = 0.0
-        for j in range(n + n_bounds):
-            if j < n:
+        for j in range(count):
+            if grid == 0:
+                t = coarse[j]
+            elif j < n:
                 t = duration if j == n - 1 else j * step
             else:
                 k = j - n
@@ -125,8 +129,8 @@ def follow_failure(
     chart_rotation: float,
     start_q2: float,
     offset_q2: float,
+    coarse: FloatArray,
     fine: int,
-    coarse: int,
 ) -> tuple[int, float, float]:
     """The first reason the arm cannot follow ``chained`` (a plan with segments).
 
@@ -139,8 +143,11 @@ def follow_failure(
         :func:`~planner.arm.manipulator.elbow_sign` of the motion's branch.
     start_q2, offset_q2 : float
         ``q2`` at the start and the motion's 2 pi offset of ``q2``, rad.
-    fine, coarse : int
-        Uniform points (>= 2) of the reachability grid and of the check's grid.
+    coarse : ndarray, shape (N,)
+        The check's times (s, sorted, within the plan): reach and |sin q2| there.
+    fine : int
+        Uniform points (>= 2) of the reachability grid (the boundaries added), or 0 for
+        none.
 
     Returns
     -------
@@ -156,8 +163,8 @@ def follow_failure(
         (phi, math.cos(phi), math.sin(phi)),
         float(start_q2),
         float(offset_q2),
+        np.array(coarse, dtype=np.float64),  # C, writable: one signature
         int(fine),
-        int(coarse),
     )
     return int(outcome), float(t), float(detail)
 
@@ -168,7 +175,7 @@ def _warm_up() -> None:
     from planner.core.plan import plan
 
     tiny = plan([0.0, 0.0, 0.0], [0.01, 0.0, 0.0], 1.0)
-    follow_failure(tiny, Arm().constants, -1.0, 0.0, -1.0, 0.0, 3, 3)
+    follow_failure(tiny, Arm().constants, -1.0, 0.0, -1.0, 0.0, np.array([0.0, 1.0]), 3)
 
 
 compiled.register_warm_up("planner.arm.follow", _warm_up)

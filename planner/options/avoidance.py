@@ -6,7 +6,9 @@ it starts or ends. :func:`avoid_obstacles` plans every candidate, measures the m
 clearance between the arm's links and the obstacles along the whole motion, and keeps
 the candidate with the largest clearance (ties: the least effort).
 
-Candidates are screened on :data:`SCREEN_SAMPLES` times plus every boundary; the best
+Candidates are screened on :data:`SCREEN_SAMPLES` times plus every boundary (the
+compiled followability check there, then the links' positions from inverse kinematics
+alone: no rates, torques or q1 unwrapping, which positions do not need); the best
 is then confirmed by :func:`certified_clearance` (a grid of :data:`CONFIRM_SAMPLES`
 times or finer, and a bound on how far the links move between its samples) and, unless
 that certifies it clear for all times, the next best is tried. The caller checks the
@@ -263,7 +265,8 @@ def avoid_obstacles(
         try:
             assert arm_plan is not None
             sparse, screen = _screen_grids(arm_plan)
-            distance = _clearance_of(arm_plan, arm_plan.evaluate(sparse).q, unique).distance
+            arm_plan.check_followable(times=sparse)  # what evaluate(sparse) would refuse
+            distance = _clearance_of(arm_plan, arm_plan.link_angles(sparse), unique).distance
         except PlannerError:
             arm_plan, distance = None, 0.0
         ok = arm_plan is not None and distance > 0.0
@@ -292,7 +295,8 @@ def avoid_obstacles(
         candidate, grid = plans[k], grids[k]
         assert candidate is not None and grid is not None
         try:
-            screened[k] = _clearance_of(candidate, candidate.evaluate(grid).q, unique).distance
+            candidate.check_followable(times=grid, track=False)  # the track passed above
+            screened[k] = _clearance_of(candidate, candidate.link_angles(grid), unique).distance
         except PlannerError:
             screened[k] = 0.0
         if screened[k] <= 0.0:

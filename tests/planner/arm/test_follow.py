@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -110,6 +111,36 @@ def test_a_singular_start_is_the_smallest_margin() -> None:
     xi0, xi1 = chained_endpoints(ends, 0.0)
     chained = plan(xi0, xi1, 3.0, form="48")
     constants = Arm().constants
-    outcome, t, margin = follow_failure(chained, constants, -1.0, 0.0, 1e-12, 0.0, 65, 9)
+    grid = grid_with_boundaries(chained, 9)
+    outcome, t, margin = follow_failure(chained, constants, -1.0, 0.0, 1e-12, 0.0, grid, 65)
     assert (outcome, t) == (SINGULAR, 0.0) and margin == pytest.approx(1e-12)
-    assert follow_failure(chained, constants, -1.0, 0.0, -0.5, 0.0, 65, 9)[0] == FOLLOWS
+    assert follow_failure(chained, constants, -1.0, 0.0, -0.5, 0.0, grid, 65)[0] == FOLLOWS
+    assert follow_failure(chained, constants, -1.0, 0.0, -0.5, 0.0, grid, 0)[0] == FOLLOWS
+
+
+def test_the_check_on_given_times_agrees_with_evaluate_there() -> None:
+    """``times`` (the obstacle search's screening grids) and ``track=False``."""
+    arm = Arm()
+    for goal, form in ((TaskPose(1, 1, 0), "48"), (TaskPose(1.6, 1.6, 0), "42")):
+        ends = arm_endpoints(arm, TaskPose(0, 0, 0), goal)
+        xi0, xi1 = chained_endpoints(ends, 0.0)
+        arm_plan = assemble(ends, 0.0, plan(xi0, xi1, 3.0, form=form))
+        times = np.union1d(np.linspace(0.0, 3.0, 129)[::4], arm_plan.chained.boundaries)
+        try:
+            arm_plan.evaluate(times)
+            expected = None
+        except PlannerError as exc:
+            expected = exc
+        try:
+            arm_plan.check_followable(times=times)
+            found = None
+        except PlannerError as exc:
+            found = exc
+        assert type(found) is type(expected)
+        if expected is None:
+            arm_plan.check_followable(times=times, track=False)
+            q = arm_plan.link_angles(times)
+            reference = arm_plan.evaluate(times).q
+            # the same links: angles equal up to multiples of 2 pi
+            np.testing.assert_allclose(np.sin(q), np.sin(reference), atol=1e-12)
+            np.testing.assert_allclose(np.cos(q), np.cos(reference), atol=1e-12)
