@@ -23,16 +23,24 @@ sorted, and chunks are compressed with zstd, which has no timestamps or randomne
 
 Speed: the file is laid out here, byte for byte as ``mcap.writer.Writer`` lays out the
 same records (the tests replay a log through that writer and compare), but without its
-per-message Python calls: message records and message indexes are packed with numpy,
-each message's JSON is one ``%`` formatting of a template, and each float of the arm's
-points is written once though the scene shows it twice. What remains is mostly
-``float.__repr__`` itself and zstd.
+per-message Python calls, and the messages are made without a Python call per message
+or per number: orjson writes all the floats of a block of samples in one call (about 20x
+faster than ``float.__repr__`` per float; the few it writes differently, magnitudes in
+[1e-10, 1e-4), are rewritten to ``float.__repr__``'s text, which the tests check over
+every binade), each sample's timestamp is written once for all its messages, and a
+block's records are one ``bytes.join`` of each channel's fixed JSON pieces and those
+texts, the list of pieces filled by slice assignment. Each float of the arm's points is
+written once though the scene shows it twice. Message records and message indexes are
+packed with numpy, the other records with struct (a channel's Schema and Channel
+records made once and reused). A 401-sample chained log takes about 1.1 ms and the
+301-sample arm's about 3.5 ms, half what one ``%`` formatting per message took; most of
+what remains is zstd, the join and orjson.
 
 Memory: the file is written as it is made, a block of samples (every channel's
 messages; the time bases merged by time) at a time, each chunk compressed into the one
 output buffer as soon as it is full; a log's peak is about its size plus one block and
-one chunk (the arm's largest log, 33 MiB, peaks at about 42 MiB where materialising
-every message took 500 MiB).
+one chunk (the tests' largest arm log, 40 MiB, peaks at about 50 MiB where
+materialising every message took 500 MiB).
 
 ``service/foxglove_schemas/SceneUpdate.json`` is the official schema of npm
 ``@foxglove/schemas`` 2.1.0 (``require("@foxglove/schemas/jsonschema").SceneUpdate``
@@ -43,10 +51,10 @@ MIT licence as shipped in the package's earlier releases.
 
 from __future__ import annotations
 
+import collections
 import functools
 import importlib.resources
 import io
-import itertools
 import json
 import re
 import struct
@@ -56,22 +64,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import orjson
 import zstandard
-from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import (
-    Attachment,
-    AttachmentIndex,
-    Channel,
-    ChunkIndex,
-    DataEnd,
-    Header,
-    Metadata,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
 from mcap.writer import MCAP0_MAGIC
 from numpy.typing import NDArray
 
@@ -121,16 +116,15 @@ _TOPIC = re.compile(r"(/[a-z][a-z0-9_]*)+")
 _FIELD = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _TIMESTAMP_FIELD = "timestamp"
 
-# Message templates are the json.dumps text of a message whose values are these
-# markers, with each marker's quoted form swapped for a printf conversion: %d for
-# integers, %r for floats (float.__repr__, the shortest text that round-trips and
-# exactly what json.dumps writes), %s for a float already written by float.__repr__
-# (one that appears twice in a message is formatted once). No other '%' can occur:
-# names are restricted above.
+# A channel's messages are the json.dumps text of a message whose values are these
+# markers, cut at each marker's quoted form into fixed pieces (bytes) between which
+# each message's own numbers go: its timestamp's sec and nsec (decimal integers), then
+# its floats, each written as float.__repr__ writes it (the shortest text that
+# round-trips, exactly what json.dumps writes; see _float_texts). No marker can occur
+# in the message otherwise: names are restricted above.
 _INT = "\x00int\x00"
 _FLOAT = "\x00float\x00"
-_FLOAT_TEXT = "\x00float text\x00"
-_MARKERS = {json.dumps(_INT): "%d", json.dumps(_FLOAT): "%r", json.dumps(_FLOAT_TEXT): "%s"}
+_MARKER = re.compile("|".join(re.escape(json.dumps(marker)) for marker in (_INT, _FLOAT)))
 
 _TIME_SCHEMA: dict[str, Any] = {
     "type": "object",
@@ -254,28 +248,23 @@ def write_plan_log(
 
 @dataclass(frozen=True)
 class _Channel:
-    """One channel to write: its topic, schema, and its messages as a printf template
-    (``timestamp`` sec and nsec first, then the floats) with one column of values per
-    float; with ``as_text_twice`` the template takes each column's ``float.__repr__``
-    text, all of them once and then all of them again."""
+    """One channel to write: its topic, schema, and its messages' text, the fixed
+    ``pieces`` of its JSON around each message's own numbers: ``timestamp`` sec and
+    nsec, then one float of ``columns`` per slot (``slots``: the column of each, in text
+    order; a column may fill several slots, written once)."""
 
     topic: str
     schema_name: str
     schema: bytes
-    template: str
+    pieces: tuple[bytes, ...]
+    """The text before sec, between sec and nsec, after nsec, then after each slot."""
     columns: Sequence[NDArray[np.float64]]
-    as_text_twice: bool = False
+    slots: tuple[int, ...]
 
-    def messages(self, secs: list[int], nsecs: list[int], start: int) -> list[bytes]:
-        """The JSON messages, encoded, of samples ``start`` to ``start + len(secs)``."""
-        stop = start + len(secs)
-        columns: list[list[float]] | list[list[str]]
-        columns = [column[start:stop].tolist() for column in self.columns]
-        if self.as_text_twice:
-            texts = [list(map(float.__repr__, column)) for column in columns]
-            columns = texts + texts
-        template = self.template
-        return [(template % row).encode() for row in zip(secs, nsecs, *columns, strict=True)]
+    @functools.cached_property
+    def fixed_size(self) -> int:
+        """Bytes of a message other than its numbers."""
+        return sum(map(len, self.pieces))
 
 
 @dataclass(frozen=True)
@@ -324,6 +313,21 @@ def _series_channel(
             raise ValueError(f"{where}: expected shape ({n},), got {array.shape}")
         _check_finite(array, where)
         columns.append(array)
+    name, schema, pieces = _series_layout(topic, tuple(fields))
+    return _Channel(
+        topic=topic,
+        schema_name=name,
+        schema=schema,
+        pieces=pieces,
+        columns=columns,
+        slots=tuple(range(len(columns))),
+    )
+
+
+@functools.lru_cache(maxsize=256)
+def _series_layout(topic: str, fields: tuple[str, ...]) -> tuple[str, bytes, tuple[bytes, ...]]:
+    """Schema name, schema and message pieces of a series channel (valid names): the
+    same for every log with these topic and fields, so made once."""
     name = "holoplan." + "".join(word.capitalize() for word in re.split(r"[/_]", topic) if word)
     schema = {
         "title": name,
@@ -335,12 +339,10 @@ def _series_channel(
         "required": [_TIMESTAMP_FIELD, *fields],
     }
     message = {_TIMESTAMP_FIELD: {"sec": _INT, "nsec": _INT}, **dict.fromkeys(fields, _FLOAT)}
-    return _Channel(
-        topic=topic,
-        schema_name=name,
-        schema=_canonical_json(schema, argument, sort_keys=False).encode(),
-        template=_template(message),
-        columns=columns,
+    return (
+        name,
+        _canonical_json(schema, "schema", sort_keys=False).encode(),
+        _pieces(message, len(fields)),
     )
 
 
@@ -352,7 +354,36 @@ def _scene_channel(
         raise ValueError(f"arm_points: expected shape ({n}, K, 2) with K >= 1, got {points.shape}")
     _check_finite(points, "arm_points")
     k = points.shape[1]
-    position = {"x": _FLOAT_TEXT, "y": _FLOAT_TEXT, "z": 0.0}
+    drawn = tuple(_outline_points(outline, j) for j, outline in enumerate(outlines))
+    # Each sample's (x, y) pairs, flattened, written once and used twice: for the
+    # spheres, then for the line.
+    flat = points.reshape(n, 2 * k)
+    return _Channel(
+        topic=SCENE_TOPIC,
+        schema_name=SCENE_SCHEMA_NAME,
+        schema=_scene_update_schema(),
+        pieces=_scene_pieces(k, drawn),
+        columns=[flat[:, j] for j in range(2 * k)],
+        slots=(*range(2 * k), *range(2 * k)),
+    )
+
+
+def _outline_points(outline: NDArray[np.float64], k: int) -> bytes:
+    """A valid outline's points, (x, y) after (x, y), as float64 bytes: a cache key that
+    tells -0.0 from 0.0 (which json writes differently)."""
+    points = np.asarray(outline, dtype=np.float64)
+    if points.ndim != 2 or points.shape[0] < 3 or points.shape[1] != 2:
+        raise ValueError(f"outlines[{k}]: expected shape (M, 2) with M >= 3")
+    _check_finite(points, f"outlines[{k}]")
+    return points.tobytes()
+
+
+@functools.lru_cache(maxsize=64)
+def _scene_pieces(k: int, outlines: tuple[bytes, ...]) -> tuple[bytes, ...]:
+    """The message pieces of ``/scene`` for an arm of ``k`` points among these outlines
+    (``_outline_points``): the same for every log of such an arm among such obstacles,
+    so made once."""
+    position = {"x": _FLOAT, "y": _FLOAT, "z": 0.0}
     line = {
         "type": 0,  # LINE_STRIP
         "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": IDENTITY_ORIENTATION},
@@ -386,48 +417,34 @@ def _scene_channel(
     }
     entities = [entity]
     if outlines:
-        entities.append(_outline_entity(outlines))
+        points = [np.frombuffer(outline, dtype=np.float64).reshape(-1, 2) for outline in outlines]
+        entities.append(_outline_entity([p.tolist() for p in points]))
     message = {"deletions": [], "entities": entities}
-    # Each sample's (x, y) pairs, flattened, written once and used twice: for the
-    # spheres, then for the line.
-    flat = points.reshape(n, 2 * k)
-    return _Channel(
-        topic=SCENE_TOPIC,
-        schema_name=SCENE_SCHEMA_NAME,
-        schema=_scene_update_schema(),
-        template=_template(message),
-        columns=[flat[:, j] for j in range(2 * k)],
-        as_text_twice=True,
-    )
+    return _pieces(message, 4 * k)
 
 
-def _outline_entity(outlines: Sequence[NDArray[np.float64]]) -> dict[str, Any]:
+def _outline_entity(outlines: Sequence[list[list[float]]]) -> dict[str, Any]:
     """Entity ``obstacles``: one LINE_LOOP per outline, the same in every message.
 
-    Its timestamp is fixed at 0: the entity does not move, and the template's markers
+    Its timestamp is fixed at 0: the entity does not move, and the message's markers
     (the arm's values) must stay in the arm entity.
     """
-    lines = []
-    for k, outline in enumerate(outlines):
-        points = np.asarray(outline, dtype=np.float64)
-        if points.ndim != 2 or points.shape[0] < 3 or points.shape[1] != 2:
-            raise ValueError(f"outlines[{k}]: expected shape (M, 2) with M >= 3")
-        _check_finite(points, f"outlines[{k}]")
-        lines.append(
-            {
-                "type": 1,  # LINE_LOOP
-                "pose": {
-                    "position": {"x": 0.0, "y": 0.0, "z": 0.0},
-                    "orientation": IDENTITY_ORIENTATION,
-                },
-                "thickness": LINE_THICKNESS,
-                "scale_invariant": False,
-                "points": [{"x": x, "y": y, "z": 0.0} for x, y in points.tolist()],
-                "color": OBSTACLE_COLOR,
-                "colors": [],
-                "indices": [],
-            }
-        )
+    lines = [
+        {
+            "type": 1,  # LINE_LOOP
+            "pose": {
+                "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "orientation": IDENTITY_ORIENTATION,
+            },
+            "thickness": LINE_THICKNESS,
+            "scale_invariant": False,
+            "points": [{"x": x, "y": y, "z": 0.0} for x, y in points],
+            "color": OBSTACLE_COLOR,
+            "colors": [],
+            "indices": [],
+        }
+        for points in outlines
+    ]
     return {
         "timestamp": {"sec": 0, "nsec": 0},
         "frame_id": SCENE_FRAME_ID,
@@ -453,11 +470,15 @@ def _scene_update_schema() -> bytes:
     return resource.read_bytes()
 
 
-def _template(message: Mapping[str, Any]) -> str:
+def _pieces(message: Mapping[str, Any], floats: int) -> tuple[bytes, ...]:
+    """The JSON text of ``message`` cut at its markers: its sec and nsec, then ``floats``
+    floats."""
     text = _canonical_json(message, "message", sort_keys=False)
-    for marker, conversion in _MARKERS.items():
-        text = text.replace(marker, conversion)
-    return text
+    markers = _MARKER.findall(text)
+    assert markers == [json.dumps(_INT)] * 2 + [json.dumps(_FLOAT)] * floats, markers
+    pieces = tuple(piece.encode() for piece in _MARKER.split(text))
+    assert pieces[1] == _NSEC_PIECE, pieces[1]
+    return pieces
 
 
 def _canonical_json(value: Any, where: str, *, sort_keys: bool = True) -> str:
@@ -475,7 +496,7 @@ def _metadata(metadata: Mapping[str, str]) -> dict[str, str]:
 
 
 def _check_finite(array: NDArray[np.float64], where: str) -> None:
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"{where}: NaN or infinite values cannot be written as JSON")
 
 
@@ -490,7 +511,7 @@ def _check_finite(array: NDArray[np.float64], where: str) -> None:
 # indexes, summary offsets), footer and magic. The per-message work, most of the time
 # of a log with thousands of messages, is done in numpy instead of one Python call per
 # field: message records and message indexes are packed as structured arrays. The rare
-# records are encoded by ``mcap.records``.
+# records are packed with struct as ``mcap.records`` writes them.
 #
 # Memory: the messages are made BLOCK_SAMPLES samples at a time (every channel's), cut
 # into the chunks they fill, and dropped once those chunks are compressed into the
@@ -505,9 +526,10 @@ def _check_finite(array: NDArray[np.float64], where: str) -> None:
 
 BLOCK_SAMPLES = 512
 """Samples whose messages (every channel's) are made at a time, counted over all time
-bases: ~1.4 MB of records for the arm. The 100,001-sample arm log peaks (tracemalloc)
-8.6 MiB above its own 33 MiB with it, 7.5 MiB with 128 and 15.8 MiB with 4096, in the
-same time."""
+bases: ~1.4 MB of records for the arm. The tests' 100,001-sample arm log (random
+values, 40 MiB) peaks (tracemalloc) 10 MiB above its own size with it, 5 MiB with 128
+(and takes 15% longer) and 56 MiB with 4096 (no faster): a block's texts and the list of
+its pieces live until its records are joined."""
 
 _MESSAGE_HEADER = np.dtype(
     [
@@ -520,7 +542,9 @@ _MESSAGE_HEADER = np.dtype(
     ]
 )
 """A Message record up to its data: opcode, record length, then the message fields."""
-_MESSAGE_FIELDS_SIZE = _MESSAGE_HEADER.itemsize - 9
+_RECORD_START_SIZE = 1 + 8
+"""Bytes of a record before its fields: opcode, then the fields' length."""
+_MESSAGE_FIELDS_SIZE = _MESSAGE_HEADER.itemsize - _RECORD_START_SIZE
 """Bytes of a Message record's fields before its data (channel id to publish time)."""
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 """One entry of a MessageIndex record: a message's log time and offset in its chunk."""
@@ -531,6 +555,25 @@ _CHUNK_START = struct.Struct(f"<BQQQQII{len(COMPRESSION_NAME)}sQ")
 uncompressed size and CRC, the compression's name (length-prefixed), records' bytes."""
 _CHUNK_FIELDS_SIZE = _CHUNK_START.size - 9
 """Bytes of a Chunk record's fields before its compressed records."""
+_RECORD_START = struct.Struct("<BQ")
+"""A record up to its fields: opcode, fields' length."""
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_ATTACHMENT_INDEX_TIMES = struct.Struct("<QQQQQ")
+"""An AttachmentIndex up to its names: offset, length, log and create times, data size."""
+_CHANNEL_COUNT = struct.Struct("<HQ")
+"""An entry of the Statistics' channel message counts: channel id, messages."""
+_STATISTICS_FIELDS = struct.Struct("<QHIIIIQQI")
+"""Statistics up to its channel message counts: messages, schemas, channels,
+attachments, metadata, chunks, start and end times, the counts' length."""
+_MESSAGE_INDEX_OFFSET = struct.Struct("<HQ")
+"""An entry of a ChunkIndex's message index offsets: channel id, offset."""
+_CHUNK_INDEX_START = struct.Struct("<QQQQI")
+"""A ChunkIndex up to its message index offsets: start and end times, chunk offset and
+length, the offsets' length."""
+_SUMMARY_OFFSET_FIELDS = struct.Struct("<BQQ")
+"""A SummaryOffset's fields: group opcode, start and length."""
 _FOOTER_START = struct.Struct("<BQQQ")
 """A Footer record up to its CRC, which covers these bytes too."""
 _FOOTER_FIELDS_SIZE = 8 + 8 + 4
@@ -548,56 +591,39 @@ def _encode(
 
     Channels are numbered from 1 (each with its own schema, of the same id) source by
     source. The message of a source's channel at its sample ``i`` is the channel's
-    ``messages``'s, logged and published at the source's ``log_times[i]`` ns with
-    sequence number ``i``. Samples are merged by log time, ties in source order, each
-    sample's messages in channel order.
+    message at sample ``i``, logged and published at the source's ``log_times[i]`` ns
+    with sequence number ``i``. Samples are merged by log time, ties in source order,
+    each sample's messages in channel order.
     """
     out = _Output()
     out.add(MCAP_MAGIC)
-    out.add(_record(Header(profile="", library=LIBRARY)))
-    attachment = _record(
-        Attachment(
-            create_time=0,
-            log_time=0,
-            name=REQUEST_ATTACHMENT,
-            media_type=REQUEST_MEDIA_TYPE,
-            data=request,
-        )
+    out.add(_HEADER_RECORD)
+    names = _string(REQUEST_ATTACHMENT) + _string(REQUEST_MEDIA_TYPE)
+    # Log and create times 0, the name and media type, the data; then the CRC of those.
+    fields = _U64.pack(0) * 2 + names + _U64.pack(len(request)) + request
+    attachment = _record(Opcode.ATTACHMENT, fields, _U32.pack(zlib.crc32(fields)))
+    attachment_offset = out.add(attachment)
+    attachment_index = _record(
+        Opcode.ATTACHMENT_INDEX,
+        _ATTACHMENT_INDEX_TIMES.pack(attachment_offset, len(attachment), 0, 0, len(request)),
+        names,
     )
-    attachment_index = AttachmentIndex(
-        offset=out.add(attachment),
-        length=len(attachment),
-        create_time=0,
-        log_time=0,
-        data_size=len(request),
-        name=REQUEST_ATTACHMENT,
-        media_type=REQUEST_MEDIA_TYPE,
+    metadata_record = _record(Opcode.METADATA, _string(METADATA_NAME), _string_map(metadata))
+    metadata_index = _record(
+        Opcode.METADATA_INDEX,
+        _U64.pack(out.add(metadata_record)),
+        _U64.pack(len(metadata_record)),
+        _string(METADATA_NAME),
     )
-    metadata_record = _record(Metadata(name=METADATA_NAME, metadata=metadata))
-    metadata_index = MetadataIndex(
-        offset=out.add(metadata_record), length=len(metadata_record), name=METADATA_NAME
-    )
-    schemas, channel_records = [], []
-    definitions = bytearray()
     channels = [channel for source in sources for channel in source.channels]
-    for number, channel in enumerate(channels, start=1):
-        schemas.append(
-            Schema(
-                id=number, name=channel.schema_name, encoding=SCHEMA_ENCODING, data=channel.schema
-            )
-        )
-        channel_records.append(
-            Channel(
-                id=number,
-                topic=channel.topic,
-                message_encoding=MESSAGE_ENCODING,
-                schema_id=number,
-                metadata={},
-            )
-        )
-        definitions += _record(schemas[-1]) + _record(channel_records[-1])
+    definitions = [
+        _definitions(number, channel.schema_name, channel.schema, channel.topic)
+        for number, channel in enumerate(channels, start=1)
+    ]
+    schemas = b"".join(schema for schema, _ in definitions)
+    channel_records = b"".join(channel for _, channel in definitions)
 
-    chunks = _Chunks(out, bytes(definitions), deadline)
+    chunks = _Chunks(out, b"".join(map(b"".join, definitions)), deadline)
     first_ids = np.cumsum([1] + [len(source.channels) for source in sources])
     counts: dict[int, int] = {}
     written = [
@@ -614,54 +640,56 @@ def _encode(
             _Block([(*written[s], start, stop) for s, (start, stop) in enumerate(parts)], order)
         )
     chunks.finish()
-    out.add(_record(DataEnd(data_section_crc=out.crc)))
+    out.add(_record(Opcode.DATA_END, _U32.pack(out.crc)))
 
     if chunks.indexes:
-        start_time = min(index.message_start_time for index in chunks.indexes)
-        end_time = max(index.message_end_time for index in chunks.indexes)
+        start_time, end_time = chunks.start_time, chunks.end_time
     else:  # no channel: the main time base's span, as for a log of messages
         start_time = int(sources[0].log_times.min())
         end_time = int(sources[0].log_times.max())
-    statistics = Statistics(
-        message_count=sum(counts.values()),
-        schema_count=len(schemas),
-        channel_count=len(channel_records),
-        attachment_count=1,
-        metadata_count=1,
-        chunk_count=len(chunks.indexes),
-        message_start_time=start_time,
-        message_end_time=end_time,
-        # In the order of each channel's first message, as mcap's writer counts them.
-        channel_message_counts={number: counts[number] for number in chunks.seen},
+    # In the order of each channel's first message, as mcap's writer counts them.
+    channel_counts = b"".join(_CHANNEL_COUNT.pack(number, counts[number]) for number in chunks.seen)
+    statistics = _record(
+        Opcode.STATISTICS,
+        _STATISTICS_FIELDS.pack(
+            sum(counts.values()),
+            len(channels),  # schemas
+            len(channels),
+            1,  # attachments
+            1,  # metadata
+            len(chunks.indexes),
+            start_time,
+            end_time,
+            len(channel_counts),
+        ),
+        channel_counts,
     )
     summary_start = out.offset
     summary = bytearray()
-    offsets: list[SummaryOffset] = []
-    for opcode, records in (
+    offsets: list[bytes] = []
+    for opcode, group in (
         (Opcode.SCHEMA, schemas),
         (Opcode.CHANNEL, channel_records),
-        (Opcode.STATISTICS, [statistics]),
-        (Opcode.CHUNK_INDEX, chunks.indexes),
-        (Opcode.ATTACHMENT_INDEX, [attachment_index]),
-        (Opcode.METADATA_INDEX, [metadata_index]),
+        (Opcode.STATISTICS, statistics),
+        (Opcode.CHUNK_INDEX, b"".join(chunks.indexes)),
+        (Opcode.ATTACHMENT_INDEX, attachment_index),
+        (Opcode.METADATA_INDEX, metadata_index),
     ):
-        group = b"".join(_record(record) for record in records)
         offsets.append(
-            SummaryOffset(
-                group_opcode=opcode,
-                group_start=summary_start + len(summary),
-                group_length=len(group),
+            _record(
+                Opcode.SUMMARY_OFFSET,
+                _SUMMARY_OFFSET_FIELDS.pack(opcode, summary_start + len(summary), len(group)),
             )
         )
         summary += group
     summary_offset_start = summary_start + len(summary)
-    summary += b"".join(_record(offset) for offset in offsets)
+    summary += b"".join(offsets)
     footer_start = _FOOTER_START.pack(
         Opcode.FOOTER, _FOOTER_FIELDS_SIZE, summary_start, summary_offset_start
     )
     summary_crc = zlib.crc32(footer_start, zlib.crc32(summary))
     out.add(summary)
-    out.add(footer_start + struct.pack("<I", summary_crc))
+    out.add(footer_start + _U32.pack(summary_crc))
     out.add(MCAP_MAGIC)
     return out.getvalue()
 
@@ -738,34 +766,18 @@ class _Block:
 
     ``parts`` holds, for each time base, its source, its first channel's id and the
     range ``(start, stop)`` of its samples in the block; ``order`` says which part each
-    sample of the block is from (None: all from one). Offsets (``starts``, ``ends``) are
-    in bytes from the block's first record, as if its records were written back to back.
+    sample of the block is from (None: all from one). ``data`` is the records back to
+    back; offsets (``starts``, ``ends``) are in bytes from its start.
     """
 
     def __init__(
         self, parts: Sequence[tuple[_Source, int, int, int]], order: NDArray[np.intp] | None
     ) -> None:
-        data: list[bytes] = []
-        ids, sequences, log_times = [], [], []
-        for source, first_id, start, stop in parts:
-            times = source.log_times[start:stop]
-            samples = times.size
-            n_channels = len(source.channels)
-            secs: list[int] = (times // NS_PER_S).tolist()
-            nsecs: list[int] = (times % NS_PER_S).tolist()
-            payloads = [channel.messages(secs, nsecs, start) for channel in source.channels]
-            data += itertools.chain.from_iterable(zip(*payloads, strict=True))
-            del payloads
-            ids.append(
-                np.tile(np.arange(first_id, first_id + n_channels, dtype=np.uint16), samples)
-            )
-            sequences.append(np.repeat(np.arange(start, stop, dtype=np.uint32), n_channels))
-            log_times.append(np.repeat(times, n_channels))
-        self.count = len(data)
-        header = np.empty(self.count, dtype=_MESSAGE_HEADER)
-        header["channel_id"] = np.concatenate(ids)
-        header["sequence"] = np.concatenate(sequences)
-        header["log_time"] = np.concatenate(log_times)
+        made = [_records(*part) for part in parts]
+        data = b"".join(records for records, _ in made)
+        header = np.concatenate([headers for _, headers in made])
+        self.count = header.size
+        record_sizes = header["length"] + np.uint64(_RECORD_START_SIZE)
         if order is not None:
             # Message m of the block is message permutation[m] of the parts, back to back.
             widths = np.array([len(source.channels) for source, *_ in parts], dtype=np.intp)
@@ -779,26 +791,148 @@ class _Block:
             ends = np.cumsum(counts)
             permutation = np.repeat(firsts[order] + ranks * counts - (ends - counts), counts)
             permutation += np.arange(self.count)
-            data = [data[m] for m in permutation.tolist()]
+            stops = np.cumsum(record_sizes, dtype=np.uint64)
+            begins = (stops - record_sizes)[permutation].tolist()
+            data = b"".join(
+                [data[a:b] for a, b in zip(begins, stops[permutation].tolist(), strict=True)]
+            )
             header = header[permutation]
+            record_sizes = record_sizes[permutation]
         self.data = data
-        sizes = np.fromiter(map(len, self.data), dtype=np.uint64, count=self.count)
-        header["opcode"] = Opcode.MESSAGE
-        header["length"] = sizes + _MESSAGE_FIELDS_SIZE
-        header["publish_time"] = header["log_time"]
         self.header = header
-        record_sizes = sizes + np.uint64(_MESSAGE_HEADER.itemsize)
         self.ends: NDArray[np.uint64] = np.cumsum(record_sizes, dtype=np.uint64)
         self.starts: NDArray[np.uint64] = self.ends - record_sizes
 
     def records(self, start: int, stop: int) -> bytes:
         """Records ``start:stop``, concatenated."""
-        size = _MESSAGE_HEADER.itemsize
-        headers = self.header[start:stop].tobytes()
-        parts: list[bytes] = [b""] * (2 * (stop - start))
-        parts[0::2] = [headers[i : i + size] for i in range(0, len(headers), size)]
-        parts[1::2] = self.data[start:stop]
-        return b"".join(parts)
+        return self.data[int(self.starts[start]) : int(self.ends[stop - 1])]
+
+
+def _records(
+    source: _Source, first_id: int, start: int, stop: int
+) -> tuple[bytes, NDArray[np.void]]:
+    """The message records of samples ``start:stop`` of ``source``, back to back, sample
+    by sample, each sample's in channel order (ids from ``first_id``); and their headers.
+
+    Every number is written once, all of a kind in one call (a sample's timestamp once
+    for all its messages), and the records are joined once: the list of their pieces
+    is one sample's layout repeated, each varying piece filled in for all samples at
+    once by slice assignment (a record's header with its message's opening, its
+    timestamp, each float).
+    """
+    channels = source.channels
+    times = source.log_times[start:stop]
+    n = times.size
+    width = len(channels)
+    header = np.empty(n * width, dtype=_MESSAGE_HEADER)
+    if n == 0:
+        return b"", header
+    stamps = _stamp_texts(times)
+    stamp_sizes = _sizes(stamps) - np.uint64(len(_NSEC_PIECE))
+    values = np.array([column[start:stop] for channel in channels for column in channel.columns])
+    texts, text_sizes = _float_texts(values)
+    text_sizes = text_sizes.reshape(-1, n)
+    layout: list[bytes | None] = []
+    """One sample's records: None where they differ by sample, filled in below."""
+    fills: list[tuple[int, list[bytes]]] = []
+    openings: list[int] = []
+    sizes = np.empty((n, width), dtype=np.uint64)
+    first = 0
+    for c, channel in enumerate(channels):
+        openings.append(len(layout))
+        fills.append((len(layout) + 1, stamps))
+        layout += [None, None, channel.pieces[2]]
+        for slot, piece in zip(channel.slots, channel.pieces[3:], strict=True):
+            column = first + slot
+            fills.append((len(layout), texts[column * n : (column + 1) * n]))
+            layout += [None, piece]
+        rows = first + np.array(channel.slots, dtype=np.intp)
+        sizes[:, c] = channel.fixed_size + stamp_sizes + text_sizes[rows].sum(axis=0)
+        first += len(channel.columns)
+    header["opcode"] = Opcode.MESSAGE
+    header["length"] = sizes.ravel() + np.uint64(_MESSAGE_FIELDS_SIZE)
+    header["channel_id"] = np.tile(np.arange(first_id, first_id + width, dtype=np.uint16), n)
+    header["sequence"] = np.repeat(np.arange(start, stop, dtype=np.uint32), width)
+    header["log_time"] = np.repeat(times, width)
+    header["publish_time"] = header["log_time"]
+    header_bytes = header.view(np.uint8).reshape(n, width, _MESSAGE_HEADER.itemsize)
+    for c, channel in enumerate(channels):
+        opening = np.frombuffer(channel.pieces[0], dtype=np.uint8)
+        joined = np.empty((n, _MESSAGE_HEADER.itemsize + opening.size), dtype=np.uint8)
+        joined[:, : _MESSAGE_HEADER.itemsize] = header_bytes[:, c]
+        joined[:, _MESSAGE_HEADER.itemsize :] = opening
+        fills.append((openings[c], joined.view(f"V{joined.shape[1]}").ravel().tolist()))
+    stride = len(layout)
+    pieces = layout * n
+    for position, texts_of_samples in fills:
+        pieces[position::stride] = texts_of_samples
+    return b"".join(pieces), header  # type: ignore[arg-type]
+
+
+_NSEC_PIECE = b',"nsec":'
+"""The text between a message's ``timestamp.sec`` and ``nsec`` (every channel's)."""
+
+
+def _stamp_texts(times: NDArray[np.uint64]) -> list[bytes]:
+    """The text from ``timestamp.sec`` to ``nsec`` of messages at ``times`` ns (not
+    empty): ``sec,"nsec":nsec``."""
+    stamps = np.stack([times // NS_PER_S, times % NS_PER_S], axis=1)
+    text = orjson.dumps(stamps, option=orjson.OPT_SERIALIZE_NUMPY)[2:-2]  # a],[b],[...
+    return text.replace(b"],[", b" ").replace(b",", _NSEC_PIECE).split(b" ")
+
+
+# orjson writes each float64 with float.__repr__'s digits (both give the shortest text
+# that round-trips, the nearest such when there are several) and layout, except in
+# 1e-9 <= |x| < 1e-4: it writes 1e-05 <= |x| < 1e-04 positionally (0.000012 where
+# Python writes 1.2e-05), and a one-digit exponent without its leading zero (1e-7 where
+# Python writes 1e-07). These rewrite those forms, in a text of such values only, as
+# Python writes them; the tests hold the result to float.__repr__ over every binade.
+_REWRITTEN = (1e-10, 1e-4)
+"""Magnitudes whose orjson text is rewritten: the above with a margin below (where
+orjson's exponents have two digits, like Python's)."""
+_ORJSON_SHORT_EXPONENT = re.compile(rb"e-([0-9])(?![0-9])")
+_ORJSON_POSITIONAL = re.compile(rb"0\.0000([1-9])([0-9]+)")
+_ORJSON_POSITIONAL_DIGIT = re.compile(rb"0\.0000([1-9])(?![0-9])")
+
+
+def _float_texts(values: NDArray[np.float64]) -> tuple[list[bytes], NDArray[np.uint64]]:
+    """``float.__repr__`` of each of ``values`` (C order, not empty), ASCII, and the
+    length of each.
+
+    orjson writes the whole array in one call, about 20x faster than one
+    ``float.__repr__`` call per value; the few values it writes otherwise are then
+    rewritten together.
+    """
+    flat = np.ascontiguousarray(values, dtype=np.float64).ravel()
+    text = orjson.dumps(flat, option=orjson.OPT_SERIALIZE_NUMPY)
+    # The texts end at the commas and at the closing bracket; the first starts at 1.
+    ends = np.flatnonzero(np.frombuffer(text, dtype=np.uint8) == _COMMA).astype(np.uint64)
+    sizes = np.empty(flat.size, dtype=np.uint64)
+    sizes[:-1] = ends
+    sizes[-1] = len(text) - 1
+    sizes[1:] -= ends + np.uint64(1)
+    sizes[0] -= 1
+    texts = text[1:-1].split(b",")
+    magnitudes = np.abs(flat)
+    low, high = _REWRITTEN
+    odd = np.flatnonzero((magnitudes >= low) & (magnitudes < high))
+    if odd.size:
+        where = odd.tolist()
+        rewritten = b",".join([texts[i] for i in where])
+        rewritten = _ORJSON_SHORT_EXPONENT.sub(rb"e-0\1", rewritten)
+        rewritten = _ORJSON_POSITIONAL.sub(rb"\1.\2e-05", rewritten)
+        rewritten = _ORJSON_POSITIONAL_DIGIT.sub(rb"\1e-05", rewritten)
+        fixed = rewritten.split(b",")
+        collections.deque(map(texts.__setitem__, where, fixed), maxlen=0)
+        sizes[odd] = _sizes(fixed)
+    return texts, sizes
+
+
+_COMMA = ord(",")
+
+
+def _sizes(texts: list[bytes]) -> NDArray[np.uint64]:
+    return np.fromiter(map(len, texts), dtype=np.uint64, count=len(texts))
 
 
 class _Chunks:
@@ -820,8 +954,11 @@ class _Chunks:
         self._ids: list[NDArray[np.uint16]] = []
         self._offsets: list[NDArray[np.uint64]] = []
         """Log times, channel ids and offsets in the chunk of its messages so far."""
-        self.indexes: list[ChunkIndex] = []
-        """The index of each chunk written."""
+        self.indexes: list[bytes] = []
+        """The ChunkIndex record of each chunk written."""
+        self.start_time = 2**64
+        self.end_time = 0
+        """The earliest and latest log time of the messages written, ns."""
         self.seen: dict[int, None] = {}
         """The ids of the channels with a message written, in the order of their first."""
 
@@ -894,23 +1031,70 @@ class _Chunks:
                 )
                 + body
             )
+        self.start_time = min(self.start_time, start_time)
+        self.end_time = max(self.end_time, end_time)
+        offsets_of_indexes = b"".join(
+            _MESSAGE_INDEX_OFFSET.pack(channel_id, offset)
+            for channel_id, offset in index_offsets.items()
+        )
         self.indexes.append(
-            ChunkIndex(
-                message_start_time=start_time,
-                message_end_time=end_time,
-                chunk_start_offset=chunk_start,
-                chunk_length=chunk_length,
-                message_index_offsets=index_offsets,
-                message_index_length=out.offset - index_start,
-                compression=COMPRESSION_NAME,
-                compressed_size=len(compressed),
-                uncompressed_size=len(records),
+            _record(
+                Opcode.CHUNK_INDEX,
+                _CHUNK_INDEX_START.pack(
+                    start_time,
+                    end_time,
+                    chunk_start,
+                    chunk_length,
+                    len(offsets_of_indexes),
+                ),
+                offsets_of_indexes,
+                _U64.pack(out.offset - index_start),
+                _string(COMPRESSION_NAME),
+                _U64.pack(len(compressed)),
+                _U64.pack(len(records)),
             )
         )
 
 
-def _record(record: Any) -> bytes:
-    """The bytes of one ``mcap.records`` record."""
-    builder = RecordBuilder()
-    record.write(builder)
-    return bytes(builder.end())  # type: ignore[no-untyped-call]
+def _record(opcode: int, *fields: bytes) -> bytes:
+    """A record: its opcode, its fields' length, its fields."""
+    body = b"".join(fields)
+    return _RECORD_START.pack(opcode, len(body)) + body
+
+
+def _string(value: str) -> bytes:
+    """An MCAP string: its UTF-8 length, then its UTF-8 bytes."""
+    data = value.encode()
+    return _U32.pack(len(data)) + data
+
+
+def _string_map(mapping: Mapping[str, str]) -> bytes:
+    """An MCAP map of strings to strings: its entries' length, then key, value, ..."""
+    body = b"".join([_string(key) + _string(value) for key, value in mapping.items()])
+    return _U32.pack(len(body)) + body
+
+
+@functools.lru_cache(maxsize=256)
+def _definitions(number: int, name: str, schema: bytes, topic: str) -> tuple[bytes, bytes]:
+    """The Schema and Channel records of channel ``number`` (its schema's id too): the
+    same in the first chunk and in the summary, and for every log of such channels."""
+    schema_record = _record(
+        Opcode.SCHEMA,
+        _U16.pack(number),
+        _string(name),
+        _string(SCHEMA_ENCODING),
+        _U32.pack(len(schema)),
+        schema,
+    )
+    channel_record = _record(
+        Opcode.CHANNEL,
+        _U16.pack(number) * 2,  # channel id, schema id
+        _string(topic),
+        _string(MESSAGE_ENCODING),
+        _string_map({}),
+    )
+    return schema_record, channel_record
+
+
+_HEADER_RECORD = _record(Opcode.HEADER, _string(""), _string(LIBRARY))
+"""The file's Header record: no profile, library LIBRARY."""
