@@ -11,7 +11,8 @@ Layout, sharded by the first two hex characters of the plan id::
     root/ab/<id>.manifest.json      sha256 and size of each artefact: the commit marker
 
 A put writes every file of the plan to a temp file in its shard
-(``.<id>.<kind>.<random>.tmp``), then flushes their data (``fdatasync``), then, holding
+(``.<id>.<kind>.<random>.tmp``), then flushes their data (``fdatasync``, the three at
+once: two on a small pool of sync threads, one in the caller), then, holding
 the lock, ``os.replace``s them into place, manifest last, and then fsyncs the shard
 directory once. A plan without a valid manifest does not exist for readers, and a reader
 never sees a partial file. Readers take no lock; they verify every artefact against the
@@ -100,6 +101,7 @@ import time
 import zlib
 from collections import OrderedDict
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -356,6 +358,31 @@ def _sync_data(fd: int) -> None:
         os.fdatasync(fd)
     else:  # pragma: no cover - macOS has no fdatasync
         os.fsync(fd)
+
+
+SYNC_THREADS = 16
+"""Threads that run a put's data syncs beside its own (a sync waits on the disk, not
+the CPU, and releases the GIL)."""
+_SYNC_POOL = ThreadPoolExecutor(max_workers=SYNC_THREADS, thread_name_prefix="holoplan-sync")
+
+
+def _sync_all(fds: list[int]) -> None:
+    """``fdatasync`` every fd, concurrently; returns when all are durable, raising the
+    first failure (after every sync has finished)."""
+    pending = [_SYNC_POOL.submit(_sync_data, fd) for fd in fds[:-1]]
+    error: BaseException | None = None
+    try:
+        if fds:
+            _sync_data(fds[-1])
+    except BaseException as exc:
+        error = exc
+    for future in pending:
+        try:
+            future.result()
+        except BaseException as exc:
+            error = error or exc
+    if error is not None:
+        raise error
 
 
 def _fsync_dir(path: Path) -> None:
@@ -682,10 +709,10 @@ class PlanStore:
             try:
                 for suffix, data in contents.items():
                     fds[suffix] = self._write_temp(shard, plan_id, suffix, data, temps)
-                # All the data is written before the first sync, so the file system
-                # can flush the three files together.
-                for fd in fds.values():
-                    _sync_data(fd)
+                # All the data is written before the first sync, and the syncs run at
+                # once (all but the last on the sync pool), so the file system can flush
+                # the three files together.
+                _sync_all(list(fds.values()))
             finally:
                 for fd in fds.values():
                     os.close(fd)
