@@ -431,7 +431,16 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             )
             + "The chained plan is built on Python floats (the closed form of each "
             "period's end, one frozen Segment per period, the argument checks): what remains "
-            "is interpreter time, a few hundred ns per step, not arithmetic."
+            "is interpreter time, a few hundred ns per step, not arithmetic. What would close "
+            "it: a plan held as arrays built by one compiled call, its Python objects made "
+            "only when asked for (a frozen dataclass alone costs ~0.75 µs)"
+            + (
+                "; for the arm, a reachability check certified between coarse grid points "
+                "(a bound on how fast joint 3's distance from the base can change) instead "
+                "of the q1 track's 4,097 points."
+                if case.is_arm
+                else "."
+            )
         )
         out[target_id] = prof
     for target_id in ("validated_chained", "validated_arm"):
@@ -506,7 +515,12 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             "store's fdatasyncs (above), plus the ASGI stack, the pool's hand-off and the "
             "loopback. Server CPU per request under load (lowest over "
             f"concurrency): {cpu_text}; a plan costs that many /healthz requests of work, "
-            "which bounds the throughput share whatever the worker count."
+            "which bounds the throughput share whatever the worker count. What would close "
+            "it: writing the MCAP log on its first GET instead of in every POST (as the "
+            "figures are; the log is a pure function of the request, so it needs the request "
+            "stored beside the response), and a plan record of one file (one data sync "
+            "instead of three); beyond that the h11/ASGI stack's own per-request cost, which "
+            "/healthz pays too."
         )
         out["route"] = prof
     if "select" in missed:

@@ -391,20 +391,28 @@ def dop853_pieces(fun: Callable[..., int]) -> Callable[..., int]:
                     for i in range(n):
                         k_ext[0, i] = f[i]
                     for s in range(1, _N_STAGES):
+                        # Sums over stages j (ascending) for all components at once:
+                        # the inner loop runs along a row, so it vectorises.
                         for i in range(n):
-                            acc = 0.0
-                            for j in range(s):
-                                acc += k_ext[j, i] * a_main[s, j]
-                            y_stage[i] = y[i] + acc * h
+                            y_stage[i] = 0.0
+                        for j in range(s):
+                            a = a_main[s, j]
+                            for i in range(n):
+                                y_stage[i] += k_ext[j, i] * a
+                        for i in range(n):
+                            y_stage[i] = y[i] + y_stage[i] * h
                         code = fun(p, t + c_main[s] * h, y_stage, k_ext[s], args)
                         if code != 0:
                             work[_FAIL_T] = t + c_main[s] * h
                             return RHS_FAILED + code
                     for i in range(n):
-                        acc = 0.0
-                        for j in range(_N_STAGES):
-                            acc += k_ext[j, i] * b_main[j]
-                        y_new[i] = y[i] + h * acc
+                        y_new[i] = 0.0
+                    for j in range(_N_STAGES):
+                        b = b_main[j]
+                        for i in range(n):
+                            y_new[i] += k_ext[j, i] * b
+                    for i in range(n):
+                        y_new[i] = y[i] + h * y_new[i]
                     code = fun(p, t + h, y_new, k_ext[_N_STAGES], args)
                     counters[_NFEV] += _N_STAGES
                     spent += _N_STAGES
@@ -412,14 +420,18 @@ def dop853_pieces(fun: Callable[..., int]) -> Callable[..., int]:
                         work[_FAIL_T] = t + h
                         return RHS_FAILED + code
                     for i in range(n):
+                        err[i] = 0.0
+                        err3[i] = 0.0
+                    for j in range(_N_STAGES + 1):
+                        w5 = e5_weights[j]
+                        w3 = e3_weights[j]
+                        for i in range(n):
+                            err[i] += k_ext[j, i] * w5
+                            err3[i] += k_ext[j, i] * w3
+                    for i in range(n):
                         scale[i] = atol + max(abs(y[i]), abs(y_new[i])) * rtol
-                        e5 = 0.0
-                        e3 = 0.0
-                        for j in range(_N_STAGES + 1):
-                            e5 += k_ext[j, i] * e5_weights[j]
-                            e3 += k_ext[j, i] * e3_weights[j]
-                        err[i] = e5 / scale[i]
-                        err3[i] = e3 / scale[i]
+                        err[i] = err[i] / scale[i]
+                        err3[i] = err3[i] / scale[i]
                     err5_sq = 0.0
                     err3_sq = 0.0
                     for i in range(n):
@@ -448,10 +460,13 @@ def dop853_pieces(fun: Callable[..., int]) -> Callable[..., int]:
                     for s in range(_N_STAGES + 1, _N_EXTENDED):
                         row = s - _N_STAGES - 1
                         for i in range(n):
-                            acc = 0.0
-                            for j in range(s):
-                                acc += k_ext[j, i] * a_extra[row, j]
-                            y_stage[i] = y[i] + acc * h
+                            y_stage[i] = 0.0
+                        for j in range(s):
+                            a = a_extra[row, j]
+                            for i in range(n):
+                                y_stage[i] += k_ext[j, i] * a
+                        for i in range(n):
+                            y_stage[i] = y[i] + y_stage[i] * h
                         code = fun(p, t + c_extra[row] * h, y_stage, k_ext[s], args)
                         if code != 0:
                             work[_FAIL_T] = t + c_extra[row] * h
