@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
 from planner.arm.charts import from_chart, rate_from_chart, to_chart, wrap_angle
-from planner.arm.follow import SINGULAR, UNREACHABLE, follow_failure
+from planner.arm.follow import SINGULAR, UNREACHABLE, follow_failure, track_angles
 from planner.arm.manipulator import (
     SINGULAR_MARGIN,
     Arm,
@@ -322,7 +322,15 @@ class ArmPlan:
             The motion leaves the workspace somewhere.
         """
         t = grid_with_boundaries(self.chained, Q1_TRACK_SAMPLES)
-        q1 = self._motion_ik(t, self._task(t)[0])[:, 0]
+        chained = self.chained
+        if isinstance(chained, ChainedPlan) and chained.segments:  # compiled
+            constants = self.arm.constants
+            sign = elbow_sign(self.elbow)
+            q1, bad, r = track_angles(chained, constants, sign, self.chart_rotation, t)
+            if bad >= 0:
+                raise motion_unreachable_error(float(t[bad]), r, constants)
+        else:
+            q1 = self._motion_ik(t, self._task(t)[0])[:, 0]
         q1_start = self.start_q[0] - self.q_offset[0]
         q1[0] = q1[0] + TWO_PI * round((q1_start - q1[0]) / TWO_PI)
         return t, np.unwrap(q1)

@@ -45,7 +45,7 @@ from planner.core import compiled
 from planner.core.compiled import jit, jitable, plan_state_terms, plan_tables
 from planner.core.plan import ChainedPlan
 
-__all__ = ["FOLLOWS", "SINGULAR", "UNREACHABLE", "follow_failure"]
+__all__ = ["FOLLOWS", "SINGULAR", "UNREACHABLE", "follow_failure", "track_angles"]
 
 FloatArray = NDArray[np.float64]
 
@@ -169,6 +169,51 @@ def follow_failure(
     return int(outcome), float(t), float(detail)
 
 
+@jit
+def _track(
+    starts: FloatArray,
+    coefficients: FloatArray,
+    states: FloatArray,
+    omega: float,
+    duration: float,
+    arm: Any,
+    sign: float,
+    rotation: tuple[float, float, float],
+    t: FloatArray,
+    q1: FloatArray,
+) -> tuple[int, float]:  # pragma: no cover - compiled; tested against joint_angles
+    """q1 by inverse kinematics at every ``t`` into ``q1``; ``(-1, 0)``, or the first
+    index out of reach and joint 3's distance there (m)."""
+    phi, c, s = rotation
+    for j in range(t.size):
+        xi, xi_dot, _ = plan_state_terms(starts, coefficients, states, omega, duration, t[j])
+        x, y, theta, _, _, _ = task_state_terms(math, arm.k, xi, xi_dot)
+        if phi != 0.0:
+            x, y, theta = c * x - s * y, s * x + c * y, theta + phi
+        px, py, r = wrist_terms(math, arm, x, y, theta)
+        if unreachable(arm, r):
+            return j, r
+        q1[j] = elbow_terms(math, arm, sign, px, py, r, theta)[0]
+    return -1, 0.0
+
+
+def track_angles(
+    chained: ChainedPlan, arm: ArmConstants, sign: float, chart_rotation: float, t: FloatArray
+) -> tuple[FloatArray, int, float]:
+    """q1 (rad, (-pi, pi], shape (N,)) at the times ``t`` (s) of a plan with segments, by
+    inverse kinematics on the branch ``sign``: ``(q1, -1, 0)``, or with the first index
+    out of reach and joint 3's distance from the base there (m). ``math`` and numpy may
+    differ in q1's last bit; the q1 track only picks 2 pi branches.
+    """
+    phi = float(chart_rotation)
+    times = np.array(t, dtype=np.float64)
+    q1 = np.empty(times.size)
+    index, r = _track(
+        *plan_tables(chained), arm, float(sign), (phi, math.cos(phi), math.sin(phi)), times, q1
+    )
+    return q1, int(index), float(r)
+
+
 def _warm_up() -> None:
     """:func:`_scan` on a short plan of the default arm."""
     from planner.arm.manipulator import Arm
@@ -176,6 +221,7 @@ def _warm_up() -> None:
 
     tiny = plan([0.0, 0.0, 0.0], [0.01, 0.0, 0.0], 1.0)
     follow_failure(tiny, Arm().constants, -1.0, 0.0, -1.0, 0.0, np.array([0.0, 1.0]), 3)
+    track_angles(tiny, Arm().constants, -1.0, 0.0, np.array([0.0, 1.0]))
 
 
 compiled.register_warm_up("planner.arm.follow", _warm_up)

@@ -24,6 +24,7 @@ Torque refinement (:func:`refine_torque`) minimises J_tau over the Chebyshev inp
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Callable
@@ -101,9 +102,19 @@ STEP_RTOL = 1e-7
 (at least 1 in its unit)."""
 
 
+@functools.cache
+def _gauss_rule() -> tuple[FloatArray, FloatArray]:
+    """Nodes and weights of the :data:`GAUSS_NODES`-point Gauss-Legendre rule on [-1, 1]
+    (an eigenvalue problem: computed once, read-only)."""
+    x, w = legendre.leggauss(GAUSS_NODES)
+    x.flags.writeable = False
+    w.flags.writeable = False
+    return x, w
+
+
 def _panel_values(arm_plan: ArmPlan, lo: FloatArray, hi: FloatArray) -> FloatArray:
     """Gauss estimates of the integral of tau1^2 + tau2^2 over each panel [lo, hi], shape (P,)."""
-    x, w = legendre.leggauss(GAUSS_NODES)
+    x, w = _gauss_rule()
     half = 0.5 * (hi - lo)
     times = (0.5 * (hi + lo))[:, None] + half[:, None] * x[None, :]
     tau = arm_plan.evaluate(times.ravel()).tau
@@ -201,7 +212,7 @@ class _Rule:
 
     @classmethod
     def on(cls, edges: FloatArray) -> _Rule:
-        x, w = legendre.leggauss(GAUSS_NODES)
+        x, w = _gauss_rule()
         lo, hi = edges[:-1], edges[1:]
         half = 0.5 * (hi - lo)
         times = ((0.5 * (hi + lo))[:, None] + half[:, None] * x[None, :]).ravel()

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from planner import Arm, TaskPose
 from planner.arm.arm_plan import (
     FOLLOW_CHECK_SAMPLES,
+    Q1_TRACK_SAMPLES,
     ArmPlan,
     arm_endpoints,
     assemble,
@@ -144,3 +145,41 @@ def test_the_check_on_given_times_agrees_with_evaluate_there() -> None:
             # the same links: angles equal up to multiples of 2 pi
             np.testing.assert_allclose(np.sin(q), np.sin(reference), atol=1e-12)
             np.testing.assert_allclose(np.cos(q), np.cos(reference), atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    start=st.tuples(coordinate, coordinate, angle),
+    goal=st.tuples(coordinate, coordinate, angle),
+    form=st.sampled_from(sorted(HOLONOMY_FORMS)),
+    elbow=st.sampled_from(["up", "down"]),
+    phi=st.sampled_from([0.0, 0.3]),
+)
+def test_compiled_q1_track_is_the_vectorised_inverse_kinematics(
+    start, goal, form, elbow, phi
+) -> None:
+    try:
+        ends = arm_endpoints(Arm(), TaskPose(*start), TaskPose(*goal), elbow=elbow)
+        xi0, xi1 = chained_endpoints(ends, phi)
+        arm_plan = assemble(ends, phi, plan(xi0, xi1, 3.0, form=form))
+    except PlannerError:
+        return
+    t = grid_with_boundaries(arm_plan.chained, Q1_TRACK_SAMPLES)
+    try:
+        reference = arm_plan._motion_ik(t, arm_plan._task(t)[0])[:, 0]
+        expected = None
+    except PlannerError as exc:
+        expected = exc
+    try:
+        track_t, track_q1 = arm_plan.q1_track
+        found = None
+    except PlannerError as exc:
+        found = exc
+    assert type(found) is type(expected)
+    if expected is not None:
+        assert found is not None and _time(found) == _time(expected)
+        return
+    np.testing.assert_array_equal(track_t, t)
+    start_q1 = arm_plan.start_q[0] - arm_plan.q_offset[0]
+    reference[0] += 2.0 * np.pi * round((start_q1 - reference[0]) / (2.0 * np.pi))
+    np.testing.assert_allclose(track_q1, np.unwrap(reference), rtol=0, atol=1e-12)
