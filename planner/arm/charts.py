@@ -13,6 +13,7 @@ of ``+-pi/2``. Every function here accepts one pose ``(3,)`` or a stack ``(N, 3)
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,11 +21,20 @@ from numpy.typing import NDArray
 __all__ = [
     "from_chart",
     "rate_from_chart",
+    "rotation_terms",
     "to_chart",
     "wrap_angle",
 ]
 
 FloatArray = NDArray[np.float64]
+Value = TypeVar("Value", float, FloatArray)
+"""A Python float (one pose) or a float64 array (a stack)."""
+
+
+def rotation_terms(c: float, s: float, x: Value, y: Value) -> tuple[Value, Value]:
+    """``(x, y)`` rotated by the angle of cosine ``c`` and sine ``s``: ``(c x - s y,
+    s x + c y)``, on floats or on arrays (the one formula of every chart change)."""
+    return c * x - s * y, s * x + c * y
 
 
 def wrap_angle(angle: FloatArray | float) -> FloatArray:
@@ -36,9 +46,7 @@ def _rotate(vectors: FloatArray, phi: float) -> FloatArray:
     """The (x, y) part of ``vectors`` (..., 3) rotated by ``phi`` rad, theta untouched."""
     c, s = math.cos(phi), math.sin(phi)
     out = np.array(vectors, dtype=np.float64, copy=True)
-    x, y = vectors[..., 0], vectors[..., 1]
-    out[..., 0] = c * x - s * y
-    out[..., 1] = s * x + c * y
+    out[..., 0], out[..., 1] = rotation_terms(c, s, vectors[..., 0], vectors[..., 1])
     return out
 
 

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.arm.charts import rotation_terms
 from planner.arm.manipulator import (
     SINGULAR_MARGIN,
     ArmConstants,
@@ -52,17 +53,41 @@ FloatArray = NDArray[np.float64]
 FOLLOWS, UNREACHABLE, SINGULAR = 0, 1, 2
 """Outcomes of :func:`follow_failure`."""
 
-for _kernel in (task_state_terms, _cos_squared, reach, unreachable, wrist_terms, elbow_terms):
+for _kernel in (
+    rotation_terms,
+    task_state_terms,
+    _cos_squared,
+    reach,
+    unreachable,
+    wrist_terms,
+    elbow_terms,
+):
     jitable(_kernel)
+
+
+@jitable
+def _wrist_at(
+    tables: tuple[FloatArray, FloatArray, FloatArray, float, float],
+    arm: Any,
+    rotation: tuple[float, float, float],
+    t: float,
+) -> tuple[float, float, float, float]:
+    """``(px, py, r, theta)`` of the plan at ``t`` (s): the chained closed form, the
+    inverse of (68), the chart rotation and joint 3 (:func:`wrist_terms`)."""
+    starts, coefficients, states, omega, duration = tables
+    xi, xi_dot, _ = plan_state_terms(starts, coefficients, states, omega, duration, t)
+    x, y, theta, _, _, _ = task_state_terms(math, arm.k, xi, xi_dot)
+    phi, c, s = rotation
+    if phi != 0.0:  # planner.arm.charts.from_chart
+        x, y = rotation_terms(c, s, x, y)
+        theta = theta + phi
+    px, py, r = wrist_terms(math, arm, x, y, theta)
+    return px, py, r, theta
 
 
 @jit
 def _scan(
-    starts: FloatArray,
-    coefficients: FloatArray,
-    states: FloatArray,
-    omega: float,
-    duration: float,
+    tables: tuple[FloatArray, FloatArray, FloatArray, float, float],
     arm: Any,
     sign: float,
     rotation: tuple[float, float, float],
@@ -77,7 +102,7 @@ def _scan(
     margin; grid 1 the q1 track's (``fine`` uniform points and the boundaries; none if
     ``fine`` is 0): reachability, in the order ``evaluate`` checks.
     """
-    phi, c, s = rotation
+    starts, _, _, _, duration = tables
     n_bounds = starts.size + 1
     best_margin = math.inf
     best_t = 0.0
@@ -97,11 +122,7 @@ def _scan(
                 t = starts[k] if k < starts.size else duration
             if t >= first_t:
                 continue  # a later time cannot be the first failure
-            xi, xi_dot, _ = plan_state_terms(starts, coefficients, states, omega, duration, t)
-            x, y, theta, _, _, _ = task_state_terms(math, arm.k, xi, xi_dot)
-            if phi != 0.0:
-                x, y, theta = c * x - s * y, s * x + c * y, theta + phi
-            px, py, r = wrist_terms(math, arm, x, y, theta)
+            px, py, r, theta = _wrist_at(tables, arm, rotation, t)
             if unreachable(arm, r):
                 first_t = t
                 first_r = r
@@ -157,7 +178,7 @@ def follow_failure(
     """
     phi = float(chart_rotation)
     outcome, t, detail = _scan(
-        *plan_tables(chained),
+        plan_tables(chained),
         arm,
         float(sign),
         (phi, math.cos(phi), math.sin(phi)),
@@ -171,11 +192,7 @@ def follow_failure(
 
 @jit
 def _track(
-    starts: FloatArray,
-    coefficients: FloatArray,
-    states: FloatArray,
-    omega: float,
-    duration: float,
+    tables: tuple[FloatArray, FloatArray, FloatArray, float, float],
     arm: Any,
     sign: float,
     rotation: tuple[float, float, float],
@@ -184,13 +201,8 @@ def _track(
 ) -> tuple[int, float]:  # pragma: no cover - compiled; tested against joint_angles
     """q1 by inverse kinematics at every ``t`` into ``q1``; ``(-1, 0)``, or the first
     index out of reach and joint 3's distance there (m)."""
-    phi, c, s = rotation
     for j in range(t.size):
-        xi, xi_dot, _ = plan_state_terms(starts, coefficients, states, omega, duration, t[j])
-        x, y, theta, _, _, _ = task_state_terms(math, arm.k, xi, xi_dot)
-        if phi != 0.0:
-            x, y, theta = c * x - s * y, s * x + c * y, theta + phi
-        px, py, r = wrist_terms(math, arm, x, y, theta)
+        px, py, r, theta = _wrist_at(tables, arm, rotation, t[j])
         if unreachable(arm, r):
             return j, r
         q1[j] = elbow_terms(math, arm, sign, px, py, r, theta)[0]
@@ -209,7 +221,7 @@ def track_angles(
     times = np.array(t, dtype=np.float64)
     q1 = np.empty(times.size)
     index, r = _track(
-        *plan_tables(chained), arm, float(sign), (phi, math.cos(phi), math.sin(phi)), times, q1
+        plan_tables(chained), arm, float(sign), (phi, math.cos(phi), math.sin(phi)), times, q1
     )
     return q1, int(index), float(r)
 

@@ -12,11 +12,11 @@ module, by calling the very kernels the vectorised functions call
 and ``hypot`` may differ in the last bit).
 
 The chained state comes from the motion's own
-:meth:`~planner.core.motion.ChainedMotion.state_at`. Two steps are not kernels of this
-package's own modules and are restated here, each as one line of arithmetic: the
-rotation of :mod:`planner.arm.charts` and the unwrapping of
-:meth:`planner.arm.arm_plan.ArmPlan.joint_path`. ``tests/planner/arm/test_multibody.py``
-checks them, through the whole pipeline, against the vectorised path.
+:meth:`~planner.core.motion.ChainedMotion.state_at`, and the chart rotation is
+:func:`planner.arm.charts.rotation_terms`. One step is restated here, as one line of
+arithmetic: the unwrapping of :meth:`planner.arm.arm_plan.ArmPlan.joint_path`.
+``tests/planner/arm/test_multibody.py`` checks it, through the whole pipeline, against
+the vectorised path.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.arm.arm_plan import ArmPlan, motion_singularity_error, motion_unreachable_error
+from planner.arm.charts import rotation_terms
 from planner.arm.manipulator import (
     SINGULAR_MARGIN,
     ArmConstants,
@@ -244,9 +245,10 @@ def arm_point_terms(
     x_ddot, y_ddot, theta_ddot = task_acceleration_terms(math, xi[1], xi_dot[1], u[0], u[1])
     phi, c, s = rotation
     if phi != 0.0:  # planner.arm.charts.from_chart and rate_from_chart
-        x, y, theta = c * x - s * y, s * x + c * y, theta + phi
-        x_dot, y_dot = c * x_dot - s * y_dot, s * x_dot + c * y_dot
-        x_ddot, y_ddot = c * x_ddot - s * y_ddot, s * x_ddot + c * y_ddot
+        x, y = rotation_terms(c, s, x, y)
+        theta = theta + phi
+        x_dot, y_dot = rotation_terms(c, s, x_dot, y_dot)
+        x_ddot, y_ddot = rotation_terms(c, s, x_ddot, y_ddot)
     chi_dot = (x_dot, y_dot, theta_dot)
     chi_ddot = (x_ddot, y_ddot, theta_ddot)
     q = start_q
@@ -293,6 +295,7 @@ def pointwise_forward_dynamics(
 
 
 for _kernel in (
+    rotation_terms,
     task_state_terms,
     task_acceleration_terms,
     _cos_squared,

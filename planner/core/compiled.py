@@ -265,6 +265,23 @@ def _rms(x: FloatArray, scale: FloatArray) -> float:
     return math.sqrt(total / x.size)
 
 
+@jitable
+def _stage(
+    k: FloatArray, weights: FloatArray, stages: int, y: FloatArray, h: float, out: FloatArray
+) -> None:  # pragma: no cover - compiled
+    """``out = y + (sum_{j < stages} weights[j] k[j]) h``, each component's sum over j in
+    ascending order (the loop over components innermost, so it vectorises)."""
+    n = y.size
+    for i in range(n):
+        out[i] = 0.0
+    for j in range(stages):
+        a = weights[j]
+        for i in range(n):
+            out[i] += k[j, i] * a
+    for i in range(n):
+        out[i] = y[i] + out[i] * h
+
+
 def dop853_pieces(fun: Callable[..., int]) -> Callable[..., int]:
     """The DOP853 driver ``run(args, bounds, ...)`` on the compiled right-hand side ``fun``.
 
@@ -391,28 +408,12 @@ def dop853_pieces(fun: Callable[..., int]) -> Callable[..., int]:
                     for i in range(n):
                         k_ext[0, i] = f[i]
                     for s in range(1, _N_STAGES):
-                        # Sums over stages j (ascending) for all components at once:
-                        # the inner loop runs along a row, so it vectorises.
-                        for i in range(n):
-                            y_stage[i] = 0.0
-                        for j in range(s):
-                            a = a_main[s, j]
-                            for i in range(n):
-                                y_stage[i] += k_ext[j, i] * a
-                        for i in range(n):
-                            y_stage[i] = y[i] + y_stage[i] * h
+                        _stage(k_ext, a_main[s], s, y, h, y_stage)
                         code = fun(p, t + c_main[s] * h, y_stage, k_ext[s], args)
                         if code != 0:
                             work[_FAIL_T] = t + c_main[s] * h
                             return RHS_FAILED + code
-                    for i in range(n):
-                        y_new[i] = 0.0
-                    for j in range(_N_STAGES):
-                        b = b_main[j]
-                        for i in range(n):
-                            y_new[i] += k_ext[j, i] * b
-                    for i in range(n):
-                        y_new[i] = y[i] + h * y_new[i]
+                    _stage(k_ext, b_main, _N_STAGES, y, h, y_new)
                     code = fun(p, t + h, y_new, k_ext[_N_STAGES], args)
                     counters[_NFEV] += _N_STAGES
                     spent += _N_STAGES
@@ -459,14 +460,7 @@ def dop853_pieces(fun: Callable[..., int]) -> Callable[..., int]:
                         return BUDGET_SPENT
                     for s in range(_N_STAGES + 1, _N_EXTENDED):
                         row = s - _N_STAGES - 1
-                        for i in range(n):
-                            y_stage[i] = 0.0
-                        for j in range(s):
-                            a = a_extra[row, j]
-                            for i in range(n):
-                                y_stage[i] += k_ext[j, i] * a
-                        for i in range(n):
-                            y_stage[i] = y[i] + y_stage[i] * h
+                        _stage(k_ext, a_extra[row], s, y, h, y_stage)
                         code = fun(p, t + c_extra[row] * h, y_stage, k_ext[s], args)
                         if code != 0:
                             work[_FAIL_T] = t + c_extra[row] * h
