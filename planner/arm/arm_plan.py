@@ -286,7 +286,7 @@ class ArmPlan:
             float(self.start_q[1]),
             float(self.q_offset[1]),
             grid,
-            Q1_TRACK_SAMPLES if track else 0,
+            grid_with_boundaries(chained, Q1_TRACK_SAMPLES) if track else np.empty(0),
         )
         if outcome == UNREACHABLE:
             raise motion_unreachable_error(t, detail, constants)

@@ -265,7 +265,7 @@ def _rms(x: FloatArray, scale: FloatArray) -> float:
     return math.sqrt(total / x.size)
 
 
-@jitable
+@jit_inline  # inlined into the driver: no call per stage
 def _stage(
     k: FloatArray, weights: FloatArray, stages: int, y: FloatArray, h: float, out: FloatArray
 ) -> None:  # pragma: no cover - compiled

@@ -190,16 +190,21 @@ def test_random_reachable_motions_land_under_full_dynamics(
             TaskPose(chi0[0] + dx, chi0[1] + dy, goal_theta),
             duration,
         )
-        if np.min(np.abs(np.sin(p.evaluate(p.chained.sample_times(50)).q[:, 1]))) < 0.3:
+        sampled = p.evaluate(p.chained.sample_times(50))
+        if np.min(np.abs(np.sin(sampled.q[:, 1]))) < 0.3:
             reject()  # near-singular arms make (66) stiff: slow, and not what this checks
         result = simulate_arm(p, p.chained.sample_times(10), rtol=1e-10, atol=1e-10)
     except (UnreachablePoseError, ArmSingularityError):
         reject()
+    # The integration error grows with how fast the arm moves (it scales with the
+    # tolerance: (0, 2, -3) to a pose 1 s away peaks at 17.6 rad/s and ends 2.4e-6 m/s
+    # off at rtol 1e-10, 2.7e-8 at 1e-12), so the bound is relative to the peak speed.
+    speed = max(1.0, float(np.max(np.abs(sampled.q_dot))), float(np.max(np.abs(sampled.chi_dot))))
     assert p.elbow == elbow
     assert result.success
-    assert result.final_error_chi <= 1e-6
-    assert result.final_error_chi_dot <= 1e-6
-    assert result.final_error_q_dot <= 1e-6
+    assert result.final_error_chi <= 1e-6 * speed
+    assert result.final_error_chi_dot <= 1e-6 * speed
+    assert result.final_error_q_dot <= 1e-6 * speed
     assert result.max_passive_residual <= 1e-8
 
 

@@ -113,10 +113,12 @@ def test_a_singular_start_is_the_smallest_margin() -> None:
     chained = plan(xi0, xi1, 3.0, form="48")
     constants = Arm().constants
     grid = grid_with_boundaries(chained, 9)
-    outcome, t, margin = follow_failure(chained, constants, -1.0, 0.0, 1e-12, 0.0, grid, 65)
+    fine = grid_with_boundaries(chained, 65)
+    outcome, t, margin = follow_failure(chained, constants, -1.0, 0.0, 1e-12, 0.0, grid, fine)
     assert (outcome, t) == (SINGULAR, 0.0) and margin == pytest.approx(1e-12)
-    assert follow_failure(chained, constants, -1.0, 0.0, -0.5, 0.0, grid, 65)[0] == FOLLOWS
-    assert follow_failure(chained, constants, -1.0, 0.0, -0.5, 0.0, grid, 0)[0] == FOLLOWS
+    assert follow_failure(chained, constants, -1.0, 0.0, -0.5, 0.0, grid, fine)[0] == FOLLOWS
+    none = np.empty(0)
+    assert follow_failure(chained, constants, -1.0, 0.0, -0.5, 0.0, grid, none)[0] == FOLLOWS
 
 
 def test_the_check_on_given_times_agrees_with_evaluate_there() -> None:
