@@ -131,32 +131,6 @@ def _scan(
 _NONE = np.empty(0)
 
 
-def _run(
-    chained: ChainedPlan,
-    arm: ArmConstants,
-    sign: float,
-    chart_rotation: float,
-    start_q2: float,
-    offset_q2: float,
-    coarse: FloatArray,
-    fine: FloatArray,
-    q1: FloatArray,
-) -> tuple[int, float, float]:
-    phi = float(chart_rotation)
-    outcome, t, detail = _scan(
-        *plan_tables(chained),
-        arm,
-        float(sign),
-        (phi, math.cos(phi), math.sin(phi)),
-        float(start_q2),
-        float(offset_q2),
-        np.array(coarse, dtype=np.float64),  # C, writable: one signature
-        np.array(fine, dtype=np.float64),
-        q1,
-    )
-    return int(outcome), float(t), float(detail)
-
-
 def follow_failure(
     chained: ChainedPlan,
     arm: ArmConstants,
@@ -166,6 +140,7 @@ def follow_failure(
     offset_q2: float,
     coarse: FloatArray,
     fine: FloatArray,
+    q1: FloatArray | None = None,
 ) -> tuple[int, float, float]:
     """The first reason the arm cannot follow ``chained`` (a plan with segments).
 
@@ -182,6 +157,9 @@ def follow_failure(
         The check's times (s, sorted, within the plan): reach and |sin q2| there.
     fine : ndarray, shape (M,)
         The q1 track's times (s, sorted; may be empty): reach there.
+    q1 : ndarray, shape (M,), optional
+        Filled with q1 (rad) by inverse kinematics at ``fine``'s times up to the first
+        one out of reach.
 
     Returns
     -------
@@ -189,7 +167,19 @@ def follow_failure(
         :data:`FOLLOWS`; :data:`UNREACHABLE` at ``t`` (s) with joint 3 ``detail`` m from
         the base; or :data:`SINGULAR` at ``t`` with ``|sin q2| = detail``.
     """
-    return _run(chained, arm, sign, chart_rotation, start_q2, offset_q2, coarse, fine, _NONE)
+    phi = float(chart_rotation)
+    outcome, t, detail = _scan(
+        *plan_tables(chained),
+        arm,
+        float(sign),
+        (phi, math.cos(phi), math.sin(phi)),
+        float(start_q2),
+        float(offset_q2),
+        np.array(coarse, dtype=np.float64),  # C, writable: one signature
+        np.array(fine, dtype=np.float64),
+        _NONE if q1 is None else q1,
+    )
+    return int(outcome), float(t), float(detail)
 
 
 def track_angles(
@@ -203,7 +193,7 @@ def track_angles(
     """
     times = np.array(t, dtype=np.float64)
     q1 = np.empty(times.size)
-    outcome, at, r = _run(chained, arm, sign, chart_rotation, 0.0, 0.0, _NONE, times, q1)
+    outcome, at, r = follow_failure(chained, arm, sign, chart_rotation, 0.0, 0.0, _NONE, times, q1)
     if outcome == UNREACHABLE:
         return q1, int(np.searchsorted(times, at)), r
     return q1, -1, 0.0
