@@ -389,6 +389,9 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
         case = by_name[worst]
         prof = profiling.profile(case.plan, calls=cfg.profile_plan_calls)
         per_plan = measured[worst]["summary"]["plan"]["median"]
+        points = arm_plan.Q1_TRACK_SAMPLES + arm_plan.FOLLOW_CHECK_SAMPLES
+        scan_seconds, scan_calls = profiling.cumulative(prof, "follow.py:", "(_scan)")
+        per_point = scan_seconds / max(scan_calls, 1) / points
         ipopt = measured[worst]["summary"]["ipopt_solve"]["median"]
         bound = missed[target_id]["bound"]
         prof["title"] = f"plan computation, case {report.case_label(worst)}"
@@ -424,8 +427,9 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
                 f"{arm_plan.FOLLOW_CHECK_SAMPLES} check times and the "
                 f"{arm_plan.Q1_TRACK_SAMPLES} times of the q1 track plus the boundaries, "
                 "and |sin q2| at the check times), which is most of it: the target predates "
-                "the check, and the check's ~4,200 evaluations of the chained state, the "
-                "inverse of (68) and inverse kinematics cost ~80 ns each compiled. "
+                f"the check, and the check's ~{points:,} evaluations of the chained state, "
+                f"the inverse of (68) and inverse kinematics cost ~{per_point * 1e9:.0f} ns "
+                "each compiled (under the profiler). "
                 if case.is_arm
                 else ""
             )
