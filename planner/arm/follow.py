@@ -16,12 +16,11 @@ wrist_terms`, :func:`~planner.arm.manipulator.unreachable` and
 :func:`~planner.arm.manipulator.elbow_terms`) and finds the same failure: the first time
 out of reach on the coarse grid, else the first on the fine one, else the time of the
 smallest ``|sin q2|`` when it is below the margin (``start_q`` at t = 0, as
-``evaluate``). The grids are those of :func:`planner.core.sampling.grid_with_boundaries`. The
-same scan also gives the q1 track itself (:func:`track_angles`): inverse kinematics on
-the track's grid. ``math`` and numpy may differ in the last bit
-of ``atan2`` and ``hypot``, so a pose within rounding of the annulus's edge could be
-judged differently; ``tests/planner/arm/test_follow.py`` checks that both agree on
-random plans.
+``evaluate``). The grids are those of :func:`planner.core.sampling.grid_with_boundaries`.
+The same scan also gives the q1 track itself (:func:`track_angles`): inverse kinematics
+on the track's grid. ``math`` and numpy may differ in the last bit of ``atan2`` and
+``hypot``, so a pose within rounding of the annulus's edge could be judged differently;
+``tests/planner/arm/test_follow.py`` checks that both agree on random plans.
 """
 
 from __future__ import annotations
@@ -98,8 +97,6 @@ def _scan(
         first_r = 0.0
         for j in range(times.size):
             t = times[j]
-            if t >= first_t:
-                break  # sorted: a later time cannot be the first failure
             xi, xi_dot, _ = plan_state_terms(starts, coefficients, states, omega, duration, t)
             x, y, theta, _, _, _ = task_state_terms(math, arm.k, xi, xi_dot)
             if phi != 0.0:  # planner.arm.charts.from_chart
@@ -109,7 +106,7 @@ def _scan(
             if unreachable(arm, r):
                 first_t = t
                 first_r = r
-                break
+                break  # sorted: the first failure
             if grid == 0:
                 if t == 0.0:
                     margin = abs(math.sin(start_q2))
