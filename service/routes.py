@@ -34,11 +34,12 @@ from service.settings import Settings, get_settings
 from service.store import (
     CorruptPlanError,
     InvalidPlanIdError,
+    Store,
     StoreFullError,
     StoreUnavailableError,
     is_plan_id,
+    open_store,
 )
-from service.stores import Store, open_store
 
 logger = logging.getLogger("holoplan")
 router = APIRouter()

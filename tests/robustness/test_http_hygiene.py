@@ -27,13 +27,14 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-import service.store
+import service.store.files
 from service.app import create_app
 from service.errors import MAX_ECHO, MAX_ERRORS
 from service.headers import API_CSP, inline_script_hashes
 from service.routes import RANGE_DIGITS, byte_range
 from service.settings import Settings
-from service.store import RACY_WINDOW_S, PlanStore
+from service.store import PlanStore
+from service.store.verify import RACY_WINDOW_S
 
 CHAINED = {"system": "chained_form", "start": [0, 0, 0], "goal": [1, 1, 1], "duration": 4.0}
 FOXGLOVE = "https://app.foxglove.dev"
@@ -533,13 +534,13 @@ def test_range_reads_of_a_large_log_hash_it_once(
     PlanStore(store_root, max_bytes=2**34).put(pid, b'{"fake": "large"}', log)
     time.sleep(RACY_WINDOW_S + 0.05)  # a file changed just before is not remembered
     hashes = [0]
-    real = service.store._matches
+    real = service.store.files.matches
 
     def counting(fd: int, expected: Any, *, keep: bool) -> Any:
         hashes[0] += 1
         return real(fd, expected, keep=keep)
 
-    monkeypatch.setattr(service.store, "_matches", counting)
+    monkeypatch.setattr(service.store.files, "matches", counting)
     path = f"/plans/{pid}/log.mcap"
     start = time.perf_counter()
     first = client.get(path, headers={"range": "bytes=0-0"})

@@ -31,7 +31,7 @@ import pytest
 if __name__ == "__main__":  # run as a script: the repository on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from service.redis_store import RedisPlanStore
+from service.store.redis_store import RedisPlanStore
 from tests.robustness.load import run_server
 from tests.service.test_redis_store import REDIS_SERVER, RedisServer, redis_server
 

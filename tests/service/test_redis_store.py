@@ -21,8 +21,6 @@ from pathlib import Path
 import pytest
 import redis
 
-from service import redis_store
-from service.redis_store import BLOCK_BYTES, HEALTH_TTL_S, RedisPlanStore
 from service.store import (
     CorruptPlanError,
     InvalidPlanIdError,
@@ -30,8 +28,10 @@ from service.store import (
     StoreError,
     StoreFullError,
     StoreUnavailableError,
+    open_store,
+    redis_store,
 )
-from service.stores import open_store
+from service.store.redis_store import BLOCK_BYTES, HEALTH_TTL_S, RedisPlanStore
 from tests.robustness.load import free_port
 
 REDIS_SERVER = shutil.which("redis-server")

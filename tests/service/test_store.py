@@ -18,12 +18,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import service.store
+import service.store.files
+import service.store.sync
+import service.store.verify
 from service.store import (
-    RACY_WINDOW_S,
-    RECONCILE_PUTS,
-    STALE_TEMP_AGE_S,
-    USAGE_NAME,
     CorruptPlanError,
     InvalidPlanIdError,
     PlanStore,
@@ -31,6 +29,9 @@ from service.store import (
     StoreFullError,
     is_plan_id,
 )
+from service.store.files import RECONCILE_PUTS, STALE_TEMP_AGE_S
+from service.store.usage import USAGE_NAME
+from service.store.verify import RACY_WINDOW_S
 
 BIG = 10**9
 """A bound no test reaches."""
@@ -591,7 +592,7 @@ def test_a_damaged_or_wrong_usage_file_is_rebuilt_by_a_scan(
 def test_the_total_is_rebuilt_every_reconcile_puts(
     store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr("service.store.RECONCILE_PUTS", 4)
+    monkeypatch.setattr("service.store.files.RECONCILE_PUTS", 4)
     scans = count_scans(monkeypatch)
     for n in range(13):
         store.put(plan_id(n), b"{}", None)
@@ -759,13 +760,13 @@ def test_other_os_errors_propagate_and_clean_up(
 def count_hashes(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """A one-item list counting full verifications (hash passes) of any artefact."""
     hashes = [0]
-    real = service.store._matches
+    real = service.store.files.matches
 
     def matches(fd: int, expected: Any, *, keep: bool) -> Any:
         hashes[0] += 1
         return real(fd, expected, keep=keep)
 
-    monkeypatch.setattr(service.store, "_matches", matches)
+    monkeypatch.setattr(service.store.files, "matches", matches)
     return hashes
 
 
@@ -881,7 +882,7 @@ def test_a_replaced_file_is_verified_again(
 def test_remembered_verifications_expire_and_are_bounded(
     root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(service.store, "VERIFIED_ENTRIES", 2)
+    monkeypatch.setattr(service.store.files, "VERIFIED_ENTRIES", 2)
     store = PlanStore(root, max_bytes=BIG)
     ids = [plan_id(f"lru-{i}") for i in range(3)]
     for pid in ids:
@@ -896,7 +897,7 @@ def test_remembered_verifications_expire_and_are_bounded(
     assert hashes[0] == 3  # the two most recent are remembered
     store.get_log(ids[0])
     assert hashes[0] == 4  # the least recent was dropped
-    monkeypatch.setattr(service.store, "VERIFIED_TTL_S", 0.0)
+    monkeypatch.setattr(service.store.verify, "VERIFIED_TTL_S", 0.0)
     time.sleep(0.01)
     store.get_log(ids[0])
     assert hashes[0] == 5
@@ -1076,7 +1077,7 @@ def test_put_artefact_commits_manifest_last(
         replaced.append(Path(dst).name)
         real(src, dst)
 
-    monkeypatch.setattr(service.store.os, "replace", replace)
+    monkeypatch.setattr(service.store.files.os, "replace", replace)
     store.put_artefact(pid, "figure.png", FIGURE)
     assert replaced == [f"{pid}.figure.png", f"{pid}.manifest.json"]
 
@@ -1098,16 +1099,16 @@ def test_health_reports_a_full_disk_until_a_put_succeeds(
     store: PlanStore, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     assert store.health() == (True, None, None)
-    real = service.store._sync_data
+    real = service.store.sync.sync_data
 
     def full(fd: int) -> None:
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(service.store, "_sync_data", full)
+    monkeypatch.setattr(service.store.sync, "sync_data", full)
     with pytest.raises(StoreFullError):
         store.put(plan_id("h"), b"{}", None)
     ok, code, _ = store.health()
     assert (ok, code) == (False, "store_full")
-    monkeypatch.setattr(service.store, "_sync_data", real)
+    monkeypatch.setattr(service.store.sync, "sync_data", real)
     store.put(plan_id("h"), b"{}", None)
     assert store.health() == (True, None, None)

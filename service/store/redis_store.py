@@ -1,69 +1,8 @@
-"""The plan store in Redis, shared by every replica of the service.
+"""The Redis store: :class:`RedisPlanStore`, plans in one Redis shared by every replica.
 
-Same contract as the file store (:mod:`service.store`): content-addressed by plan id,
-every artefact checksummed, bounded with least-recently-used eviction of whole plans,
-committed atomically, manifest last. Keys, with ``P`` the prefix (``holoplan:``) and the
-plan id in a hash tag so one plan's keys would share a cluster slot::
-
-    P plan:{<id>}:response      the response JSON (a string)
-    P plan:{<id>}:log           the MCAP log (absent for a plan stored without one)
-    P plan:{<id>}:figure.png    named artefacts (ARTEFACT_NAMES), added by put_artefact
-    P plan:{<id>}:figure.svg
-    P plan:{<id>}:manifest      sha256 and size of each artefact (and of each
-                                BLOCK_BYTES block of the log): the commit marker
-    P bytes                     running total of the bytes of every plan key
-    P recency                   sorted set: plan id -> time of its last use (LRU order)
-
-**Atomic writes.** A put, an artefact's put and a delete are each one Lua script
-(``EVALSHA``), which Redis runs atomically: the script removes what the plan had, evicts
-least-recently-used plans until the new total fits, writes the artefacts, then the
-manifest, the recency and the total. No reader ever sees half of it, and a client or
-service process killed mid-write leaves nothing (Redis has the whole script or none of
-it: a script's effects reach the AOF as one MULTI/EXEC, and a torn transaction at the
-end of the AOF is dropped when Redis loads it). A reader also verifies: a plan without a
-valid manifest does not exist, and an artefact whose sha256 or size differs from the
-manifest raises CorruptPlanError (never served).
-
-**Verified range reads.** The manifest keeps the sha256 of every ``BLOCK_BYTES`` block of
-the log besides the whole log's. :meth:`RedisPlanStore.open_log` hashes the whole log
-the first time this process opens it (a bounded LRU of verified (plan, sha256), trusted
-``VERIFIED_TTL_S``, as the file store does, so a re-POST finds a damaged log and
-recomputes it); every read of the returned reader then fetches (``GETRANGE``) only the
-blocks covering the range and checks each against its sha256, so no byte is served
-unverified whatever happened to the key since.
-
-**The bound: our own, not Redis's eviction.** ``max_bytes`` (HOLOPLAN_STORE_MAX_BYTES,
-the same on every replica) bounds the bytes of the plan keys, counted in ``P bytes`` by
-the scripts themselves (exact: every change goes through a script), O(1) per put plus
-O(log n) per plan evicted (``ZRANGE`` of the two least recent). Redis must run with
-``maxmemory-policy noeviction``, and ``maxmemory`` above ``max_bytes`` plus Redis's own
-overhead (see docs/deployment.md). Why not let Redis evict (``allkeys-lru``): Redis
-evicts keys, not plans, so it would drop a log and keep its manifest (the plan turns
-corrupt instead of gone), by an approximate LRU, and without telling anyone; with
-``noeviction`` the only plans that ever disappear are the ones this module evicts,
-whole, by the documented rule. If Redis still runs out of memory (``maxmemory`` set too
-low, or other data in the same Redis), Redis refuses the write (``OOM``) before the
-script runs: the put raises StoreFullError, nothing is written, and no plan already
-stored is lost; /healthz reports ``store: full``.
-
-**Unavailable.** Connections have short timeouts (``CONNECT_TIMEOUT_S``,
-``SOCKET_TIMEOUT_S``) and one retry on a fresh connection (a pooled connection is stale
-after Redis restarts). Any failure to talk to Redis raises StoreUnavailableError (a
-StoreFullError, so a put that cannot store degrades to returning the plan without a log);
-a Redis that is back is used again at the next call: the pool reconnects by itself.
-:meth:`RedisPlanStore.health` answers from a cache refreshed at most every
-``HEALTH_TTL_S`` with one ``INFO memory`` bounded by ``HEALTH_TIMEOUT_S``, and from the
-outcome of the last operation.
-
-**Acknowledged** (a put that returned) means Redis executed the script and replied.
-Whether that survives Redis dying is Redis's persistence: with ``appendonly yes`` and
-``appendfsync always`` Redis fsyncs the AOF before it replies, so every acknowledged
-plan survives a crash of Redis or of its machine; with ``everysec`` an acknowledged
-plan survives Redis being killed (the AOF was written before the reply) but a crash of
-the machine can lose the last second or two.
-
-Puts of the same id carry identical bytes (plans are deterministic), so a replica
-racing another on the same plan writes the same thing twice.
+The same contract as the file store, with each write one Lua script that Redis runs
+atomically, and the bound kept by our own eviction (Redis runs with ``noeviction``).
+Key layout, scripts, the bound, availability and durability: docs/store.md.
 """
 
 from __future__ import annotations
@@ -84,16 +23,15 @@ import redis.exceptions
 from redis.backoff import NoBackoff
 from redis.retry import Retry
 
-from service.store import (
+from .errors import (
     ARTEFACT_NAMES,
-    MANIFEST_FORMAT,
     CorruptPlanError,
     StoreFullError,
     StoreUnavailableError,
-    _check_plan_id,
     check_artefact_name,
+    check_plan_id,
 )
-from service.store import _Artefact as _Record  # one record format for both stores
+from .records import MANIFEST_FORMAT, Record
 
 KEY_PREFIX = "holoplan:"
 """Prefix of every key the store uses (one Redis database may hold other data)."""
@@ -227,11 +165,11 @@ def _bytes(value: object) -> bytes | None:
 class _Manifest:
     """A plan's commit marker in Redis (the file store's, plus the log's block hashes)."""
 
-    response: _Record
-    log: _Record | None
+    response: Record
+    log: Record | None
     blocks: tuple[str, ...] = ()
     """sha256 of each BLOCK_BYTES block of the log."""
-    artefacts: dict[str, _Record] = field(default_factory=dict)
+    artefacts: dict[str, Record] = field(default_factory=dict)
 
     @classmethod
     def of(cls, response: bytes, log: bytes | None) -> _Manifest:
@@ -243,7 +181,7 @@ class _Manifest:
                 hashlib.sha256(view[i : i + BLOCK_BYTES]).hexdigest()
                 for i in range(0, len(log), BLOCK_BYTES)
             )
-        return cls(_Record.of(response), None if log is None else _Record.of(log), blocks)
+        return cls(Record.of(response), None if log is None else Record.of(log), blocks)
 
     def encode(self, plan_id: str) -> bytes:
         """The manifest's value."""
@@ -270,12 +208,12 @@ class _Manifest:
             return None
         if body.get("plan_id") != plan_id or "log" not in body:
             return None
-        response = _Record.parse(body.get("response"))
+        response = Record.parse(body.get("response"))
         if response is None:
             return None
         log, blocks = None, ()
         if body["log"] is not None:
-            log = _Record.parse(body["log"])
+            log = Record.parse(body["log"])
             raw = body["log"].get("blocks")
             if log is None or body["log"].get("block") != BLOCK_BYTES or not isinstance(raw, list):
                 return None
@@ -287,12 +225,12 @@ class _Manifest:
         artefacts_raw = body.get("artefacts", {})
         if not isinstance(artefacts_raw, dict) or not set(artefacts_raw) <= ARTEFACT_NAMES:
             return None
-        artefacts = {n: _Record.parse(v) for n, v in artefacts_raw.items()}
+        artefacts = {n: Record.parse(v) for n, v in artefacts_raw.items()}
         if any(a is None for a in artefacts.values()):
             return None
         return cls(response, log, blocks, {n: a for n, a in artefacts.items() if a is not None})
 
-    def expected(self, part: str) -> _Record | None:
+    def expected(self, part: str) -> Record | None:
         """The record of ``part`` (response, log or an artefact's name); None if absent."""
         if part == "response":
             return self.response
@@ -402,7 +340,7 @@ class RedisLog:
 
 
 class RedisPlanStore:
-    """Plans in one Redis shared by every replica (see the module docstring).
+    """Plans in one Redis shared by every replica (docs/store.md).
 
     Parameters
     ----------
@@ -459,7 +397,7 @@ class RedisPlanStore:
         Raises InvalidPlanIdError, StoreFullError when Redis is out of memory (nothing
         written), StoreUnavailableError when Redis cannot be reached.
         """
-        _check_plan_id(plan_id)
+        check_plan_id(plan_id)
         manifest = _Manifest.of(response_json, log_mcap).encode(plan_id)
         args = [
             *self._head(plan_id),
@@ -493,7 +431,7 @@ class RedisPlanStore:
         Hashes the whole log if this object has not within ``VERIFIED_TTL_S`` (the
         reader then holds its bytes); reads of the reader verify their blocks anyway.
         """
-        _check_plan_id(plan_id)
+        check_plan_id(plan_id)
         manifest = self._manifest(plan_id)
         if manifest is None or manifest.log is None:
             return None
@@ -514,13 +452,13 @@ class RedisPlanStore:
 
     def log_size(self, plan_id: str) -> int | None:
         """The log's size from the manifest; None if unknown or without a log."""
-        _check_plan_id(plan_id)
+        check_plan_id(plan_id)
         manifest = self._manifest(plan_id)
         return None if manifest is None or manifest.log is None else manifest.log.size
 
     def delete(self, plan_id: str) -> bool:
         """Remove the plan and its artefacts atomically; whether it was stored."""
-        _check_plan_id(plan_id)
+        check_plan_id(plan_id)
         with self._errors():
             existed = self._delete_script(keys=[], args=self._head(plan_id))
         return bool(existed)
@@ -532,7 +470,7 @@ class RedisPlanStore:
         bound. Raises ValueError for an unknown name, StoreFullError or
         StoreUnavailableError as :meth:`put` does.
         """
-        _check_plan_id(plan_id)
+        check_plan_id(plan_id)
         check_artefact_name(name)
         for _ in range(_ARTEFACT_ATTEMPTS):
             with self._errors():
@@ -546,7 +484,7 @@ class RedisPlanStore:
                 manifest.response,
                 manifest.log,
                 manifest.blocks,
-                manifest.artefacts | {name: _Record.of(data)},
+                manifest.artefacts | {name: Record.of(data)},
             ).encode(plan_id)
             with self._errors():
                 outcome = self._artefact_script(
@@ -639,7 +577,7 @@ class RedisPlanStore:
 
     def _get(self, plan_id: str, part: str) -> bytes | None:
         """A verified artefact (manifest and value read in one MGET); refreshes recency."""
-        _check_plan_id(plan_id)
+        check_plan_id(plan_id)
         with self._errors():
             replies = self._redis.mget([self._key(plan_id, "manifest"), self._key(plan_id, part)])
         content, data = _bytes(replies[0]), _bytes(replies[1])
@@ -657,7 +595,7 @@ class RedisPlanStore:
         return data
 
     @staticmethod
-    def _check(plan_id: str, part: str, expected: _Record, data: bytes | None) -> None:
+    def _check(plan_id: str, part: str, expected: Record, data: bytes | None) -> None:
         if data is None:
             raise CorruptPlanError(plan_id, f"{part} is missing")
         if len(data) != expected.size or hashlib.sha256(data).hexdigest() != expected.sha256:

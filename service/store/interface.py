@@ -1,17 +1,8 @@
 """The plan store's interface, and :func:`open_store` choosing its implementation.
 
-What the routes use of a store is :class:`Store`; two implementations exist:
-
-- ``file:`` or ``file:/path``: :class:`service.store.PlanStore`, files on a local disk
-  (one host: the processes of one container share it through ``flock``);
-- ``redis://host:port/db`` (or ``rediss://``): :class:`service.redis_store.RedisPlanStore`,
-  one Redis that any number of replicas share.
-
-Both keep each plan content-addressed by its 64-hex id, every artefact checksummed
-(a damaged one is never served: CorruptPlanError), the whole store bounded by
-``max_bytes`` with least-recently-used eviction of whole plans, and report a store
-that cannot take a plan as StoreFullError (StoreUnavailableError, a subclass, when a
-shared store cannot be reached).
+What the routes use of a store is :class:`Store`: :class:`~service.store.files.PlanStore`
+(``file:``, a local disk) or :class:`~service.store.redis_store.RedisPlanStore`
+(``redis://``, shared by every replica); what both promise: docs/store.md.
 """
 
 from __future__ import annotations
@@ -20,27 +11,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Protocol
 
-from service.store import (
-    ARTEFACT_NAMES,
-    CorruptPlanError,
-    InvalidPlanIdError,
-    PlanStore,
-    StoreError,
-    StoreFullError,
-    StoreUnavailableError,
-)
-
-__all__ = [
-    "ARTEFACT_NAMES",
-    "CorruptPlanError",
-    "InvalidPlanIdError",
-    "LogReader",
-    "Store",
-    "StoreError",
-    "StoreFullError",
-    "StoreUnavailableError",
-    "open_store",
-]
+from .files import PlanStore
 
 Health = tuple[bool, str | None, str | None]
 """(ok, code, detail): ``(True, None, None)``, or False with ``store_unavailable`` or
@@ -77,7 +48,7 @@ class LogReader(Protocol):
 
 
 class Store(Protocol):
-    """A plan store, as the routes use it (see the module docstring)."""
+    """A plan store, as the routes use it (docs/store.md)."""
 
     def put(self, plan_id: str, response_json: bytes, log_mcap: bytes | None) -> None:
         """Store a plan's response and log (None: no log), durably, within the bound."""
@@ -137,14 +108,14 @@ def open_store(url: str | None, *, store_path: Path, max_bytes: int) -> Store:
                 raise ValueError(f"file URLs name a local path: file:/path; got {url!r}")
         return PlanStore(Path(path), max_bytes=max_bytes)
     if url.startswith(("redis://", "rediss://")):
-        from service.redis_store import RedisPlanStore  # redis-py only when it is used
+        from .redis_store import RedisPlanStore  # redis-py only when it is used
 
         return RedisPlanStore(url, max_bytes=max_bytes)
     raise ValueError(f"store URL must start with file: or redis:// or rediss://; got {url!r}")
 
 
 if TYPE_CHECKING:  # mypy checks that both implementations conform
-    from service.redis_store import RedisPlanStore
+    from .redis_store import RedisPlanStore
 
     def _conforms(file: PlanStore, shared: RedisPlanStore) -> list[Store]:
         return [file, shared]

@@ -1,0 +1,70 @@
+"""What the plan store raises, and the checks of its arguments that raise it.
+
+Every error the store raises on purpose is a StoreError. A plan id and an artefact name
+are checked before any file or network access.
+"""
+
+from __future__ import annotations
+
+import re
+
+PLAN_ID_PATTERN = re.compile(r"^[0-9a-f]{64}$")
+"""A plan id: the lowercase sha256 hex digest of the plan's canonical request."""
+
+ARTEFACT_NAMES = frozenset({"figure.png", "figure.svg"})
+"""Names of the artefacts :meth:`PlanStore.put_artefact` accepts (files ``<id>.<name>``)."""
+
+
+class StoreError(Exception):
+    """Base class of every error the plan store raises on purpose."""
+
+
+class InvalidPlanIdError(StoreError):
+    """A plan id is not 64 lowercase hex characters (checked before any file access)."""
+
+    def __init__(self, plan_id: object) -> None:
+        shown = repr(plan_id)
+        if len(shown) > 80:
+            shown = shown[:77] + "..."
+        super().__init__(f"plan id must be 64 lowercase hex characters; got {shown}")
+        self.plan_id = plan_id
+
+
+class CorruptPlanError(StoreError):
+    """A stored artefact is missing or does not match the sha256 and size in its manifest."""
+
+    def __init__(self, plan_id: str, detail: str = "") -> None:
+        message = f"plan {plan_id} is corrupt"
+        super().__init__(f"{message}: {detail}" if detail else message)
+        self.plan_id = plan_id
+
+
+class StoreFullError(StoreError):
+    """The store cannot take the plan now: the disk or the quota ran out (ENOSPC/EDQUOT),
+    or a shared store is out of memory; nothing of the put is left behind."""
+
+
+class StoreUnavailableError(StoreFullError):
+    """A shared store (Redis) cannot be reached, or did not answer in time.
+
+    A subclass of StoreFullError so that a caller that degrades on a full store (returns
+    the plan without storing it) degrades the same way when the store is down; readers
+    answer it with 503 ``store_unavailable``.
+    """
+
+
+def check_artefact_name(name: str) -> None:
+    """Raise ValueError unless ``name`` is one of ``ARTEFACT_NAMES``."""
+    if name not in ARTEFACT_NAMES:
+        raise ValueError(f"artefact name must be one of {sorted(ARTEFACT_NAMES)}; got {name!r}")
+
+
+def is_plan_id(value: str) -> bool:
+    """Whether ``value`` is a well-formed plan id (64 lowercase hex characters)."""
+    return isinstance(value, str) and PLAN_ID_PATTERN.fullmatch(value) is not None
+
+
+def check_plan_id(plan_id: str) -> None:
+    """Raise InvalidPlanIdError unless ``plan_id`` is well formed."""
+    if not is_plan_id(plan_id):
+        raise InvalidPlanIdError(plan_id)
