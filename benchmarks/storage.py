@@ -2,15 +2,17 @@
 
 ``python -m benchmarks.storage [--against REV] [--rounds N] [--full] [--dir DIR]``
 
-Prints (writes nothing under docs/) the time of ``service.mcap_log.write_plan_log`` on
+Prints (writes nothing under docs/) the time of ``service.artefacts.write_plan_log`` on
 the service's own inputs (captured from ``service.planning`` for the Section 4 arm at
 100 Hz and case A at 100 Hz and 1 kHz), the time and tracemalloc peak of the largest
 log the service accepts (the arm at 10 kHz for 10 s), the zstd level trade-off, and the
 time of one ``PlanStore.put`` of a case-A-sized plan into stores already holding 0, 1000
 and 5000 plans, unbounded and at the bound (every put evicts). With ``--against REV`` the same is
-measured, interleaved round by round, for ``service/mcap_log.py`` and
-``service/store.py`` as they were at git revision REV, and the per-round ratios'
-medians are reported (the machine is shared: only same-run ratios mean much).
+measured, interleaved round by round, for the log writer (``service/artefacts/``, or
+``service/mcap_log.py`` before that package) and the file store (``service/store/``, or
+``service/store.py`` before that package) as they were at git revision REV, and the
+per-round ratios' medians are reported (the machine is shared: only same-run ratios
+mean much).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import contextlib
 import functools
 import gc
 import hashlib
+import importlib
 import importlib.util
 import io
 import json
@@ -75,12 +78,105 @@ def _module_at(revision: str, path: str, name: str) -> ModuleType:
     return module
 
 
+def _log_writer_at(revision: str) -> ModuleType:
+    """The module with ``write_plan_log`` as it was at git ``revision``:
+    ``service/artefacts/plan_log.py`` with the rest of its package or, at revisions before
+    that package, the one file ``service/mcap_log.py``."""
+    package = "service/artefacts"
+    paths = subprocess.run(
+        ["git", "ls-tree", "-r", "--name-only", revision, f"{package}/"],
+        cwd=REPO,
+        capture_output=True,
+        check=True,
+        text=True,
+    ).stdout.split()
+    if not paths:
+        module = _module_at(revision, "service/mcap_log.py", "baseline_mcap_log")
+        # Its scene schema was read from service/foxglove_schemas, now in the package.
+        setattr(module, "_SCHEMA_PACKAGE", "service.artefacts")  # noqa: B010
+        return module
+    directory = Path(tempfile.mkdtemp(prefix="holoplan-baseline-"))
+    for path in paths:
+        file = directory / Path(path).relative_to(package)
+        file.parent.mkdir(parents=True, exist_ok=True)
+        file.write_bytes(
+            subprocess.run(
+                ["git", "show", f"{revision}:{path}"], cwd=REPO, capture_output=True, check=True
+            ).stdout
+        )
+    # Its modules import each other as service.artefacts.*: load the revision's under
+    # those names, then put the current ones back (the revision's functions keep their
+    # own modules). Only the code is the revision's: the scene schema is read at run time
+    # from the current package.
+    import service.artefacts
+
+    def ours() -> dict[str, ModuleType]:
+        return {
+            name: module
+            for name, module in sys.modules.items()
+            if name == "service.artefacts" or name.startswith("service.artefacts.")
+        }
+
+    current = ours()
+    for name in current:
+        del sys.modules[name]
+    try:
+        spec = importlib.util.spec_from_file_location(
+            "service.artefacts",
+            directory / "__init__.py",
+            submodule_search_locations=[str(directory)],
+        )
+        assert spec is not None and spec.loader is not None
+        sys.modules["service.artefacts"] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules["service.artefacts"])
+        return importlib.import_module("service.artefacts.plan_log")
+    finally:
+        for name in ours():
+            del sys.modules[name]
+        sys.modules.update(current)
+        service.artefacts = current["service.artefacts"]
+
+
+def _store_at(revision: str) -> ModuleType:
+    """The module with ``PlanStore`` as it was at git ``revision``:
+    ``service/store/files.py`` with the rest of its package or, at revisions before that
+    package, the one file ``service/store.py``."""
+    package = "service/store"
+    paths = subprocess.run(
+        ["git", "ls-tree", "-r", "--name-only", revision, f"{package}/"],
+        cwd=REPO,
+        capture_output=True,
+        check=True,
+        text=True,
+    ).stdout.split()
+    if not paths:
+        return _module_at(revision, "service/store.py", "baseline_store")
+    directory = Path(tempfile.mkdtemp(prefix="holoplan-baseline-")) / "baseline_store"
+    for path in paths:
+        file = directory / Path(path).relative_to(package)
+        file.parent.mkdir(parents=True, exist_ok=True)
+        file.write_bytes(
+            subprocess.run(
+                ["git", "show", f"{revision}:{path}"], cwd=REPO, capture_output=True, check=True
+            ).stdout
+        )
+    # Its modules import each other relatively, so the revision's package loads whole
+    # under its own name, beside the current one.
+    spec = importlib.util.spec_from_file_location(
+        "baseline_store", directory / "__init__.py", submodule_search_locations=[str(directory)]
+    )
+    assert spec is not None and spec.loader is not None
+    sys.modules["baseline_store"] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sys.modules["baseline_store"])
+    return importlib.import_module("baseline_store.files")
+
+
 def _log_inputs(case_name: str, rate: float, duration: float | None = None) -> dict[str, Any]:
     """The arguments ``service.planning`` passes to write_plan_log for this case."""
     from pydantic import TypeAdapter
 
     from service import planning
-    from service.mcap_log import write_plan_log
+    from service.artefacts import write_plan_log
     from service.schemas import PlanRequest
     from service.settings import Settings
 
@@ -135,16 +231,16 @@ def _paired(
 
 def bench_logs(baseline: ModuleType | None, rounds: int) -> None:
     """Time write_plan_log per case, and the zstd levels' trade-off."""
-    from service import mcap_log
+    from service.artefacts import mcap_writer, write_plan_log
 
     print("## write_plan_log (median per call; ratio = before/after, per round)\n")
     print("| log | samples | messages | before | after | speed-up | file bytes (before, after) |")
     print("|---|---|---|---|---|---|---|")
     inputs = {(name, rate): _log_inputs(name, rate) for name, rate in LOG_CASES}
     for (name, rate), arguments in inputs.items():
-        log = mcap_log.write_plan_log(**arguments)
-        assert mcap_log.write_plan_log(**arguments) == log, "not deterministic"
-        new = functools.partial(mcap_log.write_plan_log, **arguments)
+        log = write_plan_log(**arguments)
+        assert write_plan_log(**arguments) == log, "not deterministic"
+        new = functools.partial(write_plan_log, **arguments)
         old = None if baseline is None else functools.partial(baseline.write_plan_log, **arguments)
         result = _paired(new, old, rounds)
         n = len(arguments["t"])
@@ -160,18 +256,18 @@ def bench_logs(baseline: ModuleType | None, rounds: int) -> None:
     print("\n## zstd level of the chunks (after; levels interleaved round by round)\n")
     print("| log | level | time (median) | time / level 3 | file bytes | chunk compression ratio |")
     print("|---|---|---|---|---|---|")
-    chosen = mcap_log.COMPRESSION_LEVEL
+    chosen = mcap_writer.COMPRESSION_LEVEL
     try:
         for (name, rate), arguments in inputs.items():
-            write = functools.partial(mcap_log.write_plan_log, **arguments)
+            write = functools.partial(write_plan_log, **arguments)
             inner = inner_count(write, BATCH_SECONDS)
             times: dict[int, list[float]] = {level: [] for level in ZSTD_LEVELS}
             for _ in range(rounds):
                 for level in ZSTD_LEVELS:
-                    mcap_log.COMPRESSION_LEVEL = level
+                    mcap_writer.COMPRESSION_LEVEL = level
                     times[level].append(time_batch(write, inner))
             for level in ZSTD_LEVELS:
-                mcap_log.COMPRESSION_LEVEL = level
+                mcap_writer.COMPRESSION_LEVEL = level
                 log = write()
                 raw, packed = _compression(log)
                 relative = summarize([a / b for a, b in zip(times[level], times[3], strict=True)])
@@ -181,7 +277,7 @@ def bench_logs(baseline: ModuleType | None, rounds: int) -> None:
                     f"| {relative.median:.2f} | {len(log)} | {raw / packed:.2f} |"
                 )
     finally:
-        mcap_log.COMPRESSION_LEVEL = chosen
+        mcap_writer.COMPRESSION_LEVEL = chosen
 
 
 def _peak(write: Callable[[], bytes]) -> tuple[int, int]:
@@ -198,11 +294,11 @@ def _peak(write: Callable[[], bytes]) -> tuple[int, int]:
 
 def bench_largest_log(baseline: ModuleType | None) -> None:
     """Time and tracemalloc peak of the largest log the service writes."""
-    from service import mcap_log
+    from service.artefacts import write_plan_log
 
     name, rate, duration = LARGEST_LOG
     arguments = _log_inputs(name, rate, duration)
-    versions = {"after": mcap_log.write_plan_log}
+    versions = {"after": write_plan_log}
     if baseline is not None:
         versions = {"before": baseline.write_plan_log, **versions}
     times: dict[str, list[float]] = {version: [] for version in versions}
@@ -353,8 +449,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     old_log = old_store = None
     if args.against:
-        old_log = _module_at(args.against, "service/mcap_log.py", "baseline_mcap_log")
-        old_store = _module_at(args.against, "service/store.py", "baseline_store")
+        old_log = _log_writer_at(args.against)
+        old_store = _store_at(args.against)
     if args.only in (None, "logs"):
         bench_logs(old_log, args.rounds)
     if args.only in (None, "store"):

@@ -38,8 +38,7 @@ from mcap.writer import Writer
 
 from planner.core.deadline import Deadline
 from planner.errors import CancelledError
-from service import mcap_log
-from service.mcap_log import CHUNK_SIZE, COMPRESSION_LEVEL, write_plan_log
+from service.artefacts import CHUNK_SIZE, COMPRESSION_LEVEL, mcap_writer, write_plan_log
 
 from .conftest import mcap_doctor, pymcap_cli
 
@@ -75,7 +74,9 @@ AWKWARD_FLOATS = [
 REQUEST = {"start": [0.0, 0.1, -0.2], "goal": [1.0, 2.0, 0.5], "duration": 3.0, "form": "a"}
 METADATA = {"status": "ok", "duration_s": "3.0", "form": "a", "alpha": "first"}
 SCENE_SCHEMA = json.loads(
-    (importlib.resources.files("service") / "foxglove_schemas" / "SceneUpdate.json").read_text()
+    (
+        importlib.resources.files("service.artefacts") / "foxglove_schemas" / "SceneUpdate.json"
+    ).read_text()
 )
 
 
@@ -267,7 +268,7 @@ def test_scene_messages_draw_the_arm_and_validate(log: bytes, inputs: dict[str, 
 
 
 def test_scene_schema_is_the_vendored_official_one(log: bytes) -> None:
-    folder = importlib.resources.files("service") / "foxglove_schemas"
+    folder = importlib.resources.files("service.artefacts") / "foxglove_schemas"
     summary = make_reader(io.BytesIO(log)).get_summary()
     assert summary is not None
     (schema,) = [s for s in summary.schemas.values() if s.name == "foxglove.SceneUpdate"]
@@ -428,9 +429,9 @@ def test_block_size_changes_no_byte(monkeypatch: pytest.MonkeyPatch) -> None:
         if isinstance(r, Chunk)
     ]
     assert len(chunks) > 4  # chunks span blocks, and blocks close chunks part-way
-    assert n > mcap_log.BLOCK_SAMPLES
+    assert n > mcap_writer.BLOCK_SAMPLES
     for block in (1, 7, 1000, n):  # n: every message made at once, as before streaming
-        monkeypatch.setattr(mcap_log, "BLOCK_SAMPLES", block)
+        monkeypatch.setattr(mcap_writer, "BLOCK_SAMPLES", block)
         assert write_plan_log(**arguments) == streamed, f"BLOCK_SAMPLES={block}"
 
 
@@ -471,7 +472,7 @@ def test_deadline_is_checked_per_block_and_chunk() -> None:
     data = write_plan_log(**arguments, deadline=counting)
     summary = make_reader(io.BytesIO(data)).get_summary()
     assert summary is not None
-    blocks = -(-n // mcap_log.BLOCK_SAMPLES)
+    blocks = -(-n // mcap_writer.BLOCK_SAMPLES)
     assert counting.checks == blocks + len(summary.chunk_indexes)
     with pytest.raises(CancelledError, match="the log"):
         write_plan_log(**arguments, deadline=CountingDeadline(limit=2))
@@ -914,9 +915,9 @@ def test_timed_block_size_changes_no_byte(monkeypatch: pytest.MonkeyPatch) -> No
         if isinstance(r, Chunk)
     ]
     assert len(chunks) > 4
-    assert n > mcap_log.BLOCK_SAMPLES
+    assert n > mcap_writer.BLOCK_SAMPLES
     for block in (1, 7, 1000, n + steps + 3):  # the last: every message made at once
-        monkeypatch.setattr(mcap_log, "BLOCK_SAMPLES", block)
+        monkeypatch.setattr(mcap_writer, "BLOCK_SAMPLES", block)
         assert write_plan_log(**arguments) == streamed, f"BLOCK_SAMPLES={block}"
 
 
@@ -941,7 +942,7 @@ def test_deadline_is_checked_per_block_and_chunk_with_timed_series() -> None:
     summary = make_reader(io.BytesIO(data)).get_summary()
     assert summary is not None
     samples = n + sum(t2.size for t2, _ in arguments["timed_series"])
-    blocks = -(-samples // mcap_log.BLOCK_SAMPLES)
+    blocks = -(-samples // mcap_writer.BLOCK_SAMPLES)
     assert counting.checks == blocks + len(summary.chunk_indexes)
     with pytest.raises(CancelledError, match="the log"):
         write_plan_log(**arguments, deadline=CountingDeadline(limit=2))

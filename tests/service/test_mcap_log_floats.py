@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from service.mcap_log import _float_texts
+from service.artefacts.number_text import float_texts as _float_texts
 
 
 def assert_reprs(values: np.ndarray) -> None:
