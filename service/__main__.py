@@ -1,7 +1,7 @@
 """``python -m service``: serve the app with uvicorn using the HOLOPLAN_* settings.
 
-See :mod:`service.server` for what is added to uvicorn (read deadlines, a bounded
-shutdown, workers that die with their master).
+See :mod:`service.runtime` (and docs/runtime.md) for what is added to uvicorn (read
+deadlines, a bounded shutdown, workers that die with their master).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import sys
 # worker imports numpy; an explicit setting in the environment wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from service.server import serve
+from service.runtime import serve
 from service.settings import get_settings
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from service.server import GRACEFUL_SHUTDOWN_S, HARD_EXIT_MARGIN_S
+from service.runtime import GRACEFUL_SHUTDOWN_S, HARD_EXIT_MARGIN_S
 
 from ..service.conftest import SECTION4
 from .load import REPO, Server, free_port, run_server, stop_server, wait_healthy
@@ -383,9 +383,10 @@ def test_sigterm_with_requests_in_flight_ends_within_the_graceful_bound(
 STUCK_APP = """
 import asyncio, contextlib, sys, time
 from fastapi import FastAPI
-import service.server as srv
+import service.runtime.server as srv
+import service.runtime.shutdown as shutdown
 
-srv.HARD_EXIT_MARGIN_S = 2.0
+shutdown.HARD_EXIT_MARGIN_S = 2.0
 port, kind, stuck = int(sys.argv[1]), sys.argv[2], sys.argv[3]
 
 @contextlib.asynccontextmanager

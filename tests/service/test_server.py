@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 import uvicorn
 
-import service.server as server_module
+import service.runtime.shutdown as shutdown_module
 from service.app import create_app
-from service.server import (
+from service.runtime import (
     GRACEFUL_SHUTDOWN_S,
     BoundedServer,
     ReadTimeoutH11Protocol,
@@ -74,8 +74,8 @@ def test_config_from_settings(tmp_path: Path) -> None:
 
 def test_first_signal_arms_the_hard_exit(monkeypatch: pytest.MonkeyPatch) -> None:
     fired = threading.Event()
-    monkeypatch.setattr(server_module, "_exit_hard", lambda reason: fired.set())
-    monkeypatch.setattr(server_module, "HARD_EXIT_MARGIN_S", 0.05)
+    monkeypatch.setattr(shutdown_module, "_exit_hard", lambda reason: fired.set())
+    monkeypatch.setattr(shutdown_module, "HARD_EXIT_MARGIN_S", 0.05)
     server = BoundedServer(uvicorn.Config("service.app:app", timeout_graceful_shutdown=0))
     server.handle_exit(signal.SIGTERM, None)
     timer = server._hard_exit_timer
