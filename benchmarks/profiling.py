@@ -80,10 +80,10 @@ class RouteHarness:
 
     def __init__(self) -> None:
         from pydantic import TypeAdapter
-
-        from service.planning import check_request, plan_id, plan_request
         from service.routes import get_store
         from service.schemas import PlanRequest
+
+        from service.planning import check_request, plan_id, plan_request
         from service.settings import Settings
 
         self._tmp = tempfile.TemporaryDirectory(prefix="holoplan-bench-profile-")

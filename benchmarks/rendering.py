@@ -32,9 +32,9 @@ def requests() -> dict[str, dict[str, Any]]:
 def measure(renders: int) -> dict[str, Any]:
     """Median, IQR and size of each (system, format) figure."""
     from pydantic import TypeAdapter
+    from service.schemas import PlanRequest
 
     from service.planning import figure, plan_id, plan_request
-    from service.schemas import PlanRequest
     from service.settings import Settings
 
     adapter: Any = TypeAdapter(PlanRequest)

@@ -39,10 +39,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NoReturn
 
-from planner.core.deadline import Deadline
+from planner import Deadline
 
 if TYPE_CHECKING:
-    from service.planning import PlanOutcome, Request
+    import planner
+    from service.contract import PlanRequestModel, ServiceError
+    from service.planning import PlanOutcome
     from service.settings import Settings
 
 EXIT_OK = 0
@@ -238,21 +240,14 @@ def output_dir(path: Path) -> Path:
 
 
 def _schema_failure(errors: Sequence[Any]) -> CliError:
-    """The API's 422 for a request that failed the schema (service.errors)."""
-    from service.errors import schema_errors
+    """The API's 422 for a request that failed the schema (service.contract.errors)."""
+    from service.contract.errors import schema_error_code, schema_errors
 
     detail, argument = schema_errors(errors)
-    kinds = {e.get("type") for e in detail}
-    if "json_invalid" in kinds:
-        code = "json_invalid"
-    elif any(e.get("loc") == ["body"] and e.get("type") == "missing" for e in detail):
-        code = "body_missing"
-    else:
-        code = "request_invalid"
-    return CliError(code, detail, argument)
+    return CliError(schema_error_code(detail), detail, argument)
 
 
-def parse_request(body: bytes, settings: Settings) -> Request:
+def parse_request(body: bytes, settings: Settings) -> PlanRequestModel:
     """The validated request, or the :class:`CliError` ``POST /plan`` answers with.
 
     A request is parsed by ``TypeAdapter(PlanRequest).validate_json``. When that fails the
@@ -262,7 +257,7 @@ def parse_request(body: bytes, settings: Settings) -> Request:
     """
     from pydantic import TypeAdapter, ValidationError
 
-    from service.schemas import PlanRequest
+    from service.contract import PlanRequest
 
     if len(body) > settings.max_body_bytes:
         raise CliError("body_too_large", f"request body over {settings.max_body_bytes} bytes")
@@ -270,7 +265,7 @@ def parse_request(body: bytes, settings: Settings) -> Request:
         return _raise_schema(
             [{"type": "missing", "loc": ("body",), "msg": "Field required", "input": None}]
         )
-    adapter: TypeAdapter[Request] = TypeAdapter(PlanRequest)
+    adapter: TypeAdapter[PlanRequestModel] = TypeAdapter(PlanRequest)
     try:
         return adapter.validate_json(body)
     except ValidationError:
@@ -314,10 +309,12 @@ class Result:
     files: list[Path]
 
 
-def _planner_failure(exc: Exception) -> CliError:
+def _planner_failure(
+    exc: ServiceError | planner.PlannerError | planner.DeadlineExceededError,
+) -> CliError:
     """The API's error for an exception of the planner or the service."""
-    from planner import errors as planner_errors
-    from service.errors import ServiceError, planner_error_code
+    import planner
+    from service.contract.errors import ServiceError, deadline_error, planner_error_code
 
     if isinstance(exc, ServiceError):
         return CliError(
@@ -326,31 +323,21 @@ def _planner_failure(exc: Exception) -> CliError:
             exc.argument,
             status=EXIT_SERVER if exc.status >= 500 else EXIT_REQUEST,
         )
-    if isinstance(exc, planner_errors.DeadlineExceededError):
-        cancelled = isinstance(exc, planner_errors.CancelledError)
-        return CliError(
-            "plan_cancelled" if cancelled else "plan_timeout",
-            f"{exc}; nothing was stored. Retry later, or make the request cheaper "
-            "(fewer samples, obstacles or candidates)",
-            status=EXIT_SERVER,
-        )
-    assert isinstance(exc, planner_errors.PlannerError)
+    if isinstance(exc, planner.DeadlineExceededError):
+        return CliError(*deadline_error(exc), status=EXIT_SERVER)
     return CliError(planner_error_code(exc), str(exc), exc.argument)
 
 
-def _figures(request: Request, data: dict[str, Any], progress: Progress) -> dict[str, bytes]:
+def _figures(outcome: PlanOutcome, progress: Progress) -> dict[str, bytes]:
     """figure.png and figure.svg of a plan, as the service draws them
-    (:func:`service.planning.figure`); none, with a note on stderr, where matplotlib is
-    missing."""
-    del request  # the response holds all a figure needs (it echoes the arm and obstacles)
-    from service.planning import figure
-
+    (:meth:`service.planning.PlanOutcome.figure`); none, with a note on stderr, where
+    matplotlib is missing."""
     figures: dict[str, bytes] = {}
     fmt: Literal["png", "svg"]
     for fmt in FIGURE_FORMATS:
         progress.step(f"drawing figure.{fmt}")
         try:
-            figures[f"figure.{fmt}"] = figure(data, fmt)
+            figures[f"figure.{fmt}"] = outcome.figure(fmt)
         except ModuleNotFoundError as exc:  # matplotlib, imported on the first render
             progress.warn(f"figure renderer not available ({exc.name} missing): no figure written")
             return {}
@@ -359,8 +346,8 @@ def _figures(request: Request, data: dict[str, Any], progress: Progress) -> dict
 
 def plan_local(body: bytes, out: Path, progress: Progress) -> Result:
     """Plan in this process and write response.json, log.mcap and the figures to ``out``."""
-    from planner import errors as planner_errors
-    from service.errors import ServiceError
+    import planner
+    from service.contract import ServiceError
     from service.planning import check_request, plan_id, plan_request
     from service.settings import get_settings
 
@@ -376,15 +363,11 @@ def plan_local(body: bytes, out: Path, progress: Progress) -> Result:
         outcome = plan_request(
             request, settings, pid, ProgressDeadline(settings.request_timeout, progress)
         )
-    except (
-        ServiceError,
-        planner_errors.PlannerError,
-        planner_errors.DeadlineExceededError,
-    ) as exc:
+    except (ServiceError, planner.PlannerError, planner.DeadlineExceededError) as exc:
         raise _planner_failure(exc) from None
     data = outcome.data()
     outputs = {"response.json": outcome.body, "log.mcap": outcome.log}
-    outputs |= _figures(request, data, progress)
+    outputs |= _figures(outcome, progress)
     progress.step("writing files")
     written = []
     for name, content in outputs.items():
@@ -540,10 +523,12 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _serve(_: argparse.Namespace) -> int:
-    from service.__main__ import main as serve_main
+    """As ``python -m service``."""
+    from service.runtime import serve
+    from service.settings import get_settings
 
     try:
-        serve_main()
+        return serve(get_settings())
     except SystemExit as exc:
         if exc.code is None or isinstance(exc.code, int):
             return exc.code or 0

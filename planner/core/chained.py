@@ -23,6 +23,7 @@ __all__ = [
     "Value",
     "dynamics",
     "dynamics_terms",
+    "jacobians",
     "propagate",
     "propagate_period",
     "response",
@@ -57,10 +58,28 @@ def dynamics(z: FloatArray, u: FloatArray) -> FloatArray:
 
 
 def dynamics_terms(
-    xi2: float, v1: float, v2: float, v3: float, u1: float, u2: float
-) -> tuple[float, float, float, float, float, float]:
-    """:func:`dynamics` on floats: ``(xi1', xi2', xi3', u1, u2, xi2 u1)`` from xi2, xi', u."""
+    xi2: Value, v1: Value, v2: Value, v3: Value, u1: Value, u2: Value
+) -> tuple[Value, Value, Value, Value, Value, Value]:
+    """:func:`dynamics` on floats (or on arrays, elementwise): ``(xi1', xi2', xi3', u1,
+    u2, xi2 u1)`` from xi2, xi', u."""
     return (v1, v2, v3, u1, u2, xi2 * u1)
+
+
+def jacobians(z: FloatArray, u: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Exact ``A`` (n, 6, 6) and ``B`` (n, 6, 2) of :func:`dynamics` along states ``z``
+    (n, 6) and inputs ``u`` (n, 2).
+
+    ``xi3'' = xi2 u1`` gives ``d xi3''/d xi2 = u1`` and ``d xi3''/d u1 = xi2``.
+    """
+    n = z.shape[0]
+    a = np.zeros((n, 6, 6))
+    a[:, 0, 3] = a[:, 1, 4] = a[:, 2, 5] = 1.0
+    a[:, 5, 1] = u[:, 0]
+    b = np.zeros((n, 6, 2))
+    b[:, 3, 0] = 1.0
+    b[:, 4, 1] = 1.0
+    b[:, 5, 0] = z[:, 1]
+    return a, b
 
 
 def propagate(

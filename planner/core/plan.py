@@ -40,6 +40,8 @@ from planner.errors import AmplitudeOverflowError, DurationError, PhaseOrderErro
 
 __all__ = [
     "DEFAULT_PHASE_ORDER",
+    "MAX_BOUNDARIES",
+    "MAX_HOLONOMY_PERIODS",
     "PHASES",
     "Amplitudes",
     "ChainedPlan",
@@ -296,8 +298,13 @@ class ChainedPlan:
 _PERMUTATIONS: dict[tuple[str, ...], tuple[Phase, ...]] = {
     p: p for p in itertools.permutations(PHASES)
 }
-_HOLONOMY_NAMES = tuple(f"holonomy_{k}" for k in range(1, 9))
-"""Segment names of a holonomy phase, in order (a form has at most 8 periods)."""
+MAX_HOLONOMY_PERIODS = 8
+"""Most periods a holonomy form may have."""
+MAX_BOUNDARIES = 2 + MAX_HOLONOMY_PERIODS + 1
+"""Most phase boundaries of a plan (0 and t_f included): a period each for xi1 and xi2,
+the holonomy form's periods."""
+_HOLONOMY_NAMES = tuple(f"holonomy_{k}" for k in range(1, MAX_HOLONOMY_PERIODS + 1))
+"""Segment names of a holonomy phase, in order."""
 
 
 def _phase_order(order: Sequence[str]) -> tuple[Phase, ...]:

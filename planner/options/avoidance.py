@@ -29,17 +29,19 @@ from planner.arm.arm_plan import ArmEndpoints, ArmPlan, assemble, chained_endpoi
 from planner.arm.manipulator import joint_angles
 from planner.core.deadline import Deadline, check
 from planner.core.holonomy import SIGNS
-from planner.core.plan import DEFAULT_PHASE_ORDER, ChainedPlan, plan
+from planner.core.plan import DEFAULT_PHASE_ORDER, MAX_BOUNDARIES, ChainedPlan, plan
 from planner.core.sampling import grid_with_boundaries
 from planner.errors import CollisionError, PlannerError
 from planner.options.obstacles import Clearance, Obstacle, clearance
 from planner.options.selection import TIE_RTOL, Candidate, first_of_best
 
 __all__ = [
+    "CERTIFY_POSES_MAX",
     "CONFIRM_SAMPLES",
     "MAX_CONFIRM_SAMPLES",
     "RATIOS",
     "SCREEN_SAMPLES",
+    "SCREEN_TIMES_MAX",
     "SPEED_SLACK",
     "Avoidance",
     "CertifiedClearance",
@@ -129,6 +131,10 @@ def _clearance_of(
 
 MAX_CONFIRM_SAMPLES = 32769
 """Finest grid :func:`certified_clearance` refines to (x4 per step from CONFIRM_SAMPLES)."""
+CERTIFY_POSES_MAX = MAX_CONFIRM_TRIES * MAX_CONFIRM_SAMPLES
+"""Most poses the certification of a search's choice evaluates."""
+SCREEN_TIMES_MAX = SCREEN_SAMPLES + MAX_BOUNDARIES
+"""Most times a candidate is screened at (the screening grid plus every boundary)."""
 SPEED_SLACK = 1.05
 """Factor on the sampled peak link-point speed: the speed between samples may be higher."""
 

@@ -230,6 +230,13 @@ class Clearance:
         """Every link stays strictly clear of every obstacle at every sample."""
         return self.distance > 0.0
 
+    @property
+    def nearest(self) -> tuple[int, int, int] | None:
+        """(sample, link, obstacle) of the minimum; None with no obstacles."""
+        if self.sample is None or self.link is None or self.obstacle is None:
+            return None
+        return self.sample, self.link, self.obstacle
+
 
 def link_segments(arm: Arm, q: ArrayLike) -> FloatArray:
     """The arm's three links as segments from joint to joint (link 3: joint 3 to tip).
@@ -624,6 +631,9 @@ def outline(obstacle: Obstacle, points: int = 48) -> FloatArray:
     """
     if isinstance(obstacle, Circle):
         angle = np.linspace(0.0, 2.0 * np.pi, points, endpoint=False)
-        centre = np.array(obstacle.center)
-        return centre + obstacle.radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        centre = np.array(obstacle.center, dtype=np.float64)
+        ring: FloatArray = centre + obstacle.radius * np.stack(
+            [np.cos(angle), np.sin(angle)], axis=1
+        )
+        return ring
     return np.array(obstacle.vertices, dtype=np.float64)

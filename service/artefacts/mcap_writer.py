@@ -18,7 +18,7 @@ from mcap.opcode import Opcode
 from mcap.writer import MCAP0_MAGIC
 from numpy.typing import NDArray
 
-from planner.core.deadline import Deadline, check
+from planner import Deadline
 from service.artefacts.channel import NSEC_PIECE, Source
 from service.artefacts.number_text import byte_lengths, float_texts, stamp_texts
 
@@ -154,7 +154,8 @@ def encode(
         for number in range(first_id, first_id + len(source.channels)):
             counts[number] = source.log_times.size
     for parts, order in _blocks([source.log_times for source, _ in written]):
-        check(deadline, "the log")
+        if deadline is not None:
+            deadline.check("the log")
         chunks.add(
             _Block([(*written[s], start, stop) for s, (start, stop) in enumerate(parts)], order)
         )
@@ -441,7 +442,8 @@ class _Chunks:
 
     def _write(self) -> None:
         """Write the open chunk and its message indexes, and open a new one."""
-        check(self._deadline, "the log")
+        if self._deadline is not None:
+            self._deadline.check("the log")
         out = self._out
         records = b"".join(self._parts)
         self._parts = []

@@ -18,7 +18,7 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from planner import Arm, Problem, TaskPose
+from planner import Arm, TaskPose
 from planner.arm.arm_plan import arm_endpoints
 from planner.arm.manipulator import joint_angles
 from planner.core.deadline import Deadline
@@ -86,10 +86,10 @@ def test_distinct_polygons_are_refused_before_any_work(tmp_path: Path) -> None:
 
 def test_the_cost_estimate_bounds_the_work() -> None:
     """The estimate is an upper figure: the copies' search, estimated, then timed."""
-    from service.planning import problem as to_problem
-    from service.schemas import ManipulatorRequest
+    from service.contract import ManipulatorRequest
+    from service.planning.problems import arm_problem as to_problem
 
-    problem: Problem = to_problem(ManipulatorRequest.model_validate(attack()))
+    problem = to_problem(ManipulatorRequest.model_validate(attack()))
     estimate = estimate_cost(problem, samples=301).total / 1e6
     start = time.monotonic()
     with pytest.raises(Exception):  # noqa: B017 - collision or timeout, either ends it
@@ -98,8 +98,8 @@ def test_the_cost_estimate_bounds_the_work() -> None:
 
 
 def test_a_planner_deadline_stops_the_search_in_time() -> None:
-    from service.planning import problem as to_problem
-    from service.schemas import ManipulatorRequest
+    from service.contract import ManipulatorRequest
+    from service.planning.problems import arm_problem as to_problem
 
     problem = to_problem(ManipulatorRequest.model_validate(attack()))
     start = time.monotonic()

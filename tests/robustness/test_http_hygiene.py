@@ -29,9 +29,9 @@ from fastapi.testclient import TestClient
 
 import service.store.files
 from service.app import create_app
-from service.errors import MAX_ECHO, MAX_ERRORS
-from service.headers import API_CSP, inline_script_hashes
-from service.routes import RANGE_DIGITS, byte_range
+from service.contract.errors import MAX_ECHO, MAX_ERRORS
+from service.http.headers import API_CSP, inline_script_hashes
+from service.http.logs import RANGE_DIGITS, byte_range
 from service.settings import Settings
 from service.store import PlanStore
 from service.store.verify import RACY_WINDOW_S

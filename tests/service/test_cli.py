@@ -145,24 +145,27 @@ def test_plan_writes_the_services_bytes(
 def test_arm_figure_draws_the_request_geometry(
     env: dict[str, str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The renderer gets the arm's points and the obstacles' outlines of the request."""
+    """The renderer gets the request's solution: its arm's points and obstacles' outlines."""
     import numpy as np
 
-    from service import planning
+    from service.artefacts.figure import _Arm
+    from service.planning import pipeline
 
     calls: list[dict[str, Any]] = []
 
-    def fake(plan: dict[str, Any], fmt: str, **kwargs: Any) -> bytes:
-        calls.append({"plan": plan, "fmt": fmt} | kwargs)
+    def fake(solution: Any, passed: bool, fmt: str) -> bytes:
+        calls.append({"solution": solution, "passed": passed, "fmt": fmt})
         return b"figure"
 
-    monkeypatch.setattr(planning, "render_figure", fake)
+    monkeypatch.setattr(pipeline, "render_figure", fake)
     path = write_request(tmp_path, ARM_OBSTACLE)
     assert cli.main(["plan", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 0
     assert [c["fmt"] for c in calls] == ["png", "svg"]
-    samples = len(calls[0]["plan"]["trajectory"]["t"])
-    assert np.asarray(calls[0]["arm_points"]).shape == (samples, 5, 2)
-    (outline,) = calls[0]["obstacles"]
+    assert all(c["passed"] for c in calls)
+    drawn = _Arm.of(calls[0]["solution"])
+    samples = len(calls[0]["solution"].times)
+    assert np.asarray(drawn.points).shape == (samples, 5, 2)
+    (outline,) = drawn.outlines
     assert np.allclose(np.hypot(outline[:, 0] - 1.6, outline[:, 1] - 0.1), 0.08)
 
 

@@ -8,7 +8,7 @@ from collections.abc import Set as AbstractSet
 import pytest
 
 from planner import errors as planner_errors
-from service.errors import MAX_ECHO, MAX_ERRORS, planner_error_code, request_names
+from service.contract.errors import MAX_ECHO, MAX_ERRORS, planner_error_code, request_names
 from service.settings import get_settings
 
 from .conftest import CHAINED, SECTION4, make_client

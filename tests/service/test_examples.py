@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from service.schemas import ChainedPlanResponse, ManipulatorPlanResponse
+from service.contract import ChainedPlanResponse, ManipulatorPlanResponse
 
 CASES = {
     "chained_response.json": (
@@ -32,16 +32,16 @@ CASES = {
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_example_is_what_the_service_returns_today(client, name: str) -> None:
     model, request = CASES[name]
-    example = json.loads((files("service") / "examples" / name).read_text())
+    example = json.loads((files("service.contract") / "examples" / name).read_text())
     body = client.post("/plan", json=request | {"sample_rate": 1.0}).json()
     if os.environ.get("HOLOPLAN_REGENERATE_EXAMPLES") == "1":
-        path = Path(str(files("service") / "examples" / name))
+        path = Path(str(files("service.contract") / "examples" / name))
         path.write_text(json.dumps(body, indent=1, sort_keys=True) + "\n")
         example = body
     model.model_validate(body)
     assert body == example, (
-        f"service/examples/{name} is stale: regenerate it with HOLOPLAN_REGENERATE_EXAMPLES=1 "
-        "pytest tests/service/test_examples.py"
+        f"service/contract/examples/{name} is stale: regenerate it with "
+        "HOLOPLAN_REGENERATE_EXAMPLES=1 pytest tests/service/test_examples.py"
     )
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from pydantic import TypeAdapter
 
-from service.schemas import PlanResponse
+from service.contract import PlanResponse
 from tests.service.conftest import CHAINED, SECTION4, mcap_doctor, pymcap_cli
 from tests.service.test_plan_logs import read_log
 

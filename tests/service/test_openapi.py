@@ -13,7 +13,8 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from service.routes import (
+from service.contract import ErrorResponse
+from service.http.openapi import (
     ERROR_EXAMPLES,
     NOT_FOUND_EXAMPLES,
     PLAN_ID_EXAMPLES,
@@ -21,7 +22,6 @@ from service.routes import (
     TIMEOUT_EXAMPLES,
     TOO_LARGE_EXAMPLES,
 )
-from service.schemas import ErrorResponse
 
 from .conftest import CHAINED, SECTION4, make_client
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from service.schemas import ChainedPlanResponse, ManipulatorPlanResponse
+from service.contract import ChainedPlanResponse, ManipulatorPlanResponse
 
 from .conftest import CHAINED, SECTION4, make_client
 

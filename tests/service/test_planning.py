@@ -8,8 +8,17 @@ from pathlib import Path
 import pytest
 from pydantic import TypeAdapter
 
-from planner import Arm, Circle, Holonomy, JointPose, Limits, TaskPose
-from service import schemas
+from planner import (
+    Arm,
+    ArmLimits,
+    ArmProblem,
+    ChainedProblem,
+    Circle,
+    Holonomy,
+    JointPose,
+    TaskPose,
+)
+from service import contract as schemas
 from service.planning import bounds, plan_id, plan_request, problem
 from service.settings import Settings
 
@@ -25,7 +34,7 @@ def _request(data: dict[str, object]) -> schemas.ChainedFormRequest | schemas.Ma
 def test_chained_request_keeps_not_given_as_none() -> None:
     p = problem(_request({"system": "chained_form", "start": [0, 0, 0], "goal": [1, 1, 1]}))
     assert p.start == (0, 0, 0) and p.goal == (1, 1, 1)
-    assert p.arm is None and p.duration is None
+    assert isinstance(p, ChainedProblem) and p.duration is None
     assert p.holonomy == Holonomy() and p.ratio is None and p.phase_order is None
     assert p.limits is None and p.select is None and not p.refine
 
@@ -48,12 +57,13 @@ def test_arm_request_maps_every_field() -> None:
         "validation": {"rtol": 1e-10, "atol": 1e-11, "tolerance": 1e-5},
     }
     p = problem(_request(data))
+    assert isinstance(p, ArmProblem)
     assert p.start == TaskPose(0.1, 0.2, 0.3)
     assert p.goal == JointPose((1.0, 0.5, -0.2))
     assert p.arm == Arm()
     assert p.holonomy == Holonomy(form="48", sign="lower")
     assert p.phase_order == ("xi2", "xi1", "xi3")
-    assert p.limits == Limits(tau1_max=20, enforce=False)
+    assert p.limits == ArmLimits(tau1_max=20, enforce=False)
     assert p.obstacles == (Circle(center=(1.6, 0.1), radius=0.08),)
     assert (p.clearance_margin, p.elbow, p.theta_margin) == (0.01, "down", 0.05)
     assert (p.chart_rotation, p.sample_rate, p.duration) == ("auto", 10.0, 2.5)

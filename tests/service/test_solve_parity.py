@@ -12,7 +12,19 @@ from typing import Any
 import numpy as np
 import pytest
 
-from planner import Arm, Circle, Holonomy, Limits, Problem, TaskPose, solve
+from planner import (
+    Arm,
+    ArmLimits,
+    ArmProblem,
+    ArmSolution,
+    ChainedLimits,
+    ChainedProblem,
+    Circle,
+    Holonomy,
+    Problem,
+    TaskPose,
+    solve,
+)
 
 TASK0 = {"x": 0, "y": 0, "theta": 0}
 TASK1 = {"x": 1, "y": 1, "theta": 0}
@@ -24,10 +36,10 @@ CHAINED_JSON = {"system": "chained_form", "start": [0, 0, 0], "goal": [1, 1, 1]}
 ARM_JSON = {"system": "manipulator", "start": TASK0, "goal": TASK1}
 
 CASES: dict[str, tuple[dict[str, Any], Problem]] = {
-    "readme_chained": (CHAINED_JSON | {"duration": 4.0}, Problem(**CHAINED, duration=4.0)),
+    "readme_chained": (CHAINED_JSON | {"duration": 4.0}, ChainedProblem(**CHAINED, duration=4.0)),
     "readme_arm_48": (
         ARM_JSON | {"duration": 3.0, "holonomy": {"form": "48", "sign": "upper"}},
-        Problem(**ARM, duration=3.0, holonomy=Holonomy(form="48", sign="upper")),
+        ArmProblem(**ARM, duration=3.0, holonomy=Holonomy(form="48", sign="upper")),
     ),
     "readme_arm_limits_obstacle": (
         ARM_JSON
@@ -36,41 +48,41 @@ CASES: dict[str, tuple[dict[str, Any], Problem]] = {
             "limits": {"tau1_max": 20, "tau2_max": 5},
             "obstacles": [DISC_JSON],
         },
-        Problem(
+        ArmProblem(
             **ARM,
             holonomy=Holonomy(form="48"),
-            limits=Limits(tau1_max=20, tau2_max=5),
+            limits=ArmLimits(tau1_max=20, tau2_max=5),
             obstacles=(DISC,),
         ),
     ),
     "features_chained_limits": (
         CHAINED_JSON | {"limits": {"u1_max": 3.0, "u2_max": 3.0}},
-        Problem(**CHAINED, limits=Limits(u1_max=3.0, u2_max=3.0)),
+        ChainedProblem(**CHAINED, limits=ChainedLimits(u1_max=3.0, u2_max=3.0)),
     ),
     "features_arm_limits": (
         ARM_JSON
         | {"holonomy": {"form": "48"}, "limits": {"tau1_max": 20, "tau2_max": 5, "q2_dot_max": 2}},
-        Problem(
+        ArmProblem(
             **ARM,
             holonomy=Holonomy(form="48"),
-            limits=Limits(tau1_max=20, tau2_max=5, q2_dot_max=2),
+            limits=ArmLimits(tau1_max=20, tau2_max=5, q2_dot_max=2),
         ),
     ),
     "features_select": (
         CHAINED_JSON | {"duration": 4.0, "select": "effort"},
-        Problem(**CHAINED, duration=4.0, select="effort"),
+        ChainedProblem(**CHAINED, duration=4.0, select="effort"),
     ),
     "features_smooth": (
         CHAINED_JSON | {"duration": 4.0, "smooth": True},
-        Problem(**CHAINED, duration=4.0, smooth=True),
+        ChainedProblem(**CHAINED, duration=4.0, smooth=True),
     ),
     "features_refine": (
         CHAINED_JSON | {"duration": 4.0, "refine": True},
-        Problem(**CHAINED, duration=4.0, refine=True),
+        ChainedProblem(**CHAINED, duration=4.0, refine=True),
     ),
     "features_refine_smooth": (
         CHAINED_JSON | {"duration": 4.0, "refine": True, "smooth": True},
-        Problem(**CHAINED, duration=4.0, refine=True, smooth=True),
+        ChainedProblem(**CHAINED, duration=4.0, refine=True, smooth=True),
     ),
     "features_chart": (
         {
@@ -80,7 +92,7 @@ CASES: dict[str, tuple[dict[str, Any], Problem]] = {
             "start": {"x": 0.5, "y": 0.3, "theta": 1.3963},
             "goal": {"x": 0.8, "y": 0.6, "theta": 1.7453},
         },
-        Problem(
+        ArmProblem(
             start=TaskPose(0.5, 0.3, 1.3963),
             goal=TaskPose(0.8, 0.6, 1.7453),
             arm=Arm(),
@@ -90,11 +102,11 @@ CASES: dict[str, tuple[dict[str, Any], Problem]] = {
     ),
     "features_obstacle": (
         ARM_JSON | {"duration": 3.0, "holonomy": {"form": "48"}, "obstacles": [DISC_JSON]},
-        Problem(**ARM, duration=3.0, holonomy=Holonomy(form="48"), obstacles=(DISC,)),
+        ArmProblem(**ARM, duration=3.0, holonomy=Holonomy(form="48"), obstacles=(DISC,)),
     ),
     "section4_without_form": (
         ARM_JSON | {"duration": 3.0},
-        Problem(**ARM, duration=3.0),
+        ArmProblem(**ARM, duration=3.0),
     ),
 }
 
@@ -137,16 +149,15 @@ def test_solve_matches_post_plan(client, name: str) -> None:
     else:
         _same(body["limits"]["shortest_duration"], solution.limits.shortest_duration, "T*")
         assert body["limits"]["satisfied"] is solution.limits.satisfied is True
-    if solution.clearance is None:
+    if not isinstance(solution, ArmSolution) or solution.clearance is None:
         assert body.get("clearance") is None
     else:
         _same(body["clearance"]["distance"], solution.clearance.distance, "clearance")
         _same(body["clearance"]["lower_bound"], solution.clearance.lower_bound, "bound")
-    if solution.arm_plan is not None:
-        full = validation.full_dynamics
-        assert full is not None
-        _same(body["trajectory"]["q"], solution.trajectory.q, "q")  # type: ignore[attr-defined]
-        _same(body["trajectory"]["tau"], solution.trajectory.tau[:, :2], "tau")  # type: ignore[attr-defined]
+    if isinstance(solution, ArmSolution):
+        full = solution.validate().full_dynamics
+        _same(body["trajectory"]["q"], solution.trajectory.q, "q")
+        _same(body["trajectory"]["tau"], solution.trajectory.tau[:, :2], "tau")
         _same(body["chart_rotation"], solution.arm_plan.chart_rotation, "phi")
         _same(body["validation"]["full_dynamics"]["final_error_chi"], full.final_error_chi, "chi")
 

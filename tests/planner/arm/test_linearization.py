@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner import Arm, Holonomy, Problem, TaskPose, solve
+from planner import Arm, ArmProblem, Holonomy, TaskPose, solve
 from planner.arm.linearization import dynamics_jacobians
 from planner.arm.manipulator import DEFAULT_LINK, PAPER_LINK3, Link, forward_dynamics
 from planner.errors import InvalidInputError
@@ -36,7 +36,7 @@ states = st.tuples(*(angles,) * 3, *(rates,) * 3, torques, torques).map(np.array
 
 def section4_plan() -> Any:
     return solve(
-        Problem(
+        ArmProblem(
             start=TaskPose(0, 0, 0),
             goal=TaskPose(1, 1, 0),
             arm=Arm(),

@@ -9,13 +9,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from planner import Arm, Holonomy, Link, Problem, TaskPose, solve
+from planner import Arm, ArmProblem, Holonomy, Link, TaskPose, solve
+from planner.core.chained import jacobians as chained_jacobians
 from planner.core.deadline import Deadline
 from planner.errors import DeadlineExceededError, InvalidInputError
 from planner.options.feedback import (
     Feedback,
     FeedbackOptions,
-    chained_jacobians,
     closed_loop_check,
     design_feedback,
     discretise,
@@ -66,7 +66,7 @@ PERTURBED = {
 def solution() -> Any:
     warm_up()
     return solve(
-        Problem(
+        ArmProblem(
             start=TaskPose(0, 0, 0),
             goal=TaskPose(1, 1, 0),
             arm=Arm(),

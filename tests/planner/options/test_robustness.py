@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from planner import Arm, Holonomy, Problem, TaskPose, solve
+from planner import Arm, ArmProblem, Holonomy, TaskPose, solve
 from planner.core.deadline import Deadline
 from planner.errors import DeadlineExceededError, InvalidInputError
 from planner.options.feedback import Feedback, closed_loop_check, design_feedback, warm_up
@@ -25,7 +25,7 @@ SECTION4_MC = RobustnessOptions(
 def solution() -> Any:
     warm_up()
     return solve(
-        Problem(
+        ArmProblem(
             start=TaskPose(0, 0, 0),
             goal=TaskPose(1, 1, 0),
             arm=Arm(),

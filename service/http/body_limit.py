@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.errors import error_body
+from service.contract.errors import error_body
 from service.planning import canonical_json
+from service.settings import Settings
 
 
 class BodySizeLimit:
@@ -67,3 +70,17 @@ class BodySizeLimit:
             }
         )
         await send({"type": "http.response.body", "body": body})
+
+
+class SettingsBodyLimit:
+    """:class:`BodySizeLimit` with the limit read from the settings at the first request."""
+
+    def __init__(self, app: ASGIApp, settings: Callable[[], Settings]) -> None:
+        self.app = app
+        self.settings = settings
+        self._limited: BodySizeLimit | None = None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if self._limited is None:
+            self._limited = BodySizeLimit(self.app, max_bytes=self.settings().max_body_bytes)
+        await self._limited(scope, receive, send)

@@ -1,29 +1,23 @@
-"""Error codes and the handlers that turn every failure into ``{"code", "detail"}`` JSON.
+"""Errors as the API reports them: ``{"code", "detail", "argument"}`` with a stable code.
 
-Each planner exception class maps to one stable code and HTTP status here, and
-nowhere else. Clients should branch on ``code``, never on ``detail`` text.
+Each planner exception class maps to one stable code and HTTP status here, and nowhere
+else; the HTTP handlers (:mod:`service.http.errors`) and the CLI both use these
+functions. Clients should branch on ``code``, never on ``detail`` text.
 """
 
 from __future__ import annotations
 
 import functools
-import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, get_args, get_origin
 
-from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from pydantic.fields import FieldInfo
-from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from planner import errors as planner_errors
-from service.schemas import PlanRequest
-
-logger = logging.getLogger("holoplan")
+import planner
+from service.contract.requests import PlanRequest
 
 
 class ServiceError(Exception):
@@ -46,28 +40,28 @@ class ServiceError(Exception):
         self.headers = headers or {}
 
 
-PLANNER_CODES: tuple[tuple[type[planner_errors.PlannerError], str], ...] = (
+PLANNER_CODES: tuple[tuple[type[planner.PlannerError], str], ...] = (
     # Most specific first: the first match wins.
-    (planner_errors.TooExpensiveError, "too_expensive"),
-    (planner_errors.DurationError, "duration_out_of_range"),
-    (planner_errors.ConflictingOptionsError, "conflicting_options"),
-    (planner_errors.DurationRequiredError, "duration_required"),
-    (planner_errors.SampleRateError, "sample_rate_out_of_range"),
-    (planner_errors.TooManySamplesError, "too_many_samples"),
-    (planner_errors.LimitsUnreachableError, "limits_unreachable"),
-    (planner_errors.LimitsViolatedError, "limits_violated"),
-    (planner_errors.UnknownFormError, "unknown_form"),
-    (planner_errors.PhaseOrderError, "invalid_phase_order"),
-    (planner_errors.TimeOutOfRangeError, "time_out_of_range"),
-    (planner_errors.InvalidInputError, "invalid_input"),
-    (planner_errors.AmplitudeOverflowError, "input_overflow"),
-    (planner_errors.SingularOrientationError, "singular_orientation"),
-    (planner_errors.CollisionError, "collision"),
-    (planner_errors.RefinementError, "refinement_failed"),
-    (planner_errors.MotionUnreachableError, "motion_unreachable"),
-    (planner_errors.ArmSingularityError, "arm_singular"),
-    (planner_errors.UnreachablePoseError, "unreachable_pose"),
-    (planner_errors.PlannerError, "planning_failed"),
+    (planner.TooExpensiveError, "too_expensive"),
+    (planner.DurationError, "duration_out_of_range"),
+    (planner.ConflictingOptionsError, "conflicting_options"),
+    (planner.DurationRequiredError, "duration_required"),
+    (planner.SampleRateError, "sample_rate_out_of_range"),
+    (planner.TooManySamplesError, "too_many_samples"),
+    (planner.LimitsUnreachableError, "limits_unreachable"),
+    (planner.LimitsViolatedError, "limits_violated"),
+    (planner.UnknownFormError, "unknown_form"),
+    (planner.PhaseOrderError, "invalid_phase_order"),
+    (planner.TimeOutOfRangeError, "time_out_of_range"),
+    (planner.InvalidInputError, "invalid_input"),
+    (planner.AmplitudeOverflowError, "input_overflow"),
+    (planner.SingularOrientationError, "singular_orientation"),
+    (planner.CollisionError, "collision"),
+    (planner.RefinementError, "refinement_failed"),
+    (planner.MotionUnreachableError, "motion_unreachable"),
+    (planner.ArmSingularityError, "arm_singular"),
+    (planner.UnreachablePoseError, "unreachable_pose"),
+    (planner.PlannerError, "planning_failed"),
 )
 """Planner exception class -> code; 422 (the request cannot be planned) but for the
 deadline's, 503 (a deadline passed)."""
@@ -83,7 +77,7 @@ HTTP_CODES: dict[int, str] = {
 }
 
 
-def planner_error_code(exc: planner_errors.PlannerError) -> str:
+def planner_error_code(exc: planner.PlannerError) -> str:
     """The stable code of a planner exception."""
     for cls, code in PLANNER_CODES:
         if isinstance(exc, cls):
@@ -96,34 +90,32 @@ def error_body(code: str, detail: Any, argument: str | None = None) -> dict[str,
     return {"code": code, "detail": detail, "argument": argument}
 
 
-async def _service_error(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, ServiceError)
-    return JSONResponse(
-        error_body(exc.code, exc.detail, exc.argument),
-        status_code=exc.status,
-        headers=exc.headers or None,
+def deadline_error(exc: planner.DeadlineExceededError) -> tuple[str, str]:
+    """(code, detail) of work that ran out of its deadline or was cancelled."""
+    cancelled = isinstance(exc, planner.CancelledError)
+    return (
+        "plan_cancelled" if cancelled else "plan_timeout",
+        f"{exc}; nothing was stored. Retry later, or make the request cheaper "
+        "(fewer samples, obstacles or candidates)",
     )
 
 
-async def _planner_error(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, planner_errors.PlannerError)
-    return JSONResponse(
-        error_body(planner_error_code(exc), str(exc), exc.argument), status_code=422
-    )
+def schema_error_code(errors: Sequence[Mapping[str, Any]]) -> str:
+    """The code of a request that failed the schema, from its :func:`schema_errors`."""
+    kinds = {e.get("type") for e in errors}
+    if "json_invalid" in kinds:
+        return "json_invalid"
+    if any(e.get("loc") == ["body"] and e.get("type") == "missing" for e in errors):
+        return "body_missing"
+    return "request_invalid"
 
 
-async def _deadline_error(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, planner_errors.DeadlineExceededError)
-    cancelled = isinstance(exc, planner_errors.CancelledError)
-    return JSONResponse(
-        error_body(
-            "plan_cancelled" if cancelled else "plan_timeout",
-            f"{exc}; nothing was stored. Retry later, or make the request cheaper "
-            "(fewer samples, obstacles or candidates)",
-        ),
-        status_code=503,
-        headers={"Retry-After": str(RETRY_AFTER_S), "Cache-Control": "no-store"},
-    )
+class ErrorResponse(BaseModel):
+    """Every error: a stable machine-readable code and a human detail."""
+
+    code: str = Field(description="Stable identifier, e.g. 'singular_orientation'.")
+    detail: Any = Field(description="Human-readable text, or the list of schema errors.")
+    argument: str | None = Field(None, description="The request field at fault, if one.")
 
 
 MAX_ERRORS = 20
@@ -303,50 +295,5 @@ def schema_errors(raw_errors: Sequence[Any]) -> tuple[list[dict[str, Any]], str 
     return listed, argument
 
 
-async def _validation_error(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, RequestValidationError)
-    errors, argument = schema_errors(exc.errors())
-    kinds = {e.get("type") for e in errors}
-    if "json_invalid" in kinds:
-        code = "json_invalid"
-    elif any(e.get("loc") == ["body"] and e.get("type") == "missing" for e in errors):
-        code = "body_missing"
-    else:
-        code = "request_invalid"
-    return JSONResponse(error_body(code, errors, argument), status_code=422)
-
-
 def _finite_or_str(value: float) -> float | str:
     return value if value == value and abs(value) != float("inf") else str(value)
-
-
-async def _http_error(_: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, StarletteHTTPException)
-    if exc.status_code == 400:
-        # FastAPI's only 400 here: a body it could not decode at all (e.g. not UTF-8).
-        # JSONDecodeError already arrives as json_invalid; the rest is the same failure.
-        return JSONResponse(
-            error_body("json_invalid", "the request body is not valid JSON text (UTF-8)"),
-            status_code=422,
-        )
-    code = HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
-    return JSONResponse(
-        error_body(code, exc.detail), status_code=exc.status_code, headers=exc.headers
-    )
-
-
-async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
-    logger.exception("unhandled error", exc_info=exc)
-    return JSONResponse(
-        error_body("internal_error", "internal error; the incident was logged"), status_code=500
-    )
-
-
-def register_error_handlers(app: FastAPI) -> None:
-    """Install every handler on ``app``."""
-    app.add_exception_handler(ServiceError, _service_error)
-    app.add_exception_handler(planner_errors.PlannerError, _planner_error)
-    app.add_exception_handler(planner_errors.DeadlineExceededError, _deadline_error)
-    app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_exception_handler(StarletteHTTPException, _http_error)
-    app.add_exception_handler(Exception, _unexpected)

@@ -1,7 +1,7 @@
 """A plan drawn as the paper draws it (Figs. 5-11), as PNG or SVG bytes.
 
-:func:`render_figure` takes the parsed 200 body of ``POST /plan`` (either system) and
-draws, on one page of fixed size:
+:func:`render_figure` takes a solution of either system (and its validation's verdict)
+and draws, on one page of fixed size:
 
 - **Inputs** ``u1, u2`` against time, the phase boundaries marked and named;
 - **Chained states** ``xi1, xi2, xi3``;
@@ -12,14 +12,12 @@ draws, on one page of fixed size:
   **Arm (stroboscopic)** in the task plane: about a dozen poses at evenly spaced times,
   lighter to darker, the path of the centre of percussion, start, goal, base and the
   obstacles;
-- with ``plan["feedback"]`` (closed-loop tracking, when present): **Closed loop vs
-  reference**, the first three closed-loop states against the reference.
+- with a tracking controller: **Closed loop vs reference**, the first three closed-loop
+  states against the reference.
 
-Nothing is computed here but the drawing: the curves are the response's samples, or
-``dense`` samples of the same plan that the caller evaluated with the planner
-(:func:`service.planning.figure` does); the links are ``arm_points`` the caller computed
-(``planner.arm.manipulator.arm_points``), without which only the centre-of-percussion
-path is drawn; obstacle outlines (``planner.options.obstacles.outline``) when given.
+Nothing is computed here but the drawing: the curves are the solution's samples and
+the plan evaluated by the planner on a fine grid, the links the planner's
+``arm_points``, the obstacles the planner's ``outline``.
 
 matplotlib is imported on the first render, never at import time, and no pyplot state
 is used: each render builds its own ``Figure`` and canvas. matplotlib's rcParams are
@@ -31,11 +29,13 @@ fixed size, dpi, fonts and salt, and no date or software in the metadata.
 from __future__ import annotations
 
 import threading
-from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any, Literal, NamedTuple
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import numpy.typing as npt
+
+import planner
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -43,10 +43,10 @@ if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
 
 __all__ = [
+    "FIGURE_GRID",
     "FIGURE_SIZE",
     "PNG_DPI",
     "STROBE_POSES",
-    "Dense",
     "render_figure",
 ]
 
@@ -57,6 +57,12 @@ FIGURE_SIZE = (12.0, 9.0)
 
 PNG_DPI = 100
 """PNG resolution: 1200 x 900 pixels."""
+
+FIGURE_GRID = 2401
+"""Times (plus every boundary) at which a figure's curves are evaluated."""
+
+CIRCLE_OUTLINE_POINTS = 48
+"""Vertices of the polygon that draws a circular obstacle."""
 
 STROBE_POSES = 12
 """Poses of the stroboscopic drawing (fewer when the plan has fewer samples)."""
@@ -86,46 +92,26 @@ _STATE_COLOURS = ("tab:blue", "tab:orange", "tab:green")
 _PHASE_LABELS = {"move_xi1": "ξ1", "move_xi2": "ξ2"}
 
 
-def render_figure(
-    plan: Mapping[str, Any],
-    fmt: Literal["png", "svg"],
-    *,
-    arm_points: npt.ArrayLike | None = None,
-    obstacles: Sequence[npt.ArrayLike] = (),
-    dense: Dense | None = None,
-) -> bytes:
-    """Draw a plan (the parsed 200 body of ``POST /plan``) as PNG or SVG bytes.
+def render_figure(solution: planner.Solution, passed: bool, fmt: Literal["png", "svg"]) -> bytes:
+    """Draw a solution as PNG or SVG bytes.
 
     Parameters
     ----------
-    plan : mapping
-        The response of either system; ``plan["feedback"]`` (``t`` (N), ``state_ref``
-        (N, 6), ``closed_loop.states`` (N + 1, 6)) adds the closed-loop panel.
+    solution : ChainedSolution or ArmSolution
+        Its tracking controller, when it has one, adds the closed-loop panel.
+    passed : bool
+        Its validation's verdict (in the title).
     fmt : {"png", "svg"}
         PNG: 1200 x 900 pixels (``FIGURE_SIZE`` at ``PNG_DPI``); SVG: text kept as text.
-    arm_points : array_like, shape (N, 5, 2), m, optional
-        Arm only: base, joint 2, joint 3, centre of percussion and tip at each sample
-        (``planner.arm.manipulator.arm_points``). Without it the links are not drawn.
-    obstacles : sequence of array_like, each shape (M, 2), m
-        Arm only: obstacle outlines, drawn filled in the task plane.
-    dense : Dense, optional
-        The plan's chained samples on a fine grid (the caller evaluates the plan); the
-        response's own samples otherwise.
 
     Raises
     ------
     ValueError
-        For an unknown ``fmt`` or ``arm_points`` of the wrong shape.
+        For an unknown ``fmt``.
     """
     if fmt not in ("png", "svg"):
         raise ValueError(f"fmt must be 'png' or 'svg', not {fmt!r}")
-    points = None
-    if arm_points is not None:
-        points = np.asarray(arm_points, dtype=np.float64)
-        samples = len(plan["trajectory"]["t"])
-        if points.shape != (samples, 5, 2):
-            raise ValueError(f"arm_points must have shape ({samples}, 5, 2), not {points.shape}")
-    outlines = [np.asarray(o, dtype=np.float64).reshape(-1, 2) for o in obstacles]
+    plan = _Plan.of(solution, passed)
 
     import io
 
@@ -134,40 +120,105 @@ def render_figure(
     from matplotlib.backends.backend_svg import FigureCanvasSVG
     from matplotlib.figure import Figure
 
-    curves = dense if dense is not None else _samples(plan)
     with _LOCK, mpl.rc_context(_RC):
         fig = Figure(figsize=FIGURE_SIZE, dpi=PNG_DPI, layout="constrained")
-        if plan["system"] == "manipulator":
-            _draw_arm_plan(fig, plan, curves, points, outlines)
+        if isinstance(solution, planner.ArmSolution):
+            _draw_arm_plan(fig, plan, _Arm.of(solution))
         else:
-            _draw_chained_plan(fig, plan, curves)
+            _draw_chained_plan(fig, plan)
         buffer = io.BytesIO()
         canvas = FigureCanvasAgg(fig) if fmt == "png" else FigureCanvasSVG(fig)
         canvas.print_figure(buffer, format=fmt, dpi=PNG_DPI, metadata=_METADATA[fmt])
     return buffer.getvalue()
 
 
-# --- the curves ----------------------------------------------------------------------
+# --- what is drawn ---------------------------------------------------------------------
 
 
-class Dense(NamedTuple):
-    """Chained samples of a plan: ``t`` (M,) s, ``u`` (M, 2), ``xi`` and ``xi_dot`` (M, 3)."""
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """What every layout draws of a solution."""
 
+    system: str
+    duration: float
+    phases: list[tuple[float, float, str]]
+    """(t_start, t_end, name) of each period of the holonomy plan (none when refined)."""
+    holonomy: str
+    refined_degree: int | None
+    holonomy_displacement: float
+    bounds: list[tuple[str, float]]
+    """(name, limit) of each of the plan's limits."""
+    passed: bool
     t: FloatArray
+    """Sample times, s (the samples: ``u``, ``xi``)."""
     u: FloatArray
     xi: FloatArray
-    xi_dot: FloatArray
+    dense: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+    """(t, u, xi, xi_dot) of the plan on :data:`FIGURE_GRID` times and every boundary."""
+    feedback: tuple[FloatArray, FloatArray, FloatArray] | None
+    """(t_k, state_ref, closed-loop states) of the tracking controller."""
+
+    @classmethod
+    def of(cls, solution: planner.Solution, passed: bool) -> _Plan:
+        seed, refined, motion = solution.seed, solution.refined, solution.plan
+        dense = motion.evaluate(planner.grid_with_boundaries(motion, FIGURE_GRID))
+        tracking = solution.tracking
+        limits = solution.limits
+        return cls(
+            system="manipulator" if isinstance(solution, planner.ArmSolution) else "chained_form",
+            duration=float(motion.duration),
+            phases=[
+                (float(k.t_start), float(k.t_end), str(k.name))
+                for k in (seed.segments if refined is None else ())
+            ],
+            holonomy=f"form ({seed.form.name}) {seed.sign}, a/b = {float(seed.ratio):g}",
+            refined_degree=None if refined is None else refined.degree,
+            holonomy_displacement=float(seed.amplitudes.holonomy_displacement),
+            bounds=[] if limits is None else [(b.name, float(b.limit)) for b in limits.bounds],
+            passed=passed,
+            t=solution.trajectory.t,
+            u=solution.trajectory.u,
+            xi=solution.trajectory.xi,
+            dense=(dense.t, dense.u, dense.xi, dense.xi_dot),
+            feedback=None
+            if tracking is None
+            else (
+                tracking.feedback.t,
+                tracking.feedback.state_ref,
+                tracking.closed_loop.states,
+            ),
+        )
 
 
-def _samples(plan: Mapping[str, Any]) -> Dense:
-    """The response's own samples as :class:`Dense`."""
-    traj = plan["trajectory"]
-    return Dense(*(np.asarray(traj[k], dtype=np.float64) for k in ("t", "u", "xi", "xi_dot")))
+@dataclass(frozen=True, eq=False)
+class _Arm:
+    """What the arm's layout draws beyond :class:`_Plan`."""
+
+    chi: FloatArray
+    q: FloatArray
+    q_dot: FloatArray
+    tau: FloatArray
+    """(N, 2), N m: the active torques."""
+    points: FloatArray
+    """(N, 5, 2), m: base, joint 2, joint 3, centre of percussion and tip."""
+    outlines: list[FloatArray]
+
+    @classmethod
+    def of(cls, solution: planner.ArmSolution) -> _Arm:
+        traj = solution.trajectory
+        return cls(
+            chi=traj.chi,
+            q=traj.q,
+            q_dot=traj.q_dot,
+            tau=traj.tau[:, :2],
+            points=planner.arm_points(solution.arm_plan.arm, traj.q),
+            outlines=[
+                planner.outline(o, CIRCLE_OUTLINE_POINTS) for o in solution.problem.obstacles
+            ],
+        )
 
 
-def _velocity_panel(
-    ax: Axes, plan: Mapping[str, Any], t: FloatArray, xi_dot: FloatArray, unit: str
-) -> None:
+def _velocity_panel(ax: Axes, plan: _Plan, t: FloatArray, xi_dot: FloatArray, unit: str) -> None:
     _mark_phases(ax, plan, names=False)
     for i in range(3):
         ax.plot(t, xi_dot[:, i], color=_STATE_COLOURS[i], label=f"$\\dot\\xi_{i + 1}$")
@@ -178,10 +229,10 @@ def _velocity_panel(
 # --- layouts -----------------------------------------------------------------------------
 
 
-def _draw_chained_plan(fig: Figure, plan: Mapping[str, Any], curves: Dense) -> None:
-    feedback = plan.get("feedback")
+def _draw_chained_plan(fig: Figure, plan: _Plan) -> None:
+    feedback = plan.feedback
     grid = fig.add_gridspec(2, 3 if feedback else 2)
-    t, u, xi, xi_dot = curves
+    t, u, xi, xi_dot = plan.dense
     _inputs(fig.add_subplot(grid[0, 0]), plan, t, u, "u (1/s²)")
     _chained_states(fig.add_subplot(grid[0, 1]), plan, t, xi, "")
     _velocity_panel(fig.add_subplot(grid[1, 0]), plan, t, xi_dot, "ξ' (1/s)")
@@ -195,19 +246,16 @@ def _draw_chained_plan(fig: Figure, plan: Mapping[str, Any], curves: Dense) -> N
 
 def _draw_arm_plan(
     fig: Figure,
-    plan: Mapping[str, Any],
-    curves: Dense,
-    points: FloatArray | None,
-    outlines: list[FloatArray],
+    plan: _Plan,
+    arm: _Arm,
 ) -> None:
-    feedback = plan.get("feedback")
+    feedback = plan.feedback
     grid = fig.add_gridspec(3, 4)
-    t, u, xi, xi_dot = curves
-    traj = plan["trajectory"]
-    ts = np.asarray(traj["t"], dtype=np.float64)
+    t, u, xi, xi_dot = plan.dense
+    ts = plan.t
     _inputs(fig.add_subplot(grid[0, 0]), plan, t, u, "$u_1$ (m/s²), $u_2$ (1/s²)")
     _chained_states(fig.add_subplot(grid[0, 1]), plan, t, xi, "$\\xi_1, \\xi_3$ (m); $\\xi_2$ (1)")
-    chi = np.asarray(traj["chi"], dtype=np.float64)
+    chi = arm.chi
     _series(
         fig.add_subplot(grid[1, 0]),
         plan,
@@ -217,7 +265,7 @@ def _draw_arm_plan(
         "Task pose",
         "x, y (m); θ (rad)",
     )
-    q = np.asarray(traj["q"], dtype=np.float64)
+    q = arm.q
     _series(
         fig.add_subplot(grid[1, 1]),
         plan,
@@ -227,7 +275,7 @@ def _draw_arm_plan(
         "Joint angles",
         "q (rad)",
     )
-    tau = np.asarray(traj["tau"], dtype=np.float64)
+    tau = arm.tau
     _series(
         fig.add_subplot(grid[2, 0]),
         plan,
@@ -238,7 +286,7 @@ def _draw_arm_plan(
         "τ (N m)",
         limits="tau",
     )
-    q_dot = np.asarray(traj["q_dot"], dtype=np.float64)
+    q_dot = arm.q_dot
     _series(
         fig.add_subplot(grid[2, 1]),
         plan,
@@ -249,7 +297,7 @@ def _draw_arm_plan(
         "q' (rad/s)",
         limits="q",
     )
-    _strobe(fig.add_subplot(grid[0:2, 2:4]), plan, points, outlines)
+    _strobe(fig.add_subplot(grid[0:2, 2:4]), plan, arm)
     if feedback:
         _closed_loop(
             fig.add_subplot(grid[2, 2:4]), plan, feedback, ("$q_1$", "$q_2$", "$q_3$"), "q (rad)"
@@ -260,33 +308,24 @@ def _draw_arm_plan(
     _suptitle(fig, plan)
 
 
-def _suptitle(fig: Figure, plan: Mapping[str, Any]) -> None:
-    schedule = plan["schedule"]
-    system = "Chained form" if plan["system"] == "chained_form" else "Manipulator (passive joint 3)"
-    text = f"{system}: {float(plan['duration']):g} s"
-    holonomy = f"form ({schedule['form']}) {schedule['sign']}, a/b = {schedule['ratio']:g}"
-    if schedule.get("chebyshev"):
-        degree = schedule["chebyshev"]["degree"]
-        text += f", refined (Chebyshev), degree {degree}, from holonomy {holonomy}"
+def _suptitle(fig: Figure, plan: _Plan) -> None:
+    system = "Chained form" if plan.system == "chained_form" else "Manipulator (passive joint 3)"
+    text = f"{system}: {plan.duration:g} s"
+    if plan.refined_degree is not None:
+        text += (
+            f", refined (Chebyshev), degree {plan.refined_degree}, from holonomy {plan.holonomy}"
+        )
     else:
-        text += f", holonomy {holonomy}"
-    validation = plan.get("validation") or {}
-    if "passed" in validation:
-        text += ", validation " + ("passed" if validation["passed"] else "FAILED")
+        text += f", holonomy {plan.holonomy}"
+    text += ", validation " + ("passed" if plan.passed else "FAILED")
     fig.suptitle(text, fontsize=11)
 
 
 # --- panels ------------------------------------------------------------------------------
 
 
-def _boundaries(plan: Mapping[str, Any]) -> list[tuple[float, float, str]]:
-    return [
-        (float(p["t_start"]), float(p["t_end"]), str(p["name"])) for p in plan["schedule"]["phases"]
-    ]
-
-
-def _mark_phases(ax: Axes, plan: Mapping[str, Any], names: bool) -> None:
-    phases = _boundaries(plan)
+def _mark_phases(ax: Axes, plan: _Plan, names: bool) -> None:
+    phases = plan.phases
     for k, (t0, t1, name) in enumerate(phases):
         if k % 2:
             ax.axvspan(t0, t1, color="0.5", alpha=0.08, lw=0)
@@ -307,12 +346,12 @@ def _mark_phases(ax: Axes, plan: Mapping[str, Any], names: bool) -> None:
 
 
 def _time_axes(
-    ax: Axes, plan: Mapping[str, Any], title: str, ylabel: str, handles: list[Any] | None = None
+    ax: Axes, plan: _Plan, title: str, ylabel: str, handles: list[Any] | None = None
 ) -> None:
     ax.set_title(title)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ylabel)
-    ax.set_xlim(0.0, float(plan["duration"]))
+    ax.set_xlim(0.0, plan.duration)
     if handles is None:
         ax.legend(loc="lower left", ncols=3, framealpha=0.8)
     else:
@@ -323,41 +362,35 @@ def _sparse(samples: int) -> dict[str, Any]:
     return {"marker": "o", "markersize": 3} if samples < SPARSE_SAMPLES else {}
 
 
-def _inputs(ax: Axes, plan: Mapping[str, Any], t: FloatArray, u: FloatArray, unit: str) -> None:
+def _inputs(ax: Axes, plan: _Plan, t: FloatArray, u: FloatArray, unit: str) -> None:
     _mark_phases(ax, plan, names=True)
     for i in range(2):
         ax.plot(t, u[:, i], color=_STATE_COLOURS[i], label=f"$u_{i + 1}$")
-    traj = plan["trajectory"]
-    if len(traj["t"]) < SPARSE_SAMPLES:
-        us = np.asarray(traj["u"], dtype=np.float64)
+    if len(plan.t) < SPARSE_SAMPLES:
         for i in range(2):
-            ax.plot(traj["t"], us[:, i], "o", ms=3, color=_STATE_COLOURS[i])
+            ax.plot(plan.t, plan.u[:, i], "o", ms=3, color=_STATE_COLOURS[i])
     _limit_lines(ax, plan, "u")
     title = "Inputs"
-    if plan["schedule"].get("chebyshev"):
+    if plan.refined_degree is not None:
         title += ", refined (Chebyshev)"
     _time_axes(ax, plan, title, unit)
     _headroom(ax)
 
 
-def _chained_states(
-    ax: Axes, plan: Mapping[str, Any], t: FloatArray, xi: FloatArray, unit: str
-) -> None:
+def _chained_states(ax: Axes, plan: _Plan, t: FloatArray, xi: FloatArray, unit: str) -> None:
     _mark_phases(ax, plan, names=False)
     for i in range(3):
         ax.plot(t, xi[:, i], color=_STATE_COLOURS[i], label=f"$\\xi_{i + 1}$")
-    traj = plan["trajectory"]
-    if len(traj["t"]) < SPARSE_SAMPLES:
-        xs = np.asarray(traj["xi"], dtype=np.float64)
+    if len(plan.t) < SPARSE_SAMPLES:
         for i in range(3):
-            ax.plot(traj["t"], xs[:, i], "o", ms=3, color=_STATE_COLOURS[i])
+            ax.plot(plan.t, plan.xi[:, i], "o", ms=3, color=_STATE_COLOURS[i])
     _time_axes(ax, plan, "Chained states", unit or "ξ")
     _headroom(ax)
 
 
 def _series(
     ax: Axes,
-    plan: Mapping[str, Any],
+    plan: _Plan,
     t: FloatArray,
     values: FloatArray,
     labels: tuple[str, ...],
@@ -384,20 +417,18 @@ def _headroom(ax: Axes) -> None:
     ax.set_ylim(low - 0.28 * span, high + 0.14 * span)
 
 
-def _limit_lines(ax: Axes, plan: Mapping[str, Any], prefix: str) -> None:
+def _limit_lines(ax: Axes, plan: _Plan, prefix: str) -> None:
     """Dashed +-bound lines of the plan's ``limits`` named ``<prefix>1...``."""
-    limits = plan.get("limits") or {}
-    for bound in limits.get("bounds") or []:
-        name = str(bound.get("name", ""))
+    for name, limit in plan.bounds:
         if not (name.startswith(prefix) and name[len(prefix) : len(prefix) + 1].isdigit()):
             continue
         index = int(name[len(prefix)]) - 1
         colour = _STATE_COLOURS[index % 3]
         for sign in (1.0, -1.0):
-            ax.axhline(sign * float(bound["limit"]), color=colour, lw=0.9, ls="--", alpha=0.7)
+            ax.axhline(sign * limit, color=colour, lw=0.9, ls="--", alpha=0.7)
 
 
-def _path(ax: Axes, plan: Mapping[str, Any], xi: FloatArray) -> None:
+def _path(ax: Axes, plan: _Plan, xi: FloatArray) -> None:
     ax.plot(xi[:, 0], xi[:, 1], color="tab:purple", label="path")
     ax.plot(*xi[0, :2], "o", color="tab:green", label="start", zorder=3)
     ax.plot(*xi[-1, :2], "*", ms=10, color="tab:red", label="goal", zorder=3)
@@ -405,12 +436,11 @@ def _path(ax: Axes, plan: Mapping[str, Any], xi: FloatArray) -> None:
     ax.set_xlabel("ξ1")
     ax.set_ylabel("ξ2")
     ax.legend(loc="best", framealpha=0.8)
-    area = plan["schedule"]["amplitudes"].get("holonomy_displacement")
-    if area is not None and not plan["schedule"].get("chebyshev"):
+    if plan.refined_degree is None:
         ax.text(
             0.02,
             0.98,
-            f"holonomy Δξ3 = {float(area):.4g}",
+            f"holonomy Δξ3 = {plan.holonomy_displacement:.4g}",
             transform=ax.transAxes,
             ha="left",
             va="top",
@@ -421,15 +451,13 @@ def _path(ax: Axes, plan: Mapping[str, Any], xi: FloatArray) -> None:
 
 def _closed_loop(
     ax: Axes,
-    plan: Mapping[str, Any],
-    feedback: Mapping[str, Any],
+    plan: _Plan,
+    feedback: tuple[FloatArray, FloatArray, FloatArray],
     labels: tuple[str, str, str],
     unit: str,
 ) -> None:
-    t = np.asarray(feedback["t"], dtype=np.float64)
-    t_x = np.append(t, float(plan["duration"]))
-    x = np.asarray(feedback["closed_loop"]["states"], dtype=np.float64)
-    ref = np.asarray(feedback["state_ref"], dtype=np.float64)
+    t, ref, x = feedback
+    t_x = np.append(t, plan.duration)
     from matplotlib.lines import Line2D
 
     _mark_phases(ax, plan, names=False)
@@ -460,17 +488,17 @@ def _closed_loop(
 
 def _strobe(
     ax: Axes,
-    plan: Mapping[str, Any],
-    points: FloatArray | None,
-    outlines: list[FloatArray],
+    plan: _Plan,
+    arm: _Arm,
 ) -> None:
     from matplotlib import colormaps
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import ListedColormap, Normalize
 
-    t = np.asarray(plan["trajectory"]["t"], dtype=np.float64)
-    path = np.asarray(plan["trajectory"]["chi"], dtype=np.float64)[:, :2]
-    duration = float(plan["duration"])
+    t = plan.t
+    path = arm.chi[:, :2]
+    points, outlines = arm.points, arm.outlines
+    duration = plan.duration
     blues = ListedColormap(colormaps["Blues"](np.linspace(0.3, 1.0, 256)))
     norm = Normalize(0.0, duration if duration > 0 else 1.0)
     for k, outline in enumerate(outlines):
@@ -485,8 +513,7 @@ def _strobe(
             zorder=1,
         )
     indices = sorted({int(np.argmin(np.abs(t - s))) for s in np.linspace(0.0, t[-1], STROBE_POSES)})
-    for i in indices if points is not None else ():
-        assert points is not None
+    for i in indices:
         colour = blues(norm(t[i]))
         ends = i in (indices[0], indices[-1])
         link = points[i, [0, 1, 2, 4]]
@@ -501,8 +528,7 @@ def _strobe(
         zorder=3,
         **_sparse(t.size),
     )
-    if points is not None:
-        ax.plot(*points[0, 0], "^", color="black", ms=9, label="base", zorder=4)
+    ax.plot(*points[0, 0], "^", color="black", ms=9, label="base", zorder=4)
     ax.plot(*path[0], "o", color="tab:green", ms=8, label="start", zorder=5)
     ax.plot(*path[-1], "*", color="tab:red", ms=13, label="goal", zorder=5)
     ax.set_aspect("equal", adjustable="datalim")

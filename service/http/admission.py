@@ -6,7 +6,7 @@ request is refused at once (503 ``busy`` with ``Retry-After``): there is no queu
 grow. The threads that serve ``GET`` routes (anyio's pool) and the event loop that
 serves ``/healthz`` are never used for planning, so they answer at full planner load.
 
-Every job carries a :class:`planner.core.deadline.Deadline` of ``request_timeout`` s
+Every job carries a :class:`planner.Deadline` of ``request_timeout`` s
 and a cancel flag, set when the client disconnects or the server shuts down; the
 planner checks both between steps. A plan id whose work timed out is remembered for
 ``timeout_memory`` s and refused at once when asked again.
@@ -27,9 +27,8 @@ import orjson
 from starlette.requests import Request
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from planner.core.deadline import Deadline
-from planner.errors import CancelledError, DeadlineExceededError
-from service.errors import RETRY_AFTER_S, ServiceError, error_body
+from planner import CancelledError, Deadline, DeadlineExceededError
+from service.contract.errors import RETRY_AFTER_S, ServiceError, error_body
 from service.settings import Settings
 
 __all__ = ["DISCONNECT_POLL_S", "Admission", "AdmissionSlot", "PlanningGate"]

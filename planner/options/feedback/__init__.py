@@ -1,0 +1,69 @@
+"""Tracking feedback along a plan: the LQR design (:mod:`.design`, on the discretised
+linearisation of :mod:`.discretise`) and its check on the true nonlinear system
+(:mod:`.closed_loop`, also the kernel of the Monte Carlo in
+:mod:`planner.options.robustness`)."""
+
+from planner.options.feedback.closed_loop import DEFAULT_MAX_SUBSTEP as DEFAULT_MAX_SUBSTEP
+from planner.options.feedback.closed_loop import LoopReport as LoopReport
+from planner.options.feedback.closed_loop import SimulationBatch as SimulationBatch
+from planner.options.feedback.closed_loop import arm_parameters as arm_parameters
+from planner.options.feedback.closed_loop import closed_loop_check as closed_loop_check
+from planner.options.feedback.closed_loop import final_errors as final_errors
+from planner.options.feedback.closed_loop import kinematic_arm as kinematic_arm
+from planner.options.feedback.closed_loop import loop_report as loop_report
+from planner.options.feedback.closed_loop import simulate_batch as simulate_batch
+from planner.options.feedback.closed_loop import warm_up as _warm_closed_loop
+from planner.options.feedback.design import ARM_Q as ARM_Q
+from planner.options.feedback.design import ARM_Q_FINAL as ARM_Q_FINAL
+from planner.options.feedback.design import ARM_R as ARM_R
+from planner.options.feedback.design import CHAINED_Q as CHAINED_Q
+from planner.options.feedback.design import CHAINED_Q_FINAL as CHAINED_Q_FINAL
+from planner.options.feedback.design import CHAINED_R as CHAINED_R
+from planner.options.feedback.design import DEADLINE_STRIDE as DEADLINE_STRIDE
+from planner.options.feedback.design import DEFAULT_MAX_RATE as DEFAULT_MAX_RATE
+from planner.options.feedback.design import DEFAULT_RATE as DEFAULT_RATE
+from planner.options.feedback.design import MIN_STEPS_PER_SEGMENT as MIN_STEPS_PER_SEGMENT
+from planner.options.feedback.design import Feedback as Feedback
+from planner.options.feedback.design import FeedbackOptions as FeedbackOptions
+from planner.options.feedback.design import design_feedback as design_feedback
+from planner.options.feedback.design import riccati as riccati
+from planner.options.feedback.design import warm_up as _warm_design
+from planner.options.feedback.discretise import Backend as Backend
+from planner.options.feedback.discretise import discretise as discretise
+from planner.options.feedback.discretise import warm_up as _warm_discretise
+
+__all__ = [
+    "ARM_Q",
+    "ARM_Q_FINAL",
+    "ARM_R",
+    "CHAINED_Q",
+    "CHAINED_Q_FINAL",
+    "CHAINED_R",
+    "DEADLINE_STRIDE",
+    "DEFAULT_MAX_RATE",
+    "DEFAULT_MAX_SUBSTEP",
+    "DEFAULT_RATE",
+    "MIN_STEPS_PER_SEGMENT",
+    "Backend",
+    "Feedback",
+    "FeedbackOptions",
+    "LoopReport",
+    "SimulationBatch",
+    "arm_parameters",
+    "closed_loop_check",
+    "design_feedback",
+    "discretise",
+    "final_errors",
+    "kinematic_arm",
+    "loop_report",
+    "riccati",
+    "simulate_batch",
+    "warm_up",
+]
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every feedback kernel on tiny inputs."""
+    _warm_discretise()
+    _warm_design()
+    _warm_closed_loop()

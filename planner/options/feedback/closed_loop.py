@@ -1,0 +1,499 @@
+"""The tracking controller checked on the true nonlinear system: closed and open loop,
+stacks of perturbed systems for the Monte Carlo, and their reports.
+
+The full nonlinear dynamics of the true system (the arm's ``M``, ``c`` for any
+:class:`~planner.arm.manipulator.Arm`; the chained form itself), fixed-step RK4 with
+``ceil(dt_k / max_substep)`` substeps per control step (default ``max_substep`` 0.5 ms:
+two per step at 1 kHz), the torque held constant within each step, so the integrator
+never crosses a discontinuity. It reads only the feedback's gains and references, never
+the plan's closed-form states. Step halving moves the final state by < 1e-9 on the
+Section 4 motion (test). The kernels are compiled with numba (:func:`warm_up`); a pure
+numpy path (``backend="numpy"``) is the reference in the tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from planner.arm.charts import wrap_angle
+from planner.arm.manipulator import (
+    Arm,
+    ArmConstants,
+    Link,
+    bias_terms,
+    forward_dynamics_terms,
+    mass_bias_terms,
+    mass_matrix_terms,
+    task_pose,
+)
+from planner.core.chained import dynamics_terms
+from planner.core.compiled import jit, jitable, register_warm_up
+from planner.core.deadline import Deadline, check
+from planner.errors import InvalidInputError
+from planner.options.feedback.design import DEADLINE_STRIDE, Feedback
+from planner.options.feedback.discretise import Backend
+
+__all__ = [
+    "DEFAULT_MAX_SUBSTEP",
+    "LoopReport",
+    "SimulationBatch",
+    "arm_parameters",
+    "closed_loop_check",
+    "final_errors",
+    "kinematic_arm",
+    "loop_report",
+    "simulate_batch",
+    "warm_up",
+]
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_MAX_SUBSTEP = 5e-4
+"""Longest RK4 substep of the closed-loop simulation, s."""
+
+jitable(dynamics_terms)  # the compiled right-hand side calls the chained form's own kernel
+_mass_matrix = jit(mass_matrix_terms)
+_bias = jit(bias_terms)
+_forward = jit(forward_dynamics_terms)
+
+
+@jit
+def _rhs(
+    system: int, p: FloatArray, x: FloatArray, u0: float, u1: float, out: FloatArray
+) -> None:  # pragma: no cover - compiled
+    out[0] = x[3]
+    out[1] = x[4]
+    out[2] = x[5]
+    if system == 0:
+        c = ArmConstants(
+            p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13]
+        )
+        q2 = x[1]
+        q3 = x[2]
+        inertia = _mass_matrix(c, np.cos(q2), np.cos(q3), np.cos(q2 + q3))
+        bias = _bias(c, (np.sin(q2), np.sin(q3), np.sin(q2 + q3)), (x[3], x[4], x[5]))
+        a1, a2, a3 = _forward(inertia, bias, (u0, u1, 0.0))
+        out[3] = a1
+        out[4] = a2
+        out[5] = a3
+    else:  # the chained form's own kernel
+        _, _, _, d4, d5, d6 = dynamics_terms(x[1], x[3], x[4], x[5], u0, u1)
+        out[3] = d4
+        out[4] = d5
+        out[5] = d6
+
+
+@jit
+def _simulate_numba(
+    system: int,
+    params: FloatArray,
+    states: FloatArray,
+    applied: FloatArray,
+    k_start: int,
+    k_stop: int,
+    dt: FloatArray,
+    substeps: NDArray[np.int64],
+    state_ref: FloatArray,
+    u_ref: FloatArray,
+    gains: FloatArray,
+    closed: NDArray[np.bool_],
+    noise: FloatArray,
+    input_gain: FloatArray,
+    delay: int,
+) -> None:  # pragma: no cover - compiled; _simulate_numpy is the tested reference
+    samples = states.shape[0]
+    k1 = np.empty(6)
+    k2 = np.empty(6)
+    k3 = np.empty(6)
+    k4 = np.empty(6)
+    tmp = np.empty(6)
+    x = np.empty(6)
+    noisy = noise.shape[1] > 1
+    for s in range(samples):
+        p = params[s]
+        for k in range(k_start, k_stop):
+            u0 = u_ref[k, 0]
+            u1 = u_ref[k, 1]
+            if closed[s]:
+                j = k - delay if k >= delay else 0
+                for i in range(6):
+                    e = states[s, j, i] - state_ref[j, i]
+                    if noisy:
+                        e += noise[s, j, i]
+                    u0 -= gains[k, 0, i] * e
+                    u1 -= gains[k, 1, i] * e
+            u0 *= 1.0 + input_gain[s, 0]
+            u1 *= 1.0 + input_gain[s, 1]
+            applied[s, k, 0] = u0
+            applied[s, k, 1] = u1
+            for i in range(6):
+                x[i] = states[s, k, i]
+            h = dt[k] / substeps[k]
+            for _ in range(substeps[k]):
+                _rhs(system, p, x, u0, u1, k1)
+                for i in range(6):
+                    tmp[i] = x[i] + 0.5 * h * k1[i]
+                _rhs(system, p, tmp, u0, u1, k2)
+                for i in range(6):
+                    tmp[i] = x[i] + 0.5 * h * k2[i]
+                _rhs(system, p, tmp, u0, u1, k3)
+                for i in range(6):
+                    tmp[i] = x[i] + h * k3[i]
+                _rhs(system, p, tmp, u0, u1, k4)
+                for i in range(6):
+                    x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            for i in range(6):
+                states[s, k + 1, i] = x[i]
+
+
+def _rhs_numpy(system: int, params: FloatArray, x: FloatArray, u: FloatArray) -> FloatArray:
+    """``f(x, u)`` for a stack of systems: x (S, 6), u (S, 2), params (S, 14)."""
+    out = np.empty_like(x)
+    out[:, :3] = x[:, 3:]
+    if system == 0:
+        constants = ArmConstants(*(params[:, i] for i in range(14)))  # type: ignore[arg-type]
+        q = (x[:, 0], x[:, 1], x[:, 2])
+        w = (x[:, 3], x[:, 4], x[:, 5])
+        inertia, bias = mass_bias_terms(np, constants, q, w)
+        acc = forward_dynamics_terms(inertia, bias, (u[:, 0], u[:, 1], np.zeros(x.shape[0])))
+        out[:, 3:] = np.stack(acc, axis=-1)
+    else:
+        _, _, _, *rates = dynamics_terms(x[:, 1], x[:, 3], x[:, 4], x[:, 5], u[:, 0], u[:, 1])
+        out[:, 3:] = np.stack(rates, axis=-1)
+    return out
+
+
+def _simulate_numpy(
+    system: int,
+    params: FloatArray,
+    states: FloatArray,
+    applied: FloatArray,
+    k_start: int,
+    k_stop: int,
+    dt: FloatArray,
+    substeps: NDArray[np.int64],
+    state_ref: FloatArray,
+    u_ref: FloatArray,
+    gains: FloatArray,
+    closed: NDArray[np.bool_],
+    noise: FloatArray,
+    input_gain: FloatArray,
+    delay: int,
+) -> None:
+    """Reference twin of the compiled kernel, vectorised across samples."""
+    noisy = noise.shape[1] > 1
+    for k in range(k_start, k_stop):
+        j = max(k - delay, 0)
+        error = states[:, j] - state_ref[j]
+        if noisy:
+            error = error + noise[:, j]
+        u = np.broadcast_to(u_ref[k], (states.shape[0], 2)).copy()
+        u[closed] -= error[closed] @ gains[k].T
+        u *= 1.0 + input_gain
+        applied[:, k] = u
+        x = states[:, k].copy()
+        h = dt[k] / substeps[k]
+        for _ in range(int(substeps[k])):
+            k1 = _rhs_numpy(system, params, x, u)
+            k2 = _rhs_numpy(system, params, x + 0.5 * h * k1, u)
+            k3 = _rhs_numpy(system, params, x + 0.5 * h * k2, u)
+            k4 = _rhs_numpy(system, params, x + h * k3, u)
+            x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        states[:, k + 1] = x
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationBatch:
+    """Simulated runs of a stack of systems under the held inputs.
+
+    Attributes
+    ----------
+    states : ndarray, shape (S, N + 1, 6)
+        State at each ``t_k`` and at the end.
+    applied : ndarray, shape (S, N, 2)
+        The held inputs (torques, N m), input-gain error included.
+    """
+
+    states: FloatArray
+    applied: FloatArray
+
+
+def simulate_batch(
+    feedback: Feedback,
+    params: FloatArray,
+    start: FloatArray,
+    closed: NDArray[np.bool_],
+    *,
+    input_gain: FloatArray | None = None,
+    noise: FloatArray | None = None,
+    delay_steps: int = 0,
+    max_substep: float = DEFAULT_MAX_SUBSTEP,
+    backend: Backend = "numba",
+    deadline: Deadline | None = None,
+    what: str = "the feedback design",
+) -> SimulationBatch:
+    """Integrate ``S`` true systems under the held inputs (closed or open loop each).
+
+    Parameters
+    ----------
+    feedback : Feedback
+    params : ndarray, shape (S, 14)
+        :class:`~planner.arm.manipulator.ArmConstants` of each true arm (ignored for the
+        chained form).
+    start : ndarray, shape (S, 6)
+        True initial states.
+    closed : ndarray of bool, shape (S,)
+        Feedback on (``tau_ref_k - K_k e``) or off (``tau_ref_k``).
+    input_gain : ndarray, shape (S, 2), optional
+        Relative input error: the applied input is ``(1 + g) tau``.
+    noise : ndarray, shape (S, N, 6), optional
+        Measurement error added to the measured state at each step.
+    delay_steps : int
+        The controller at step ``k`` sees the measurement of step ``k - d`` (against the
+        reference of that step; the start state before ``d``).
+    max_substep : float, s
+        Longest RK4 substep.
+    backend : {"numba", "numpy"}
+    deadline : Deadline, optional
+        Checked every :data:`DEADLINE_STRIDE` steps, naming ``what``.
+
+    Returns
+    -------
+    SimulationBatch
+    """
+    samples = start.shape[0]
+    n = feedback.steps
+    states = np.empty((samples, n + 1, 6))
+    states[:, 0] = start
+    applied = np.empty((samples, n, 2))
+    substeps = np.maximum(1, np.ceil(feedback.dt / max_substep * (1.0 - 1e-12))).astype(np.int64)
+    gain = np.zeros((samples, 2)) if input_gain is None else np.ascontiguousarray(input_gain)
+    noise_array = np.zeros((samples, 1, 6)) if noise is None else np.ascontiguousarray(noise)
+    kernel = _simulate_numba if backend == "numba" else _simulate_numpy
+    system = 0 if feedback.kind == "arm" else 1
+    for k_start in range(0, n, DEADLINE_STRIDE):
+        check(deadline, what)
+        kernel(
+            system,
+            np.ascontiguousarray(params, dtype=np.float64),
+            states,
+            applied,
+            k_start,
+            min(n, k_start + DEADLINE_STRIDE),
+            feedback.dt,
+            substeps,
+            feedback.state_ref,
+            feedback.tau_ref,
+            feedback.gains,
+            np.ascontiguousarray(closed, dtype=np.bool_),
+            noise_array,
+            gain,
+            int(delay_steps),
+        )
+    return SimulationBatch(states, applied)
+
+
+# --- reports --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class LoopReport:
+    """One simulated run against the plan.
+
+    Attributes
+    ----------
+    closed : bool
+        Feedback on (else the feedforward alone, under the same hold).
+    final_pose_error : ndarray, shape (3,)
+        Arm: final ``(x, y, theta)`` minus the goal (m, m, rad; theta wrapped), of the
+        plan's tool point (``K`` of the nominal arm from joint 3) on the true arm's
+        lengths. Chained: final ``xi`` minus the goal.
+    final_pose_error_max : float
+        Max-norm of ``final_pose_error`` (m and rad together).
+    final_speeds : ndarray, shape (3,)
+        Final joint rates (rad/s), or ``xi'``.
+    final_speed_max : float
+        Their max-norm.
+    max_deviation : ndarray, shape (6,)
+        Max over the ``t_k`` (and the end) of ``|x_k - x_ref_k|`` per component.
+    max_position_deviation, max_rate_deviation : float
+        Max-norms of its first and last three components (rad, rad/s).
+    peak_torques : ndarray, shape (2,)
+        Largest ``|tau1|``, ``|tau2|`` applied (N m), or ``|u1|``, ``|u2|``.
+    states : ndarray, shape (N + 1, 6)
+        State at each ``t_k`` and at the end.
+    torques : ndarray, shape (N, 2)
+        Applied (held) inputs.
+    """
+
+    closed: bool
+    final_pose_error: FloatArray
+    final_pose_error_max: float
+    final_speeds: FloatArray
+    final_speed_max: float
+    max_deviation: FloatArray
+    max_position_deviation: float
+    max_rate_deviation: float
+    peak_torques: FloatArray
+    states: FloatArray
+    torques: FloatArray
+
+
+def kinematic_arm(true_arm: Arm, nominal: Arm) -> Arm:
+    """The true arm's lengths and base with the nominal link 3 inertial parameters: its
+    centre of percussion is the plan's tool point (``K`` of the nominal arm)."""
+    l1, l2, l3 = true_arm.links
+    n3 = nominal.links[2]
+    tool = Link(length=l3.length, mass=n3.mass, com=n3.com, inertia=n3.inertia)
+    return Arm(links=(l1, l2, tool), base=true_arm.base)
+
+
+def final_errors(
+    feedback: Feedback, final: FloatArray, true_arms: Sequence[Arm] | None
+) -> FloatArray:
+    """Final pose errors (S, 3) of final states (S, 6) (see :class:`LoopReport`); inf for
+    a run that diverged (non-finite state)."""
+    if feedback.kind == "chained" or feedback.arm is None or true_arms is None:
+        chained: FloatArray = final[:, :3] - feedback.goal
+        return np.where(np.isfinite(chained), chained, np.inf)
+    errors = np.full((final.shape[0], 3), np.inf)  # a run that diverged: inf
+    for s, true_arm in enumerate(true_arms):
+        if np.all(np.isfinite(final[s, :3])):
+            pose = task_pose(kinematic_arm(true_arm, feedback.arm), final[s, :3])
+            errors[s] = pose - feedback.goal
+            errors[s, 2] = wrap_angle(errors[s, 2])
+    return errors
+
+
+def loop_report(
+    feedback: Feedback, states: FloatArray, applied: FloatArray, error: FloatArray, closed: bool
+) -> LoopReport:
+    """:class:`LoopReport` of one run: states (N + 1, 6), inputs (N, 2), pose error (3,)."""
+    reference = np.vstack([feedback.state_ref, feedback.final_state])
+    deviation = np.max(np.abs(states - reference), axis=0)
+    speeds = states[-1, 3:].copy()
+    return LoopReport(
+        closed=closed,
+        final_pose_error=error,
+        final_pose_error_max=float(np.max(np.abs(error))),
+        final_speeds=speeds,
+        final_speed_max=float(np.max(np.abs(speeds))),
+        max_deviation=deviation,
+        max_position_deviation=float(np.max(deviation[:3])),
+        max_rate_deviation=float(np.max(deviation[3:])),
+        peak_torques=np.max(np.abs(applied), axis=0),
+        states=states,
+        torques=applied,
+    )
+
+
+def arm_parameters(arm: Arm) -> FloatArray:
+    """:attr:`Arm.constants` as an array, shape (14,)."""
+    return np.array(arm.constants, dtype=np.float64)
+
+
+def closed_loop_check(
+    feedback: Feedback,
+    *,
+    arm: Arm | None = None,
+    state_error: ArrayLike | None = None,
+    input_gain: ArrayLike | None = None,
+    noise: float = 0.0,
+    seed: int = 0,
+    delay_steps: int = 0,
+    max_substep: float = DEFAULT_MAX_SUBSTEP,
+    backend: Backend = "numba",
+    deadline: Deadline | None = None,
+) -> tuple[LoopReport, LoopReport]:
+    """Simulate the true nonlinear system with the controller, and without it.
+
+    Parameters
+    ----------
+    feedback : Feedback
+    arm : Arm, optional
+        The true arm (default the nominal one); not for the chained form.
+    state_error : array_like, shape (6,), optional
+        Added to the planned start state (rad, rad/s, or chained units).
+    input_gain : array_like, shape (2,), optional
+        Relative input error: ``(1 + g) tau`` is applied.
+    noise : float, default 0
+        Standard deviation of the Gaussian measurement error per state component and
+        step (closed loop only), from ``numpy.random.default_rng(seed)``.
+    seed : int
+    delay_steps : int
+        Whole control steps of measurement delay.
+    max_substep : float, s
+        Longest RK4 substep of the simulation.
+    backend : {"numba", "numpy"}
+    deadline : Deadline, optional
+
+    Returns
+    -------
+    closed, open : LoopReport
+        The same hold, disturbances and true system, feedback on and off.
+    """
+    if arm is not None and feedback.kind != "arm":
+        raise InvalidInputError("the chained form has no arm", argument="arm")
+    true_arm = arm if arm is not None else feedback.arm
+    params = np.zeros((2, 14))
+    if true_arm is not None:
+        params[:] = arm_parameters(true_arm)
+    start = feedback.start_state + (
+        np.zeros(6) if state_error is None else np.asarray(state_error, dtype=np.float64)
+    )
+    gain = np.zeros(2) if input_gain is None else np.asarray(input_gain, dtype=np.float64)
+    noise_array = None
+    if noise > 0.0:
+        rng = np.random.default_rng(seed)
+        noise_array = np.zeros((2, feedback.steps, 6))
+        noise_array[0] = noise * rng.standard_normal((feedback.steps, 6))
+    batch = simulate_batch(
+        feedback,
+        params,
+        np.vstack([start, start]),
+        np.array([True, False]),
+        input_gain=np.vstack([gain, gain]),
+        noise=noise_array,
+        delay_steps=delay_steps,
+        max_substep=max_substep,
+        backend=backend,
+        deadline=deadline,
+    )
+    arms = None if true_arm is None else [true_arm, true_arm]
+    errors = final_errors(feedback, batch.states[:, -1], arms)
+    return (
+        loop_report(feedback, batch.states[0], batch.applied[0], errors[0], True),
+        loop_report(feedback, batch.states[1], batch.applied[1], errors[1], False),
+    )
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the simulation kernel on tiny inputs."""
+    params = np.array([arm_parameters(Arm())])
+    states = np.zeros((1, 2, 6))
+    states[0, 0, 1] = 1.0
+    for system in (0, 1):
+        _simulate_numba(
+            system,
+            params,
+            states,
+            np.zeros((1, 1, 2)),
+            0,
+            1,
+            np.array([1e-3]),
+            np.array([1], dtype=np.int64),
+            np.zeros((1, 6)),
+            np.zeros((1, 2)),
+            np.zeros((1, 2, 6)),
+            np.array([True]),
+            np.zeros((1, 1, 6)),
+            np.zeros((1, 2)),
+            0,
+        )
+
+
+register_warm_up("feedback.closed_loop", warm_up)

@@ -1,0 +1,152 @@
+"""The work a problem asks for, estimated before any of it is done (CPU us).
+
+Each figure is a safe upper bound for its step on the reference machine (2 cores, one
+used), measured with the benchmarks (docs/reliability.md, "Cost and admission"), so a
+request's estimate bounds its work from above. The counts (candidates, ratios, grids)
+come from the modules that do the work; the per-unit figures of each system from its
+:class:`~planner.solver.system.SystemCosts`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from planner.core.holonomy import SIGNS
+from planner.errors import TooExpensiveError
+from planner.options.feedback import FeedbackOptions
+from planner.options.selection import PHASE_ORDERS
+from planner.solver.problem import Bounds, PlanOptions
+from planner.solver.system import CostFactor, SystemCosts
+
+__all__ = [
+    "COST_CANDIDATE_TORQUE",
+    "COST_FEEDBACK_STEP",
+    "COST_REFINE",
+    "COST_REFINE_TORQUE",
+    "COST_ROBUSTNESS_STEP",
+    "Cost",
+    "check_cost",
+    "estimate_cost",
+]
+
+COST_CANDIDATE_TORQUE = 6e3
+"""us per candidate for its torque effort (adaptive quadrature), with select 'torque'."""
+COST_REFINE = 3e4
+"""us: the effort refinement."""
+COST_REFINE_TORQUE = 8e6
+"""us: the torque refinement (SLSQP, at most its iteration budget)."""
+COST_FEEDBACK_STEP = 30.0
+"""us per control step: discretisation, Riccati, closed and open loop, response and log."""
+COST_ROBUSTNESS_STEP = 2.0
+"""us per control step and Monte Carlo sample (closed and open loop, vectorised)."""
+
+
+@dataclass(frozen=True)
+class Cost:
+    """A problem's estimated cost, CPU us, by factor.
+
+    ``factors`` maps each factor's name to its cost; ``fields`` maps it to the problem
+    field whose size sets it (what to reduce).
+    """
+
+    factors: dict[str, float]
+    fields: dict[str, str]
+
+    @property
+    def total(self) -> float:
+        """us."""
+        return float(sum(self.factors.values()))
+
+    @property
+    def largest(self) -> str:
+        """The factor that costs most."""
+        return max(self.factors, key=lambda k: self.factors[k])
+
+
+def estimate_cost(
+    problem: PlanOptions,
+    costs: SystemCosts,
+    own: Iterable[CostFactor],
+    *,
+    samples: int | None = None,
+    duration: float | None = None,
+) -> Cost:
+    """The work ``problem`` asks for (CPU us, upper figures).
+
+    Parameters
+    ----------
+    problem : PlanOptions
+    costs : SystemCosts
+        Its system's per-unit figures.
+    own : iterable of (name, us, field)
+        Its system's own factors (:meth:`~planner.solver.system.System.cost_factors`).
+    samples : int, optional
+        Known when the duration is; None leaves the per-sample factor out.
+    duration : float, optional, s
+        The duration (default the problem's); None leaves the per-control-step factors
+        out (an open duration: :func:`planner.solve` adds them once it is computed).
+    """
+    if duration is None:
+        duration = problem.duration
+    factors: dict[str, float] = {}
+    fields: dict[str, str] = {}
+
+    def add(name: str, value: float, field_name: str) -> None:
+        factors[name] = value
+        fields[name] = field_name
+
+    builds = planned_builds(problem)
+    add("plan", costs.base, "system")
+    if samples is not None:
+        add("samples", samples * costs.per_sample, "sample_rate")
+    if problem.select is not None:
+        count = len(problem.selectable) * len(SIGNS) * len(PHASE_ORDERS)
+        each = costs.per_candidate
+        if problem.select == "torque":
+            each += COST_CANDIDATE_TORQUE
+        add("select", builds * count * each, "select")
+    for name, value, field_name in own:
+        add(name, value, field_name)
+    if (problem.feedback is not None or problem.robustness is not None) and duration is not None:
+        rate = (problem.feedback or FeedbackOptions()).rate
+        steps = math.ceil(duration * rate)
+        add("feedback", steps * COST_FEEDBACK_STEP, "feedback.rate")
+        if problem.robustness is not None:
+            add(
+                "robustness",
+                problem.robustness.samples * steps * COST_ROBUSTNESS_STEP,
+                "robustness.samples",
+            )
+    criterion = problem.refine_criterion
+    if criterion is not None:
+        add(
+            "refine",
+            builds * (COST_REFINE_TORQUE if criterion == "torque" else COST_REFINE),
+            "refine",
+        )
+    return Cost(factors, fields)
+
+
+def planned_builds(problem: PlanOptions) -> int:
+    """How many times the plan is built: twice for an open duration (a scout, then the
+    final one), once otherwise."""
+    return 1 if problem.duration is not None else 2
+
+
+def check_cost(cost: Cost, bounds: Bounds, duration_note: str = "") -> None:
+    """TooExpensiveError over ``bounds.max_cost``, naming every factor and the field to
+    reduce first."""
+    if cost.total <= bounds.max_cost:
+        return
+    name = cost.largest
+    parts = ", ".join(
+        f"{k} {v / 1e6:.3g} s" for k, v in sorted(cost.factors.items(), key=lambda kv: -kv[1])
+    )
+    raise TooExpensiveError(
+        f"the request would cost about {cost.total / 1e6:.3g} s of CPU{duration_note}, over "
+        f"the budget of {bounds.max_cost / 1e6:.3g} s ({parts}): reduce '{cost.fields[name]}'"
+        " first",
+        argument=cost.fields[name],
+    )

@@ -1,0 +1,456 @@
+"""Response bodies of the HTTP API (the public contract: add, never rename).
+
+Models whose fields are plain copies of a planner result object are filled from it by
+pydantic (``from_attributes``, with ``validation_alias`` where the names differ); see
+:mod:`service.planning.responses`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Annotated, Literal
+
+from pydantic import AliasChoices, BaseModel, BeforeValidator, ConfigDict, Field
+
+from service.contract.requests import ArmSpec, FormName, Obstacle, PhaseName
+
+_FROM = ConfigDict(from_attributes=True)
+"""Filled from the planner's result object of the same fields."""
+
+
+def reported(value: float) -> float:
+    """Solver failures report inf; JSON has no inf, so they become the largest float."""
+    return value if math.isfinite(value) else sys.float_info.max
+
+
+Reported = Annotated[float, BeforeValidator(reported)]
+"""An error figure of a simulation: inf (a failed run) is sent as the largest float."""
+
+
+class InputTerm(BaseModel):
+    """u(t) = sin * sin(omega tau) + cos * cos(omega tau), tau = t - t_start; per s^2."""
+
+    sin: float
+    cos: float
+
+
+class SchedulePhase(BaseModel):
+    """One period of the schedule, on which each input is a single sinusoid."""
+
+    name: str = Field(description="move_xi1, move_xi2 or holonomy_k (k = 1.. periods of the form).")
+    phase: PhaseName
+    t_start: float
+    t_end: float
+    u1: InputTerm
+    u2: InputTerm
+
+
+class Amplitudes(BaseModel):
+    """The paper's parameters: a_P1, b_P2 and the holonomy pair's a_P3, b_P3."""
+
+    model_config = _FROM
+
+    a_xi1: float
+    b_xi2: float
+    a_holonomy: float
+    b_holonomy: float
+    holonomy_displacement: float = Field(description="Delta xi3 produced by the pair.")
+
+
+class ChebyshevSchedule(BaseModel):
+    """Refined inputs: u_i(t) = sum_k c_ik T_k(2 t / duration - 1), per s^2, 0 <= t <= duration.
+
+    T_k is the Chebyshev polynomial of the first kind, T_k(cos x) = cos(k x)
+    (numpy.polynomial.chebyshev.chebval(2 t / duration - 1, u1)).
+    """
+
+    degree: int
+    u1: list[float]
+    u2: list[float]
+
+
+class Schedule(BaseModel):
+    """The input schedule in closed form.
+
+    With 'refine' the inputs are 'chebyshev' and 'phases' is empty; the other fields then
+    describe the holonomy plan the refinement started from.
+    """
+
+    omega: float = Field(description="rad/s")
+    period: float = Field(description="s")
+    form: FormName
+    sign: Literal["upper", "lower"]
+    ratio: float
+    phase_order: list[PhaseName]
+    amplitudes: Amplitudes
+    phases: list[SchedulePhase]
+    chebyshev: ChebyshevSchedule | None = Field(None, description="Set when refined.")
+
+
+class ChainedTrajectory(BaseModel):
+    """Exact predicted samples, one row per time."""
+
+    t: list[float]
+    xi: list[list[float]]
+    xi_dot: list[list[float]]
+    u: list[list[float]]
+
+
+class ManipulatorTrajectory(ChainedTrajectory):
+    """Chained samples plus the arm's task, joint and torque samples."""
+
+    chi: list[list[float]] = Field(description="(x, y, theta): m, m, rad.")
+    chi_dot: list[list[float]]
+    q: list[list[float]] = Field(description="rad")
+    q_dot: list[list[float]]
+    tau: list[list[float]] = Field(description="(tau1, tau2), N m.")
+
+
+class ChainedFinalState(BaseModel):
+    """Predicted state at t_f."""
+
+    xi: list[float]
+    xi_dot: list[float]
+
+
+class ManipulatorFinalState(ChainedFinalState):
+    """Predicted state at t_f in task and joint coordinates."""
+
+    chi: list[float]
+    chi_dot: list[float]
+    q: list[float]
+    q_dot: list[float]
+
+
+class SimulationReport(BaseModel):
+    """Independent DOP853 integration of the chained form under the planned inputs."""
+
+    model_config = _FROM
+
+    success: bool
+    message: str
+    final_error: Reported = Field(description="Max-norm of final (xi, xi') - (goal, 0).")
+    max_deviation: Reported = Field(description="Max over samples of |simulated - closed form|.")
+    nfev: int
+    rtol: float
+    atol: float
+
+
+class FullDynamicsReport(BaseModel):
+    """Integration of M(q) q'' + c = (tau1, tau2, 0) under the planned torques."""
+
+    model_config = _FROM
+
+    success: bool
+    message: str
+    final_error_chi: Reported
+    final_error_chi_dot: Reported
+    final_error_q: Reported
+    final_error_q_dot: Reported
+    max_deviation_chi: Reported = Field(description="Max over samples of |simulated chi - plan|.")
+    max_passive_residual: float = Field(description="Largest |tau3| of inverse dynamics, N m.")
+    nfev: int
+
+
+class ChainedValidation(SimulationReport):
+    """Validation of a chained-form plan."""
+
+    passed: bool
+    tolerance: float
+
+
+class ManipulatorValidation(ChainedValidation):
+    """Validation of an arm plan: chained form and full multibody dynamics."""
+
+    full_dynamics: FullDynamicsReport
+
+
+class ChainedSingularity(BaseModel):
+    """Orientation margin theta = arctan(xi2) would have under transform (68)."""
+
+    model_config = _FROM
+
+    ok: bool
+    min_margin: float = Field(description="min over samples of pi/2 - |theta|, rad.")
+    min_margin_time: float
+    max_sec_theta: float
+
+
+class InputJump(BaseModel):
+    """A discontinuity of the inputs at a phase boundary."""
+
+    model_config = _FROM
+
+    t: float
+    du1: float
+    du2: float
+
+
+class ManipulatorSingularity(ChainedSingularity):
+    """Orientation, reachability and arm-singularity checks over every sample."""
+
+    reachable: bool
+    min_arm_margin: float = Field(description="min over samples of |sin q2|.")
+    min_arm_margin_time: float
+    peak_tau: list[float] = Field(description="max |tau1|, max |tau2|, N m.")
+    input_jumps: list[InputJump]
+
+
+class Effort(BaseModel):
+    """Input effort of the plan (exact)."""
+
+    effort: float = Field(description="Integral of u1^2 + u2^2 dt, per s^3.")
+    peak_u: list[float] = Field(description="max |u1|, max |u2|, per s^2.")
+    torque_effort: float | None = Field(
+        None, description="Arm: integral of tau1^2 + tau2^2 dt, N^2 m^2 s (null: chained)."
+    )
+
+
+class CandidateReport(BaseModel):
+    """One candidate of 'select' or of the obstacle search."""
+
+    model_config = _FROM
+
+    form: FormName
+    sign: Literal["upper", "lower"]
+    phase_order: list[PhaseName]
+    ratio: float
+    effort: float = Field(description="Integral of u1^2 + u2^2 dt, per s^3.")
+    peak_u: list[float] = Field(
+        description="max |u1|, max |u2|, per s^2.",
+        validation_alias=AliasChoices("peak_u", "peak_input"),
+    )
+    feasible: bool = Field(description="The arm can follow it (and it clears the obstacles).")
+    torque_effort: float | None = Field(
+        None, description="Integral of tau1^2 + tau2^2 dt, N^2 m^2 s (select 'torque' only)."
+    )
+    clearance: float | None = Field(None, description="Min link-obstacle distance, m.")
+
+
+class SelectionReport(BaseModel):
+    """How form, sign, phase order and ratio were chosen."""
+
+    criterion: Literal["effort", "peak", "torque", "clearance"]
+    chosen: int = Field(description="Index of the chosen plan in 'candidates'.")
+    candidates: list[CandidateReport]
+
+
+class BoundReport(BaseModel):
+    """One bound against the plan."""
+
+    model_config = _FROM
+
+    name: str = Field(description="u1, u2, tau1, tau2, q1_dot, q2_dot or q3_dot.")
+    limit: float
+    peak: float = Field(description="Largest |value| over the plan (supremum), same units.")
+    peak_time: float = Field(description="s")
+    utilization: float = Field(description="peak / limit: above 1 violates the bound.")
+    satisfied: bool
+
+
+class LimitsReport(BaseModel):
+    """Limits against the plan, and the shortest duration that meets them."""
+
+    satisfied: bool
+    shortest_duration: float = Field(description="s; peaks scale with 1/T^2 (speeds 1/T).")
+    binding: str | None = Field(description="The bound that sets shortest_duration.")
+    duration_from_limits: bool = Field(description="The duration was left open and chosen.")
+    bounds: list[BoundReport]
+
+
+class RefinementReport(BaseModel):
+    """The effort-optimal refinement against the holonomy plan it started from."""
+
+    seed_effort: float = Field(description="Effort of the holonomy plan, per s^3.")
+    effort: float = Field(description="Effort of the refined plan, per s^3.")
+    effort_ratio: float = Field(description="effort / seed_effort.")
+    seed_peak_u: list[float]
+    degree: int
+    smooth: bool
+    criterion: Literal["effort", "torque"] = Field(
+        description="What was minimised: u effort, or the arm's torque effort."
+    )
+
+
+class Smoothness(BaseModel):
+    """Jumps of the inputs (and so of the arm's torques) at t = 0, boundaries and t_f."""
+
+    continuous: bool
+    input_jumps: list[InputJump]
+
+
+class FormChoiceReport(BaseModel):
+    """How the holonomy form and sign were chosen."""
+
+    model_config = _FROM
+
+    form: FormName
+    sign: Literal["upper", "lower"]
+    rule: Literal["given", "default", "first_feasible", "select", "clearance"] = Field(
+        description="'given' by the request; 'default' (chained form: (42), smooth: "
+        "'rectangle'); 'first_feasible' (arm: the first form the arm can follow); "
+        "'select'; 'clearance' (the obstacle search)."
+    )
+    tried: list[str] = Field(
+        description="Forms (sign) refused before it, because the arm cannot follow them."
+    )
+
+
+class LoopReport(BaseModel):
+    """A closed- or open-loop simulation of the full nonlinear system, zero-order hold.
+
+    Arm: pose error (x, y in m, theta in rad) of the tool point, joint speeds rad/s,
+    torques N m; chained form: xi, xi', u.
+    """
+
+    final_pose_error: list[float] = Field(description="Signed, at t_f.")
+    final_pose_error_max: float
+    final_speeds: list[float]
+    final_speed_max: float
+    max_deviation: list[float] = Field(description="Max over steps of |x_k - x_ref_k|.")
+    max_position_deviation: float
+    max_rate_deviation: float
+    peak_torques: list[float]
+    states: list[list[float]] = Field(description="x at every t_k and at t_f, (N+1, 6).")
+    torques: list[list[float]] = Field(description="Applied input on every step, (N, 2).")
+
+
+class FeedbackReport(BaseModel):
+    """The tracking controller: reference and gains per control step, and its checks."""
+
+    rate: float = Field(description="Hz")
+    t: list[float] = Field(description="Start of each step k, s.")
+    state_ref: list[list[float]] = Field(description="x_ref_k, (N, 6); angles unwrapped q.")
+    tau_ref: list[list[float]] = Field(description="Feedforward (step average), (N, 2).")
+    gains: list[list[list[float]]] = Field(description="K_k, (N, 2, 6).")
+    closed_loop: LoopReport
+    open_loop: LoopReport
+
+
+class Spread(BaseModel):
+    """Over the Monte Carlo samples."""
+
+    model_config = _FROM
+
+    p50: float
+    p95: float
+    max: float
+
+
+class RunReport(BaseModel):
+    """Closed- or open-loop figures over the samples (max-norms)."""
+
+    model_config = _FROM
+
+    final_pose_error: Spread
+    final_speed: Spread
+    peak_torque1: Spread
+    peak_torque2: Spread
+
+
+class WorstSample(BaseModel):
+    """The draws of the sample with the largest closed-loop final pose error."""
+
+    model_config = _FROM
+
+    index: int
+    mass: list[float]
+    inertia: list[float]
+    com: list[float]
+    com_offset: list[float]
+    length: list[float]
+    q0: list[float]
+    q_dot0: list[float]
+    input_gain: list[float]
+
+
+class RobustnessReport(BaseModel):
+    """The Monte Carlo: the true (perturbed) system under the nominal controller, and
+    under the feedforward alone."""
+
+    samples: int
+    seed: int
+    closed_loop: RunReport
+    open_loop: RunReport
+    worst: WorstSample
+
+
+class _PlanResponse(BaseModel):
+    id: str = Field(description="sha256 of the canonical request, defaults filled.")
+    duration: float
+    period: float
+    schedule: Schedule
+    effort: Effort
+    log_url: str | None = Field(description="MCAP log; null if it could not be stored.")
+    smoothness: Smoothness
+    selection: SelectionReport | None = Field(description="Set with 'select' or obstacles.")
+    limits: LimitsReport | None = Field(description="Set with 'limits'.")
+    refinement: RefinementReport | None = Field(description="Set with 'refine'.")
+    form_choice: FormChoiceReport
+    feedback: FeedbackReport | None = Field(None, description="Set with 'feedback'.")
+    robustness: RobustnessReport | None = Field(None, description="Set with 'robustness'.")
+    figure_url: str = Field(
+        description="The plan drawn as the paper does (inputs, states; for the arm also "
+        "pose, joints, torques and a stroboscopic drawing): PNG; '.svg' for SVG."
+    )
+
+
+class ChainedPlanResponse(_PlanResponse):
+    """A validated chained-form plan."""
+
+    system: Literal["chained_form"]
+    trajectory: ChainedTrajectory
+    final_state: ChainedFinalState
+    validation: ChainedValidation
+    singularity: ChainedSingularity
+
+
+class ClearanceReport(BaseModel):
+    """Minimum distance between the arm's links and the obstacles over the samples."""
+
+    model_config = _FROM
+
+    distance: float = Field(description="m, the minimum over the samples and a fine grid.")
+    lower_bound: float = Field(
+        description="m, > 0: certified for all times (distance minus the most any point of "
+        "the links can move between grid samples, from their peak speeds)."
+    )
+    time: float = Field(description="s")
+    link: int = Field(description="1, 2 or 3.")
+    obstacle: int = Field(description="Index in the request's 'obstacles'.")
+
+
+class ManipulatorPlanResponse(_PlanResponse):
+    """A validated arm plan."""
+
+    system: Literal["manipulator"]
+    arm: ArmSpec = Field(description="The arm planned for (the request's, defaults filled).")
+    obstacles: list[Obstacle] = Field(description="The request's obstacles.")
+    elbow: Literal["up", "down"]
+    chart_rotation: float = Field(
+        description="phi, rad: 'schedule' and 'xi' are in the chained coordinates of the task "
+        "frame rotated by phi (x' = cos x + sin y, y' = -sin x + cos y, theta' = theta - phi)."
+    )
+    clearance: ClearanceReport | None = Field(description="Set when obstacles are given.")
+    trajectory: ManipulatorTrajectory
+    final_state: ManipulatorFinalState
+    validation: ManipulatorValidation
+    singularity: ManipulatorSingularity
+
+
+PlanResponse = Annotated[
+    ChainedPlanResponse | ManipulatorPlanResponse, Field(discriminator="system")
+]
+
+
+class Health(BaseModel):
+    """Liveness."""
+
+    status: Literal["ok"]
+    version: str
+    store: Literal["ok", "unavailable", "full"] | None = Field(
+        None,
+        description="State of the plan store: unavailable (cannot be reached) or full "
+        "(refuses writes): plans are then returned with log_url null and not stored.",
+    )

@@ -1,0 +1,109 @@
+"""The plan as a figure: ``GET /plans/{id}/figure.png`` (or ``.svg``), drawn on first
+request from the plan's own request, solved again through the planner, then stored."""
+
+from __future__ import annotations
+
+import logging
+from typing import Literal
+
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+from pydantic import TypeAdapter
+from starlette.concurrency import run_in_threadpool
+
+from planner import Deadline
+from service.artefacts.plan_log import read_request
+from service.contract import PlanRequest, PlanRequestModel
+from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
+from service.http.lookup import checked_id, not_found, store_errors
+from service.http.openapi import ERRORS, TIMEOUT_EXAMPLES, response
+from service.planning import plan_figure
+from service.store import CorruptPlanError, Store, StoreFullError
+
+__all__ = ["FIGURE_MEDIA_TYPES", "router"]
+
+logger = logging.getLogger("holoplan")
+router = APIRouter()
+
+FIGURE_MEDIA_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
+_REQUESTS: TypeAdapter[PlanRequestModel] = TypeAdapter(PlanRequest)
+
+
+def _stored_request(store: Store, pid: str) -> PlanRequestModel:
+    """The request of a stored plan (carried by its log); 404 when there is none."""
+    with store_errors(pid):
+        log = store.open_log(pid)
+        if log is None:
+            raise not_found(pid)
+        with log:
+            data = read_request(log.size, log.read)
+    return _REQUESTS.validate_python(data)
+
+
+@router.get(
+    "/plans/{plan_id}/figure.{fmt}",
+    responses={
+        200: {
+            "content": {media: {} for media in FIGURE_MEDIA_TYPES.values()},
+            "description": "The plan drawn as the paper's Figs. 5-11 (PNG or SVG).",
+        },
+        **ERRORS,
+        503: response(
+            "Every planning worker is busy (busy; a first render shares them), or the "
+            "render ran out of time (plan_timeout).",
+            TIMEOUT_EXAMPLES,
+        ),
+    },
+    response_class=Response,
+    summary="The plan as a figure (rendered on first request, then stored with the plan)",
+)
+async def get_figure(
+    plan_id: str,
+    fmt: Literal["png", "svg"],
+    client: Request,
+    settings: SettingsDep,
+    store: StoreDep,
+    admission: AdmissionDep,
+) -> Response:
+    """Inputs with the phase boundaries, the chained states and, for the arm, the task
+    pose, joint angles, torques and a stroboscopic drawing; the same bytes every time.
+
+    The first request solves the plan's request again (the same plan) and draws it in
+    the planning pool, then stores the figure with the plan, under the same size bound
+    and eviction; later ones read it back.
+    """
+    pid = checked_id(plan_id)
+    name = f"figure.{fmt}"
+
+    def stored() -> bytes | None:
+        with store_errors(pid):
+            try:
+                return store.get_artefact(pid, name)
+            except CorruptPlanError:
+                return None  # rendered again and replaced below
+
+    data = await run_in_threadpool(stored)
+    if data is None:
+        request = await run_in_threadpool(_stored_request, store, pid)
+
+        def render(deadline: Deadline) -> bytes:
+            image = plan_figure(request, settings, fmt, deadline)
+            try:
+                store.put_artefact(pid, name, image)
+            except StoreFullError:  # served all the same, rendered again next time
+                logger.warning("figure of plan %s not stored: store full or unavailable", pid)
+            return image
+
+        data = await admission.run(pid, render, client)
+    return Response(
+        content=data,
+        media_type=FIGURE_MEDIA_TYPES[fmt],
+        headers={
+            "Cache-Control": "public, max-age=31536000, immutable",
+            "ETag": f'"{pid}-{fmt}"',
+            "Content-Disposition": f'inline; filename="holoplan-{pid[:12]}.{fmt}"',
+            # an SVG is a document: its text and lines carry inline style attributes
+            "Content-Security-Policy": "default-src 'none'; style-src 'unsafe-inline'; "
+            "frame-ancestors 'none'",
+        },
+    )

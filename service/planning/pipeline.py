@@ -1,0 +1,172 @@
+"""A request's whole way through the planner: checked, solved, validated, answered and
+logged; and its figure, drawn from the same solution.
+
+Everything numerical and every rule (defaults, conflicts, feasibility, pass/fail) is
+:func:`planner.solve`'s; this module calls it and hands its results to the response
+mapping and the artefact writers.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import orjson
+
+import planner
+from service.artefacts.figure import render_figure
+from service.artefacts.topics import solution_log
+from service.contract import PlanRequestModel, PlanResponseModel
+from service.contract import requests as rq
+from service.planning.encoding import check_response_size, encode
+from service.planning.identity import holoplan_version
+from service.planning.problems import arm_problem, bounds, chained_problem, problem
+from service.planning.responses import arm_response, chained_response
+from service.settings import Settings
+
+__all__ = [
+    "PlanOutcome",
+    "check_request",
+    "plan_figure",
+    "plan_request",
+    "solve_request",
+    "warm_up",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class PlanOutcome:
+    """A finished plan: its id, the response model, its JSON body and the MCAP log, and
+    the solution and validation they were made from."""
+
+    plan_id: str
+    response: PlanResponseModel
+    body: bytes
+    log: bytes
+    solution: planner.Solution
+    validation: planner.Validation
+
+    def figure(self, fmt: Literal["png", "svg"]) -> bytes:
+        """The plan's figure (:func:`~service.artefacts.figure.render_figure`)."""
+        return render_figure(self.solution, self.validation.passed, fmt)
+
+    def data(self) -> dict[str, Any]:
+        """The body parsed (for callers that want Python values)."""
+        parsed: dict[str, Any] = orjson.loads(self.body)
+        return parsed
+
+    def without_log(self) -> bytes:
+        """The body with ``log_url`` null (when the log could not be stored)."""
+        return encode(self.response.model_copy(update={"log_url": None}))
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) every compiled kernel of the planner; seconds it
+    took. The app calls it at startup, before serving."""
+    start = time.perf_counter()
+    planner.warm_up()
+    return time.perf_counter() - start
+
+
+def check_request(request: PlanRequestModel, settings: Settings) -> None:
+    """Refuse at once what :func:`plan_request` would refuse before planning, and a
+    response over ``max_response_bytes`` (for a given duration; an open one is checked
+    once computed)."""
+    planner.check_problem(problem(request), bounds(settings))
+    if request.duration is not None:
+        tracked = request.feedback is not None or request.robustness is not None
+        rate = request.feedback.rate if request.feedback is not None else 1000.0
+        check_response_size(
+            request.system,
+            planner.sample_count(request.duration, request.sample_rate),
+            settings,
+            math.ceil(request.duration * rate) if tracked else 0,
+        )
+
+
+def _solve_chained(
+    request: rq.ChainedFormRequest, settings: Settings, deadline: planner.Deadline
+) -> tuple[planner.ChainedSolution, planner.Validation]:
+    solution = planner.solve(chained_problem(request), bounds=bounds(settings), deadline=deadline)
+    _check_size(request, solution, settings)
+    return solution, solution.validate(deadline=deadline)
+
+
+def _solve_arm(
+    request: rq.ManipulatorRequest, settings: Settings, deadline: planner.Deadline
+) -> tuple[planner.ArmSolution, planner.ArmValidation]:
+    solution = planner.solve(arm_problem(request), bounds=bounds(settings), deadline=deadline)
+    _check_size(request, solution, settings)
+    return solution, solution.validate(deadline=deadline)
+
+
+def _check_size(
+    request: PlanRequestModel, solution: planner.SolutionBase, settings: Settings
+) -> None:
+    """The response-size check once the duration (and so the samples) is known."""
+    steps = 0 if solution.tracking is None else solution.tracking.feedback.t.size
+    check_response_size(request.system, solution.times.size, settings, steps)
+
+
+def solve_request(
+    request: PlanRequestModel, settings: Settings, deadline: planner.Deadline
+) -> tuple[planner.Solution, planner.Validation]:
+    """The request solved and validated under ``deadline``."""
+    if isinstance(request, rq.ChainedFormRequest):
+        return _solve_chained(request, settings, deadline)
+    return _solve_arm(request, settings, deadline)
+
+
+def plan_request(
+    request: PlanRequestModel,
+    settings: Settings,
+    pid: str,
+    deadline: planner.Deadline | None = None,
+) -> PlanOutcome:
+    """Solve, validate and log a request (``pid`` from
+    :func:`~service.planning.identity.plan_id`).
+
+    The whole work must finish by ``deadline`` (default ``settings.request_timeout`` s
+    from now); otherwise DeadlineExceededError (503, nothing stored).
+    """
+    if deadline is None:
+        deadline = planner.Deadline(settings.request_timeout)
+    solution: planner.Solution
+    validation: planner.Validation
+    response: PlanResponseModel
+    if isinstance(request, rq.ChainedFormRequest):
+        chained, checked = _solve_chained(request, settings, deadline)
+        response = chained_response(pid, chained, checked)
+        solution, validation = chained, checked
+    else:
+        arm, arm_checked = _solve_arm(request, settings, deadline)
+        response = arm_response(pid, request, arm, arm_checked)
+        solution, validation = arm, arm_checked
+    log = solution_log(
+        pid=pid,
+        request=request.model_dump(mode="json"),
+        version=holoplan_version(),
+        solution=solution,
+        validation=validation,
+        deadline=deadline,
+    )
+    deadline.check("the response")
+    return PlanOutcome(pid, response, encode(response), log, solution, validation)
+
+
+def plan_figure(
+    request: PlanRequestModel,
+    settings: Settings,
+    fmt: Literal["png", "svg"],
+    deadline: planner.Deadline | None = None,
+) -> bytes:
+    """The figure of a request's plan: solved and validated again (the same request
+    gives the same plan), then drawn."""
+    if deadline is None:
+        deadline = planner.Deadline(settings.request_timeout)
+    solution, validation = solve_request(request, settings, deadline)
+    image = render_figure(solution, validation.passed, fmt)
+    deadline.check("the figure")
+    return image
