@@ -491,12 +491,12 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
         finally:
             harness.close()
         parts = {
-            "solve": ("solver.py:", "(solve)"),
-            "validation": ("solver.py:", "(validate)"),
-            "response model": ("(_chained_response)",),
+            "solve": ("solve.py:", "(solve)"),
+            "validation": ("solution.py:", "(validate)"),
+            "response model": ("(chained_response)",),
             "MCAP log": ("(write_plan_log)",),
-            "JSON body": ("planning.py:", "(encode)"),
-            "store put (syncs)": ("store.py:", "(put)"),
+            "JSON body": ("encoding.py:", "(encode)"),
+            "store put (syncs)": ("files.py:", "(put)"),
         }
         http = results["http"]
         cpu: dict[str, list[float]] = {}

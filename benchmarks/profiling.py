@@ -80,9 +80,9 @@ class RouteHarness:
 
     def __init__(self) -> None:
         from pydantic import TypeAdapter
-        from service.routes import get_store
-        from service.schemas import PlanRequest
 
+        from service.contract import PlanRequest
+        from service.http.dependencies import get_store
         from service.planning import check_request, plan_id, plan_request
         from service.settings import Settings
 

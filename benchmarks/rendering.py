@@ -1,7 +1,7 @@
-"""Render time of the plan figures: ``service.planning.figure(data, "png" | "svg")``.
+"""Render time of the plan figures: ``PlanOutcome.figure("png" | "svg")``.
 
-``data`` is the parsed response of ``service.planning.plan_request`` (what
-``GET /plans/{id}/figure.png|svg`` renders from, in the planning pool, on first request)
+The outcome is ``service.planning.plan_request``'s (its solution is what
+``GET /plans/{id}/figure.png|svg`` draws, in the planning pool, on first request)
 for the README's chained request and the Section 4 arm request (form 48), at 100 Hz.
 One warm render per system and format, then ``renders`` timed ones.
 """
@@ -32,9 +32,9 @@ def requests() -> dict[str, dict[str, Any]]:
 def measure(renders: int) -> dict[str, Any]:
     """Median, IQR and size of each (system, format) figure."""
     from pydantic import TypeAdapter
-    from service.schemas import PlanRequest
 
-    from service.planning import figure, plan_id, plan_request
+    from service.contract import PlanRequest
+    from service.planning import plan_id, plan_request
     from service.settings import Settings
 
     adapter: Any = TypeAdapter(PlanRequest)
@@ -43,11 +43,13 @@ def measure(renders: int) -> dict[str, Any]:
         settings = Settings(store_path=Path(tmp) / "plans")
         for system, body in requests().items():
             request = adapter.validate_python(body)
-            data = plan_request(request, settings, plan_id(request)).data()
-            samples = len(data["trajectory"]["t"])
+            outcome = plan_request(request, settings, plan_id(request))
+            samples = len(outcome.solution.times)
             for fmt in FORMATS:
-                size = len(figure(data, fmt))  # warm: fonts, matplotlib caches
-                seconds = [time_once(lambda d=data, f=fmt: figure(d, f))[0] for _ in range(renders)]
+                size = len(outcome.figure(fmt))  # warm: fonts, matplotlib caches
+                seconds = [
+                    time_once(lambda o=outcome, f=fmt: o.figure(f))[0] for _ in range(renders)
+                ]
                 rows.append(
                     {
                         "system": system,

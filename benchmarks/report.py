@@ -422,7 +422,7 @@ def _feedback(r: dict[str, Any], w: Any) -> None:
     w("## Feedback and robustness")
     w("")
     w(
-        "The Section 4 plan (`planner.solve(Problem(start=TaskPose(0,0,0), "
+        "The Section 4 plan (`planner.solve(ArmProblem(start=TaskPose(0,0,0), "
         'goal=TaskPose(1,1,0), arm=Arm(), duration=3.0, holonomy=Holonomy(form="48", '
         'sign="upper")))`). *feedback*: `design_feedback(solution.arm_plan, '
         f"FeedbackOptions(rate={f['rate']:g}))`, the time-varying LQR along the plan "
@@ -547,10 +547,11 @@ def _figures(r: dict[str, Any], w: Any) -> None:
     w("## Figures")
     w("")
     w(
-        '`service.planning.figure(data, "png" | "svg")` in process, `data` the parsed '
-        "response of `service.planning.plan_request` at "
-        f"{f['sample_rate']:g} Hz (what `GET /plans/{{id}}/figure.png|svg` renders on first "
-        f"request); one warm render, then {f['renders']} timed. No target."
+        '`PlanOutcome.figure("png" | "svg")` in process (`service.artefacts.figure` drawing '
+        "the solution of `service.planning.plan_request`) at "
+        f"{f['sample_rate']:g} Hz (what `GET /plans/{{id}}/figure.png|svg` draws on first "
+        f"request, after solving the request again); one warm render, then {f['renders']} "
+        "timed. No target."
     )
     w("")
     w("| system | format | samples | render median [q1, q3] | size |")

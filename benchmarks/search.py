@@ -24,14 +24,13 @@ REQUEST = {
 
 
 def problem() -> Any:
-    """The ``planner.Problem`` of :data:`REQUEST`."""
-    from planner import Arm, Circle, Limits, Problem, TaskPose
+    """The ``planner.ArmProblem`` of :data:`REQUEST`."""
+    from planner import ArmLimits, ArmProblem, Circle, TaskPose
 
-    return Problem(
-        arm=Arm(),
+    return ArmProblem(
         start=TaskPose(0, 0, 0),
         goal=TaskPose(1, 1, 0),
-        limits=Limits(tau1_max=20, tau2_max=5),
+        limits=ArmLimits(tau1_max=20, tau2_max=5),
         obstacles=(Circle(center=(1.6, 0.1), radius=0.08),),
         select="effort",
     )

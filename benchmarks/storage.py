@@ -78,24 +78,20 @@ def _module_at(revision: str, path: str, name: str) -> ModuleType:
     return module
 
 
-def _log_writer_at(revision: str) -> ModuleType:
-    """The module with ``write_plan_log`` as it was at git ``revision``:
-    ``service/artefacts/plan_log.py`` with the rest of its package or, at revisions before
-    that package, the one file ``service/mcap_log.py``."""
-    package = "service/artefacts"
-    paths = subprocess.run(
+def _package_files(revision: str, package: str) -> list[str]:
+    """The files of ``package`` (a folder) at git ``revision``; none before it existed."""
+    listed = subprocess.run(
         ["git", "ls-tree", "-r", "--name-only", revision, f"{package}/"],
         cwd=REPO,
         capture_output=True,
         check=True,
         text=True,
-    ).stdout.split()
-    if not paths:
-        module = _module_at(revision, "service/mcap_log.py", "baseline_mcap_log")
-        # Its scene schema was read from service/foxglove_schemas, now in the package.
-        setattr(module, "_SCHEMA_PACKAGE", "service.artefacts")  # noqa: B010
-        return module
-    directory = Path(tempfile.mkdtemp(prefix="holoplan-baseline-"))
+    )
+    return listed.stdout.split()
+
+
+def _copy_package(revision: str, package: str, paths: list[str], directory: Path) -> None:
+    """Write ``paths`` of ``package`` at ``revision`` below ``directory``."""
     for path in paths:
         file = directory / Path(path).relative_to(package)
         file.parent.mkdir(parents=True, exist_ok=True)
@@ -104,6 +100,21 @@ def _log_writer_at(revision: str) -> ModuleType:
                 ["git", "show", f"{revision}:{path}"], cwd=REPO, capture_output=True, check=True
             ).stdout
         )
+
+
+def _log_writer_at(revision: str) -> ModuleType:
+    """The module with ``write_plan_log`` as it was at git ``revision``:
+    ``service/artefacts/plan_log.py`` with the rest of its package or, at revisions before
+    that package, the one file ``service/mcap_log.py``."""
+    package = "service/artefacts"
+    paths = _package_files(revision, package)
+    if not paths:
+        module = _module_at(revision, "service/mcap_log.py", "baseline_mcap_log")
+        # Its scene schema was read from service/foxglove_schemas, now in the package.
+        setattr(module, "_SCHEMA_PACKAGE", "service.artefacts")  # noqa: B010
+        return module
+    directory = Path(tempfile.mkdtemp(prefix="holoplan-baseline-"))
+    _copy_package(revision, package, paths, directory)
     # Its modules import each other as service.artefacts.*: load the revision's under
     # those names, then put the current ones back (the revision's functions keep their
     # own modules). Only the code is the revision's: the scene schema is read at run time
@@ -142,24 +153,11 @@ def _store_at(revision: str) -> ModuleType:
     ``service/store/files.py`` with the rest of its package or, at revisions before that
     package, the one file ``service/store.py``."""
     package = "service/store"
-    paths = subprocess.run(
-        ["git", "ls-tree", "-r", "--name-only", revision, f"{package}/"],
-        cwd=REPO,
-        capture_output=True,
-        check=True,
-        text=True,
-    ).stdout.split()
+    paths = _package_files(revision, package)
     if not paths:
         return _module_at(revision, "service/store.py", "baseline_store")
     directory = Path(tempfile.mkdtemp(prefix="holoplan-baseline-")) / "baseline_store"
-    for path in paths:
-        file = directory / Path(path).relative_to(package)
-        file.parent.mkdir(parents=True, exist_ok=True)
-        file.write_bytes(
-            subprocess.run(
-                ["git", "show", f"{revision}:{path}"], cwd=REPO, capture_output=True, check=True
-            ).stdout
-        )
+    _copy_package(revision, package, paths, directory)
     # Its modules import each other relatively, so the revision's package loads whole
     # under its own name, beside the current one.
     spec = importlib.util.spec_from_file_location(
@@ -176,19 +174,18 @@ def _log_inputs(case_name: str, rate: float, duration: float | None = None) -> d
     from pydantic import TypeAdapter
 
     from service import planning
-    from service.artefacts import write_plan_log
-    from service.schemas import PlanRequest
+    from service.artefacts import topics, write_plan_log
+    from service.contract import PlanRequest
     from service.settings import Settings
 
     case = {c.name: c for c in CASES}[case_name]
     captured: dict[str, Any] = {}
-    real = getattr(planning, "write_plan_log")  # noqa: B009 - not re-exported by planning
 
     def capture(**arguments: Any) -> bytes:
         captured.update(arguments)
         return write_plan_log(**arguments)
 
-    setattr(planning, "write_plan_log", capture)  # noqa: B010
+    setattr(topics, "write_plan_log", capture)  # noqa: B010
     try:
         body = case.request(sample_rate=rate, duration=duration)
         request: Any = TypeAdapter(PlanRequest).validate_python(body)
@@ -196,7 +193,7 @@ def _log_inputs(case_name: str, rate: float, duration: float | None = None) -> d
             settings = Settings(store_path=Path(store))
             planning.plan_request(request, settings, planning.plan_id(request))
     finally:
-        setattr(planning, "write_plan_log", real)  # noqa: B010
+        setattr(topics, "write_plan_log", write_plan_log)  # noqa: B010
     captured.pop("deadline", None)
     return captured
 

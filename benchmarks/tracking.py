@@ -29,10 +29,10 @@ ROBUSTNESS = {
 
 
 def section4_problem(case: Case) -> Any:
-    """``Problem`` of the Section 4 plan (form 48, upper sign) from the arm case."""
-    from planner import Arm, Holonomy, Problem, TaskPose
+    """``ArmProblem`` of the Section 4 plan (form 48, upper sign) from the arm case."""
+    from planner import Arm, ArmProblem, Holonomy, TaskPose
 
-    return Problem(
+    return ArmProblem(
         start=TaskPose(*case.start),
         goal=TaskPose(*case.goal),
         arm=Arm(),

@@ -301,18 +301,11 @@ class ArmPlanner:
         clearance = self._clearance(arm_plan, times) if self.problem.obstacles else None
         return ArmSolution(
             problem=self.problem,
-            plan=built.final,
-            seed=built.seed,
-            refined=built.refined,
             arm_plan=arm_plan,
-            form=built.form,
-            selection=built.selection,
-            limits=built.limits,
-            duration_from_limits=duration_from_limits,
             clearance=clearance,
-            times=times,
             trajectory=trajectory,
             tracking=track(arm_plan),
+            **built.solution_fields(times, duration_from_limits),
         )
 
 

@@ -75,16 +75,9 @@ class ChainedPlanner:
         trajectory = built.final.evaluate(times)
         return ChainedSolution(
             problem=self.problem,
-            plan=built.final,
-            seed=built.seed,
-            refined=built.refined,
-            form=built.form,
-            selection=built.selection,
-            limits=built.limits,
-            duration_from_limits=duration_from_limits,
-            times=times,
             trajectory=trajectory,
             tracking=track(built.final),
+            **built.solution_fields(times, duration_from_limits),
         )
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Generic, Protocol, TypeVar
+from typing import Any, Generic, Protocol, TypedDict, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +49,31 @@ class Built(Generic[Target]):
     selection: Choice | None
     target: Target
     limits: LimitReport | None
+
+    def solution_fields(self, times: FloatArray, duration_from_limits: bool) -> _Shared:
+        """The fields every solution takes from its build (see
+        :class:`~planner.solver.solution.SolutionBase`)."""
+        return {
+            "plan": self.final,
+            "seed": self.seed,
+            "refined": self.refined,
+            "form": self.form,
+            "selection": self.selection,
+            "limits": self.limits,
+            "duration_from_limits": duration_from_limits,
+            "times": times,
+        }
+
+
+class _Shared(TypedDict):
+    plan: ChainedMotion
+    seed: ChainedPlan
+    refined: RefinedPlan | None
+    form: FormChoice
+    selection: Choice | None
+    limits: LimitReport | None
+    duration_from_limits: bool
+    times: FloatArray
 
 
 CostFactor = tuple[str, float, str]

@@ -173,18 +173,21 @@ class _PlanOptions(BaseModel):
         return value
 
 
+_ENFORCE: Any = Field(
+    True,
+    description="A given duration whose plan breaks a bound is refused (422 "
+    "limits_violated, naming the shortest duration that meets them); false returns "
+    "the plan with 'limits.satisfied' false instead.",
+)
+
+
 class ChainedLimits(BaseModel):
     """Bounds on the chained inputs, per s^2; null = unbounded."""
 
     model_config = _CLOSED
     u1_max: Positive | None = None
     u2_max: Positive | None = None
-    enforce: StrictBool = Field(
-        True,
-        description="A given duration whose plan breaks a bound is refused (422 "
-        "limits_violated, naming the shortest duration that meets them); false returns "
-        "the plan with 'limits.satisfied' false instead.",
-    )
+    enforce: StrictBool = _ENFORCE
 
 
 class ArmLimits(BaseModel):
@@ -196,12 +199,7 @@ class ArmLimits(BaseModel):
     q1_dot_max: Positive | None = None
     q2_dot_max: Positive | None = None
     q3_dot_max: Positive | None = None
-    enforce: StrictBool = Field(
-        True,
-        description="A given duration whose plan breaks a bound is refused (422 "
-        "limits_violated, naming the shortest duration that meets them); false returns "
-        "the plan with 'limits.satisfied' false instead.",
-    )
+    enforce: StrictBool = _ENFORCE
 
 
 class ChainedFormRequest(_PlanOptions):
