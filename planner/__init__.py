@@ -18,12 +18,12 @@ from planner.arm.arm_plan import JointPose as JointPose
 from planner.arm.arm_plan import Pose as Pose
 from planner.arm.arm_plan import TaskPose as TaskPose
 from planner.arm.arm_plan import plan_arm as plan_arm
+from planner.arm.kinematics import arm_points as arm_points
 from planner.arm.manipulator import DEFAULT_BASE as DEFAULT_BASE
 from planner.arm.manipulator import DEFAULT_LINK as DEFAULT_LINK
 from planner.arm.manipulator import PAPER_LINK3 as PAPER_LINK3
 from planner.arm.manipulator import Arm as Arm
 from planner.arm.manipulator import Link as Link
-from planner.arm.manipulator import arm_points as arm_points
 from planner.arm.multibody import ArmSimulationResult as ArmSimulationResult
 from planner.arm.multibody import simulate_arm as simulate_arm
 from planner.core.compiled import warm_up as warm_up

@@ -26,7 +26,17 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
 from planner.arm.charts import from_chart, rate_from_chart, to_chart, wrap_angle
+from planner.arm.dynamics import inverse_dynamics
 from planner.arm.follow import SINGULAR, UNREACHABLE, follow_failure, track_angles
+from planner.arm.kinematics import (
+    joint_accelerations,
+    joint_angles,
+    joint_velocities,
+    reach_message,
+    task_pose,
+    unreachable,
+    wrist_terms,
+)
 from planner.arm.manipulator import (
     SINGULAR_MARGIN,
     Arm,
@@ -35,14 +45,6 @@ from planner.arm.manipulator import (
     check_elbow,
     elbow_of,
     elbow_sign,
-    inverse_dynamics,
-    joint_accelerations,
-    joint_angles,
-    joint_velocities,
-    reach_message,
-    task_pose,
-    unreachable,
-    wrist_terms,
 )
 from planner.arm.transform import (
     chained_from_task,

@@ -12,8 +12,8 @@ checks hundreds of plans it never samples.
 :func:`follow_failure` runs the same checks in one compiled scan over both grids, on the
 planner's own kernels (:func:`planner.core.compiled.plan_state_terms` for the chained
 state, :func:`planner.arm.transform.task_state_terms`, :func:`planner.arm.manipulator.
-wrist_terms`, :func:`~planner.arm.manipulator.unreachable` and
-:func:`~planner.arm.manipulator.elbow_terms`) and finds the same failure: the first time
+wrist_terms`, :func:`~planner.arm.kinematics.unreachable` and
+:func:`~planner.arm.kinematics.elbow_terms`) and finds the same failure: the first time
 out of reach on the coarse grid, else the first on the fine one, else the time of the
 smallest ``|sin q2|`` when it is below the margin (``start_q`` at t = 0, as
 ``evaluate``). The grids are those of :func:`planner.core.sampling.grid_with_boundaries`.
@@ -32,14 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.arm.charts import rotation_terms
-from planner.arm.manipulator import (
-    SINGULAR_MARGIN,
-    ArmConstants,
-    elbow_terms,
-    reach,
-    unreachable,
-    wrist_terms,
-)
+from planner.arm.kinematics import elbow_terms, reach, unreachable, wrist_terms
+from planner.arm.manipulator import SINGULAR_MARGIN, ArmConstants
 from planner.arm.transform import _cos_squared, task_state_terms
 from planner.core import compiled
 from planner.core.compiled import jit, jitable, plan_state_terms, plan_tables

@@ -6,8 +6,8 @@ With the state ``x = (q, q')`` (rad, rad/s) and the input ``tau = (tau1, tau2)``
 
 and :func:`dynamics_jacobians` returns ``A = df/dx`` (6x6) and ``B = df/dtau`` (6x2),
 vectorised over ``N`` states. They are derived by hand from the closed forms of
-:func:`planner.arm.manipulator.mass_matrix_terms` and
-:func:`planner.arm.manipulator.bias_terms`, no finite differences:
+:func:`planner.arm.dynamics.mass_matrix_terms` and
+:func:`planner.arm.dynamics.bias_terms`, no finite differences:
 
 * ``M(q)`` depends on ``q2, q3`` only, through ``cos q2, cos q3, cos(q2 + q3)`` with
   constant coefficient matrices (:data:`MASS_COEFFICIENTS`), so ``dM/dq2 = -sin q2
@@ -18,7 +18,7 @@ vectorised over ``N`` states. They are derived by hand from the closed forms of
   ``d q''/dtau = M^-1[:, :2]``.
 
 The tests compare them with central finite differences of
-:func:`planner.arm.manipulator.forward_dynamics` and with Pinocchio's
+:func:`planner.arm.dynamics.forward_dynamics` and with Pinocchio's
 ``computeABADerivatives`` (to 1e-8).
 """
 
@@ -27,7 +27,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from planner.arm.manipulator import Arm, ArmConstants, bias_terms, mass_matrix_terms
+from planner.arm.dynamics import bias_terms, mass_matrix_terms
+from planner.arm.manipulator import Arm, ArmConstants
 from planner.core.arguments import finite_stack
 from planner.errors import InvalidInputError
 
@@ -42,7 +43,7 @@ MASS_COEFFICIENTS: dict[str, FloatArray] = {
 }
 """``M(q) = M_0 + h2 cos q2 C_2 + h3 cos q3 C_3 + h23 cos(q2 + q3) C_23`` with
 ``h2 = (m2 d2 + m3 l2) l1``, ``h3 = m3 l2 d3``, ``h23 = m3 l1 d3`` (kg m^2) and these
-``C`` (read off :func:`planner.arm.manipulator.mass_matrix_terms`)."""
+``C`` (read off :func:`planner.arm.dynamics.mass_matrix_terms`)."""
 
 
 def mass_matrix_stack(arm: ArmConstants, q: FloatArray) -> FloatArray:

@@ -39,7 +39,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from planner.arm.arm_plan import ArmPlan, TaskPose, plan_arm
 from planner.arm.charts import wrap_angle
-from planner.arm.manipulator import Arm, jacobian, task_pose
+from planner.arm.kinematics import jacobian, task_pose
+from planner.arm.manipulator import Arm
 from planner.arm.pointwise import (
     OK,
     PointwiseArmPlan,

@@ -31,25 +31,23 @@ from numpy.typing import NDArray
 
 from planner.arm.arm_plan import ArmPlan, motion_singularity_error, motion_unreachable_error
 from planner.arm.charts import rotation_terms
-from planner.arm.manipulator import (
-    SINGULAR_MARGIN,
-    ArmConstants,
-    Triple,
-    angle_terms,
+from planner.arm.dynamics import (
     bias_terms,
-    elbow_sign,
-    elbow_terms,
     forward_dynamics_terms,
     inverse_dynamics_terms,
+    mass_bias_terms,
+    mass_matrix_terms,
+)
+from planner.arm.kinematics import (
+    elbow_terms,
     jacobian_dot_terms,
     joint_acceleration_terms,
     joint_rate_terms,
-    mass_bias_terms,
-    mass_matrix_terms,
     reach,
     unreachable,
     wrist_terms,
 )
+from planner.arm.manipulator import SINGULAR_MARGIN, ArmConstants, Triple, angle_terms, elbow_sign
 from planner.arm.transform import _cos_squared, task_acceleration_terms, task_state_terms
 from planner.core.compiled import jitable
 from planner.core.motion import PointState
@@ -288,7 +286,7 @@ def pointwise_forward_dynamics(
     Returns
     -------
     tuple of three float
-        Joint accelerations, rad/s^2 (as :func:`planner.arm.manipulator.forward_dynamics`).
+        Joint accelerations, rad/s^2 (as :func:`planner.arm.dynamics.forward_dynamics`).
     """
     inertia, bias = mass_bias_terms(math, arm, q, q_dot)
     return forward_dynamics_terms(inertia, bias, tau)

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.arm.arm_plan import ArmEndpoints, ArmPlan, assemble, chained_endpoints
-from planner.arm.manipulator import joint_angles
+from planner.arm.kinematics import joint_angles
 from planner.core.deadline import Deadline, check
 from planner.core.holonomy import SIGNS
 from planner.core.plan import DEFAULT_PHASE_ORDER, MAX_BOUNDARIES, ChainedPlan, plan

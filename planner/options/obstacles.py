@@ -25,14 +25,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from planner.arm.manipulator import (
-    BASE_POINT,
-    JOINT2_POINT,
-    JOINT3_POINT,
-    TIP_POINT,
-    Arm,
-    arm_points,
-)
+from planner.arm.kinematics import arm_points
+from planner.arm.manipulator import BASE_POINT, JOINT2_POINT, JOINT3_POINT, TIP_POINT, Arm
 from planner.core.arguments import finite_stack
 from planner.errors import InvalidInputError
 
@@ -374,7 +368,7 @@ def clearance(arm: Arm, q: ArrayLike, obstacles: Sequence[Obstacle]) -> Clearanc
 
 
 _LINK_CHAIN = [BASE_POINT, JOINT2_POINT, JOINT3_POINT, TIP_POINT]
-"""Rows of :func:`planner.arm.manipulator.arm_points` that bound the three links."""
+"""Rows of :func:`planner.arm.kinematics.arm_points` that bound the three links."""
 
 
 def _joint_points(arm: Arm, q: FloatArray) -> FloatArray:

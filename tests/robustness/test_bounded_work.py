@@ -20,7 +20,7 @@ from fastapi.testclient import TestClient
 
 from planner import Arm, TaskPose
 from planner.arm.arm_plan import arm_endpoints
-from planner.arm.manipulator import joint_angles
+from planner.arm.kinematics import joint_angles
 from planner.core.deadline import Deadline
 from planner.errors import DeadlineExceededError
 from planner.solver import estimate_cost, solve

@@ -20,16 +20,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planner.arm.charts import wrap_angle
-from planner.arm.manipulator import (
-    Arm,
-    ArmConstants,
-    Link,
+from planner.arm.dynamics import (
     bias_terms,
     forward_dynamics_terms,
     mass_bias_terms,
     mass_matrix_terms,
-    task_pose,
 )
+from planner.arm.kinematics import task_pose
+from planner.arm.manipulator import Arm, ArmConstants, Link
 from planner.core.chained import dynamics_terms
 from planner.core.compiled import jit, jitable, register_warm_up
 from planner.core.deadline import Deadline, check

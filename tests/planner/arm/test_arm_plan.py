@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 
 from planner.arm.arm_plan import DEFAULT_ELBOW, JointPose, TaskPose, plan_arm
-from planner.arm.manipulator import Arm, task_pose
+from planner.arm.kinematics import task_pose
+from planner.arm.manipulator import Arm
 from planner.arm.multibody import simulate_arm
 from planner.errors import (
     ArmSingularityError,

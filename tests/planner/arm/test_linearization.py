@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner import Arm, ArmProblem, Holonomy, TaskPose, solve
+from planner.arm.dynamics import forward_dynamics
 from planner.arm.linearization import dynamics_jacobians
-from planner.arm.manipulator import DEFAULT_LINK, PAPER_LINK3, Link, forward_dynamics
+from planner.arm.manipulator import DEFAULT_LINK, PAPER_LINK3, Link
 from planner.errors import InvalidInputError
 from tests.planner.arm.test_manipulator import pinocchio_model
 

@@ -19,20 +19,17 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
-from planner.arm.manipulator import (
-    DEFAULT_BASE,
-    DEFAULT_LINK,
-    PAPER_LINK3,
-    Arm,
-    Elbow,
-    Link,
-    angle_terms,
+from planner.arm.dynamics import (
     bias_forces,
-    elbow_terms,
     forward_dynamics,
     forward_dynamics_terms,
     inverse_dynamics,
     inverse_dynamics_terms,
+    mass_bias_terms,
+    mass_matrix,
+)
+from planner.arm.kinematics import (
+    elbow_terms,
     jacobian,
     jacobian_dot,
     jacobian_dot_terms,
@@ -42,12 +39,19 @@ from planner.arm.manipulator import (
     joint_angles,
     joint_rate_terms,
     joint_velocities,
-    mass_bias_terms,
-    mass_matrix,
     singularity_margin,
     task_pose,
     unreachable,
     wrist_terms,
+)
+from planner.arm.manipulator import (
+    DEFAULT_BASE,
+    DEFAULT_LINK,
+    PAPER_LINK3,
+    Arm,
+    Elbow,
+    Link,
+    angle_terms,
 )
 from planner.errors import ArmSingularityError, InvalidInputError, UnreachablePoseError
 

@@ -27,7 +27,9 @@ from planner.arm.arm_plan import (
     chained_endpoints,
     plan_arm,
 )
-from planner.arm.manipulator import Arm, forward_dynamics, task_pose
+from planner.arm.dynamics import forward_dynamics
+from planner.arm.kinematics import task_pose
+from planner.arm.manipulator import Arm
 from planner.arm.multibody import simulate_arm
 from planner.arm.pointwise import PointwiseArmPlan, pointwise_forward_dynamics
 from planner.core.motion import BoundaryInputs, ChainedMotion, InputPiece, PointState

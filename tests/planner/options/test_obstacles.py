@@ -19,7 +19,8 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
-from planner.arm.manipulator import PAPER_LINK3, Arm, Link, task_pose
+from planner.arm.kinematics import task_pose
+from planner.arm.manipulator import PAPER_LINK3, Arm, Link
 from planner.errors import InvalidInputError
 from planner.options.obstacles import (
     Circle,

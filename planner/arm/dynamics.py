@@ -1,0 +1,269 @@
+"""The arm's dynamics (66): ``M(q) q'' + c(q, q') = (tau1, tau2, 0)``, the inertia
+matrix and bias forces of Appendix A (with the ``c2`` erratum fixed, docs/errata.md),
+inverse and forward dynamics (conventions: :mod:`planner.arm.manipulator`).
+
+Each formula is written once, in a ``*_terms`` kernel of plain arithmetic on floats or
+float64 arrays; the public functions validate their arguments and call the kernels on
+arrays, :mod:`planner.arm.pointwise` and the compiled kernels call them on floats.
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from planner.arm.manipulator import (
+    Arm,
+    ArmConstants,
+    MassTerms,
+    Triple,
+    Value,
+    components,
+    matching_stack,
+    state_stack,
+)
+
+__all__ = [
+    "bias_forces",
+    "bias_terms",
+    "forward_dynamics",
+    "forward_dynamics_terms",
+    "inverse_dynamics",
+    "inverse_dynamics_terms",
+    "mass_bias_terms",
+    "mass_matrix",
+    "mass_matrix_terms",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+def mass_matrix(arm: Arm, q: ArrayLike) -> FloatArray:
+    """Inertia matrix ``M(q)`` of Appendix A.
+
+    Parameters
+    ----------
+    arm : Arm
+        The arm.
+    q : array_like, shape (3,) or (N, 3), rad
+        Joint angles.
+
+    Returns
+    -------
+    M : ndarray, shape (3, 3) or (N, 3, 3), kg m^2
+        Symmetric positive definite inertia matrix (it depends on ``q2`` and ``q3``
+        only).
+
+    Raises
+    ------
+    InvalidInputError
+        If ``q`` has the wrong shape or is not finite.
+    """
+    q = state_stack(q, "q")
+    q2, q3 = q[..., 1], q[..., 2]
+    m11, m12, m13, m22, m23, m33 = mass_matrix_terms(
+        arm.constants, np.cos(q2), np.cos(q3), np.cos(q2 + q3)
+    )
+    return np.stack(
+        [
+            np.stack([m11, m12, m13], axis=-1),
+            np.stack([m12, m22, m23], axis=-1),
+            np.stack([m13, m23, np.full_like(m22, m33)], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def bias_forces(arm: Arm, q: ArrayLike, q_dot: ArrayLike) -> FloatArray:
+    """Centrifugal and Coriolis term ``c(q, q')`` of Appendix A, erratum fixed.
+
+    The last term of ``c2`` is ``m3 l1 d3 q1'^2 sin(q2 + q3)``; the paper prints
+    ``q1'``, which is not a torque and disagrees with a Lagrange derivation.
+
+    Parameters
+    ----------
+    arm : Arm
+        The arm.
+    q : array_like, shape (3,) or (N, 3), rad
+        Joint angles.
+    q_dot : array_like, same shape as ``q``, rad/s
+        Joint velocities.
+
+    Returns
+    -------
+    c : ndarray, same shape as ``q``, N m
+        ``c(q, q')``, quadratic in ``q'``; ``M(q) q'' + c(q, q')`` is the joint torque.
+
+    Raises
+    ------
+    InvalidInputError
+        If ``q`` or ``q_dot`` is malformed or their shapes differ.
+    """
+    q = state_stack(q, "q")
+    q_dot = matching_stack(q_dot, "q_dot", q)
+    q2, q3 = q[..., 1], q[..., 2]
+    c = bias_terms(arm.constants, (np.sin(q2), np.sin(q3), np.sin(q2 + q3)), components(q_dot))
+    return np.stack(c, axis=-1)
+
+
+def inverse_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, q_ddot: ArrayLike) -> FloatArray:
+    """Joint torques of a motion, ``tau = M(q) q'' + c(q, q')``.
+
+    Parameters
+    ----------
+    arm : Arm
+        The arm.
+    q : array_like, shape (3,) or (N, 3), rad
+        Joint angles.
+    q_dot : array_like, same shape as ``q``, rad/s
+        Joint velocities.
+    q_ddot : array_like, same shape as ``q``, rad/s^2
+        Joint accelerations.
+
+    Returns
+    -------
+    tau : ndarray, same shape as ``q``, N m
+        Torques ``(tau1, tau2, tau3)``. The passive joint needs ``tau3 = 0``: a nonzero
+        ``tau3`` means the motion is not feasible for the underactuated arm.
+
+    Raises
+    ------
+    InvalidInputError
+        If an argument is malformed or the shapes differ.
+    """
+    q = state_stack(q, "q")
+    q_dot = matching_stack(q_dot, "q_dot", q)
+    q_ddot = matching_stack(q_ddot, "q_ddot", q)
+    inertia, bias = mass_bias_terms(np, arm.constants, components(q), components(q_dot))
+    return np.stack(inverse_dynamics_terms(inertia, bias, components(q_ddot)), axis=-1)
+
+
+def forward_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, tau: ArrayLike) -> FloatArray:
+    """Joint accelerations under given torques, ``q'' = M(q)^-1 (tau - c(q, q'))``.
+
+    Parameters
+    ----------
+    arm : Arm
+        The arm.
+    q : array_like, shape (3,) or (N, 3), rad
+        Joint angles.
+    q_dot : array_like, same shape as ``q``, rad/s
+        Joint velocities.
+    tau : array_like, same shape as ``q``, N m
+        Joint torques ``(tau1, tau2, tau3)``; ``tau3 = 0`` for the passive arm of
+        Section 4.
+
+    Returns
+    -------
+    q_ddot : ndarray, same shape as ``q``, rad/s^2
+        Joint accelerations.
+
+    Raises
+    ------
+    InvalidInputError
+        If an argument is malformed or the shapes differ.
+    """
+    q = state_stack(q, "q")
+    q_dot = matching_stack(q_dot, "q_dot", q)
+    tau = matching_stack(tau, "tau", q)
+    inertia, bias = mass_bias_terms(np, arm.constants, components(q), components(q_dot))
+    return np.stack(forward_dynamics_terms(inertia, bias, components(tau)), axis=-1)
+
+
+def mass_matrix_terms(arm: ArmConstants, c2: Value, c3: Value, c23: Value) -> MassTerms[Value]:
+    """Entries of ``M(q)`` (Appendix A) from ``cos q2``, ``cos q3`` and ``cos(q2 + q3)``."""
+    l1, l2 = arm.l1, arm.l2
+    m1, d1, i1 = arm.m1, arm.d1, arm.i1
+    m2, d2, i2 = arm.m2, arm.d2, arm.i2
+    m3, d3, i3 = arm.m3, arm.d3, arm.i3
+    m11 = (
+        m1 * d1**2
+        + i1
+        + m2 * (l1**2 + d2**2 + 2.0 * l1 * d2 * c2)
+        + i2
+        + m3
+        * (l1**2 + l2**2 + d3**2 + 2.0 * l1 * l2 * c2 + 2.0 * l2 * d3 * c3 + 2.0 * l1 * d3 * c23)
+        + i3
+    )
+    m12 = (
+        m2 * (d2**2 + l1 * d2 * c2)
+        + i2
+        + m3 * (l2**2 + d3**2 + l1 * l2 * c2 + 2.0 * l2 * d3 * c3 + l1 * d3 * c23)
+        + i3
+    )
+    m13 = m3 * (d3**2 + l2 * d3 * c3 + l1 * d3 * c23) + i3
+    m22 = m2 * d2**2 + i2 + m3 * (l2**2 + d3**2 + 2.0 * l2 * d3 * c3) + i3
+    m23 = m3 * (d3**2 + l2 * d3 * c3) + i3
+    m33 = m3 * d3**2 + i3
+    return m11, m12, m13, m22, m23, m33
+
+
+def bias_terms(arm: ArmConstants, sines: Triple[Value], q_dot: Triple[Value]) -> Triple[Value]:
+    """``c(q, q')`` of Appendix A (erratum fixed), N m, from ``sin q2``, ``sin q3`` and
+    ``sin(q2 + q3)`` and the joint rates."""
+    l1, l2 = arm.l1, arm.l2
+    m2, d2 = arm.m2, arm.d2
+    m3, d3 = arm.m3, arm.d3
+    s2, s3, s23 = sines
+    w1, w2, w3 = q_dot
+    w1_sq = w1 * w1
+    w12 = w1 + w2
+    h2 = (m2 * d2 + m3 * l2) * l1
+    h3 = m3 * l2 * d3
+    h23 = m3 * l1 * d3
+    c1 = (
+        -h2 * w2 * (2.0 * w1 + w2) * s2
+        - h3 * w3 * (2.0 * w1 + 2.0 * w2 + w3) * s3
+        - h23 * (w2 + w3) * (2.0 * w1 + w2 + w3) * s23
+    )
+    c2 = h2 * w1_sq * s2 - h3 * w3 * (2.0 * w1 + 2.0 * w2 + w3) * s3 + h23 * w1_sq * s23
+    c3 = m3 * d3 * (l2 * (w12 * w12) * s3 + l1 * w1_sq * s23)
+    return c1, c2, c3
+
+
+def mass_bias_terms(
+    xp: ModuleType, arm: ArmConstants, q: Triple[Value], q_dot: Triple[Value]
+) -> tuple[MassTerms[Value], Triple[Value]]:
+    """:func:`mass_matrix_terms` and :func:`bias_terms` at a state ``(q, q')`` (rad, rad/s)."""
+    q2, q3 = q[1], q[2]
+    q23 = q2 + q3
+    inertia = mass_matrix_terms(arm, xp.cos(q2), xp.cos(q3), xp.cos(q23))
+    bias = bias_terms(arm, (xp.sin(q2), xp.sin(q3), xp.sin(q23)), q_dot)
+    return inertia, bias
+
+
+def inverse_dynamics_terms(
+    inertia: MassTerms[Value], bias: Triple[Value], q_ddot: Triple[Value]
+) -> Triple[Value]:
+    """``tau = M q'' + c``, N m, from :func:`mass_matrix_terms` and :func:`bias_terms`."""
+    m11, m12, m13, m22, m23, m33 = inertia
+    a1, a2, a3 = q_ddot
+    return (
+        m11 * a1 + m12 * a2 + m13 * a3 + bias[0],
+        m12 * a1 + m22 * a2 + m23 * a3 + bias[1],
+        m13 * a1 + m23 * a2 + m33 * a3 + bias[2],
+    )
+
+
+def forward_dynamics_terms(
+    inertia: MassTerms[Value], bias: Triple[Value], tau: Triple[Value]
+) -> Triple[Value]:
+    """``q'' = M^-1 (tau - c)``, rad/s^2, by an ``L D L^T`` factorisation of ``M``.
+
+    ``M`` is symmetric positive definite, so the factorisation needs no pivoting.
+    """
+    m11, m12, m13, m22, m23, m33 = inertia
+    r1, r2, r3 = tau[0] - bias[0], tau[1] - bias[1], tau[2] - bias[2]
+    l21 = m12 / m11
+    l31 = m13 / m11
+    d2 = m22 - l21 * m12
+    l32 = (m23 - l31 * m12) / d2
+    d3 = m33 - l31 * m13 - l32 * l32 * d2
+    y2 = r2 - l21 * r1
+    y3 = r3 - l31 * r1 - l32 * y2
+    a3 = y3 / d3
+    a2 = y2 / d2 - l32 * a3
+    a1 = r1 / m11 - l21 * a2 - l31 * a3
+    return a1, a2, a3
