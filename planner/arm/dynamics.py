@@ -1,10 +1,6 @@
-"""The arm's dynamics (66): ``M(q) q'' + c(q, q') = (tau1, tau2, 0)``, the inertia
-matrix and bias forces of Appendix A (with the ``c2`` erratum fixed, docs/errata.md),
-inverse and forward dynamics (conventions: :mod:`planner.arm.manipulator`).
-
-Each formula is written once, in a ``*_terms`` kernel of plain arithmetic on floats or
-float64 arrays; the public functions validate their arguments and call the kernels on
-arrays, :mod:`planner.arm.pointwise` and the compiled kernels call them on floats.
+"""The arm's dynamics (66), ``M(q) q'' + c(q, q') = (tau1, tau2, 0)``: Appendix A's
+inertia matrix and bias forces (the ``c2`` erratum fixed, docs/errata.md), inverse and
+forward dynamics. Conventions and the kernel rule: :mod:`planner.arm.manipulator`.
 """
 
 from __future__ import annotations

@@ -1,10 +1,7 @@
-"""The arm's kinematics: task pose and link points of joint angles, the inverse
-kinematics and its elbow branches, reach, the task Jacobian and its derivative, and
-task-to-joint rates and accelerations (conventions: :mod:`planner.arm.manipulator`).
-
-Each formula is written once, in a ``*_terms`` kernel of plain arithmetic on floats or
-float64 arrays; the public functions validate their arguments and call the kernels on
-arrays, :mod:`planner.arm.pointwise` and the compiled scans call them on floats.
+"""The arm's kinematics: the task pose and link points of joint angles, the inverse
+kinematics and its elbow branches, the reach, the task Jacobian and its derivative, and
+task-to-joint rates and accelerations. Conventions and the kernel rule (one ``*_terms``
+formula for floats and arrays): :mod:`planner.arm.manipulator`.
 """
 
 from __future__ import annotations

@@ -21,6 +21,9 @@ from service.contract import PlanRequest
 from service.planning import PlanOutcome, plan_id, plan_request
 from service.settings import Settings
 
+from . import conftest
+from .conftest import CHAINED
+
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 WIDTH, HEIGHT = round(FIGURE_SIZE[0] * PNG_DPI), round(FIGURE_SIZE[1] * PNG_DPI)
 
@@ -36,13 +39,8 @@ ARM_TITLES = (
 )
 FEEDBACK_TITLE = "Closed loop vs reference"
 OBSTACLE = {"type": "circle", "center": [1.6, 0.1], "radius": 0.08}
-CHAINED = {"system": "chained_form", "start": [0, 0, 0], "goal": [1, 1, 1], "duration": 4.0}
-SECTION4 = {
-    "system": "manipulator",
-    "start": {"x": 0, "y": 0, "theta": 0},
-    "goal": {"x": 1, "y": 1, "theta": 0},
-    "duration": 3.0,
-    "holonomy": {"form": "48"},
+SECTION4 = {k: v for k, v in conftest.SECTION4.items() if k != "sample_rate"} | {
+    "holonomy": {"form": "48"}
 }
 
 Plan = tuple[planner.Solution, bool]
