@@ -1,10 +1,12 @@
-"""The plan store: each plan's response, MCAP log and figures, kept by plan id.
+"""The plan store: each plan's request and response, and its log and figures, by plan id.
 
-Content-addressed by the plan's 64-hex id, every artefact checksummed (a damaged one is
-never served), committed manifest last, bounded by least-recently-used eviction of whole
-plans. ``interface`` (:class:`Store`, :func:`open_store`), ``errors``, ``records`` (the
-manifest); the file store ``files`` (with ``usage``, ``sync``, ``verify``) and the Redis
-store ``redis_store`` (imported only when a redis URL is used). Design: docs/store.md.
+Content-addressed by the plan's 64-hex id, every part and artefact checksummed (a damaged
+one is never served), each write committed atomically, bounded by least-recently-used
+eviction of whole plans. ``interface`` (:class:`Store`, :func:`open_store`), ``errors``,
+``records`` (the plan file's header, the manifests); the file store ``files`` (with
+``layout``, ``bound``, ``usage``, ``sync``, ``verify``) and the Redis store
+``redis_store`` (with ``redis_records``; imported only when a redis URL is used).
+Design: docs/store.md.
 """
 
 from .errors import ARTEFACT_NAMES as ARTEFACT_NAMES
@@ -15,15 +17,15 @@ from .errors import StoreFullError as StoreFullError
 from .errors import StoreUnavailableError as StoreUnavailableError
 from .errors import is_plan_id as is_plan_id
 from .files import PlanStore as PlanStore
-from .interface import LogReader as LogReader
+from .interface import ArtefactReader as ArtefactReader
 from .interface import Store as Store
 from .interface import open_store as open_store
 
 __all__ = [
     "ARTEFACT_NAMES",
+    "ArtefactReader",
     "CorruptPlanError",
     "InvalidPlanIdError",
-    "LogReader",
     "PlanStore",
     "Store",
     "StoreError",

@@ -11,8 +11,9 @@ import re
 PLAN_ID_PATTERN = re.compile(r"^[0-9a-f]{64}$")
 """A plan id: the lowercase sha256 hex digest of the plan's canonical request."""
 
-ARTEFACT_NAMES = frozenset({"figure.png", "figure.svg"})
-"""Names of the artefacts :meth:`PlanStore.put_artefact` accepts (files ``<id>.<name>``)."""
+ARTEFACT_NAMES = frozenset({"log.mcap", "figure.png", "figure.svg"})
+"""Names of the artefacts a store's ``put_artefact`` accepts, added after the plan (the
+MCAP log and the figures, rendered on their first request; files ``<id>.<name>``)."""
 
 
 class StoreError(Exception):
@@ -31,7 +32,7 @@ class InvalidPlanIdError(StoreError):
 
 
 class CorruptPlanError(StoreError):
-    """A stored artefact is missing or does not match the sha256 and size in its manifest."""
+    """A stored part or artefact is missing or does not match its recorded sha256 and size."""
 
     def __init__(self, plan_id: str, detail: str = "") -> None:
         message = f"plan {plan_id} is corrupt"

@@ -1,8 +1,10 @@
 """The file store: :class:`PlanStore`, plans on a local disk, bounded in size.
 
-Each plan's files sit in a shard directory named by the first two hex characters of its
-id, committed by renames with the manifest last; the size bound is kept by evicting
-least-recently-used plans. Layout, crash safety and eviction: docs/store.md.
+Each plan is one plan file (a header, the canonical request, the response) in a shard
+directory named by the first two hex characters of its id, committed by one rename; its
+artefacts (log, figures) are added later beside it, each committed with its manifest
+last. The size bound is kept by evicting least-recently-used plans (:mod:`.bound`).
+Layout, crash safety and eviction: docs/store.md.
 """
 
 from __future__ import annotations
@@ -10,75 +12,31 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import re
 import tempfile
-import time
-from dataclasses import dataclass, field
+from collections.abc import Iterable
 from pathlib import Path
 
-from .errors import (
-    ARTEFACT_NAMES,
-    CorruptPlanError,
-    StoreFullError,
-    check_artefact_name,
-    check_plan_id,
-)
-from .records import Kind, Manifest, Record
-from .sync import fsync_dir, make_dir, sync_all, sync_data
+from .bound import SizeBound
+from .errors import CorruptPlanError, StoreFullError, check_artefact_name, check_plan_id
+from .layout import ALL, ARTEFACTS, LEGACY, MANIFEST, PLAN, TEMP_KINDS, USED, path_of, size_of
+from .records import HEADER_BYTES, Kind, Manifest, PlanHeader, Record
+from .sync import fsync_dir, make_dir, sync_data
 from .usage import Locked, Usage, exclusive
-from .verify import FileKey, Verified, VerifiedArtefact, matches
-
-STALE_TEMP_AGE_S = 3600.0
-"""A temp file older than this (s) was left by a killed writer, not a slow one."""
+from .verify import FileKey, Verified, VerifiedArtefact, open_verified
 
 RECONCILE_PUTS = 4096
 """Puts after which the running total is rebuilt by a full scan, bounding any drift."""
 
 VERIFIED_ENTRIES = 4096
-"""Verified artefacts a PlanStore object remembers (LRU), so reads need not rehash them."""
+"""Verified parts and artefacts a PlanStore object remembers (LRU), so reads need not
+rehash them."""
 
 _READ_ATTEMPTS = 3
-"""Reads retried when a concurrent put or eviction replaces the manifest under them."""
+"""Reads of an artefact retried when a concurrent write or eviction replaces the manifest
+under them."""
 
 _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
 """errno values meaning the disk or the quota is full."""
-
-_SUFFIXES = ("json", "mcap", "manifest.json")
-"""A plan's files written by a put, ``<id>.<suffix>``, in the order they are replaced:
-manifest last."""
-_ARTEFACT_SUFFIXES = tuple(sorted(ARTEFACT_NAMES))
-"""The suffixes of the named artefacts' files."""
-_ALL_SUFFIXES = ("json", "mcap", *_ARTEFACT_SUFFIXES, "manifest.json")
-"""Every file a plan can have, manifest last."""
-_TEMP_KINDS = {
-    "json": "json",
-    "mcap": "mcap",
-    "manifest.json": "manifest",
-    **{name: name.replace(".", "-") for name in _ARTEFACT_SUFFIXES},
-}
-"""The kind in a temp file's name (``.<id>.<kind>.<random>.tmp``) for each suffix."""
-_SHARD_PATTERN = re.compile(r"^[0-9a-f]{2}$")
-_FILE_PATTERN = re.compile(
-    r"^(?P<id>[0-9a-f]{64})\.(?P<kind>json|mcap|figure\.png|figure\.svg|manifest\.json)$"
-)
-_TEMP_PATTERN = re.compile(
-    r"^\.[0-9a-f]{64}\.(?:json|mcap|figure-png|figure-svg|manifest)\.\w+\.tmp$"
-)
-
-
-@dataclass
-class _PlanFiles:
-    """The files of one plan id found by a scan of its shard."""
-
-    shard: Path
-    manifest_mtime_ns: int | None = None
-    sizes: dict[str, int] = field(default_factory=dict)
-    """File name -> size in bytes."""
-
-    @property
-    def size(self) -> int:
-        """Bytes on disk of all the plan's files."""
-        return sum(self.sizes.values())
 
 
 def _write_all(fd: int, data: bytes) -> None:
@@ -94,23 +52,6 @@ def _unlink(path: Path) -> None:
     path.unlink(missing_ok=True)
 
 
-def _size(path: Path) -> int:
-    """Bytes of the file at ``path``; 0 if there is none."""
-    try:
-        return os.stat(path).st_size
-    except FileNotFoundError:
-        return 0
-
-
-@dataclass(frozen=True)
-class _Candidate:
-    """A committed plan seen by the last full scan, as eviction considers it."""
-
-    mtime_ns: int
-    """Its manifest's mtime at the scan, ns: its recency then."""
-    plan_id: str
-
-
 class PlanStore:
     """Plans on disk, committed atomically and durably, bounded by LRU eviction.
 
@@ -123,7 +64,7 @@ class PlanStore:
     root : Path
         Directory of the store; created on the first put.
     max_bytes : int
-        Bound on the bytes of all plans (artefacts and manifests), B.
+        Bound on the bytes of all plans (plan files, artefacts and manifests), B.
     """
 
     def __init__(self, root: Path, *, max_bytes: int) -> None:
@@ -131,12 +72,9 @@ class PlanStore:
             raise ValueError(f"max_bytes must be a positive int; got {max_bytes!r}")
         self._root = Path(root)
         self._max_bytes = max_bytes
-        self._reconciled = False
-        """Whether this object has rebuilt the total by a full scan yet."""
-        self._candidates: list[_Candidate] = []
-        """Eviction candidates from the last full scan, most recently used first."""
+        self._bound = SizeBound(self._root, max_bytes)
         self._verified = Verified(VERIFIED_ENTRIES)
-        """Artefacts found to match their manifest (docs/store.md)."""
+        """Parts and artefacts found to match their records (docs/store.md)."""
         self._full = False
         """Whether the last put failed with a full disk (reported by :meth:`health`)."""
 
@@ -152,41 +90,29 @@ class PlanStore:
 
     # -- public API --------------------------------------------------------------------
 
-    def put(self, plan_id: str, response_json: bytes, log_mcap: bytes | None) -> None:
-        """Store a plan's response and log (None: no log), then evict down to the bound.
+    def put(self, plan_id: str, request_json: bytes, response_json: bytes) -> None:
+        """Store a plan's canonical request and response as one plan file, durably, then
+        evict down to the bound. The plan's artefacts, if any, are kept.
 
-        Raises InvalidPlanIdError for a malformed id, StoreFullError when the disk or
-        quota is full (nothing of this put is left behind; earlier plans are intact).
+        One data sync (the plan file's) and one directory fsync (its name's) before it
+        returns. Raises InvalidPlanIdError for a malformed id, StoreFullError when the disk
+        or quota is full (nothing of this put is left behind; earlier plans are intact).
         """
         check_plan_id(plan_id)
-        shard = self._shard(plan_id)
-        manifest = Manifest(
-            response=Record.of(response_json),
-            log=None if log_mcap is None else Record.of(log_mcap),
-        )
-        contents = {"json": response_json}
-        if log_mcap is not None:
-            contents["mcap"] = log_mcap
-        contents["manifest.json"] = manifest.encode(plan_id)
+        shard = self._path(plan_id, PLAN).parent
+        header = PlanHeader(Record.of(request_json), Record.of(response_json))
+        content = (header.encode(plan_id), request_json, response_json)
         temps: dict[str, Path] = {}
         try:
             make_dir(shard)
-            fds = {}
+            fd = self._write_temp(shard, plan_id, PLAN, content, temps)
             try:
-                for suffix, data in contents.items():
-                    fds[suffix] = self._write_temp(shard, plan_id, suffix, data, temps)
-                # All the data is written before the first sync, and the syncs run at
-                # once (all but the last on the sync pool), so the file system can flush
-                # the three files together.
-                sync_all(list(fds.values()))
+                sync_data(fd)
             finally:
-                for fd in fds.values():
-                    os.close(fd)
+                os.close(fd)
             with exclusive(self._root) as locked:
-                self._commit(locked, plan_id, contents, temps)
-            # One directory fsync makes the three renames (and an old log's unlink)
-            # durable; the put is acknowledged only after it.
-            fsync_dir(shard)
+                self._commit(locked, plan_id, header.file_size, temps)
+            fsync_dir(shard)  # the rename is durable: only now is the put acknowledged
             self._full = False
         except OSError as exc:
             if exc.errno in _FULL_ERRNOS:
@@ -198,93 +124,87 @@ class PlanStore:
                 with contextlib.suppress(OSError):
                     _unlink(temp)
 
+    def get_request(self, plan_id: str) -> bytes | None:
+        """The plan's canonical request, verified; None if no such plan is stored.
+
+        Reads the plan file's header and the request, nothing of the response. Raises
+        CorruptPlanError if the plan file's bytes do not match its header.
+        """
+        return self._read_part(plan_id, "request")
+
     def get_response(self, plan_id: str) -> bytes | None:
-        """The plan's response JSON, or None if no such plan is committed.
+        """The plan's response JSON, verified; None if no such plan is stored.
 
-        Raises CorruptPlanError if the bytes on disk do not match the manifest.
+        Raises CorruptPlanError if the plan file's bytes do not match its header.
         """
-        return self._read(plan_id, "response")
+        return self._read_part(plan_id, "response")
 
-    def get_log(self, plan_id: str) -> bytes | None:
-        """The plan's MCAP log, or None if the plan is unknown or stored without a log.
+    def open_response(self, plan_id: str) -> VerifiedArtefact | None:
+        """The plan's response, open and verified; None if no such plan is stored.
 
-        Raises CorruptPlanError if the bytes on disk do not match the manifest.
-        """
-        return self._read(plan_id, "log")
-
-    def open_log(self, plan_id: str) -> VerifiedArtefact | None:
-        """The plan's log, open and verified; None if the plan is unknown or has no log.
-
-        Hashes the whole log only if this store has not verified this very file (same
+        Hashes the response only if this store has not verified this very file (same
         inode, size, mtime and ctime) within ``VERIFIED_TTL_S``; reads of the returned
-        object read only the bytes asked for. Raises CorruptPlanError as get_log does.
-        The caller closes it.
+        object read only the bytes asked for. Raises CorruptPlanError as get_response
+        does. The caller closes it.
         """
-        return self._open(plan_id, "log", keep=False)
-
-    def has_log(self, plan_id: str) -> bool:
-        """Whether the plan is committed with a log (from the manifest alone)."""
-        return self.log_size(plan_id) is not None
-
-    def log_size(self, plan_id: str) -> int | None:
-        """The log's size in bytes from the manifest; None if unknown or without a log."""
-        check_plan_id(plan_id)
-        manifest = self._load_manifest(plan_id)
-        if manifest is None or manifest.log is None:
-            return None
-        return manifest.log.size
+        return self._open_part(plan_id, "response", keep=False)
 
     def delete(self, plan_id: str) -> bool:
-        """Remove the plan (manifest first, then artefacts); whether it was committed."""
+        """Remove the plan (plan file and manifest first, durably, then its artefacts);
+        whether it was stored."""
         check_plan_id(plan_id)
         if not self._root.is_dir():
             return False
         with exclusive(self._root) as locked:
             usage = locked.read_usage()
-            manifest_path = self._path(plan_id, "manifest.json")
-            freed = sum(_size(self._path(plan_id, s)) for s in _ALL_SUFFIXES)
+            freed = sum(size_of(self._path(plan_id, s)) for s in ALL)
             try:
-                manifest_path.unlink()
+                self._path(plan_id, PLAN).unlink()
             except FileNotFoundError:
                 existed = False
             else:
                 existed = True
-                fsync_dir(manifest_path.parent)
-            for suffix in _ALL_SUFFIXES[:-1]:
+            _unlink(self._path(plan_id, MANIFEST))
+            if existed:
+                fsync_dir(self._path(plan_id, PLAN).parent)
+            for suffix in (*ARTEFACTS, USED, *LEGACY):
                 _unlink(self._path(plan_id, suffix))
             if usage is not None:
                 locked.write_usage(Usage(total=max(0, usage.total - freed), puts=usage.puts))
         return existed
 
     def put_artefact(self, plan_id: str, name: str, data: bytes) -> bool:
-        """Store a named artefact (``ARTEFACT_NAMES``) with a committed plan.
+        """Store a named artefact (``ARTEFACT_NAMES``) with a stored plan.
 
-        Whether it was stored: False if the plan is not committed (unknown or evicted).
+        Whether it was stored: False if the plan is not stored (unknown or evicted).
         Within the bound like every file (evicts other plans when over it); durable when
         it returns (docs/store.md). Raises ValueError for an unknown name,
         InvalidPlanIdError, StoreFullError when the disk is full.
         """
         check_plan_id(plan_id)
         check_artefact_name(name)
-        shard = self._shard(plan_id)
-        if self._load_manifest(plan_id) is None:
+        shard = self._path(plan_id, PLAN).parent
+        if not self._stored(plan_id):
             return False
         temps: dict[str, Path] = {}
         try:
-            fd = self._write_temp(shard, plan_id, name, data, temps)
+            fd = self._write_temp(shard, plan_id, name, (data,), temps)
             try:
                 sync_data(fd)
             finally:
                 os.close(fd)
+            record = Record.of(data)
             with exclusive(self._root) as locked:
-                manifest = self._load_manifest(plan_id)
-                if manifest is None:
+                if not self._stored(plan_id):
                     return False
-                artefacts = manifest.artefacts | {name: Record.of(data)}
-                content = Manifest(manifest.response, manifest.log, artefacts=artefacts).encode(
-                    plan_id
-                )
-                fd = self._write_temp(shard, plan_id, "manifest.json", content, temps)
+                manifest = self._load_manifest(plan_id) or Manifest(artefacts={})
+                if manifest.artefacts.get(name) == record and self._holds(plan_id, name, record):
+                    # Already stored with these bytes (a concurrent writer of the same
+                    # artefact): left in place, so a reader streaming it is not disturbed.
+                    return True
+                artefacts = manifest.artefacts | {name: record}
+                content = Manifest(artefacts=artefacts).encode(plan_id)
+                fd = self._write_temp(shard, plan_id, MANIFEST, (content,), temps)
                 try:
                     sync_data(fd)
                 finally:
@@ -300,16 +220,30 @@ class PlanStore:
             for temp in temps.values():
                 with contextlib.suppress(OSError):
                     _unlink(temp)
+        self._touch(plan_id)
         return True
 
     def get_artefact(self, plan_id: str, name: str) -> bytes | None:
         """A named artefact of the plan; None if the plan or the artefact is not stored.
 
         Raises CorruptPlanError if its bytes do not match the manifest (the plan's
-        response and log are unaffected), ValueError for an unknown name.
+        request, response and other artefacts are unaffected), ValueError for an unknown
+        name.
         """
-        check_artefact_name(name)
-        return self._read(plan_id, name)
+        artefact = self._open_artefact(plan_id, name, keep=True)
+        if artefact is None:
+            return None
+        with artefact:
+            return artefact.read()
+
+    def open_artefact(self, plan_id: str, name: str) -> VerifiedArtefact | None:
+        """A named artefact, open and verified; None if the plan or it is not stored.
+
+        Hashed as :meth:`open_response` is (once per file); reads of the returned object
+        read only the bytes asked for. Raises CorruptPlanError as get_artefact does. The
+        caller closes it.
+        """
+        return self._open_artefact(plan_id, name, keep=False)
 
     def health(self) -> tuple[bool, str | None, str | None]:
         """(ok, code, detail): ``store_full`` while the last put of this object failed
@@ -319,76 +253,63 @@ class PlanStore:
         return True, None, None
 
     def stats(self) -> dict[str, int]:
-        """``plans``: committed plans; ``bytes``: bytes the store counts against the bound.
+        """``plans``: stored plans; ``bytes``: bytes the store counts against the bound.
 
         From a full scan (the ground truth, not the running total).
         """
-        files = self._scan(remove_stale_temps=False)
-        plans = sum(1 for f in files.values() if f.manifest_mtime_ns is not None)
+        files = self._bound.scan(remove_stale_temps=False)
+        plans = sum(1 for f in files.values() if f.committed)
         return {"plans": plans, "bytes": sum(f.size for f in files.values())}
-
-    # -- paths -------------------------------------------------------------------------
-
-    def _shard(self, plan_id: str) -> Path:
-        """The shard directory of a (validated) plan id."""
-        return self._root / plan_id[:2]
-
-    def _path(self, plan_id: str, suffix: str) -> Path:
-        """The final path of one of a (validated) plan's files."""
-        return self._shard(plan_id) / f"{plan_id}.{suffix}"
 
     # -- writing -----------------------------------------------------------------------
 
+    def _path(self, plan_id: str, suffix: str) -> Path:
+        """The final path of one of a (validated) plan's files."""
+        return path_of(self._root, plan_id, suffix)
+
     @staticmethod
     def _write_temp(
-        shard: Path, plan_id: str, suffix: str, data: bytes, temps: dict[str, Path]
+        shard: Path, plan_id: str, suffix: str, chunks: Iterable[bytes], temps: dict[str, Path]
     ) -> int:
-        """Write ``data`` to a new temp file in ``shard``, recorded in ``temps``; its fd.
+        """Write ``chunks`` to a new temp file in ``shard``, recorded in ``temps``; its fd.
 
         The data is not synced yet; the caller syncs and closes the returned fd.
         """
-        kind = _TEMP_KINDS[suffix]
+        kind = TEMP_KINDS[suffix]
         fd, name = tempfile.mkstemp(prefix=f".{plan_id}.{kind}.", suffix=".tmp", dir=shard)
         temps[suffix] = Path(name)
         try:
-            _write_all(fd, data)
+            for chunk in chunks:
+                _write_all(fd, chunk)
         except BaseException:
             os.close(fd)
             raise
         return fd
 
-    def _commit(
-        self, locked: Locked, plan_id: str, contents: dict[str, bytes], temps: dict[str, Path]
-    ) -> None:
-        """Replace the plan's files by the temps, manifest last; account; evict if over.
+    def _commit(self, locked: Locked, plan_id: str, size: int, temps: dict[str, Path]) -> None:
+        """Replace the plan file by its temp; account; evict if over the bound.
 
-        The running total is updated before the renames, so a writer killed among them
-        leaves it counting files that are there (its leftovers are removed by the next
-        full scan) rather than missing them.
+        The running total is updated before the rename, so a writer killed at it leaves
+        the total counting a file that is there rather than missing it.
         """
-        old = sum(_size(self._path(plan_id, s)) for s in _ALL_SUFFIXES)
-        new = sum(len(data) for data in contents.values())
+        path = self._path(plan_id, PLAN)
+        old = size_of(path)
         usage = locked.read_usage()
-        due = usage is None or not self._reconciled or usage.puts + 1 >= RECONCILE_PUTS
+        due = usage is None or not self._bound.reconciled or usage.puts + 1 >= RECONCILE_PUTS
         if usage is not None and not due:
-            usage = Usage(total=max(0, usage.total + new - old), puts=usage.puts + 1)
+            usage = Usage(total=max(0, usage.total + size - old), puts=usage.puts + 1)
             locked.write_usage(usage)
         try:
-            for suffix in _SUFFIXES:
-                if suffix in temps:
-                    os.replace(temps.pop(suffix), self._path(plan_id, suffix))
-            if "mcap" not in contents:
-                _unlink(self._path(plan_id, "mcap"))
-            for suffix in _ARTEFACT_SUFFIXES:  # the new manifest lists none
-                _unlink(self._path(plan_id, suffix))
+            os.replace(temps[PLAN], path)
+            del temps[PLAN]  # only once renamed: a failed rename leaves it to be removed
         except BaseException:
             with contextlib.suppress(OSError):
                 locked.invalidate()
             raise
         if usage is None or due:
-            usage = self._reconcile(locked)
+            usage = self._bound.reconcile(locked)
         if usage.total > self._max_bytes:
-            self._evict(locked, usage, keep=plan_id)
+            self._bound.evict(locked, usage, keep=plan_id)
 
     def _commit_artefact(
         self,
@@ -400,29 +321,98 @@ class PlanStore:
         temps: dict[str, Path],
     ) -> None:
         """Replace the artefact, then the manifest; account; evict if over the bound."""
-        old = _size(self._path(plan_id, name)) + _size(self._path(plan_id, "manifest.json"))
+        old = size_of(self._path(plan_id, name)) + size_of(self._path(plan_id, MANIFEST))
         usage = locked.read_usage()
-        if usage is not None and self._reconciled:
+        if usage is not None and self._bound.reconciled:
             usage = Usage(total=max(0, usage.total + size + len(manifest) - old), puts=usage.puts)
             locked.write_usage(usage)
         try:
-            os.replace(temps.pop(name), self._path(plan_id, name))
-            os.replace(temps.pop("manifest.json"), self._path(plan_id, "manifest.json"))
+            for suffix in (name, MANIFEST):  # the manifest last
+                os.replace(temps[suffix], self._path(plan_id, suffix))
+                del temps[suffix]
         except BaseException:
             with contextlib.suppress(OSError):
                 locked.invalidate()
             raise
-        if usage is None or not self._reconciled:
-            usage = self._reconcile(locked)
+        if usage is None or not self._bound.reconciled:
+            usage = self._bound.reconcile(locked)
         if usage.total > self._max_bytes:
-            self._evict(locked, usage, keep=plan_id)
+            self._bound.evict(locked, usage, keep=plan_id)
+
+    def _holds(self, plan_id: str, name: str, record: Record) -> bool:
+        """Whether the artefact file on disk has exactly ``record``'s bytes (hashed)."""
+        try:
+            with open(self._path(plan_id, name), "rb") as f:
+                return Record.of(f.read()) == record
+        except FileNotFoundError:
+            return False
 
     # -- reading -----------------------------------------------------------------------
 
-    def _load_manifest(self, plan_id: str) -> Manifest | None:
-        """The plan's manifest, or None if it is absent or invalid (not committed)."""
+    def _header(self, plan_id: str, fd: int) -> PlanHeader | None:
+        """The header of the open plan file ``fd``; None if it is not a valid one."""
+        return PlanHeader.decode(plan_id, os.pread(fd, HEADER_BYTES, 0))
+
+    def _stored(self, plan_id: str) -> bool:
+        """Whether the plan is stored: its plan file exists with a valid header."""
         try:
-            with open(self._path(plan_id, "manifest.json"), "rb") as f:
+            fd = os.open(self._path(plan_id, PLAN), os.O_RDONLY | os.O_CLOEXEC)
+        except (FileNotFoundError, NotADirectoryError):
+            return False
+        try:
+            return self._header(plan_id, fd) is not None
+        finally:
+            os.close(fd)
+
+    def _read_part(self, plan_id: str, kind: Kind) -> bytes | None:
+        """A part of the plan file, verified, refreshing the plan's recency."""
+        part = self._open_part(plan_id, kind, keep=True)
+        if part is None:
+            return None
+        with part:
+            return part.read()
+
+    def _open_part(self, plan_id: str, kind: Kind, *, keep: bool) -> VerifiedArtefact | None:
+        """A part of the plan file open and verified (its bytes kept if ``keep`` and it
+        was hashed); None if the plan is not stored. Refreshes the plan's recency.
+
+        Reads the header and that part only; a part verified before under the same key
+        is not hashed again (docs/store.md). The file is renamed into place whole and
+        never changed in place, so one open file holds a consistent header and parts.
+        """
+        check_plan_id(plan_id)
+        path = self._path(plan_id, PLAN)
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        except (FileNotFoundError, NotADirectoryError):
+            return None
+        try:
+            header = self._header(plan_id, fd)
+            if header is None:
+                os.close(fd)
+                return None
+            st = os.fstat(fd)
+            if st.st_size != header.file_size:
+                raise CorruptPlanError(
+                    plan_id, f"{path.name} has {st.st_size} bytes, not {header.file_size}"
+                )
+            offset, expected = header.part(kind)
+            part = open_verified(
+                fd, FileKey.of(plan_id, kind, expected, offset, st), self._verified, keep=keep
+            )
+            if part is None:
+                raise CorruptPlanError(plan_id, f"the {kind} in {path.name} does not match")
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+            raise
+        self._touch(plan_id)
+        return part
+
+    def _load_manifest(self, plan_id: str) -> Manifest | None:
+        """The manifest of the plan's artefacts, or None if it is absent or invalid."""
+        try:
+            with open(self._path(plan_id, MANIFEST), "rb") as f:
                 inode = os.fstat(f.fileno()).st_ino
                 content = f.read()
         except (FileNotFoundError, NotADirectoryError):
@@ -432,33 +422,23 @@ class PlanStore:
     def _manifest_replaced(self, plan_id: str, manifest: Manifest) -> bool:
         """Whether the manifest on disk is no longer the one read as ``manifest``."""
         try:
-            return os.stat(self._path(plan_id, "manifest.json")).st_ino != manifest.inode
+            return os.stat(self._path(plan_id, MANIFEST)).st_ino != manifest.inode
         except FileNotFoundError:
             return True
 
-    def _read(self, plan_id: str, kind: Kind) -> bytes | None:
-        """An artefact verified against the manifest, refreshing the plan's recency."""
-        artefact = self._open(plan_id, kind, keep=True)
-        if artefact is None:
-            return None
-        with artefact:
-            return artefact.read()
-
-    def _open(self, plan_id: str, kind: Kind, *, keep: bool) -> VerifiedArtefact | None:
-        """An artefact open and verified (its bytes kept if ``keep`` and it was hashed).
-
-        Refreshes the plan's recency. A file verified before under the same key is not
-        hashed again (docs/store.md).
-        """
+    def _open_artefact(self, plan_id: str, name: str, *, keep: bool) -> VerifiedArtefact | None:
+        """An artefact open and verified against the manifest (its bytes kept if ``keep``
+        and it was hashed); None if the plan or the artefact is not stored. Refreshes
+        the plan's recency."""
         check_plan_id(plan_id)
-        suffix = {"response": "json", "log": "mcap"}.get(kind, kind)
-        path = self._path(plan_id, suffix)
+        check_artefact_name(name)
+        if not self._stored(plan_id):
+            return None
+        path = self._path(plan_id, name)
         for _ in range(_READ_ATTEMPTS):
             manifest = self._load_manifest(plan_id)
-            if manifest is None:
-                return None
-            expected = manifest.expected(kind)
-            if expected is None:
+            expected = None if manifest is None else manifest.artefacts.get(name)
+            if manifest is None or expected is None:
                 return None
             try:
                 fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
@@ -468,147 +448,36 @@ class PlanStore:
                 raise CorruptPlanError(plan_id, f"{path.name} is missing") from None
             try:
                 st = os.fstat(fd)
-                key = FileKey.of(plan_id, kind, expected, st)
-                ok, data = st.st_size == expected.size and self._verified.fresh(key), None
-                if not ok and st.st_size == expected.size:
-                    ok, data = matches(fd, expected, keep=keep)
-                    # Remember only if the file is still the one hashed.
-                    if ok and FileKey.of(plan_id, kind, expected, os.fstat(fd)) == key:
-                        self._verified.add(key)
+                artefact = None
+                if st.st_size == expected.size:
+                    key = FileKey.of(plan_id, name, expected, 0, st)
+                    artefact = open_verified(fd, key, self._verified, keep=keep)
             except BaseException:
                 os.close(fd)
                 raise
-            if not ok:
+            if artefact is None:
                 os.close(fd)
                 if self._manifest_replaced(plan_id, manifest):
                     continue
                 raise CorruptPlanError(
                     plan_id, f"{path.name} does not match its manifest ({st.st_size} bytes)"
                 )
-            with contextlib.suppress(FileNotFoundError, PermissionError):
-                os.utime(self._path(plan_id, "manifest.json"))
-            return VerifiedArtefact(fd, key, self._verified, data)
+            self._touch(plan_id)
+            return artefact
         return None
 
-    # -- size bound --------------------------------------------------------------------
+    def _touch(self, plan_id: str) -> None:
+        """Refresh the plan's recency: the mtime of its ``used`` file, created if missing.
 
-    def _scan(self, *, remove_stale_temps: bool) -> dict[str, _PlanFiles]:
-        """Every plan id's files (committed or orphaned); temp files are not counted."""
-        found: dict[str, _PlanFiles] = {}
-        now = time.time()
+        Not the plan file's own: its mtime and ctime are part of what a verification is
+        remembered under, and a reader streaming it must not see it change. Best effort
+        (a read-only or full store reads on).
+        """
+        path = self._path(plan_id, USED)
         try:
-            shards = [e for e in os.scandir(self._root) if _SHARD_PATTERN.fullmatch(e.name)]
+            os.utime(path)
         except FileNotFoundError:
-            return found
-        for shard in shards:
-            try:
-                entries = list(os.scandir(shard.path))
-            except (FileNotFoundError, NotADirectoryError):
-                continue
-            for entry in entries:
-                try:
-                    st = entry.stat(follow_symlinks=False)
-                except FileNotFoundError:
-                    continue
-                if _TEMP_PATTERN.fullmatch(entry.name):
-                    if remove_stale_temps and now - st.st_mtime > STALE_TEMP_AGE_S:
-                        with contextlib.suppress(FileNotFoundError):
-                            os.unlink(entry.path)
-                    continue
-                match = _FILE_PATTERN.fullmatch(entry.name)
-                if match is None or match["id"][:2] != shard.name:
-                    continue
-                plan = found.setdefault(match["id"], _PlanFiles(shard=Path(shard.path)))
-                plan.sizes[entry.name] = st.st_size
-                if match["kind"] == "manifest.json":
-                    plan.manifest_mtime_ns = st.st_mtime_ns
-        return found
-
-    def _reconcile(self, locked: Locked) -> Usage:
-        """Rebuild the total by a full scan (under the lock); refresh eviction candidates.
-
-        Stale temp files and artefacts without a manifest are removed: with the lock
-        held no put is between its first replace and its manifest's, so the latter are a
-        killed put's leftovers.
-        """
-        files = self._scan(remove_stale_temps=True)
-        orphans = [f for f in files.values() if f.manifest_mtime_ns is None]
-        self._remove([], orphans)
-        committed = {i: f for i, f in files.items() if f.manifest_mtime_ns is not None}
-        self._candidates = sorted(
-            (
-                _Candidate(mtime_ns=f.manifest_mtime_ns or 0, plan_id=i)
-                for i, f in committed.items()
-            ),
-            key=lambda c: (c.mtime_ns, c.plan_id),
-            reverse=True,
-        )
-        usage = Usage(total=sum(f.size for f in committed.values()), puts=0)
-        locked.write_usage(usage)
-        self._reconciled = True
-        return usage
-
-    def _evict(self, locked: Locked, usage: Usage, *, keep: str) -> None:
-        """Evict least-recently-used plans other than ``keep`` until under the bound.
-
-        Candidates come from the last full scan; when they run out while the store is
-        still over the bound, one more scan finds the plans committed since.
-        """
-        total, puts = usage.total, usage.puts
-        victims: list[_PlanFiles] = []
-        rescanned = False
-        while total > self._max_bytes:
-            victim = self._next_victim(keep)
-            if victim is not None:
-                victims.append(victim)
-                total -= victim.size
-                continue
-            if rescanned:
-                break  # only ``keep`` is left, and it is larger than the bound
-            self._remove(victims, [])
-            victims = []
-            total, puts = self._reconcile(locked).total, 0
-            rescanned = True
-        self._remove(victims, [])
-        locked.write_usage(Usage(total=max(0, total), puts=puts))
-
-    def _next_victim(self, keep: str) -> _PlanFiles | None:
-        """The least recently used plan other than ``keep``, still as the scan saw it.
-
-        A candidate whose manifest is gone was deleted or evicted since; one whose
-        mtime changed was read (or re-put) since, so it is newer than every unchanged
-        candidate and is left for the next scan to place.
-        """
-        while self._candidates:
-            candidate = self._candidates.pop()
-            if candidate.plan_id == keep:
-                continue
-            try:
-                st = os.stat(self._path(candidate.plan_id, "manifest.json"))
-            except FileNotFoundError:
-                continue
-            if st.st_mtime_ns != candidate.mtime_ns:
-                continue
-            plan = _PlanFiles(
-                shard=self._shard(candidate.plan_id), manifest_mtime_ns=st.st_mtime_ns
-            )
-            for suffix in _ALL_SUFFIXES[:-1]:
-                path = self._path(candidate.plan_id, suffix)
-                with contextlib.suppress(FileNotFoundError):
-                    plan.sizes[path.name] = os.stat(path).st_size
-            plan.sizes[f"{candidate.plan_id}.manifest.json"] = st.st_size
-            return plan
-        return None
-
-    @staticmethod
-    def _remove(victims: list[_PlanFiles], orphans: list[_PlanFiles]) -> None:
-        """Delete the victims' manifests (durably) before any artefact, then the rest."""
-        for plan in victims:
-            for name in plan.sizes:
-                if name.endswith(".manifest.json"):
-                    _unlink(plan.shard / name)
-        for shard in {plan.shard for plan in victims}:
-            fsync_dir(shard)
-        for plan in [*victims, *orphans]:
-            for name in plan.sizes:
-                _unlink(plan.shard / name)
+            with contextlib.suppress(OSError):
+                os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o644))
+        except OSError:
+            pass

@@ -18,16 +18,16 @@ Health = tuple[bool, str | None, str | None]
 ``store_full`` and a sentence for the operator."""
 
 
-class LogReader(Protocol):
-    """An open, verified log: its size, and any byte range of it."""
+class ArtefactReader(Protocol):
+    """An open, verified response or artefact: its size, and any byte range of it."""
 
     @property
     def size(self) -> int:
-        """Bytes of the log."""
+        """Bytes of the response or artefact."""
         ...
 
     def read(self, offset: int = 0, length: int | None = None) -> bytes:
-        """``length`` bytes from ``offset`` (None: to the end), clipped to the log.
+        """``length`` bytes from ``offset`` (None: to the end), clipped to the size.
 
         Raises CorruptPlanError if the bytes read do not match what was stored.
         """
@@ -37,7 +37,7 @@ class LogReader(Protocol):
         """Release what the reader holds (idempotent)."""
         ...
 
-    def __enter__(self) -> LogReader: ...
+    def __enter__(self) -> ArtefactReader: ...
 
     def __exit__(
         self,
@@ -48,26 +48,32 @@ class LogReader(Protocol):
 
 
 class Store(Protocol):
-    """A plan store, as the routes use it (docs/store.md)."""
+    """A plan store, as the routes use it (docs/store.md).
 
-    def put(self, plan_id: str, response_json: bytes, log_mcap: bytes | None) -> None:
-        """Store a plan's response and log (None: no log), durably, within the bound."""
+    A plan is its canonical request and its response, stored together by :meth:`put`;
+    its artefacts (``ARTEFACT_NAMES``: the MCAP log, the figures) are added later by
+    :meth:`put_artefact`, rendered on their first request. Every read is verified
+    against the sha256 recorded at the write (CorruptPlanError otherwise).
+    """
+
+    def put(self, plan_id: str, request_json: bytes, response_json: bytes) -> None:
+        """Store a plan's canonical request and response, durably, within the bound.
+
+        Puts of the same id carry identical bytes; a put keeps the plan's artefacts.
+        """
+        ...
+
+    def get_request(self, plan_id: str) -> bytes | None:
+        """The plan's canonical request, verified (without reading the response); None if
+        no such plan is stored."""
         ...
 
     def get_response(self, plan_id: str) -> bytes | None:
         """The plan's response JSON, verified; None if no such plan is stored."""
         ...
 
-    def open_log(self, plan_id: str) -> LogReader | None:
-        """The plan's log, verified; None if the plan is unknown or has no log."""
-        ...
-
-    def has_log(self, plan_id: str) -> bool:
-        """Whether the plan is stored with a log."""
-        ...
-
-    def log_size(self, plan_id: str) -> int | None:
-        """The log's size in bytes; None if the plan is unknown or has no log."""
+    def open_response(self, plan_id: str) -> ArtefactReader | None:
+        """The plan's response, verified, for range reads; None if no such plan is stored."""
         ...
 
     def delete(self, plan_id: str) -> bool:
@@ -75,11 +81,17 @@ class Store(Protocol):
         ...
 
     def put_artefact(self, plan_id: str, name: str, data: bytes) -> bool:
-        """Store a named artefact (``ARTEFACT_NAMES``) with a stored plan; whether stored."""
+        """Store a named artefact (``ARTEFACT_NAMES``) with a stored plan; whether stored
+        (False: the plan is not stored)."""
         ...
 
     def get_artefact(self, plan_id: str, name: str) -> bytes | None:
-        """A named artefact of the plan, verified; None if not stored."""
+        """A named artefact of the plan, verified; None if the plan or it is not stored."""
+        ...
+
+    def open_artefact(self, plan_id: str, name: str) -> ArtefactReader | None:
+        """A named artefact, verified, for range reads; None if the plan or it is not
+        stored."""
         ...
 
     def stats(self) -> dict[str, int]:

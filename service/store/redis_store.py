@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import json
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, NoReturn
+from typing import NoReturn
 
 import redis
 import redis.exceptions
@@ -31,13 +29,11 @@ from .errors import (
     check_artefact_name,
     check_plan_id,
 )
-from .records import MANIFEST_FORMAT, Record
+from .records import Record
+from .redis_records import BLOCK_BYTES, ArtefactManifest, Blocks, PlanManifest
 
 KEY_PREFIX = "holoplan:"
 """Prefix of every key the store uses (one Redis database may hold other data)."""
-
-BLOCK_BYTES = 1 << 20
-"""Bytes of the log blocks whose sha256 the manifest keeps: the unit of a range read."""
 
 CONNECT_TIMEOUT_S = 0.5
 """Seconds to open a connection to Redis."""
@@ -52,17 +48,22 @@ HEALTH_TIMEOUT_S = 0.05
 """Seconds the health probe waits for Redis (it runs on the event loop)."""
 
 VERIFIED_ENTRIES = 4096
-"""Logs a store object remembers having hashed in full (LRU)."""
+"""Responses and artefacts a store object remembers having hashed in full (LRU)."""
 
 VERIFIED_TTL_S = 60.0
-"""Seconds a full verification of a log is trusted by :meth:`RedisPlanStore.open_log`."""
+"""Seconds a full verification is trusted by :meth:`RedisPlanStore.open_response` and
+:meth:`RedisPlanStore.open_artefact`."""
 
 RECENCY_RESOLUTION_S = 30.0
 """A read refreshes its plan's recency at most this often per process: recency is a
 write (fsynced with ``appendfsync always``), and LRU needs no finer clock."""
 
-_PARTS = ("response", "log", *sorted(ARTEFACT_NAMES), "manifest")
-"""A plan's keys, ``P plan:{id}:<part>``, manifest last."""
+_PLAN_PARTS = ("request", "response", "manifest")
+"""A plan's keys written by its put, ``P plan:{id}:<part>``, its manifest (the commit
+marker) last."""
+_PARTS = (*_PLAN_PARTS, *sorted(ARTEFACT_NAMES), "artefacts", "log")
+"""Every key a plan can have: its put's, its artefacts and their manifest, and ``log``,
+the log of the layout before the log was an artefact (dropped with the plan)."""
 
 _Health = tuple[bool, str | None, str | None]
 
@@ -103,41 +104,43 @@ local total = tonumber(redis.call('GET', total_key) or '0')
 _PUT = (
     _LUA_COMMON
     + """
--- ARGV[5] response, ARGV[6] log, ARGV[7] '1' if there is a log, ARGV[8] manifest
-total = total - drop(id)
-local new = #ARGV[5] + #ARGV[8]
-if ARGV[7] == '1' then new = new + #ARGV[6] end
+-- ARGV[5] request, ARGV[6] response, ARGV[7] manifest; the plan's artefacts are kept
+local old = redis.call('STRLEN', key(id, 'log'))
+for _, part in ipairs({PLAN_PARTS}) do old = old + redis.call('STRLEN', key(id, part)) end
+redis.call('DEL', key(id, 'log'))
 local evicted
-total, evicted = evict(total + new, id)
-redis.call('SET', key(id, 'response'), ARGV[5])
-if ARGV[7] == '1' then redis.call('SET', key(id, 'log'), ARGV[6]) end
-redis.call('SET', key(id, 'manifest'), ARGV[8])
+total, evicted = evict(total - old + #ARGV[5] + #ARGV[6] + #ARGV[7], id)
+redis.call('SET', key(id, 'request'), ARGV[5])
+redis.call('SET', key(id, 'response'), ARGV[6])
+redis.call('SET', key(id, 'manifest'), ARGV[7])
 redis.call('ZADD', recency_key, now, id)
 redis.call('SET', total_key, string.format('%d', math.max(total, 0)))
 return evicted
-"""
+""".replace("PLAN_PARTS", ", ".join(f"'{p}'" for p in _PLAN_PARTS))
 )
-"""Store a plan: drop what it had, evict, write the artefacts, then the manifest."""
+"""Store a plan: replace its request, response and manifest (and drop a log of the layout
+before), evict, then write them, the manifest last."""
 
 _PUT_ARTEFACT = (
     _LUA_COMMON
     + """
--- ARGV[5] name, ARGV[6] data, ARGV[7] the manifest it extends, ARGV[8] the new manifest
-local current = redis.call('GET', key(id, 'manifest'))
-if not current then return -1 end
+-- ARGV[5] name, ARGV[6] data, ARGV[7] the artefacts' manifest it extends ('' for none),
+-- ARGV[8] the new one
+if redis.call('EXISTS', key(id, 'manifest')) == 0 then return -1 end
+local current = redis.call('GET', key(id, 'artefacts')) or ''
 if current ~= ARGV[7] then return -2 end
 local old = redis.call('STRLEN', key(id, ARGV[5])) + #current
 local evicted
 total, evicted = evict(total - old + #ARGV[6] + #ARGV[8], id)
 redis.call('SET', key(id, ARGV[5]), ARGV[6])
-redis.call('SET', key(id, 'manifest'), ARGV[8])
+redis.call('SET', key(id, 'artefacts'), ARGV[8])
 redis.call('ZADD', recency_key, now, id)
 redis.call('SET', total_key, string.format('%d', math.max(total, 0)))
 return evicted
 """
 )
-"""Add an artefact to a stored plan, if its manifest is still the one read (-1: no such
-plan; -2: the manifest changed since, read it again)."""
+"""Add an artefact to a stored plan, if its artefacts' manifest is still the one read
+(-1: no such plan; -2: the artefacts' manifest changed since, read it again)."""
 
 _DELETE = (
     _LUA_COMMON
@@ -161,93 +164,15 @@ def _bytes(value: object) -> bytes | None:
     raise TypeError(f"unexpected reply from Redis: {type(value).__name__}")
 
 
-@dataclass(frozen=True)
-class _Manifest:
-    """A plan's commit marker in Redis (the file store's, plus the log's block hashes)."""
-
-    response: Record
-    log: Record | None
-    blocks: tuple[str, ...] = ()
-    """sha256 of each BLOCK_BYTES block of the log."""
-    artefacts: dict[str, Record] = field(default_factory=dict)
-
-    @classmethod
-    def of(cls, response: bytes, log: bytes | None) -> _Manifest:
-        """The manifest of a plan about to be put."""
-        blocks: tuple[str, ...] = ()
-        if log is not None:
-            view = memoryview(log)
-            blocks = tuple(
-                hashlib.sha256(view[i : i + BLOCK_BYTES]).hexdigest()
-                for i in range(0, len(log), BLOCK_BYTES)
-            )
-        return cls(Record.of(response), None if log is None else Record.of(log), blocks)
-
-    def encode(self, plan_id: str) -> bytes:
-        """The manifest's value."""
-        body: dict[str, Any] = {
-            "format": MANIFEST_FORMAT,
-            "plan_id": plan_id,
-            "response": self.response.to_json(),
-            "log": None
-            if self.log is None
-            else self.log.to_json() | {"block": BLOCK_BYTES, "blocks": list(self.blocks)},
-        }
-        if self.artefacts:
-            body["artefacts"] = {n: a.to_json() for n, a in sorted(self.artefacts.items())}
-        return json.dumps(body, sort_keys=True, separators=(",", ":")).encode("ascii")
-
-    @classmethod
-    def decode(cls, plan_id: str, content: bytes) -> _Manifest | None:
-        """The manifest in ``content``; None if it is not a valid manifest of ``plan_id``."""
-        try:
-            body = json.loads(content)
-        except (UnicodeDecodeError, ValueError):
-            return None
-        if not isinstance(body, dict) or body.get("format") != MANIFEST_FORMAT:
-            return None
-        if body.get("plan_id") != plan_id or "log" not in body:
-            return None
-        response = Record.parse(body.get("response"))
-        if response is None:
-            return None
-        log, blocks = None, ()
-        if body["log"] is not None:
-            log = Record.parse(body["log"])
-            raw = body["log"].get("blocks")
-            if log is None or body["log"].get("block") != BLOCK_BYTES or not isinstance(raw, list):
-                return None
-            if len(raw) != -(-log.size // BLOCK_BYTES) or not all(
-                isinstance(b, str) and len(b) == 64 for b in raw
-            ):
-                return None
-            blocks = tuple(raw)
-        artefacts_raw = body.get("artefacts", {})
-        if not isinstance(artefacts_raw, dict) or not set(artefacts_raw) <= ARTEFACT_NAMES:
-            return None
-        artefacts = {n: Record.parse(v) for n, v in artefacts_raw.items()}
-        if any(a is None for a in artefacts.values()):
-            return None
-        return cls(response, log, blocks, {n: a for n, a in artefacts.items() if a is not None})
-
-    def expected(self, part: str) -> Record | None:
-        """The record of ``part`` (response, log or an artefact's name); None if absent."""
-        if part == "response":
-            return self.response
-        if part == "log":
-            return self.log
-        return self.artefacts.get(part)
-
-
 class _Lru:
     """A bounded LRU of keys and the monotonic time they were added."""
 
     def __init__(self, entries: int) -> None:
         self._entries = entries
         self._lock = threading.Lock()
-        self._seen: OrderedDict[tuple[str, str], float] = OrderedDict()
+        self._seen: OrderedDict[tuple[str, ...], float] = OrderedDict()
 
-    def age(self, key: tuple[str, str]) -> float | None:
+    def age(self, key: tuple[str, ...]) -> float | None:
         """Seconds since ``key`` was added; None if it is not remembered."""
         with self._lock:
             at = self._seen.get(key)
@@ -256,7 +181,7 @@ class _Lru:
             self._seen.move_to_end(key)
             return time.monotonic() - at
 
-    def add(self, key: tuple[str, str]) -> None:
+    def add(self, key: tuple[str, ...]) -> None:
         """Remember ``key`` as of now."""
         with self._lock:
             self._seen[key] = time.monotonic()
@@ -264,41 +189,40 @@ class _Lru:
             while len(self._seen) > self._entries:
                 self._seen.popitem(last=False)
 
-    def discard(self, key: tuple[str, str]) -> None:
+    def discard(self, key: tuple[str, ...]) -> None:
         """Forget ``key``."""
         with self._lock:
             self._seen.pop(key, None)
 
 
-class RedisLog:
-    """An open log in Redis: its size, and verified reads of any byte range.
+class RedisArtefact:
+    """An open response or artefact in Redis: its size, and verified reads of any range.
 
     Each read fetches the ``BLOCK_BYTES`` blocks covering the range with ``GETRANGE`` and
     checks every one against its sha256 in the manifest (CorruptPlanError otherwise).
     """
 
     def __init__(
-        self, store: RedisPlanStore, plan_id: str, manifest: _Manifest, data: bytes | None
+        self, store: RedisPlanStore, plan_id: str, part: str, blocks: Blocks, data: bytes | None
     ) -> None:
-        assert manifest.log is not None
         self._store = store
         self._plan_id = plan_id
-        self._manifest = manifest
+        self._part = part
+        self._blocks = blocks
         self._data = data
         self._closed = False
 
     @property
     def size(self) -> int:
-        """Bytes of the log."""
-        assert self._manifest.log is not None
-        return self._manifest.log.size
+        """Bytes of the response or artefact."""
+        return self._blocks.record.size
 
     def read(self, offset: int = 0, length: int | None = None) -> bytes:
-        """``length`` bytes from ``offset`` (None: to the end), clipped to the log."""
+        """``length`` bytes from ``offset`` (None: to the end), clipped to the size."""
         if offset < 0 or (length is not None and length < 0):
             raise ValueError(f"offset and length must be >= 0; got {offset}, {length}")
         if self._closed:
-            raise ValueError("read of a closed log")
+            raise ValueError(f"read of a closed {self._part}")
         end = self.size if length is None else min(self.size, offset + length)
         if offset >= end:
             return b""
@@ -307,18 +231,20 @@ class RedisLog:
         first, last = offset // BLOCK_BYTES, (end - 1) // BLOCK_BYTES
         start = first * BLOCK_BYTES
         stop = min(self.size, (last + 1) * BLOCK_BYTES)
-        data = self._store._getrange(self._plan_id, start, stop - 1)
+        data = self._store._getrange(self._plan_id, self._part, start, stop - 1)
         if len(data) != stop - start:
-            self._store._forget(self._plan_id, self._manifest)
-            raise CorruptPlanError(self._plan_id, f"the log is shorter than {self.size} bytes")
+            self._store._forget(self._plan_id, self._part, self._blocks)
+            raise CorruptPlanError(
+                self._plan_id, f"its {self._part} is shorter than {self.size} bytes"
+            )
         view = memoryview(data)
         for block in range(first, last + 1):
             at = (block - first) * BLOCK_BYTES
             digest = hashlib.sha256(view[at : at + BLOCK_BYTES]).hexdigest()
-            if digest != self._manifest.blocks[block]:
-                self._store._forget(self._plan_id, self._manifest)
+            if digest != self._blocks.blocks[block]:
+                self._store._forget(self._plan_id, self._part, self._blocks)
                 raise CorruptPlanError(
-                    self._plan_id, f"block {block} of the log does not match its manifest"
+                    self._plan_id, f"block {block} of its {self._part} does not match"
                 )
         return bytes(view[offset - start : end - start])
 
@@ -327,7 +253,7 @@ class RedisLog:
         self._closed = True
         self._data = None
 
-    def __enter__(self) -> RedisLog:
+    def __enter__(self) -> RedisArtefact:
         return self
 
     def __exit__(
@@ -391,70 +317,43 @@ class RedisPlanStore:
 
     # -- public API --------------------------------------------------------------------
 
-    def put(self, plan_id: str, response_json: bytes, log_mcap: bytes | None) -> None:
-        """Store a plan's response and log (None: no log) atomically, then evict to the bound.
+    def put(self, plan_id: str, request_json: bytes, response_json: bytes) -> None:
+        """Store a plan's canonical request and response atomically (its artefacts are
+        kept), then evict to the bound.
 
         Raises InvalidPlanIdError, StoreFullError when Redis is out of memory (nothing
         written), StoreUnavailableError when Redis cannot be reached.
         """
         check_plan_id(plan_id)
-        manifest = _Manifest.of(response_json, log_mcap).encode(plan_id)
-        args = [
-            *self._head(plan_id),
-            response_json,
-            b"" if log_mcap is None else log_mcap,
-            b"1" if log_mcap is not None else b"0",
-            manifest,
-        ]
+        manifest = PlanManifest.of(request_json, response_json).encode(plan_id)
+        args = [*self._head(plan_id), request_json, response_json, manifest]
         with self._errors():
             self._put_script(keys=[], args=args)
         self._note((True, None, None))
+
+    def get_request(self, plan_id: str) -> bytes | None:
+        """The plan's canonical request, verified (the response is not fetched); None if
+        no such plan is stored. Raises CorruptPlanError if it does not match."""
+        return self._get_part(plan_id, "request")
 
     def get_response(self, plan_id: str) -> bytes | None:
         """The plan's response JSON, verified; None if no such plan is stored.
 
         Raises CorruptPlanError if it does not match the manifest.
         """
-        return self._get(plan_id, "response")
+        return self._get_part(plan_id, "response")
 
-    def get_log(self, plan_id: str) -> bytes | None:
-        """The plan's whole log, verified; None if unknown or stored without a log."""
-        log = self.open_log(plan_id)
-        if log is None:
-            return None
-        with log:
-            return log.read()
+    def open_response(self, plan_id: str) -> RedisArtefact | None:
+        """The plan's response, verified, for range reads; None if no such plan is stored.
 
-    def open_log(self, plan_id: str) -> RedisLog | None:
-        """The plan's log, verified; None if the plan is unknown or has no log.
-
-        Hashes the whole log if this object has not within ``VERIFIED_TTL_S`` (the
+        Hashes the whole response if this object has not within ``VERIFIED_TTL_S`` (the
         reader then holds its bytes); reads of the reader verify their blocks anyway.
         """
         check_plan_id(plan_id)
-        manifest = self._manifest(plan_id)
-        if manifest is None or manifest.log is None:
+        manifest = self._plan_manifest(plan_id)
+        if manifest is None:
             return None
-        self._touch(plan_id)
-        age = self._verified.age((plan_id, manifest.log.sha256))
-        if age is not None and age < VERIFIED_TTL_S:
-            return RedisLog(self, plan_id, manifest, None)
-        with self._errors():
-            data = _bytes(self._redis.get(self._key(plan_id, "log")))
-        self._check(plan_id, "log", manifest.log, data)
-        assert data is not None
-        self._verified.add((plan_id, manifest.log.sha256))
-        return RedisLog(self, plan_id, manifest, data)
-
-    def has_log(self, plan_id: str) -> bool:
-        """Whether the plan is stored with a log (from the manifest alone)."""
-        return self.log_size(plan_id) is not None
-
-    def log_size(self, plan_id: str) -> int | None:
-        """The log's size from the manifest; None if unknown or without a log."""
-        check_plan_id(plan_id)
-        manifest = self._manifest(plan_id)
-        return None if manifest is None or manifest.log is None else manifest.log.size
+        return self._open(plan_id, "response", manifest.response)
 
     def delete(self, plan_id: str) -> bool:
         """Remove the plan and its artefacts atomically; whether it was stored."""
@@ -464,7 +363,7 @@ class RedisPlanStore:
         return bool(existed)
 
     def put_artefact(self, plan_id: str, name: str, data: bytes) -> bool:
-        """Store a named artefact with a stored plan, atomically, manifest last.
+        """Store a named artefact with a stored plan, atomically, its manifest last.
 
         Whether it was stored (False: no such plan). Evicts other plans when over the
         bound. Raises ValueError for an unknown name, StoreFullError or
@@ -472,35 +371,64 @@ class RedisPlanStore:
         """
         check_plan_id(plan_id)
         check_artefact_name(name)
+        blocks = Blocks.of(data)
         for _ in range(_ARTEFACT_ATTEMPTS):
             with self._errors():
-                current = _bytes(self._redis.get(self._key(plan_id, "manifest")))
-            if current is None:
-                return False
-            manifest = _Manifest.decode(plan_id, current)
-            if manifest is None:
-                return False
-            extended = _Manifest(
-                manifest.response,
-                manifest.log,
-                manifest.blocks,
-                manifest.artefacts | {name: Record.of(data)},
-            ).encode(plan_id)
-            with self._errors():
-                outcome = self._artefact_script(
-                    keys=[], args=[*self._head(plan_id), name, data, current, extended]
+                replies = self._redis.mget(
+                    [self._key(plan_id, "manifest"), self._key(plan_id, "artefacts")]
                 )
+            plan, current = _bytes(replies[0]), _bytes(replies[1])
+            if plan is None or PlanManifest.decode(plan_id, plan) is None:
+                return False
+            manifest = None if current is None else ArtefactManifest.decode(plan_id, current)
+            artefacts = {} if manifest is None else manifest.artefacts  # damaged: rewritten
+            extended = ArtefactManifest(artefacts | {name: blocks}).encode(plan_id)
+            args = [*self._head(plan_id), name, data, current or b"", extended]
+            with self._errors():
+                outcome = self._artefact_script(keys=[], args=args)
             if outcome == -1:
                 return False
             if outcome != -2:
                 self._note((True, None, None))
                 return True
-        raise StoreUnavailableError(f"the manifest of plan {plan_id} kept changing")
+        raise StoreUnavailableError(f"the artefacts of plan {plan_id} kept changing")
 
     def get_artefact(self, plan_id: str, name: str) -> bytes | None:
-        """A named artefact, verified; None if the plan or the artefact is not stored."""
+        """A named artefact, verified; None if the plan or the artefact is not stored.
+
+        Raises CorruptPlanError if it does not match its manifest.
+        """
+        check_plan_id(plan_id)
         check_artefact_name(name)
-        return self._get(plan_id, name)
+        with self._errors():
+            replies = self._redis.mget(
+                [
+                    self._key(plan_id, "manifest"),
+                    self._key(plan_id, "artefacts"),
+                    self._key(plan_id, name),
+                ]
+            )
+        plan, content, data = (_bytes(r) for r in replies)
+        blocks = self._artefact_blocks(plan_id, name, plan, content)
+        if blocks is None:
+            return None
+        self._check(plan_id, name, blocks.record, data)
+        self._touch(plan_id)
+        assert data is not None
+        return data
+
+    def open_artefact(self, plan_id: str, name: str) -> RedisArtefact | None:
+        """A named artefact, verified, for range reads; None if the plan or it is not
+        stored. Hashed in full as :meth:`open_response` is."""
+        check_plan_id(plan_id)
+        check_artefact_name(name)
+        with self._errors():
+            replies = self._redis.mget(
+                [self._key(plan_id, "manifest"), self._key(plan_id, "artefacts")]
+            )
+        plan, content = _bytes(replies[0]), _bytes(replies[1])
+        blocks = self._artefact_blocks(plan_id, name, plan, content)
+        return None if blocks is None else self._open(plan_id, name, blocks)
 
     def stats(self) -> dict[str, int]:
         """``plans``: stored plans; ``bytes``: the running total against the bound."""
@@ -570,53 +498,72 @@ class RedisPlanStore:
         self._note((False, "store_unavailable", f"Redis cannot be used: {exc}"))
         raise StoreUnavailableError(f"Redis cannot be used: {exc}") from exc
 
-    def _manifest(self, plan_id: str) -> _Manifest | None:
+    def _plan_manifest(self, plan_id: str) -> PlanManifest | None:
         with self._errors():
             content = _bytes(self._redis.get(self._key(plan_id, "manifest")))
-        return None if content is None else _Manifest.decode(plan_id, content)
+        return None if content is None else PlanManifest.decode(plan_id, content)
 
-    def _get(self, plan_id: str, part: str) -> bytes | None:
-        """A verified artefact (manifest and value read in one MGET); refreshes recency."""
+    @staticmethod
+    def _artefact_blocks(
+        plan_id: str, name: str, plan: bytes | None, content: bytes | None
+    ) -> Blocks | None:
+        """The blocks of artefact ``name`` in the manifests read; None if the plan or the
+        artefact is not stored."""
+        if plan is None or content is None or PlanManifest.decode(plan_id, plan) is None:
+            return None
+        manifest = ArtefactManifest.decode(plan_id, content)
+        return None if manifest is None else manifest.artefacts.get(name)
+
+    def _get_part(self, plan_id: str, part: str) -> bytes | None:
+        """A verified part (manifest and value read in one MGET); refreshes recency."""
         check_plan_id(plan_id)
         with self._errors():
             replies = self._redis.mget([self._key(plan_id, "manifest"), self._key(plan_id, part)])
         content, data = _bytes(replies[0]), _bytes(replies[1])
-        if content is None:
-            return None
-        manifest = _Manifest.decode(plan_id, content)
+        manifest = None if content is None else PlanManifest.decode(plan_id, content)
         if manifest is None:
             return None
-        expected = manifest.expected(part)
-        if expected is None:
-            return None
-        self._check(plan_id, part, expected, data)
+        self._check(plan_id, part, manifest.expected(part), data)
         self._touch(plan_id)
         assert data is not None
         return data
 
+    def _open(self, plan_id: str, part: str, blocks: Blocks) -> RedisArtefact:
+        """A reader of ``part``, hashed in full unless this object did within
+        ``VERIFIED_TTL_S``; refreshes recency."""
+        self._touch(plan_id)
+        age = self._verified.age((plan_id, part, blocks.record.sha256))
+        if age is not None and age < VERIFIED_TTL_S:
+            return RedisArtefact(self, plan_id, part, blocks, None)
+        with self._errors():
+            data = _bytes(self._redis.get(self._key(plan_id, part)))
+        self._check(plan_id, part, blocks.record, data)
+        assert data is not None
+        self._verified.add((plan_id, part, blocks.record.sha256))
+        return RedisArtefact(self, plan_id, part, blocks, data)
+
     @staticmethod
     def _check(plan_id: str, part: str, expected: Record, data: bytes | None) -> None:
         if data is None:
-            raise CorruptPlanError(plan_id, f"{part} is missing")
+            raise CorruptPlanError(plan_id, f"its {part} is missing")
         if len(data) != expected.size or hashlib.sha256(data).hexdigest() != expected.sha256:
             raise CorruptPlanError(
-                plan_id, f"{part} does not match its manifest ({len(data)} bytes)"
+                plan_id, f"its {part} does not match its manifest ({len(data)} bytes)"
             )
 
-    def _getrange(self, plan_id: str, start: int, end: int) -> bytes:
+    def _getrange(self, plan_id: str, part: str, start: int, end: int) -> bytes:
         with self._errors():
-            data = _bytes(self._redis.getrange(self._key(plan_id, "log"), start, end))
+            data = _bytes(self._redis.getrange(self._key(plan_id, part), start, end))
         return data or b""
 
-    def _forget(self, plan_id: str, manifest: _Manifest) -> None:
-        if manifest.log is not None:
-            self._verified.discard((plan_id, manifest.log.sha256))
+    def _forget(self, plan_id: str, part: str, blocks: Blocks) -> None:
+        self._verified.discard((plan_id, part, blocks.record.sha256))
 
     def _touch(self, plan_id: str) -> None:
         """Refresh the plan's recency (best effort: a full Redis refuses even this)."""
-        age = self._touched.age((plan_id, ""))
+        age = self._touched.age((plan_id,))
         if age is not None and age < RECENCY_RESOLUTION_S:
             return
         with contextlib.suppress(redis.exceptions.RedisError):
             self._redis.zadd(self._prefix + "recency", {plan_id: time.time()}, xx=True)
-            self._touched.add((plan_id, ""))
+            self._touched.add((plan_id,))

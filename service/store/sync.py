@@ -1,19 +1,13 @@
-"""Making the file store's writes durable: data syncs run at once, directory fsyncs.
+"""Making the file store's writes durable: data syncs and directory fsyncs.
 
-A put's files are synced together (all but one on a small pool of threads, the last in
-the caller), before any of them is renamed into place; why: docs/store.md.
+A plan file's data is synced before it is renamed into place, and the shard directory
+once after, before the put returns; why: docs/store.md.
 """
 
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-
-SYNC_THREADS = 16
-"""Threads that run a put's data syncs beside its own (a sync waits on the disk, not
-the CPU, and releases the GIL)."""
-_SYNC_POOL = ThreadPoolExecutor(max_workers=SYNC_THREADS, thread_name_prefix="holoplan-sync")
 
 
 def sync_data(fd: int) -> None:
@@ -22,25 +16,6 @@ def sync_data(fd: int) -> None:
         os.fdatasync(fd)
     else:  # pragma: no cover - macOS has no fdatasync
         os.fsync(fd)
-
-
-def sync_all(fds: list[int]) -> None:
-    """``fdatasync`` every fd, concurrently; returns when all are durable, raising the
-    first failure (after every sync has finished)."""
-    pending = [_SYNC_POOL.submit(sync_data, fd) for fd in fds[:-1]]
-    error: BaseException | None = None
-    try:
-        if fds:
-            sync_data(fds[-1])
-    except BaseException as exc:
-        error = exc
-    for future in pending:
-        try:
-            future.result()
-        except BaseException as exc:
-            error = error or exc
-    if error is not None:
-        raise error
 
 
 def fsync_dir(path: Path) -> None:

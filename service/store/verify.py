@@ -1,9 +1,10 @@
-"""Verifying the file store's artefacts against their manifest, once per file, not per read.
+"""Verifying the file store's parts and artefacts against their records, once per file.
 
-:func:`matches` hashes a file in full; :class:`Verified` remembers the files that
-matched, under their identity and metadata; :class:`VerifiedArtefact` is an open file
-that matched, whose range reads read only the bytes asked for. The rules (racy window,
-time to live): docs/store.md.
+:func:`matches` hashes a byte range of a file (a part of a plan file, or a whole artefact);
+:class:`Verified` remembers the ranges that matched, under the file's identity and
+metadata; :func:`open_verified` checks an open file against its record, hashing it only if
+it is not remembered; :class:`VerifiedArtefact` is a range that matched, whose reads read
+only the bytes asked for. The rules (racy window, time to live): docs/store.md.
 """
 
 from __future__ import annotations
@@ -28,35 +29,54 @@ RACY_WINDOW_S = 1.0
 within the timestamp granularity could leave its mtime and ctime as they were."""
 
 _HASH_CHUNK = 1 << 20
-"""Bytes read at a time while hashing an artefact."""
+"""Bytes read at a time while hashing."""
 
 
 @dataclass(frozen=True)
 class FileKey:
-    """What a verification is remembered under: the artefact expected, the file seen."""
+    """What a verification is remembered under: the bytes expected (their record and
+    where they start in the file), the file seen."""
 
     plan_id: str
     kind: Kind
     sha256: str
     size: int
+    """Bytes of the part or artefact."""
+    offset: int
+    """Where it starts in the file (0 for an artefact, after the header for a part)."""
+    file_size: int
     dev: int
     ino: int
     mtime_ns: int
     ctime_ns: int
 
     @classmethod
-    def of(cls, plan_id: str, kind: Kind, expected: Record, st: os.stat_result) -> FileKey:
-        """The key of the open file ``st`` (an ``fstat``) read as ``expected``."""
+    def of(
+        cls, plan_id: str, kind: Kind, expected: Record, offset: int, st: os.stat_result
+    ) -> FileKey:
+        """The key of ``expected``'s bytes at ``offset`` of the open file ``st`` (an
+        ``fstat``)."""
         return cls(
             plan_id=plan_id,
             kind=kind,
             sha256=expected.sha256,
-            size=st.st_size,
+            size=expected.size,
+            offset=offset,
+            file_size=st.st_size,
             dev=st.st_dev,
             ino=st.st_ino,
             mtime_ns=st.st_mtime_ns,
             ctime_ns=st.st_ctime_ns,
         )
+
+    @property
+    def expected(self) -> Record:
+        """The record the bytes must match."""
+        return Record(sha256=self.sha256, size=self.size)
+
+    def still(self, st: os.stat_result) -> bool:
+        """Whether ``st`` (an ``fstat`` of the same open file) shows it unchanged."""
+        return FileKey.of(self.plan_id, self.kind, self.expected, self.offset, st) == self
 
 
 class Verified:
@@ -110,27 +130,46 @@ def _pread_all(fd: int, offset: int, length: int) -> bytes:
     return b"".join(parts)
 
 
-def matches(fd: int, expected: Record, *, keep: bool) -> tuple[bool, bytes | None]:
-    """Whether the file ``fd`` holds ``expected``'s bytes, and (``keep``) those bytes."""
+def matches(fd: int, expected: Record, *, keep: bool, offset: int = 0) -> tuple[bool, bytes | None]:
+    """Whether the ``expected.size`` bytes of ``fd`` from ``offset`` are ``expected``'s, and
+    (``keep``) those bytes. Reads only that range; the caller checks the file's size."""
     digest = hashlib.sha256()
     parts: list[bytes] = []
-    offset = 0
-    while True:
-        chunk = os.pread(fd, _HASH_CHUNK, offset)
+    at, end = offset, offset + expected.size
+    while at < end:
+        chunk = os.pread(fd, min(_HASH_CHUNK, end - at), at)
         if not chunk:
-            break
+            return False, None
         digest.update(chunk)
         if keep:
             parts.append(chunk)
-        offset += len(chunk)
-        if offset > expected.size:
-            return False, None
-    ok = offset == expected.size and digest.hexdigest() == expected.sha256
+        at += len(chunk)
+    ok = digest.hexdigest() == expected.sha256
     return ok, (b"".join(parts) if ok and keep else None)
 
 
+def open_verified(
+    fd: int, key: FileKey, verified: Verified, *, keep: bool
+) -> VerifiedArtefact | None:
+    """The bytes ``key`` names in the open file ``fd`` (whose ``fstat`` made ``key``), if
+    they match their record; None if not (``fd`` is then the caller's to close).
+
+    Hashed unless ``verified`` remembers ``key`` (docs/store.md); the bytes hashed are kept
+    in the result if ``keep``. The result owns ``fd``.
+    """
+    if verified.fresh(key):
+        return VerifiedArtefact(fd, key, verified, None)
+    ok, data = matches(fd, key.expected, keep=keep, offset=key.offset)
+    if not ok:
+        return None
+    if key.still(os.fstat(fd)):  # remembered only if the file is still the one hashed
+        verified.add(key)
+    return VerifiedArtefact(fd, key, verified, data)
+
+
 class VerifiedArtefact:
-    """An open artefact that matched its manifest: read any of its bytes without rehashing.
+    """An open part or artefact that matched its record: read any of its bytes without
+    rehashing.
 
     Close it (or use it as a context manager). :meth:`read` raises CorruptPlanError if the
     file changed since it was verified (a stored file is never modified in place).
@@ -150,11 +189,12 @@ class VerifiedArtefact:
 
     @property
     def size(self) -> int:
-        """Bytes of the artefact."""
+        """Bytes of the part or artefact."""
         return self._key.size
 
     def read(self, offset: int = 0, length: int | None = None) -> bytes:
-        """``length`` bytes from ``offset`` (None: to the end), clipped to the artefact."""
+        """``length`` bytes from ``offset`` (None: to the end), clipped to the part or
+        artefact."""
         if offset < 0 or (length is not None and length < 0):
             raise ValueError(f"offset and length must be >= 0; got {offset}, {length}")
         end = self.size if length is None else min(self.size, offset + length)
@@ -164,16 +204,13 @@ class VerifiedArtefact:
             return self._data[offset:end]
         if self._fd is None:
             raise ValueError("read of a closed artefact")
-        data = _pread_all(self._fd, offset, end - offset)
-        st = os.fstat(self._fd)
-        key = FileKey.of(self._key.plan_id, self._key.kind, self._expected(), st)
-        if key != self._key or len(data) != end - offset:
+        data = _pread_all(self._fd, self._key.offset + offset, end - offset)
+        if not self._key.still(os.fstat(self._fd)) or len(data) != end - offset:
             self._verified.discard(self._key)
-            raise CorruptPlanError(self._key.plan_id, "an artefact changed after it was verified")
+            raise CorruptPlanError(
+                self._key.plan_id, f"its {self._key.kind} changed after it was verified"
+            )
         return data
-
-    def _expected(self) -> Record:
-        return Record(sha256=self._key.sha256, size=self._key.size)
 
     def close(self) -> None:
         """Close the file (idempotent)."""

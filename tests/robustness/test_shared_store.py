@@ -124,12 +124,14 @@ def test_kill_9_of_a_service_mid_write_loses_nothing_stored(tmp_path: Path) -> N
         store = RedisPlanStore(redis.url, max_bytes=10**12)
         for pid, body in acked.items():
             assert store.get_response(pid) == body
-            assert store.get_log(pid) is not None  # verified against its sha256
-        # Nothing half-written anywhere: every stored plan verifies, response and log.
+            assert store.get_request(pid) is not None  # verified against its sha256
+        # Nothing half-written anywhere: every stored plan verifies, request and response,
+        # and so does its log if one was rendered (on its first GET) and stored.
         for member in redis.client().zrange("holoplan:recency", 0, -1):
             pid = member.decode()
             assert store.get_response(pid) is not None
-            assert store.get_log(pid) is not None
+            assert store.get_request(pid) is not None
+            store.get_artefact(pid, "log.mcap")  # None or verified, never CorruptPlanError
         with (
             run_server(tmp_path, store=tmp_path / "b", workers=1, env=env_of(redis)) as b,
             httpx.Client(timeout=TIMEOUT) as client,
@@ -195,7 +197,7 @@ def test_redis_restarted_mid_load_loses_no_acknowledged_plan(tmp_path: Path) -> 
         store = RedisPlanStore(redis.url, max_bytes=10**12)
         lost = [pid for pid, body in acked.items() if store.get_response(pid) != body]
         assert not lost, f"{len(lost)} of {len(acked)} acknowledged plans lost"
-        assert all(store.get_log(pid) is not None for pid in acked)
+        assert all(store.get_request(pid) is not None for pid in acked)
 
     assert not any(t.is_alive() for t in threads)
     codes = {s for _, s, _ in statuses}

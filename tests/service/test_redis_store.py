@@ -17,6 +17,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pytest
 import redis
@@ -29,9 +30,11 @@ from service.store import (
     StoreFullError,
     StoreUnavailableError,
     open_store,
+    redis_records,
     redis_store,
 )
-from service.store.redis_store import BLOCK_BYTES, HEALTH_TTL_S, RedisPlanStore
+from service.store.redis_records import BLOCK_BYTES, ArtefactManifest
+from service.store.redis_store import HEALTH_TTL_S, RedisPlanStore
 from tests.robustness.load import free_port
 
 REDIS_SERVER = shutil.which("redis-server")
@@ -160,6 +163,11 @@ def plan_id(n: int | str) -> str:
     return hashlib.sha256(str(n).encode()).hexdigest()
 
 
+def request_of(pid: str, size: int = 32) -> bytes:
+    """Deterministic canonical request bytes for ``pid``."""
+    return json.dumps({"request": pid, "pad": "r" * size}).encode()
+
+
 def response_of(pid: str, size: int = 64) -> bytes:
     """Deterministic response bytes for ``pid``."""
     return json.dumps({"plan_id": pid, "pad": "x" * size}).encode()
@@ -169,6 +177,16 @@ def log_of(pid: str, size: int = 256) -> bytes:
     """Deterministic binary log bytes for ``pid``."""
     seed = hashlib.sha256(pid.encode()).digest()
     return (seed * (size // len(seed) + 1))[:size]
+
+
+LOG = "log.mcap"
+
+
+def put_plan(s: RedisPlanStore, pid: str, *, size: int = 64, log: int | None = 256) -> None:
+    """Put ``pid``'s plan, then (``log`` not None) its log of ``log`` bytes as an artefact."""
+    s.put(pid, request_of(pid), response_of(pid, size))
+    if log is not None:
+        assert s.put_artefact(pid, LOG, log_of(pid, log))
 
 
 def key(pid: str, part: str) -> str:
@@ -187,45 +205,108 @@ def flip(r: redis.Redis, k: str, at: int) -> None:
     r.setrange(k, at, bytes([byte[0] ^ 0x01]))
 
 
+def fetched_keys(monkeypatch: pytest.MonkeyPatch, store: RedisPlanStore) -> list[str]:
+    """The keys whose values the store fetches from now on (GET, MGET, GETRANGE)."""
+    keys: list[str] = []
+    client = store._redis
+    real_get, real_mget, real_getrange = client.get, client.mget, client.getrange
+
+    def get(name: str) -> Any:
+        keys.append(name)
+        return real_get(name)
+
+    def mget(names: list[str]) -> Any:
+        keys.extend(names)
+        return real_mget(names)
+
+    def getrange(name: str, start: int, end: int) -> Any:
+        keys.append(name)
+        return real_getrange(name, start, end)
+
+    monkeypatch.setattr(client, "get", get)
+    monkeypatch.setattr(client, "mget", mget)
+    monkeypatch.setattr(client, "getrange", getrange)
+    return keys
+
+
 # -- round trip ------------------------------------------------------------------------
 
 
-def test_round_trip_with_log(store: RedisPlanStore, r: redis.Redis) -> None:
+def test_round_trip(store: RedisPlanStore, r: redis.Redis) -> None:
     pid = plan_id(1)
-    store.put(pid, response_of(pid), log_of(pid))
+    store.put(pid, request_of(pid), response_of(pid))
+    assert store.get_request(pid) == request_of(pid)
     assert store.get_response(pid) == response_of(pid)
-    assert store.get_log(pid) == log_of(pid)
-    assert store.has_log(pid) and store.log_size(pid) == 256
+    with store.open_response(pid) as reader:  # type: ignore[union-attr]
+        assert reader.size == len(response_of(pid)) and reader.read(3, 4) == response_of(pid)[3:7]
+    assert set(plan_keys(r)) == {key(pid, p) for p in ("request", "response", "manifest")}
     manifest = json.loads(r.get(key(pid, "manifest")) or b"")
+    assert manifest["format"] == 2 and manifest["plan_id"] == pid
+    assert manifest["request"] == {
+        "sha256": hashlib.sha256(request_of(pid)).hexdigest(),
+        "size": len(request_of(pid)),
+    }
     assert manifest["response"]["sha256"] == hashlib.sha256(response_of(pid)).hexdigest()
-    assert manifest["log"]["blocks"] == [hashlib.sha256(log_of(pid)).hexdigest()]
+    assert manifest["response"]["blocks"] == [hashlib.sha256(response_of(pid)).hexdigest()]
     assert store.stats() == {"plans": 1, "bytes": sum(plan_keys(r).values())}
 
 
-def test_plan_without_log_and_empty_log(store: RedisPlanStore, r: redis.Redis) -> None:
-    a, b = plan_id("nolog"), plan_id("empty")
-    store.put(a, b"{}", None)
-    store.put(b, b"{}", b"")
-    assert store.get_response(a) == b"{}"
-    assert store.open_log(a) is None and not store.has_log(a) and store.log_size(a) is None
-    assert store.get_log(b) == b"" and store.log_size(b) == 0
-    assert not r.exists(key(a, "log"))
+def test_round_trip_with_log(store: RedisPlanStore, r: redis.Redis) -> None:
+    pid = plan_id("log")
+    store.put(pid, request_of(pid), response_of(pid))
+    assert store.get_artefact(pid, LOG) is None and store.open_artefact(pid, LOG) is None
+    assert store.put_artefact(pid, LOG, log_of(pid))
+    assert store.get_artefact(pid, LOG) == log_of(pid)
+    with store.open_artefact(pid, LOG) as reader:  # type: ignore[union-attr]
+        assert reader.size == 256 and reader.read(250) == log_of(pid)[250:]
+    artefacts = json.loads(r.get(key(pid, "artefacts")) or b"")
+    assert artefacts["artefacts"][LOG]["blocks"] == [hashlib.sha256(log_of(pid)).hexdigest()]
+    assert store.stats() == {"plans": 1, "bytes": sum(plan_keys(r).values())}
 
 
-def test_re_put_without_log_drops_the_old_log(store: RedisPlanStore, r: redis.Redis) -> None:
-    pid = plan_id("relog")
-    store.put(pid, b"{}", b"old log")
-    store.put(pid, b"{}", None)
-    assert store.open_log(pid) is None
+def test_empty_parts_and_empty_log(store: RedisPlanStore) -> None:
+    pid = plan_id("empty")
+    store.put(pid, b"", b"")
+    assert store.get_request(pid) == b"" and store.get_response(pid) == b""
+    assert store.put_artefact(pid, LOG, b"")
+    assert store.get_artefact(pid, LOG) == b""
+    with store.open_artefact(pid, LOG) as reader:  # type: ignore[union-attr]
+        assert reader.size == 0 and reader.read() == b""
+
+
+def test_get_request_and_artefacts_do_not_fetch_the_response(
+    store: RedisPlanStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("no-response")
+    put_plan(store, pid, size=3 * BLOCK_BYTES)
+    keys = fetched_keys(monkeypatch, store)
+    assert store.get_request(pid) == request_of(pid)
+    assert store.get_artefact(pid, LOG) == log_of(pid)
+    store.open_artefact(pid, LOG).close()  # type: ignore[union-attr]
+    assert keys and key(pid, "response") not in keys
+
+
+def test_re_put_keeps_the_artefacts_and_drops_a_log_of_the_old_layout(
+    store: RedisPlanStore, r: redis.Redis
+) -> None:
+    pid = plan_id("re-put")
+    put_plan(store, pid)
+    r.set(key(pid, "log"), b"an old log")  # as the layout before left it, counted
+    r.incrby("holoplan:bytes", len(b"an old log"))
+    store.put(pid, request_of(pid), response_of(pid))
+    assert store.get_artefact(pid, LOG) == log_of(pid)
     assert not r.exists(key(pid, "log"))
     assert store.stats()["bytes"] == sum(plan_keys(r).values())
 
 
 def test_unknown_id_is_none_and_creates_nothing(store: RedisPlanStore, r: redis.Redis) -> None:
     pid = plan_id("unknown")
+    assert store.get_request(pid) is None
     assert store.get_response(pid) is None
-    assert store.open_log(pid) is None
+    assert store.open_response(pid) is None
     assert store.get_artefact(pid, "figure.png") is None
+    assert store.open_artefact(pid, LOG) is None
+    assert store.put_artefact(pid, LOG, b"log") is False
     assert store.delete(pid) is False
     assert not plan_keys(r)
 
@@ -234,11 +315,14 @@ def test_unknown_id_is_none_and_creates_nothing(store: RedisPlanStore, r: redis.
 def test_malformed_id_is_refused_before_talking_to_redis(bad_id: str) -> None:
     nowhere = RedisPlanStore(f"redis://127.0.0.1:{free_port()}/0", max_bytes=BIG)
     for call in (
-        lambda: nowhere.put(bad_id, b"{}", None),
+        lambda: nowhere.put(bad_id, b"{}", b"{}"),
+        lambda: nowhere.get_request(bad_id),
         lambda: nowhere.get_response(bad_id),
-        lambda: nowhere.open_log(bad_id),
+        lambda: nowhere.open_response(bad_id),
         lambda: nowhere.delete(bad_id),
         lambda: nowhere.put_artefact(bad_id, "figure.png", b"x"),
+        lambda: nowhere.get_artefact(bad_id, LOG),
+        lambda: nowhere.open_artefact(bad_id, LOG),
     ):
         with pytest.raises(InvalidPlanIdError):
             call()
@@ -258,13 +342,20 @@ def test_max_bytes_must_be_positive(server: RedisServer) -> None:
 # -- verification ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("part", ["response", "log"])
+def read_of(s: RedisPlanStore, part: str) -> Any:
+    """The whole read of ``part`` (request, response or the log)."""
+    if part == LOG:
+        return lambda pid: s.get_artefact(pid, LOG)
+    return s.get_request if part == "request" else s.get_response
+
+
+@pytest.mark.parametrize("part", ["request", "response", LOG])
 @pytest.mark.parametrize("damage", ["flip", "truncate", "extend", "delete"])
-def test_damaged_artefact_is_corrupt(
+def test_damaged_part_or_artefact_is_corrupt(
     server: RedisServer, store: RedisPlanStore, r: redis.Redis, part: str, damage: str
 ) -> None:
     pid = plan_id(9)
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     k = key(pid, part)
     value = r.get(k) or b""
     if damage == "flip":
@@ -276,63 +367,112 @@ def test_damaged_artefact_is_corrupt(
     else:
         r.delete(k)
     fresh = RedisPlanStore(server.url, max_bytes=BIG)  # nothing verified yet
-    read = fresh.get_response if part == "response" else fresh.get_log
-    other = fresh.get_log if part == "response" else fresh.get_response
     with pytest.raises(CorruptPlanError, match=pid):
-        read(pid)
-    assert other(pid) is not None  # the intact artefact still verifies
+        read_of(fresh, part)(pid)
+    if part != "request":
+        with pytest.raises(CorruptPlanError, match=pid):
+            fresh.open_artefact(pid, LOG) if part == LOG else fresh.open_response(pid)
+    for other in {"request", "response", LOG} - {part}:
+        assert read_of(fresh, other)(pid) is not None  # the intact ones still verify
 
 
 @pytest.mark.parametrize(
-    "manifest", [b"", b"not json", b"[]", b'{"format": 1}', b'{"format": 99, "log": null}']
+    "manifest",
+    [
+        b"",
+        b"not json",
+        b"[]",
+        b'{"format": 2}',
+        b'{"format": 99, "log": null}',
+        b"format 1",
+    ],
 )
 def test_invalid_manifest_means_uncommitted(
     store: RedisPlanStore, r: redis.Redis, manifest: bytes
 ) -> None:
     pid = plan_id("bad-manifest")
-    store.put(pid, b"{}", b"log")
+    put_plan(store, pid)
+    if manifest == b"format 1":  # the manifest of the layout before the plan's request
+        manifest = json.dumps(
+            {
+                "format": 1,
+                "plan_id": pid,
+                "response": {"sha256": hashlib.sha256(response_of(pid)).hexdigest(), "size": 9},
+                "log": None,
+            }
+        ).encode()
     r.set(key(pid, "manifest"), manifest)
+    assert store.get_request(pid) is None
     assert store.get_response(pid) is None
-    assert store.open_log(pid) is None
+    assert store.open_response(pid) is None
+    assert store.get_artefact(pid, LOG) is None
+    assert store.open_artefact(pid, LOG) is None
+    assert store.put_artefact(pid, "figure.svg", b"<svg/>") is False
+
+
+def test_invalid_artefacts_manifest_means_no_artefacts_and_is_rewritten(
+    store: RedisPlanStore, r: redis.Redis
+) -> None:
+    pid = plan_id("bad-artefacts")
+    put_plan(store, pid)
+    damaged = b"{not json"
+    r.incrby("holoplan:bytes", len(damaged) - int(r.strlen(key(pid, "artefacts"))))
+    r.set(key(pid, "artefacts"), damaged)  # damaged in place, still counted
+    assert store.get_artefact(pid, LOG) is None
+    assert store.get_response(pid) == response_of(pid)
+    assert store.put_artefact(pid, LOG, log_of(pid))
+    assert store.get_artefact(pid, LOG) == log_of(pid)
+    assert store.stats()["bytes"] == sum(plan_keys(r).values())
 
 
 def test_manifest_of_another_id_is_not_a_commit(store: RedisPlanStore, r: redis.Redis) -> None:
     a, b = plan_id("a"), plan_id("b")
-    store.put(a, b"{}", None)
+    store.put(a, b"{}", b"{}")
     r.set(key(b, "manifest"), r.get(key(a, "manifest")) or b"")
     r.set(key(b, "response"), b"{}")
+    r.set(key(b, "request"), b"{}")
     assert store.get_response(b) is None
+    assert store.get_request(b) is None
 
 
+@pytest.mark.parametrize("part", ["response", LOG])
 def test_range_reads_fetch_and_verify_only_the_blocks_they_cover(
-    store: RedisPlanStore, monkeypatch: pytest.MonkeyPatch, server: RedisServer
+    store: RedisPlanStore, monkeypatch: pytest.MonkeyPatch, server: RedisServer, part: str
 ) -> None:
-    pid = plan_id("ranges")
-    log = log_of(pid, size=3 * BLOCK_BYTES + 12345)
-    store.put(pid, b"{}", log)
+    pid = plan_id(f"ranges-{part}")
+    value = log_of(pid, size=3 * BLOCK_BYTES + 12345)
+    if part == LOG:
+        store.put(pid, b"{}", b"{}")
+        assert store.put_artefact(pid, LOG, value)
+    else:
+        store.put(pid, b"{}", value)
     reader = RedisPlanStore(server.url, max_bytes=BIG)
     fetched: list[int] = []
     real = RedisPlanStore._getrange
 
-    def getrange(self: RedisPlanStore, plan: str, start: int, end: int) -> bytes:
+    def getrange(self: RedisPlanStore, plan: str, name: str, start: int, end: int) -> bytes:
+        assert name == part
         fetched.append(end - start + 1)
-        return real(self, plan, start, end)
+        return real(self, plan, name, start, end)
+
+    def open_() -> Any:
+        return reader.open_artefact(pid, LOG) if part == LOG else reader.open_response(pid)
 
     monkeypatch.setattr(RedisPlanStore, "_getrange", getrange)
-    # The first open hashes the whole log; later opens read only the blocks they need.
-    with reader.open_log(pid) as first:  # type: ignore[union-attr]
-        assert first.size == len(log) and first.read(10, 5) == log[10:15]
+    # The first open hashes the whole value; later opens read only the blocks they need.
+    with open_() as first:
+        assert first.size == len(value) and first.read(10, 5) == value[10:15]
     assert fetched == []
-    for offset, length in [(0, 1), (BLOCK_BYTES - 1, 2), (len(log) - 7, 100), (5, None)]:
-        opened = reader.open_log(pid)
+    for offset, length in [(0, 1), (BLOCK_BYTES - 1, 2), (len(value) - 7, 100), (5, None)]:
+        opened = open_()
         assert opened is not None
         with opened:
-            end = len(log) if length is None else min(len(log), offset + length)
-            assert opened.read(offset, length) == log[offset:end]
-    assert fetched == [BLOCK_BYTES, 2 * BLOCK_BYTES, len(log) - 3 * BLOCK_BYTES, len(log)]
-    opened = reader.open_log(pid)
+            end = len(value) if length is None else min(len(value), offset + length)
+            assert opened.read(offset, length) == value[offset:end]
+    assert fetched == [BLOCK_BYTES, 2 * BLOCK_BYTES, len(value) - 3 * BLOCK_BYTES, len(value)]
+    opened = open_()
     assert opened is not None
-    assert opened.read(len(log), 10) == b"" and opened.read(0, 0) == b""
+    assert opened.read(len(value), 10) == b"" and opened.read(0, 0) == b""
     with pytest.raises(ValueError):
         opened.read(-1, 2)
     opened.close()
@@ -340,32 +480,46 @@ def test_range_reads_fetch_and_verify_only_the_blocks_they_cover(
         opened.read(0, 1)
 
 
+@pytest.mark.parametrize("part", ["response", LOG])
 def test_damage_after_verification_is_found_by_the_read_of_its_block(
-    store: RedisPlanStore, r: redis.Redis
+    store: RedisPlanStore, r: redis.Redis, part: str
 ) -> None:
-    pid = plan_id("late-damage")
-    log = log_of(pid, size=2 * BLOCK_BYTES + 10)
-    store.put(pid, b"{}", log)
-    assert store.get_log(pid) == log  # verified, remembered
-    flip(r, key(pid, "log"), BLOCK_BYTES + 3)
-    opened = store.open_log(pid)  # trusted: no full hash
+    pid = plan_id(f"late-damage-{part}")
+    value = log_of(pid, size=2 * BLOCK_BYTES + 10)
+    store.put(pid, b"{}", value if part == "response" else b"{}")
+    if part == LOG:
+        assert store.put_artefact(pid, LOG, value)
+
+    def open_() -> Any:
+        return store.open_artefact(pid, LOG) if part == LOG else store.open_response(pid)
+
+    open_().close()  # verified, remembered
+    flip(r, key(pid, part), BLOCK_BYTES + 3)
+    opened = open_()  # trusted: no full hash
     assert opened is not None
-    assert opened.read(0, 100) == log[:100]  # block 0 is intact
+    assert opened.read(0, 100) == value[:100]  # block 0 is intact
     with pytest.raises(CorruptPlanError, match="block 1"):
         opened.read(BLOCK_BYTES, 10)
     with pytest.raises(CorruptPlanError):  # forgotten: the next open hashes it all
-        store.open_log(pid)
+        open_()
 
 
-def test_truncated_log_after_verification_is_not_served(
-    store: RedisPlanStore, r: redis.Redis
+@pytest.mark.parametrize("part", ["response", LOG])
+def test_truncated_value_after_verification_is_not_served(
+    store: RedisPlanStore, r: redis.Redis, part: str
 ) -> None:
-    pid = plan_id("late-truncate")
-    log = log_of(pid, size=BLOCK_BYTES + 10)
-    store.put(pid, b"{}", log)
-    store.get_log(pid)
-    r.set(key(pid, "log"), log[:100])
-    opened = store.open_log(pid)
+    pid = plan_id(f"late-truncate-{part}")
+    value = log_of(pid, size=BLOCK_BYTES + 10)
+    store.put(pid, b"{}", value if part == "response" else b"{}")
+    if part == LOG:
+        assert store.put_artefact(pid, LOG, value)
+
+    def open_() -> Any:
+        return store.open_artefact(pid, LOG) if part == LOG else store.open_response(pid)
+
+    open_().close()  # verified, remembered
+    r.set(key(pid, part), value[:100])
+    opened = open_()
     assert opened is not None
     with pytest.raises(CorruptPlanError):
         opened.read(BLOCK_BYTES, 5)
@@ -375,9 +529,9 @@ def test_truncated_log_after_verification_is_not_served(
 
 
 def plan_bytes(server: RedisServer, pid: str) -> int:
-    """What one plan made by response_of/log_of counts against the bound."""
+    """What one plan made by put_plan counts against the bound."""
     probe = RedisPlanStore(server.url, max_bytes=BIG, prefix="probe:")
-    probe.put(pid, response_of(pid), log_of(pid))
+    put_plan(probe, pid)
     size = probe.stats()["bytes"]
     probe.delete(pid)
     return size
@@ -387,17 +541,17 @@ def plan_bytes(server: RedisServer, pid: str) -> int:
 def test_eviction_is_least_recently_used(server: RedisServer, r: redis.Redis, touched: int) -> None:
     a, b, c = plan_id("a"), plan_id("b"), plan_id("c")
     s = RedisPlanStore(server.url, max_bytes=2 * plan_bytes(server, a) + 10)
-    s.put(a, response_of(a), log_of(a))
+    put_plan(s, a)
     time.sleep(0.01)
-    s.put(b, response_of(b), log_of(b))
+    put_plan(s, b)
     read = [a, b][touched]
     assert s.get_response(read) is not None  # now the most recently used
-    s.put(c, response_of(c), log_of(c))
+    put_plan(s, c)
     evicted = [b, a][touched]
     assert s.get_response(evicted) is None
     assert not any(evicted in k for k in plan_keys(r))  # every key of it, whole
     assert s.get_response(read) == response_of(read)
-    assert s.get_log(c) == log_of(c)
+    assert s.get_artefact(c, LOG) == log_of(c)
     assert s.stats()["bytes"] == sum(plan_keys(r).values()) <= s.max_bytes
 
 
@@ -408,9 +562,11 @@ def test_total_stays_under_the_bound_and_agrees_with_the_keys(
     s = RedisPlanStore(server.url, max_bytes=limit)
     for n in range(40):
         pid = plan_id(n)
-        s.put(pid, response_of(pid, size=n * 7 % 200), log_of(pid, size=n * 31 % 500))
+        put_plan(s, pid, size=n * 7 % 200, log=n * 31 % 500)
         if n % 3 == 0:
             s.put_artefact(pid, "figure.svg", b"<svg>" * (n % 5))
+        if n % 5 == 0:
+            s.put(pid, request_of(pid), response_of(pid, size=n * 7 % 200))  # a re-put
         if n % 7 == 0:
             s.delete(plan_id(n - 1))
         stats = s.stats()
@@ -428,13 +584,34 @@ def test_plan_larger_than_the_bound_is_kept_and_evicts_the_rest(
     s.put(small, b"{}", b"x" * 100)
     s.put(big, b"{}", b"y" * 5000)
     assert s.get_response(small) is None
-    assert s.get_log(big) == b"y" * 5000
+    assert s.get_response(big) == b"y" * 5000
+    assert s.stats() == {"plans": 1, "bytes": sum(plan_keys(r).values())}
+
+
+def test_a_plan_of_the_old_layout_reads_as_absent_and_is_evicted_whole(
+    server: RedisServer, r: redis.Redis
+) -> None:
+    old = plan_id("old-layout")
+    values = {
+        "response": response_of(old),
+        "log": log_of(old),
+        "figure.png": b"png",
+        "manifest": json.dumps({"format": 1, "plan_id": old, "log": None}).encode(),
+    }
+    for part, value in values.items():
+        r.set(key(old, part), value)
+    r.zadd("holoplan:recency", {old: 1.0})  # the least recent
+    r.set("holoplan:bytes", sum(len(v) for v in values.values()))
+    s = RedisPlanStore(server.url, max_bytes=plan_bytes(server, plan_id("new")) + 10)
+    assert s.get_response(old) is None and s.get_request(old) is None
+    put_plan(s, plan_id("new"))
+    assert not any(old in k for k in plan_keys(r))
     assert s.stats() == {"plans": 1, "bytes": sum(plan_keys(r).values())}
 
 
 def test_delete_removes_every_key(store: RedisPlanStore, r: redis.Redis) -> None:
     pid = plan_id("del")
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     store.put_artefact(pid, "figure.png", b"png")
     assert store.delete(pid) is True
     assert not plan_keys(r)
@@ -453,7 +630,8 @@ def test_concurrent_puts_from_threads_keep_the_total_exact(
         try:
             for n in range(40):
                 pid = plan_id(n % 25)  # repeats overwrite with identical bytes
-                stores[w].put(pid, response_of(pid), log_of(pid, size=100 + n % 25))
+                stores[w].put(pid, request_of(pid), response_of(pid))
+                stores[w].put_artefact(pid, LOG, log_of(pid, size=100 + n % 25))
                 stores[w].get_response(plan_id((n + w) % 25))
         except BaseException as exc:  # pragma: no cover - reported below
             errors.append(exc)
@@ -469,6 +647,8 @@ def test_concurrent_puts_from_threads_keep_the_total_exact(
         pid = plan_id(n)
         got = stores[0].get_response(pid)
         assert got is None or got == response_of(pid)
+        log = stores[0].get_artefact(pid, LOG)
+        assert log is None or log == log_of(pid, size=len(log))
 
 
 # -- named artefacts -------------------------------------------------------------------
@@ -480,34 +660,41 @@ def test_artefact_round_trip(store: RedisPlanStore, r: redis.Redis) -> None:
     pid = plan_id("fig")
     assert store.put_artefact(pid, "figure.png", FIGURE) is False  # no such plan
     assert not plan_keys(r)
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     assert store.get_artefact(pid, "figure.png") is None
     assert store.put_artefact(pid, "figure.png", FIGURE)
     assert store.put_artefact(pid, "figure.svg", b"<svg/>")
     assert store.get_artefact(pid, "figure.png") == FIGURE
     assert store.get_artefact(pid, "figure.svg") == b"<svg/>"
-    assert store.get_log(pid) == log_of(pid)
-    manifest = json.loads(r.get(key(pid, "manifest")) or b"")
-    assert set(manifest["artefacts"]) == {"figure.png", "figure.svg"}
+    assert store.get_artefact(pid, LOG) == log_of(pid)
+    artefacts = json.loads(r.get(key(pid, "artefacts")) or b"")
+    assert set(artefacts["artefacts"]) == {LOG, "figure.png", "figure.svg"}
     assert store.stats()["bytes"] == sum(plan_keys(r).values())
-    store.put(pid, response_of(pid), log_of(pid))  # a re-put drops them
-    assert store.get_artefact(pid, "figure.png") is None
-    assert not r.exists(key(pid, "figure.png"))
+    store.put(pid, request_of(pid), response_of(pid))  # a re-put keeps them
+    assert store.get_artefact(pid, "figure.png") == FIGURE
+    assert store.put_artefact(pid, "figure.png", FIGURE[::-1])  # replaced, the rest kept
+    assert store.get_artefact(pid, "figure.png") == FIGURE[::-1]
+    assert store.get_artefact(pid, "figure.svg") == b"<svg/>"
+    assert store.stats()["bytes"] == sum(plan_keys(r).values())
 
 
-@pytest.mark.parametrize("name", ["figure.jpg", "response", "manifest", ""])
+@pytest.mark.parametrize(
+    "name", ["figure.jpg", "request", "response", "manifest", "artefacts", "log", ""]
+)
 def test_unknown_artefact_names_are_refused(store: RedisPlanStore, name: str) -> None:
     pid = plan_id("names")
-    store.put(pid, b"{}", None)
+    store.put(pid, b"{}", b"{}")
     with pytest.raises(ValueError, match="artefact name"):
         store.put_artefact(pid, name, b"x")
     with pytest.raises(ValueError, match="artefact name"):
         store.get_artefact(pid, name)
+    with pytest.raises(ValueError, match="artefact name"):
+        store.open_artefact(pid, name)
 
 
 def test_damaged_artefact_is_never_served(store: RedisPlanStore, r: redis.Redis) -> None:
     pid = plan_id("bad-fig")
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     store.put_artefact(pid, "figure.png", FIGURE)
     flip(r, key(pid, "figure.png"), 100)
     with pytest.raises(CorruptPlanError, match=pid):
@@ -522,9 +709,9 @@ def test_artefacts_count_and_are_evicted_with_their_plan(
 ) -> None:
     a, b = plan_id("ea"), plan_id("eb")
     s = RedisPlanStore(server.url, max_bytes=2 * plan_bytes(server, a) + len(FIGURE) // 2)
-    s.put(a, response_of(a), log_of(a))
+    put_plan(s, a)
     time.sleep(0.01)
-    s.put(b, response_of(b), log_of(b))
+    put_plan(s, b)
     assert s.put_artefact(b, "figure.png", FIGURE)  # over the bound: a goes, whole
     assert s.get_response(a) is None
     assert not any(a in k for k in plan_keys(r))
@@ -532,26 +719,27 @@ def test_artefacts_count_and_are_evicted_with_their_plan(
     assert s.stats()["bytes"] == sum(plan_keys(r).values()) <= s.max_bytes
 
 
-def test_put_artefact_retries_when_the_manifest_changes_under_it(
+def test_put_artefact_retries_when_the_artefacts_manifest_changes_under_it(
     store: RedisPlanStore, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     pid = plan_id("race")
-    store.put(pid, b"{}", b"log")
-    real = redis_store._Manifest.decode
+    put_plan(store, pid)
+    real = ArtefactManifest.decode
     raced = [False]
 
-    def decode(plan: str, content: bytes) -> redis_store._Manifest | None:
+    def decode(plan: str, content: bytes) -> ArtefactManifest | None:
         if not raced[0]:  # another replica adds the svg between our read and our write
             raced[0] = True
             other = RedisPlanStore(store.url, max_bytes=BIG)
             assert other.put_artefact(pid, "figure.svg", b"<svg/>")
         return real(plan, content)
 
-    monkeypatch.setattr(redis_store._Manifest, "decode", staticmethod(decode))
+    monkeypatch.setattr(redis_records.ArtefactManifest, "decode", staticmethod(decode))
     assert store.put_artefact(pid, "figure.png", FIGURE)
     monkeypatch.undo()
-    assert store.get_artefact(pid, "figure.svg") == b"<svg/>"  # neither is lost
+    assert store.get_artefact(pid, "figure.svg") == b"<svg/>"  # none is lost
     assert store.get_artefact(pid, "figure.png") == FIGURE
+    assert store.get_artefact(pid, LOG) == log_of(pid)
 
 
 # -- full and unavailable --------------------------------------------------------------
@@ -561,23 +749,24 @@ def test_out_of_memory_is_store_full_and_writes_nothing(
     store: RedisPlanStore, r: redis.Redis, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     kept = plan_id("kept")
-    store.put(kept, response_of(kept), log_of(kept))
+    put_plan(store, kept)
     before = plan_keys(r)
     r.config_set("maxmemory", 1)  # over it at once: Redis refuses every write
     refused = plan_id("refused")
     with pytest.raises(StoreFullError) as exc:
-        store.put(refused, response_of(refused), log_of(refused))
+        store.put(refused, request_of(refused), response_of(refused))
     assert not isinstance(exc.value, StoreUnavailableError)
     with pytest.raises(StoreFullError):
         store.put_artefact(kept, "figure.png", FIGURE)
     assert plan_keys(r) == before  # nothing of the refused writes
     assert store.get_response(kept) == response_of(kept)  # reads still work
-    assert store.get_log(kept) == log_of(kept)
+    assert store.get_request(kept) == request_of(kept)
+    assert store.get_artefact(kept, LOG) == log_of(kept)
     assert store.health()[:2] == (False, "store_full")
     monkeypatch.setattr(redis_store, "HEALTH_TTL_S", 0.0)
     assert store.health()[:2] == (False, "store_full")  # INFO memory agrees
     r.config_set("maxmemory", 0)
-    store.put(refused, response_of(refused), log_of(refused))
+    store.put(refused, request_of(refused), response_of(refused))
     assert store.health() == (True, None, None)
 
 
@@ -586,13 +775,14 @@ def test_unreachable_redis_is_unavailable_quickly() -> None:
     pid = plan_id("nowhere")
     t0 = time.monotonic()
     for call in (
-        lambda: nowhere.put(pid, b"{}", b"log"),
+        lambda: nowhere.put(pid, b"{}", b"{}"),
+        lambda: nowhere.get_request(pid),
         lambda: nowhere.get_response(pid),
-        lambda: nowhere.open_log(pid),
-        lambda: nowhere.has_log(pid),
+        lambda: nowhere.open_response(pid),
         lambda: nowhere.delete(pid),
         lambda: nowhere.put_artefact(pid, "figure.png", b"x"),
         lambda: nowhere.get_artefact(pid, "figure.png"),
+        lambda: nowhere.open_artefact(pid, LOG),
         nowhere.stats,
     ):
         with pytest.raises(StoreUnavailableError):
@@ -627,19 +817,20 @@ def test_recovers_when_redis_is_back_without_a_new_store(tmp_path: Path) -> None
     with redis_server(tmp_path / "redis", persistent=True) as server:
         s = RedisPlanStore(server.url, max_bytes=BIG)
         pid, later = plan_id("before"), plan_id("after")
-        s.put(pid, response_of(pid), log_of(pid))
+        put_plan(s, pid)
         s.get_response(pid)  # a pooled connection, stale after the restart
         server.kill()
         with pytest.raises(StoreUnavailableError):
             s.get_response(pid)
         with pytest.raises(StoreUnavailableError):
-            s.put(later, b"{}", None)
+            s.put(later, b"{}", b"{}")
         time.sleep(HEALTH_TTL_S + 0.05)
         assert s.health()[1] == "store_unavailable"
         server.start()
         assert s.get_response(pid) == response_of(pid)  # acknowledged: in the AOF
-        assert s.get_log(pid) == log_of(pid)
-        s.put(later, b"{}", None)
+        assert s.get_request(pid) == request_of(pid)
+        assert s.get_artefact(pid, LOG) == log_of(pid)
+        s.put(later, b"{}", b"{}")
         time.sleep(HEALTH_TTL_S + 0.05)
         assert s.health() == (True, None, None)
 

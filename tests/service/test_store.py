@@ -1,4 +1,5 @@
-"""The plan store: atomic commits, verification, id checks, LRU bound, concurrency, ENOSPC."""
+"""The file store: one plan file per plan, verification, id checks, LRU bound, concurrency,
+ENOSPC, artefacts (the log and the figures) added after the plan."""
 
 from __future__ import annotations
 
@@ -19,9 +20,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import service.store.files
-import service.store.sync
 import service.store.verify
 from service.store import (
+    ARTEFACT_NAMES,
     CorruptPlanError,
     InvalidPlanIdError,
     PlanStore,
@@ -29,17 +30,26 @@ from service.store import (
     StoreFullError,
     is_plan_id,
 )
-from service.store.files import RECONCILE_PUTS, STALE_TEMP_AGE_S
+from service.store.bound import SizeBound
+from service.store.files import RECONCILE_PUTS
+from service.store.layout import STALE_TEMP_AGE_S
+from service.store.records import HEADER_BYTES, PlanHeader, Record
 from service.store.usage import USAGE_NAME
 from service.store.verify import RACY_WINDOW_S
 
 BIG = 10**9
 """A bound no test reaches."""
+LOG = "log.mcap"
 
 
 def plan_id(n: int | str) -> str:
     """A well-formed id derived from ``n``."""
     return hashlib.sha256(str(n).encode()).hexdigest()
+
+
+def request_of(pid: str, size: int = 32) -> bytes:
+    """Deterministic canonical request bytes for ``pid``."""
+    return json.dumps({"request": pid, "pad": "r" * size}).encode()
 
 
 def response_of(pid: str, size: int = 64) -> bytes:
@@ -53,13 +63,22 @@ def log_of(pid: str, size: int = 256) -> bytes:
     return (seed * (size // len(seed) + 1))[:size]
 
 
+def put_plan(s: PlanStore, pid: str, *, size: int = 64, log: int | None = 256) -> None:
+    """Put ``pid``'s plan, then (``log`` not None) its log of ``log`` bytes as an artefact."""
+    s.put(pid, request_of(pid), response_of(pid, size))
+    if log is not None:
+        assert s.put_artefact(pid, LOG, log_of(pid, log))
+
+
 def paths(root: Path, pid: str) -> dict[str, Path]:
     """The documented layout of one plan's files."""
     shard = root / pid[:2]
+    named = {name: shard / f"{pid}.{name}" for name in ARTEFACT_NAMES}
     return {
-        "json": shard / f"{pid}.json",
-        "mcap": shard / f"{pid}.mcap",
-        "manifest": shard / f"{pid}.manifest.json",
+        "plan": shard / f"{pid}.plan",
+        "manifest": shard / f"{pid}.artefacts.json",
+        "used": shard / f"{pid}.used",
+        **named,
     }
 
 
@@ -82,13 +101,13 @@ def usage_total(root: Path) -> int | None:
 def count_scans(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """A one-item list counting full scans of any store from now on."""
     scans = [0]
-    real = PlanStore._scan
+    real = SizeBound.scan
 
-    def scan(self: PlanStore, *, remove_stale_temps: bool) -> Any:
+    def scan(self: SizeBound, *, remove_stale_temps: bool) -> Any:
         scans[0] += 1
         return real(self, remove_stale_temps=remove_stale_temps)
 
-    monkeypatch.setattr(PlanStore, "_scan", scan)
+    monkeypatch.setattr(SizeBound, "scan", scan)
     return scans
 
 
@@ -96,6 +115,27 @@ def set_age(path: Path, seconds_ago: float) -> None:
     """Backdate a file's mtime."""
     t = time.time() - seconds_ago
     os.utime(path, (t, t))
+
+
+def age_plan(root: Path, pid: str, seconds_ago: float) -> None:
+    """Make the plan's last use ``seconds_ago``: its plan file and ``used`` file."""
+    for kind in ("plan", "used"):
+        if paths(root, pid)[kind].exists():
+            set_age(paths(root, pid)[kind], seconds_ago)
+
+
+def last_use(root: Path, pid: str) -> float:
+    """The plan's recency: the later mtime of its plan file and ``used`` file."""
+    p = paths(root, pid)
+    return max(p[k].stat().st_mtime for k in ("plan", "used") if p[k].exists())
+
+
+def part_range(root: Path, pid: str, kind: str) -> tuple[int, int]:
+    """(start, size) of a part in the plan's file, from its header."""
+    header = PlanHeader.decode(pid, paths(root, pid)["plan"].read_bytes()[:HEADER_BYTES])
+    assert header is not None
+    start, record = header.part(kind)
+    return start, record.size
 
 
 @pytest.fixture
@@ -111,82 +151,90 @@ def store(root: Path) -> PlanStore:
 # -- round trip ------------------------------------------------------------------------
 
 
-def test_round_trip_with_log(store: PlanStore, root: Path) -> None:
+def test_a_plan_is_one_file_header_request_response(store: PlanStore, root: Path) -> None:
     pid = plan_id(1)
-    log = bytes(range(256)) * 10
-    store.put(pid, b'{"ok": true}', log)
-    assert store.get_response(pid) == b'{"ok": true}'
-    assert store.get_log(pid) == log
-    assert store.has_log(pid)
-    assert store.log_size(pid) == len(log)
-    assert {p.name for p in all_files(root / pid[:2])} == {
-        f"{pid}.json",
-        f"{pid}.mcap",
-        f"{pid}.manifest.json",
-    }
-    manifest = json.loads(paths(root, pid)["manifest"].read_bytes())
-    assert manifest["response"] == {
-        "sha256": hashlib.sha256(b'{"ok": true}').hexdigest(),
-        "size": 12,
-    }
-    assert manifest["log"] == {"sha256": hashlib.sha256(log).hexdigest(), "size": len(log)}
+    request, response = b'{"goal": [1, 1, 1]}', b'{"ok": true}'
+    store.put(pid, request, response)
+    assert {p.name for p in all_files(root / pid[:2])} == {f"{pid}.plan"}
+    content = paths(root, pid)["plan"].read_bytes()
+    header = PlanHeader(Record.of(request), Record.of(response))
+    assert content == header.encode(pid) + request + response
+    assert content[:HEADER_BYTES].startswith(b"holoplan-plan 1 id=" + pid.encode())
+    assert hashlib.sha256(request).hexdigest().encode() in content[:HEADER_BYTES]
+    assert store.get_request(pid) == request
+    assert store.get_response(pid) == response
+    reader = store.open_response(pid)
+    assert reader is not None
+    with reader:
+        assert reader.size == len(response) and reader.read() == response
+    # the first read created the plan's recency file; the plan file is unchanged
+    assert {p.name for p in all_files(root / pid[:2])} == {f"{pid}.plan", f"{pid}.used"}
+    assert paths(root, pid)["plan"].read_bytes() == content
 
 
-def test_plan_without_log(store: PlanStore, root: Path) -> None:
+def test_round_trip_with_log(store: PlanStore, root: Path) -> None:
     pid = plan_id(2)
-    store.put(pid, b"{}", None)
-    assert store.get_response(pid) == b"{}"
-    assert store.get_log(pid) is None
-    assert not store.has_log(pid)
-    assert store.log_size(pid) is None
-    assert not paths(root, pid)["mcap"].exists()
-    assert json.loads(paths(root, pid)["manifest"].read_bytes())["log"] is None
+    log = bytes(range(256)) * 10
+    store.put(pid, request_of(pid), b'{"ok": true}')
+    assert store.get_artefact(pid, LOG) is None and store.open_artefact(pid, LOG) is None
+    assert store.put_artefact(pid, LOG, log)
+    assert store.get_artefact(pid, LOG) == log
+    reader = store.open_artefact(pid, LOG)
+    assert reader is not None
+    with reader:
+        assert reader.size == len(log) and reader.read(10, 5) == log[10:15]
+    assert paths(root, pid)["log.mcap"].read_bytes() == log
+    manifest = json.loads(paths(root, pid)["manifest"].read_bytes())
+    assert manifest["artefacts"] == {
+        LOG: {"sha256": hashlib.sha256(log).hexdigest(), "size": len(log)}
+    }
+    assert store.get_response(pid) == b'{"ok": true}'
+    assert store.get_request(pid) == request_of(pid)
 
 
-def test_empty_log_is_a_log(store: PlanStore) -> None:
+def test_empty_parts_and_empty_artefacts(store: PlanStore) -> None:
     pid = plan_id(3)
-    store.put(pid, b"{}", b"")
-    assert store.get_log(pid) == b""
-    assert store.has_log(pid)
-    assert store.log_size(pid) == 0
-
-
-def test_re_put_without_log_drops_the_old_log(store: PlanStore, root: Path) -> None:
-    pid = plan_id(4)
-    store.put(pid, b"{}", b"log")
-    store.put(pid, b"{}", None)
-    assert store.get_log(pid) is None
-    assert not paths(root, pid)["mcap"].exists()
+    store.put(pid, b"", b"")
+    assert store.get_request(pid) == b"" and store.get_response(pid) == b""
+    assert store.put_artefact(pid, LOG, b"")
+    assert store.get_artefact(pid, LOG) == b""
 
 
 @settings(max_examples=40, deadline=None)
-@given(response=st.binary(max_size=4096), log=st.none() | st.binary(max_size=4096))
-def test_round_trip_any_bytes(response: bytes, log: bytes | None) -> None:
+@given(
+    request=st.binary(max_size=2048),
+    response=st.binary(max_size=4096),
+    log=st.none() | st.binary(max_size=4096),
+)
+def test_round_trip_any_bytes(request: bytes, response: bytes, log: bytes | None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         s = PlanStore(Path(tmp), max_bytes=BIG)
-        pid = plan_id(response.hex())
-        s.put(pid, response, log)
+        pid = plan_id(request.hex() + response.hex())
+        s.put(pid, request, response)
+        if log is not None:
+            assert s.put_artefact(pid, LOG, log)
+        assert s.get_request(pid) == request
         assert s.get_response(pid) == response
-        assert s.get_log(pid) == log
-        assert s.log_size(pid) == (None if log is None else len(log))
+        assert s.get_artefact(pid, LOG) == log
 
 
 def test_unknown_id_is_none_and_reading_creates_nothing(store: PlanStore, root: Path) -> None:
     pid = plan_id("unknown")
+    assert store.get_request(pid) is None
     assert store.get_response(pid) is None
-    assert store.get_log(pid) is None
-    assert not store.has_log(pid)
-    assert store.log_size(pid) is None
+    assert store.open_response(pid) is None
+    assert store.get_artefact(pid, LOG) is None
+    assert store.open_artefact(pid, LOG) is None
+    assert store.put_artefact(pid, LOG, b"log") is False
     assert not store.delete(pid)
     assert store.stats() == {"plans": 0, "bytes": 0}
     assert not root.exists()
-    store.put(plan_id("other"), b"{}", None)
+    store.put(plan_id("other"), b"{}", b"{}")
     assert store.get_response(pid) is None
 
 
-def test_put_syncs_the_files_then_renames_manifest_last_then_fsyncs_the_directory_once(
-    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def syscalls(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, ...]]:
+    """Every fdatasync, fsync (by the path of the fd) and replace from now on, in order."""
     if not Path("/proc/self/fd").is_dir():
         pytest.skip("needs /proc/self/fd to name fsynced descriptors")
     events: list[tuple[str, ...]] = []
@@ -207,25 +255,68 @@ def test_put_syncs_the_files_then_renames_manifest_last_then_fsyncs_the_director
         events.append(("replace", os.path.realpath(src), os.path.realpath(dst)))
         real_replace(src, dst)
 
-    pid = plan_id(5)
-    (root / pid[:2]).mkdir(parents=True)
     monkeypatch.setattr(os, "fdatasync", fdatasync)
     monkeypatch.setattr(os, "fsync", fsync)
     monkeypatch.setattr(os, "replace", replace)
-    store.put(pid, b"{}", b"log")
+    return events
+
+
+def test_a_put_is_one_data_sync_one_rename_then_one_directory_fsync(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id(5)
+    (root / pid[:2]).mkdir(parents=True)
+    events = syscalls(monkeypatch)
+    store.put(pid, request_of(pid), response_of(pid, 30_000))
     monkeypatch.undo()
 
-    final = {k: os.path.realpath(p) for k, p in paths(root, pid).items()}
+    final = os.path.realpath(paths(root, pid)["plan"])
     shard = os.path.realpath(root / pid[:2])
+    assert len(events) == 3, events
+    (sync, temp), replace, fsync = events[0], events[1], events[2]
+    assert sync == "fdatasync" and Path(temp).name.startswith(f".{pid}.plan.")
+    assert replace == ("replace", temp, final)  # the synced temp, renamed into place
+    assert fsync == ("fsync", shard)  # then the name made durable, once
+    assert store.get_response(pid) == response_of(pid, 30_000)
+
+
+def test_every_put_costs_two_syncs_also_re_puts_and_puts_of_a_plan_with_artefacts(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ids = [plan_id(f"sync-{n}") for n in range(10)]
+    for pid in ids[:3]:
+        put_plan(store, pid)  # with their logs
+    for pid in ids:
+        (root / pid[:2]).mkdir(exist_ok=True)  # a new shard costs one more fsync, once
+    events = syscalls(monkeypatch)
+    for pid in ids:
+        store.put(pid, request_of(pid), response_of(pid))
+    monkeypatch.undo()
+    assert sum(e[0] == "fdatasync" for e in events) == len(ids)
+    assert sum(e[0] == "fsync" for e in events) == len(ids)
+    assert sum(e[0] == "replace" for e in events) == len(ids)
+    for pid in ids[:3]:
+        assert store.get_artefact(pid, LOG) == log_of(pid)  # kept by the re-put
+
+
+def test_put_artefact_syncs_the_artefact_and_the_manifest_renames_manifest_last(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("artefact-syncs")
+    store.put(pid, b"{}", b"{}")
+    events = syscalls(monkeypatch)
+    assert store.put_artefact(pid, LOG, b"log")
+    monkeypatch.undo()
+    final = {k: os.path.realpath(p) for k, p in paths(root, pid).items()}
     replaces = [e for e in events if e[0] == "replace"]
-    assert [e[2] for e in replaces] == [final["json"], final["mcap"], final["manifest"]]
-    assert all(Path(e[1]).name.startswith(".") for e in replaces)
-    # Every temp's data is on disk before the first rename; then one directory fsync.
-    first = events.index(replaces[0])
-    assert sorted(events[:first]) == sorted(("fdatasync", e[1]) for e in replaces)
-    assert events[first : first + 3] == replaces
-    assert events[first + 3 :] == [("fsync", shard)]
-    assert store.get_log(pid) == b"log"
+    assert [e[2] for e in replaces] == [final[LOG], final["manifest"]]
+    syncs = [e for e in events if e[0] == "fdatasync"]
+    assert sorted(s[1] for s in syncs) == sorted(r[1] for r in replaces)
+    # each temp is on disk before its rename; one directory fsync at the end
+    assert events.index(("fdatasync", replaces[0][1])) < events.index(replaces[0])
+    assert events.index(("fdatasync", replaces[1][1])) < events.index(replaces[1])
+    assert events[-1] == ("fsync", os.path.realpath(root / pid[:2]))
+    assert sum(e[0] == "fsync" for e in events) == 1
 
 
 # -- ids -------------------------------------------------------------------------------
@@ -257,14 +348,25 @@ MALFORMED_IDS = [
 @pytest.mark.parametrize(
     "call",
     [
-        lambda s, i: s.put(i, b"{}", b"log"),
+        lambda s, i: s.put(i, b"{}", b"{}"),
+        lambda s, i: s.get_request(i),
         lambda s, i: s.get_response(i),
-        lambda s, i: s.get_log(i),
-        lambda s, i: s.has_log(i),
-        lambda s, i: s.log_size(i),
+        lambda s, i: s.open_response(i),
         lambda s, i: s.delete(i),
+        lambda s, i: s.put_artefact(i, LOG, b"log"),
+        lambda s, i: s.get_artefact(i, LOG),
+        lambda s, i: s.open_artefact(i, LOG),
     ],
-    ids=["put", "get_response", "get_log", "has_log", "log_size", "delete"],
+    ids=[
+        "put",
+        "get_request",
+        "get_response",
+        "open_response",
+        "delete",
+        "put_artefact",
+        "get_artefact",
+        "open_artefact",
+    ],
 )
 def test_malformed_id_is_refused_before_touching_disk(
     tmp_path: Path, bad_id: str, call: Callable[[PlanStore, str], object]
@@ -278,11 +380,13 @@ def test_malformed_id_is_refused_before_touching_disk(
 
 @pytest.mark.parametrize("bad_id", MALFORMED_IDS)
 def test_malformed_id_leaves_existing_store_untouched(store: PlanStore, bad_id: str) -> None:
-    store.put(plan_id(6), b"{}", None)
+    store.put(plan_id(6), b"{}", b"{}")
     outside = store.root.parent
     before = all_files(outside)
     with pytest.raises(InvalidPlanIdError):
-        store.put(bad_id, b"{}", b"log")
+        store.put(bad_id, b"{}", b"{}")
+    with pytest.raises(InvalidPlanIdError):
+        store.put_artefact(bad_id, LOG, b"log")
     assert all_files(outside) == before
 
 
@@ -307,14 +411,59 @@ def test_max_bytes_must_be_positive(tmp_path: Path) -> None:
 # -- commit marker and corruption ------------------------------------------------------
 
 
-@pytest.mark.parametrize("artefact", ["json", "mcap"])
-@pytest.mark.parametrize("damage", ["flip", "truncate", "extend", "delete"])
-def test_damaged_artefact_is_corrupt(
-    store: PlanStore, root: Path, artefact: str, damage: str
+@pytest.mark.parametrize("part", ["request", "response"])
+def test_a_flipped_byte_in_a_part_makes_that_part_corrupt_only(
+    store: PlanStore, root: Path, part: str
 ) -> None:
     pid = plan_id(9)
-    store.put(pid, response_of(pid), log_of(pid))
-    path = paths(root, pid)[artefact]
+    store.put(pid, request_of(pid), response_of(pid))
+    start, size = part_range(root, pid, part)
+    path = paths(root, pid)["plan"]
+    data = bytearray(path.read_bytes())
+    data[start + size // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    read = store.get_request if part == "request" else store.get_response
+    other = store.get_response if part == "request" else store.get_request
+    with pytest.raises(CorruptPlanError, match=pid) as exc:
+        read(pid)
+    assert exc.value.plan_id == pid
+    assert other(pid) is not None  # the intact part still verifies
+    if part == "response":
+        with pytest.raises(CorruptPlanError, match=pid):
+            store.open_response(pid)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "extend", "truncate_into_header"])
+def test_a_plan_file_of_the_wrong_size_is_corrupt(
+    store: PlanStore, root: Path, damage: str
+) -> None:
+    pid = plan_id(10)
+    put_plan(store, pid)
+    path = paths(root, pid)["plan"]
+    data = path.read_bytes()
+    if damage == "truncate":
+        path.write_bytes(data[:-1])
+    elif damage == "extend":
+        path.write_bytes(data + b"\0")
+    else:
+        path.write_bytes(data[: HEADER_BYTES - 1])
+    if damage == "truncate_into_header":  # no header left: not a plan
+        assert store.get_request(pid) is None and store.get_response(pid) is None
+        assert store.get_artefact(pid, LOG) is None
+        return
+    for read in (store.get_request, store.get_response, store.open_response):
+        with pytest.raises(CorruptPlanError, match=pid):
+            read(pid)
+    assert store.get_artefact(pid, LOG) == log_of(pid)  # its artefacts are unaffected
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "extend", "delete"])
+def test_a_damaged_log_is_corrupt_and_the_plan_is_not(
+    store: PlanStore, root: Path, damage: str
+) -> None:
+    pid = plan_id(11)
+    put_plan(store, pid)
+    path = paths(root, pid)[LOG]
     data = bytearray(path.read_bytes())
     if damage == "flip":
         data[len(data) // 2] ^= 0x01
@@ -325,90 +474,165 @@ def test_damaged_artefact_is_corrupt(
         path.write_bytes(bytes(data) + b"\0")
     else:
         path.unlink()
-    read = store.get_response if artefact == "json" else store.get_log
-    other = store.get_log if artefact == "json" else store.get_response
-    with pytest.raises(CorruptPlanError, match=pid) as exc:
-        read(pid)
-    assert exc.value.plan_id == pid
-    assert other(pid) is not None  # the intact artefact still verifies
+    for read in (store.get_artefact, store.open_artefact):
+        with pytest.raises(CorruptPlanError, match=pid):
+            read(pid, LOG)
+    assert store.get_response(pid) == response_of(pid)
+    assert store.get_request(pid) == request_of(pid)
+    assert store.put_artefact(pid, LOG, log_of(pid))  # rendered again: repaired
+    assert store.get_artefact(pid, LOG) == log_of(pid)
 
 
-def test_missing_manifest_means_uncommitted(store: PlanStore, root: Path) -> None:
-    pid = plan_id(10)
-    store.put(pid, b"{}", b"log")
-    paths(root, pid)["manifest"].unlink()
+def test_missing_plan_file_means_not_stored(store: PlanStore, root: Path) -> None:
+    pid = plan_id(12)
+    put_plan(store, pid)
+    paths(root, pid)["plan"].unlink()  # as a killed eviction leaves its other files
+    assert store.get_request(pid) is None
     assert store.get_response(pid) is None
-    assert store.get_log(pid) is None
-    assert not store.has_log(pid)
+    assert store.get_artefact(pid, LOG) is None
+    assert store.open_artefact(pid, LOG) is None
+    assert store.put_artefact(pid, "figure.png", b"png") is False
     assert store.stats()["plans"] == 0
 
 
 @pytest.mark.parametrize(
-    "manifest",
+    "header",
     [
         b"",
-        b"{not json",
-        b"\xff\xfe",
-        b"[]",
-        b'{"format": 1}',
-        b'{"format": 99, "plan_id": "%s", "response": {"sha256": "%s", "size": 2}, "log": null}',
-        b'{"format": 1, "plan_id": "%s", "response": {"sha256": "%s", "size": -1}, "log": null}',
-        b'{"format": 1, "plan_id": "%s", "response": {"sha256": "%s", "size": 2}, "log": 7}',
-        b'{"format": 1, "plan_id": "%s", "response": {"sha256": "%s", "size": true}, "log": null}',
+        b"garbage",
+        b"\xff" * HEADER_BYTES,
+        b"format 2",
+        b"other id",
+        b"size not digits",
+        b"short",
     ],
 )
-def test_invalid_manifest_means_uncommitted(store: PlanStore, root: Path, manifest: bytes) -> None:
-    pid = plan_id(11)
-    store.put(pid, b"{}", None)
-    if b"%s" in manifest:
-        manifest = manifest % (pid.encode(), hashlib.sha256(b"{}").hexdigest().encode())
-    paths(root, pid)["manifest"].write_bytes(manifest)
+def test_an_invalid_header_means_not_stored(store: PlanStore, root: Path, header: bytes) -> None:
+    pid = plan_id(13)
+    store.put(pid, b"{}", b"{}")
+    path = paths(root, pid)["plan"]
+    valid = path.read_bytes()[:HEADER_BYTES]
+    if header == b"format 2":
+        header = valid.replace(b"holoplan-plan 1 ", b"holoplan-plan 2 ")
+    elif header == b"other id":
+        header = PlanHeader(Record.of(b"{}"), Record.of(b"{}")).encode(plan_id(14))
+    elif header == b"size not digits":
+        header = valid[:-3] + b"x2\n"
+    elif header == b"short":
+        header = valid[:-2] + b"\n"
+    path.write_bytes(header + b"{}{}")
+    assert store.get_request(pid) is None
     assert store.get_response(pid) is None
+    assert store.put_artefact(pid, LOG, b"log") is False
 
 
-def test_manifest_of_another_id_is_not_a_commit(store: PlanStore, root: Path) -> None:
-    a, b = plan_id(12), plan_id(13)
-    store.put(a, b"{}", None)
-    paths(root, b)["json"].parent.mkdir(parents=True, exist_ok=True)
-    paths(root, b)["json"].write_bytes(b"{}")
-    paths(root, b)["manifest"].write_bytes(paths(root, a)["manifest"].read_bytes())
+def test_a_plan_file_of_another_id_is_not_a_commit(store: PlanStore, root: Path) -> None:
+    a, b = plan_id(15), plan_id(16)
+    store.put(a, b"{}", b"{}")
+    paths(root, b)["plan"].parent.mkdir(parents=True, exist_ok=True)
+    paths(root, b)["plan"].write_bytes(paths(root, a)["plan"].read_bytes())
     assert store.get_response(b) is None
+    assert store.get_request(b) is None
+
+
+@pytest.mark.parametrize("field", ["request sha256", "response sha256", "request size"])
+def test_a_changed_record_in_the_header_is_corrupt(
+    store: PlanStore, root: Path, field: str
+) -> None:
+    pid = plan_id(17)
+    store.put(pid, request_of(pid), response_of(pid))
+    path = paths(root, pid)["plan"]
+    content = path.read_bytes()
+    part = field.split()[0]
+    sha = hashlib.sha256(request_of(pid) if part == "request" else response_of(pid)).hexdigest()
+    if field.endswith("sha256"):
+        changed = ("0" if sha[0] != "0" else "1") + sha[1:]
+        path.write_bytes(content.replace(sha.encode(), changed.encode()))
+    else:
+        size = b"%020d" % len(request_of(pid))
+        path.write_bytes(content.replace(size, b"%020d" % (len(request_of(pid)) - 1)))
+    read = store.get_request if part == "request" else store.get_response
+    with pytest.raises(CorruptPlanError, match=pid):
+        read(pid)
+
+
+@pytest.mark.parametrize("manifest", [b"", b"{not json", b"[]", b'{"format": 2}', b"\xff"])
+def test_an_invalid_artefacts_manifest_means_no_artefacts_and_is_rewritten(
+    store: PlanStore, root: Path, manifest: bytes
+) -> None:
+    pid = plan_id(18)
+    put_plan(store, pid)
+    paths(root, pid)["manifest"].write_bytes(manifest)
+    assert store.get_artefact(pid, LOG) is None
+    assert store.get_response(pid) == response_of(pid)  # the plan is unaffected
+    assert store.put_artefact(pid, LOG, log_of(pid))
+    assert store.get_artefact(pid, LOG) == log_of(pid)
 
 
 def test_stray_temp_files_are_invisible_and_stale_ones_are_cleaned(
     store: PlanStore, root: Path
 ) -> None:
-    pid = plan_id(14)
+    pid = plan_id(19)
     shard = root / pid[:2]
     shard.mkdir(parents=True)
-    stale = shard / f".{pid}.json.abc123.tmp"
-    fresh = shard / f".{pid}.manifest.def456.tmp"
+    stale = shard / f".{pid}.plan.abc123.tmp"
+    stale_old_layout = shard / f".{pid}.json.ghi789.tmp"
+    fresh = shard / f".{pid}.artefacts.def456.tmp"
     stale.write_bytes(response_of(pid))
+    stale_old_layout.write_bytes(response_of(pid))
     fresh.write_bytes(b"{}")
     set_age(stale, STALE_TEMP_AGE_S + 60)
+    set_age(stale_old_layout, STALE_TEMP_AGE_S + 60)
     assert store.get_response(pid) is None
     assert store.stats() == {"plans": 0, "bytes": 0}
 
-    store.put(plan_id(15), b"{}", None)  # a store's first put rebuilds its total by a scan
-    assert not stale.exists()
+    store.put(plan_id(20), b"{}", b"{}")  # a store's first put rebuilds its total by a scan
+    assert not stale.exists() and not stale_old_layout.exists()
     assert fresh.exists(), "a temp file of a live writer must survive the scan"
     assert store.get_response(pid) is None
 
 
 def test_delete_removes_the_plan(store: PlanStore, root: Path) -> None:
-    pid, other = plan_id(16), plan_id(17)
-    store.put(pid, b"{}", b"log")
-    store.put(other, b"{}", b"log")
+    pid, other = plan_id(21), plan_id(22)
+    for p in (pid, other):
+        put_plan(store, p)
+        assert store.put_artefact(p, "figure.svg", b"<svg/>")
+        store.get_response(p)  # creates its recency file
     assert store.delete(pid)
     assert store.get_response(pid) is None
     assert not any(p.exists() for p in paths(root, pid).values())
     assert not store.delete(pid)
-    assert store.get_log(other) == b"log"
+    assert store.get_artefact(other, LOG) == log_of(other)
+    assert usage_total(root) == store.stats()["bytes"]
+
+
+def test_delete_unlinks_the_plan_file_and_manifest_durably_before_the_artefacts(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id(23)
+    put_plan(store, pid)
+    events: list[str] = []
+    real_unlink, real_fsync = Path.unlink, os.fsync
+
+    def unlink(self: Path, missing_ok: bool = False) -> None:
+        if self.exists():
+            events.append(self.name.removeprefix(pid + "."))
+        real_unlink(self, missing_ok=missing_ok)
+
+    def fsync(fd: int) -> None:
+        events.append("fsync")
+        real_fsync(fd)
+
+    monkeypatch.setattr(Path, "unlink", unlink)
+    monkeypatch.setattr(os, "fsync", fsync)
+    assert store.delete(pid)
+    monkeypatch.undo()
+    assert events == ["plan", "artefacts.json", "fsync", LOG, "used"]
 
 
 def test_delete_on_missing_root_creates_nothing(tmp_path: Path) -> None:
     s = PlanStore(tmp_path / "store", max_bytes=BIG)
-    assert not s.delete(plan_id(18))
+    assert not s.delete(plan_id(24))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -416,46 +640,61 @@ def test_delete_on_missing_root_creates_nothing(tmp_path: Path) -> None:
 
 
 def plan_bytes(tmp_path: Path, pid: str) -> int:
-    """What one plan made by response_of/log_of counts against the bound."""
+    """What one plan made by put_plan counts against the bound (plan file and log)."""
     probe = PlanStore(tmp_path / "probe", max_bytes=BIG)
-    probe.put(pid, response_of(pid), log_of(pid))
+    put_plan(probe, pid)
     return probe.stats()["bytes"]
 
 
 def test_stats_count_plans_and_bytes(store: PlanStore, root: Path) -> None:
     pids = [plan_id(n) for n in range(3)]
     for pid in pids:
-        store.put(pid, response_of(pid), log_of(pid))
-    expected = sum(p.stat().st_size for pid in pids for p in paths(root, pid).values())
+        put_plan(store, pid)
+    expected = sum(p.stat().st_size for p in all_files(root) if p.parent != root)
     assert store.stats() == {"plans": 3, "bytes": expected}
+    assert usage_total(root) == expected
 
 
-def test_reading_refreshes_recency(store: PlanStore, root: Path) -> None:
-    pid = plan_id(19)
-    store.put(pid, b"{}", b"log")
-    manifest = paths(root, pid)["manifest"]
-    for read in (store.get_response, store.get_log):
-        set_age(manifest, 1000)
-        read(pid)
-        assert time.time() - manifest.stat().st_mtime < 60
+@pytest.mark.parametrize(
+    "read",
+    [
+        lambda s, i: s.get_request(i),
+        lambda s, i: s.get_response(i),
+        lambda s, i: s.open_response(i).close(),
+        lambda s, i: s.get_artefact(i, LOG),
+        lambda s, i: s.open_artefact(i, LOG).close(),
+    ],
+    ids=["get_request", "get_response", "open_response", "get_artefact", "open_artefact"],
+)
+def test_reading_refreshes_recency_and_leaves_the_plan_file_alone(
+    store: PlanStore, root: Path, read: Callable[[PlanStore, str], object]
+) -> None:
+    pid = plan_id(25)
+    put_plan(store, pid)
+    age_plan(root, pid, 1000)
+    before = os.stat(paths(root, pid)["plan"])
+    read(store, pid)
+    assert time.time() - last_use(root, pid) < 60
+    after = os.stat(paths(root, pid)["plan"])
+    assert (after.st_mtime_ns, after.st_ctime_ns) == (before.st_mtime_ns, before.st_ctime_ns)
 
 
 @pytest.mark.parametrize("touched", [0, 1])
 def test_eviction_is_least_recently_used(tmp_path: Path, root: Path, touched: int) -> None:
     a, b, c = plan_id("a"), plan_id("b"), plan_id("c")
     s = PlanStore(root, max_bytes=2 * plan_bytes(tmp_path, a) + 10)
-    s.put(a, response_of(a), log_of(a))
-    s.put(b, response_of(b), log_of(b))
-    set_age(paths(root, a)["manifest"], 200)
-    set_age(paths(root, b)["manifest"], 100)
+    put_plan(s, a)
+    put_plan(s, b)
+    age_plan(root, a, 200)
+    age_plan(root, b, 100)
     read = [a, b][touched]
     assert s.get_response(read) is not None  # now the most recently used
-    s.put(c, response_of(c), log_of(c))
+    put_plan(s, c)
     evicted = [b, a][touched]
     assert s.get_response(evicted) is None
     assert not any(p.exists() for p in paths(root, evicted).values())
     assert s.get_response(read) == response_of(read)
-    assert s.get_log(c) == log_of(c)
+    assert s.get_artefact(c, LOG) == log_of(c)
     assert s.stats()["bytes"] <= s.max_bytes
 
 
@@ -464,7 +703,7 @@ def test_total_stays_under_the_bound(tmp_path: Path, root: Path) -> None:
     s = PlanStore(root, max_bytes=limit)
     for n in range(40):
         pid = plan_id(n)
-        s.put(pid, response_of(pid, size=n * 7 % 200), log_of(pid, size=n * 31 % 500))
+        put_plan(s, pid, size=n * 7 % 200, log=n * 31 % 500)
         stats = s.stats()
         assert stats["bytes"] <= limit
         assert s.get_response(pid) == response_of(pid, size=n * 7 % 200)  # never the new one
@@ -474,22 +713,69 @@ def test_total_stays_under_the_bound(tmp_path: Path, root: Path) -> None:
 def test_plan_larger_than_the_bound_is_kept_and_evicts_the_rest(root: Path) -> None:
     s = PlanStore(root, max_bytes=2000)
     small, huge = plan_id("small"), plan_id("huge")
-    s.put(small, b"{}", b"log")
+    s.put(small, b"{}", b"{}")
     s.put(huge, b"{}", b"\0" * 5000)
-    assert s.get_log(huge) == b"\0" * 5000
+    assert s.get_response(huge) == b"\0" * 5000
     assert s.get_response(small) is None
     assert s.stats()["plans"] == 1
 
 
 def test_orphaned_artefacts_are_removed_by_eviction(tmp_path: Path, root: Path) -> None:
-    pid, orphan = plan_id(20), plan_id(21)
+    pid, orphan = plan_id(26), plan_id(27)
     s = PlanStore(root, max_bytes=plan_bytes(tmp_path, pid) + 10)
-    s.put(orphan, response_of(orphan), log_of(orphan))
-    paths(root, orphan)["manifest"].unlink()  # as if its put was killed before committing
-    s.put(pid, response_of(pid), log_of(pid))
-    assert not paths(root, orphan)["json"].exists()
-    assert not paths(root, orphan)["mcap"].exists()
+    put_plan(s, orphan)
+    paths(root, orphan)["plan"].unlink()  # as if its eviction was killed after the fsync
+    put_plan(s, pid)
+    assert not any(p.exists() for p in paths(root, orphan).values())
     assert s.get_response(pid) == response_of(pid)
+
+
+def write_old_layout(root: Path, pid: str, *, figure: bool = True) -> int:
+    """The files of a plan stored by the layout before the plan file; their bytes."""
+    shard = root / pid[:2]
+    shard.mkdir(parents=True, exist_ok=True)
+    response, log = response_of(pid), log_of(pid)
+    manifest = {
+        "format": 1,
+        "plan_id": pid,
+        "response": Record.of(response).to_json(),
+        "log": Record.of(log).to_json(),
+    }
+    files = {"json": response, "mcap": log, "manifest.json": json.dumps(manifest).encode()}
+    if figure:
+        files["figure.png"] = b"\x89PNG old"
+    for suffix, data in files.items():
+        (shard / f"{pid}.{suffix}").write_bytes(data)
+    return sum(len(d) for d in files.values())
+
+
+def test_files_of_the_old_layout_are_removed_by_reconciliation(root: Path) -> None:
+    old, both, new = plan_id("old"), plan_id("both"), plan_id("new")
+    leaked = write_old_layout(root, old) + write_old_layout(root, both, figure=False)
+    upgraded = PlanStore(root, max_bytes=BIG)
+    assert upgraded.get_response(old) is None  # not a plan any more
+    assert upgraded.stats() == {"plans": 0, "bytes": leaked}
+    put_plan(upgraded, both)  # stored again by the new code, beside its old files
+    put_plan(upgraded, new)
+    assert upgraded.get_response(both) == response_of(both)
+    # the first put of the store reconciled: every file of the old layout is gone
+    for pid in (old, both):
+        for suffix in ("json", "mcap", "manifest.json"):
+            assert not (root / pid[:2] / f"{pid}.{suffix}").exists()
+    assert not (root / old[:2] / f"{old}.figure.png").exists()
+    assert upgraded.stats()["plans"] == 2
+    assert usage_total(root) == upgraded.stats()["bytes"]
+    assert all(p.name.split(".", 1)[1] != "json" for p in all_files(root) if p.parent != root)
+
+
+def test_old_layout_left_after_reconciliation_is_removed_with_its_plan(
+    store: PlanStore, root: Path
+) -> None:
+    pid = plan_id("late-old")
+    store.put(pid, b"{}", b"{}")  # reconciled here
+    write_old_layout(root, pid)  # e.g. an old process still writing
+    assert store.delete(pid)
+    assert [p for p in all_files(root) if p.parent != root] == []
 
 
 # -- running total ---------------------------------------------------------------------
@@ -499,10 +785,10 @@ def test_puts_after_the_first_do_not_scan_the_store(
     store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     scans = count_scans(monkeypatch)
-    store.put(plan_id(30), b"{}", b"log")
+    put_plan(store, plan_id(30))
     assert scans == [1]  # the first put of a store object rebuilds the total
     for n in range(31, 60):
-        store.put(plan_id(n), response_of(plan_id(n)), log_of(plan_id(n)) if n % 3 else None)
+        put_plan(store, plan_id(n), log=256 if n % 3 else None)
     store.delete(plan_id(31))
     assert scans == [1]
     assert usage_total(root) == store.stats()["bytes"]
@@ -517,7 +803,7 @@ def test_eviction_at_the_bound_scans_once_per_store_turnover(
     puts = 100
     for n in range(puts):
         pid = plan_id(n)
-        s.put(pid, response_of(pid), log_of(pid))
+        put_plan(s, pid)
         assert s.stats()["bytes"] == usage_total(root) <= s.max_bytes
     assert s.stats()["plans"] == plans_at_bound
     # stats() scans too: 2 per put are the test's own; the store's are one per put
@@ -529,7 +815,7 @@ def test_eviction_at_the_bound_scans_once_per_store_turnover(
 @given(
     ops=st.lists(
         st.tuples(
-            st.sampled_from(["put", "put_without_log", "delete", "read", "new_store"]),
+            st.sampled_from(["put", "put_log", "put_figure", "delete", "read", "new_store"]),
             st.integers(0, 7),
             st.integers(0, 600),
         ),
@@ -543,9 +829,11 @@ def test_running_total_agrees_with_a_full_scan(ops: list[tuple[str, int, int]]) 
         for op, n, size in ops:
             pid = plan_id(n)
             if op == "put":
-                s.put(pid, response_of(pid, size=size), log_of(pid, size=size))
-            elif op == "put_without_log":
-                s.put(pid, response_of(pid, size=size), None)
+                s.put(pid, request_of(pid, size=size // 4), response_of(pid, size=size))
+            elif op == "put_log":
+                s.put_artefact(pid, LOG, log_of(pid, size=size))
+            elif op == "put_figure":
+                s.put_artefact(pid, "figure.svg", log_of(pid, size=size // 2))
             elif op == "delete":
                 s.delete(pid)
             elif op == "read":
@@ -554,9 +842,10 @@ def test_running_total_agrees_with_a_full_scan(ops: list[tuple[str, int, int]]) 
                 s = PlanStore(root, max_bytes=2500)
             running = usage_total(root) if (root / USAGE_NAME).exists() else None
             stats = s.stats()
-            if op.startswith("put"):
-                assert running is not None
+            if op.startswith("put") and running is not None:
                 assert stats["bytes"] <= s.max_bytes or stats["plans"] == 1
+            if op == "put":
+                assert running is not None
             if running is not None:  # a delete before any put leaves no total
                 assert running == stats["bytes"]
 
@@ -565,11 +854,11 @@ def test_running_total_agrees_with_a_full_scan(ops: list[tuple[str, int, int]]) 
 def test_a_damaged_or_wrong_usage_file_is_rebuilt_by_a_scan(
     store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch, damage: str
 ) -> None:
-    store.put(plan_id(0), response_of(plan_id(0)), log_of(plan_id(0)))
+    put_plan(store, plan_id(0))
     usage = root / USAGE_NAME
     stale = usage.read_bytes()
     for n in range(1, 3):
-        store.put(plan_id(n), response_of(plan_id(n)), log_of(plan_id(n)))
+        put_plan(store, plan_id(n))
     content = usage.read_bytes()
     if damage == "missing":
         usage.unlink()
@@ -584,7 +873,7 @@ def test_a_damaged_or_wrong_usage_file_is_rebuilt_by_a_scan(
         usage.write_bytes(stale)
         store = PlanStore(root, max_bytes=BIG)
     scans = count_scans(monkeypatch)
-    store.put(plan_id(9), b"{}", None)
+    store.put(plan_id(9), b"{}", b"{}")
     assert scans == [1]
     assert usage_total(root) == store.stats()["bytes"]
 
@@ -595,7 +884,7 @@ def test_the_total_is_rebuilt_every_reconcile_puts(
     monkeypatch.setattr("service.store.files.RECONCILE_PUTS", 4)
     scans = count_scans(monkeypatch)
     for n in range(13):
-        store.put(plan_id(n), b"{}", None)
+        store.put(plan_id(n), b"{}", b"{}")
     assert scans == [4]  # puts 1, 5, 9 and 13: one in every 4
     assert RECONCILE_PUTS >= 1000  # the real period: rare next to the puts
 
@@ -605,11 +894,11 @@ def test_files_removed_behind_the_stores_back_are_found_by_the_next_store(
 ) -> None:
     s = PlanStore(root, max_bytes=BIG)
     for n in range(4):
-        s.put(plan_id(n), response_of(plan_id(n)), log_of(plan_id(n)))
+        put_plan(s, plan_id(n))
     for p in paths(root, plan_id(0)).values():
-        p.unlink()
+        p.unlink(missing_ok=True)
     restarted = PlanStore(root, max_bytes=BIG)  # a restarted worker
-    restarted.put(plan_id(5), b"{}", None)
+    restarted.put(plan_id(5), b"{}", b"{}")
     assert usage_total(root) == restarted.stats()["bytes"]
 
 
@@ -633,18 +922,23 @@ def all_ids() -> set[str]:
 
 
 def run_worker(args: tuple[str, int, int]) -> int:
-    """Put this worker's plans, reading everyone's as it goes; how many reads were verified."""
+    """Put this worker's plans and their logs, reading everyone's as it goes; how many
+    reads were verified."""
     root, max_bytes, worker = args
     s = PlanStore(Path(root), max_bytes=max_bytes)
     everyone = sorted(all_ids())
     verified = 0
     for n, pid in enumerate(worker_ids(worker)):
-        s.put(pid, response_of(pid, size=n * 13), log_of(pid, size=200 + n * 29))
+        s.put(pid, request_of(pid), response_of(pid, size=n * 13))
+        s.put_artefact(pid, LOG, log_of(pid, size=200 + n * 29))
         for other in everyone[n::PLANS_PER_WORKER]:
-            response, log = s.get_response(other), s.get_log(other)
+            request, response = s.get_request(other), s.get_response(other)
+            log = s.get_artefact(other, LOG)
             if response is not None:
                 assert json.loads(response)["plan_id"] == other
                 verified += 1
+            if request is not None:
+                assert request == request_of(other)
             if log is not None:
                 assert log == log_of(other, size=len(log))
     return verified
@@ -670,12 +964,15 @@ def test_concurrent_puts_from_several_processes(tmp_path: Path, root: Path, boun
         response = s.get_response(pid)
         if response is None:
             assert bounded, f"{pid} lost without eviction"
-            assert not paths(root, pid)["manifest"].exists()
+            assert not paths(root, pid)["plan"].exists()
             continue
         present += 1
         assert response == expected_response(pid)
-        log = s.get_log(pid)
-        assert log is not None and log == log_of(pid, size=len(log))
+        assert s.get_request(pid) == request_of(pid)
+        log = s.get_artefact(pid, LOG)
+        if not bounded:
+            assert log is not None
+        assert log is None or log == log_of(pid, size=len(log))
     stats = s.stats()
     assert stats["plans"] == present
     assert usage_total(root) == stats["bytes"], "the running total drifted"
@@ -690,20 +987,28 @@ def test_concurrent_puts_from_several_processes(tmp_path: Path, root: Path, boun
 # -- full disk -------------------------------------------------------------------------
 
 
+def failing_at(
+    monkeypatch: pytest.MonkeyPatch, function: str, failing_call: int, code: int
+) -> None:
+    """Make call number ``failing_call`` of ``os.<function>`` fail with ``code``."""
+    real = getattr(os, function)
+    calls = iter(range(1000))
+
+    def failing(*args: Any) -> Any:
+        if next(calls) == failing_call:
+            raise OSError(code, os.strerror(code))
+        return real(*args)
+
+    monkeypatch.setattr(os, function, failing)
+
+
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EDQUOT], ids=["ENOSPC", "EDQUOT"])
 @pytest.mark.parametrize(
     ("function", "failing_call"),
-    [
-        ("write", 0),
-        ("write", 1),
-        ("write", 2),
-        ("fdatasync", 0),
-        ("fdatasync", 1),
-        ("fdatasync", 2),
-    ],
-    ids=["write-json", "write-mcap", "write-manifest", "sync-json", "sync-mcap", "sync-manifest"],
+    [("write", 0), ("write", 1), ("write", 2), ("fdatasync", 0), ("replace", 0)],
+    ids=["write-header", "write-request", "write-response", "sync", "rename"],
 )
-def test_full_disk_raises_and_leaves_the_store_consistent(
+def test_full_disk_in_a_put_raises_and_leaves_the_store_consistent(
     store: PlanStore,
     root: Path,
     monkeypatch: pytest.MonkeyPatch,
@@ -713,31 +1018,70 @@ def test_full_disk_raises_and_leaves_the_store_consistent(
 ) -> None:
     earlier = [plan_id(n) for n in range(3)]
     for pid in earlier:
-        store.put(pid, response_of(pid), log_of(pid))
-    before = {p: p.read_bytes() for p in all_files(root) if p.name != ".lock"}
-    real = getattr(os, function)
-    calls = iter(range(1000))
-
-    def failing(*args: Any) -> Any:
-        if next(calls) == failing_call:
-            raise OSError(code, os.strerror(code))
-        return real(*args)
-
+        put_plan(store, pid)
+    # the running total is invalidated by a failed rename (rebuilt by the next put)
+    skip = {".lock"} | ({USAGE_NAME} if function == "replace" else set())
+    before = {p: p.read_bytes() for p in all_files(root) if p.name not in skip}
     new = plan_id("new")
     (root / new[:2]).mkdir(exist_ok=True)  # so the failing call is the one the id names
     with monkeypatch.context() as m:
-        m.setattr(os, function, failing)
+        failing_at(m, function, failing_call, code)
         with pytest.raises(StoreFullError, match=new) as exc:
-            store.put(new, response_of(new), log_of(new))
+            store.put(new, request_of(new), response_of(new))
     assert isinstance(exc.value.__cause__, OSError) and exc.value.__cause__.errno == code
     assert temp_files(root) == set()
-    assert {p: p.read_bytes() for p in all_files(root) if p.name != ".lock"} == before
+    assert {p: p.read_bytes() for p in all_files(root) if p.name not in skip} == before
     assert store.get_response(new) is None
+    assert store.health()[1] == "store_full"
     for pid in earlier:
         assert store.get_response(pid) == response_of(pid)
-        assert store.get_log(pid) == log_of(pid)
-    store.put(new, response_of(new), log_of(new))  # recovers once space is back
-    assert store.get_log(new) == log_of(new)
+        assert store.get_artefact(pid, LOG) == log_of(pid)
+    store.put(new, request_of(new), response_of(new))  # recovers once space is back
+    assert store.get_request(new) == request_of(new)
+    assert store.health() == (True, None, None)
+    assert usage_total(root) == store.stats()["bytes"]
+
+
+@pytest.mark.parametrize(
+    ("function", "failing_call"),
+    [
+        ("write", 0),
+        ("fdatasync", 0),
+        ("write", 1),
+        ("fdatasync", 1),
+        ("replace", 0),
+        ("replace", 1),
+    ],
+    ids=[
+        "write-artefact",
+        "sync-artefact",
+        "write-manifest",
+        "sync-manifest",
+        "rename-artefact",
+        "rename-manifest",
+    ],
+)
+def test_full_disk_in_a_put_artefact_raises_and_leaves_the_store_consistent(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch, function: str, failing_call: int
+) -> None:
+    pid = plan_id("full-artefact")
+    put_plan(store, pid)
+    skip = {".lock", USAGE_NAME} if function == "replace" else {".lock"}
+    before = {p: p.read_bytes() for p in all_files(root) if p.name not in skip}
+    with monkeypatch.context() as m:
+        failing_at(m, function, failing_call, errno.ENOSPC)
+        with pytest.raises(StoreFullError, match=pid):
+            store.put_artefact(pid, "figure.png", b"\x89PNG")
+    assert temp_files(root) == set()
+    after = {p: p.read_bytes() for p in all_files(root) if p.name not in skip}
+    if (function, failing_call) == ("replace", 1):  # renamed, but not in the manifest
+        assert after.pop(paths(root, pid)["figure.png"]) == b"\x89PNG"
+    assert after == before
+    assert store.get_artefact(pid, "figure.png") is None
+    assert store.get_artefact(pid, LOG) == log_of(pid)
+    assert store.put_artefact(pid, "figure.png", b"\x89PNG")
+    assert store.get_artefact(pid, "figure.png") == b"\x89PNG"
+    assert usage_total(root) == store.stats()["bytes"]
 
 
 def test_other_os_errors_propagate_and_clean_up(
@@ -749,25 +1093,133 @@ def test_other_os_errors_propagate_and_clean_up(
     with monkeypatch.context() as m:
         m.setattr(os, "write", failing)
         with pytest.raises(OSError, match="I/O error") as exc:
-            store.put(plan_id(22), b"{}", b"log")
+            store.put(plan_id(28), b"{}", b"{}")
     assert not isinstance(exc.value, StoreFullError)
     assert temp_files(root) == set()
 
 
-# -- verification remembered per file --------------------------------------------------
+def test_health_reports_a_full_disk_until_a_put_succeeds(
+    store: PlanStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    assert store.health() == (True, None, None)
+    with monkeypatch.context() as m:
+        failing_at(m, "fdatasync", 0, errno.ENOSPC)
+        with pytest.raises(StoreFullError):
+            store.put(plan_id("h"), b"{}", b"{}")
+    ok, code, _ = store.health()
+    assert (ok, code) == (False, "store_full")
+    store.put(plan_id("h"), b"{}", b"{}")
+    assert store.health() == (True, None, None)
+
+
+# -- reading only what is asked for; verification remembered per file ------------------
 
 
 def count_hashes(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """A one-item list counting full verifications (hash passes) of any artefact."""
+    """A one-item list counting full verifications (hash passes) of any part or artefact."""
     hashes = [0]
-    real = service.store.files.matches
+    real = service.store.verify.matches
 
-    def matches(fd: int, expected: Any, *, keep: bool) -> Any:
+    def matches(fd: int, expected: Any, *, keep: bool, offset: int = 0) -> Any:
         hashes[0] += 1
-        return real(fd, expected, keep=keep)
+        return real(fd, expected, keep=keep, offset=offset)
 
-    monkeypatch.setattr(service.store.files, "matches", matches)
+    monkeypatch.setattr(service.store.verify, "matches", matches)
     return hashes
+
+
+def plan_file_reads(monkeypatch: pytest.MonkeyPatch, root: Path) -> list[tuple[int, int]]:
+    """(offset, length) of every pread of a plan file from now on."""
+    reads: list[tuple[int, int]] = []
+    real = os.pread
+
+    def pread(fd: int, length: int, offset: int) -> bytes:
+        if os.readlink(f"/proc/self/fd/{fd}").endswith(".plan"):
+            reads.append((offset, length))
+        return real(fd, length, offset)
+
+    if not Path("/proc/self/fd").is_dir():
+        pytest.skip("needs /proc/self/fd to name read descriptors")
+    monkeypatch.setattr(os, "pread", pread)
+    return reads
+
+
+def test_get_request_reads_the_header_and_the_request_not_the_response(
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("request-only")
+    request, response = request_of(pid, 1000), response_of(pid, 4 * 2**20)
+    store.put(pid, request, response)
+    assert store.put_artefact(pid, "figure.svg", b"<svg/>")
+    reads = plan_file_reads(monkeypatch, root)
+    hashes = count_hashes(monkeypatch)
+    assert store.get_request(pid) == request
+    assert store.get_artefact(pid, "figure.svg") == b"<svg/>"
+    request_end = HEADER_BYTES + len(request)
+    assert reads and all(offset + length <= request_end for offset, length in reads), reads
+    assert sum(length for _, length in reads) <= 2 * HEADER_BYTES + len(request)
+    assert hashes[0] == 2  # the request and the figure; the response is never hashed
+
+
+def test_open_response_reads_ranges_and_verifies_each_file_once(
+    store: PlanStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("ranges")
+    response = log_of(pid, 3 * 2**20 + 7)
+    store.put(pid, request_of(pid), response)
+    settle()
+    hashes = count_hashes(monkeypatch)
+    for offset in [0, 1, 2**20 - 1, len(response) - 1, len(response), len(response) + 5] * 20:
+        reader = store.open_response(pid)
+        assert reader is not None
+        with reader:
+            assert reader.size == len(response)
+            assert reader.read(offset, 2) == response[offset : offset + 2]
+    assert hashes[0] == 1
+    assert store.get_response(pid) == response  # whole reads use the remembered result too
+    assert hashes[0] == 1
+    assert store.open_response(plan_id("absent")) is None
+
+
+def test_open_artefact_reads_ranges_and_verifies_each_file_once(
+    store: PlanStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = plan_id("log-ranges")
+    log = log_of(pid, 3 * 2**20 + 7)
+    put_plan(store, pid, log=len(log))
+    settle()
+    hashes = count_hashes(monkeypatch)
+    for offset in [0, 1, 2**20 - 1, len(log) - 1, len(log), len(log) + 5] * 20:
+        artefact = store.open_artefact(pid, LOG)
+        assert artefact is not None
+        with artefact:
+            assert artefact.size == len(log)
+            assert artefact.read(offset, 2) == log[offset : offset + 2]
+    assert hashes[0] == 1
+    assert store.get_artefact(pid, LOG) == log
+    assert hashes[0] == 1
+    store.put(plan_id("nolog"), b"{}", b"{}")
+    assert store.open_artefact(plan_id("nolog"), LOG) is None
+
+
+def test_a_response_streamed_while_others_read_the_plan_is_not_disturbed(
+    store: PlanStore, root: Path
+) -> None:
+    """Reads refresh the plan's recency without touching its plan file, so a reader in
+    the middle of a stream sees the file exactly as it verified it."""
+    pid = plan_id("stream")
+    response = log_of(pid, 2**20)
+    store.put(pid, request_of(pid), response)
+    reader = store.open_response(pid)
+    assert reader is not None
+    chunks = []
+    with reader:
+        for offset in range(0, len(response), 2**18):
+            chunks.append(reader.read(offset, 2**18))
+            other = PlanStore(root, max_bytes=BIG)  # another worker reads the plan
+            assert other.get_request(pid) == request_of(pid)
+            assert other.get_response(pid) == response
+    assert b"".join(chunks) == response
 
 
 def settle() -> None:
@@ -775,107 +1227,114 @@ def settle() -> None:
     time.sleep(RACY_WINDOW_S + 0.05)
 
 
-def flip_in_place(path: Path, *, keep_times: bool) -> os.stat_result:
-    """Flip one byte of ``path`` through its open file (same inode and size); with
-    ``keep_times`` set its atime and mtime back. The stat from before."""
+def flip_in_place(path: Path, at: int, *, keep_times: bool) -> os.stat_result:
+    """Flip the byte at ``at`` of ``path`` through its open file (same inode and size);
+    with ``keep_times`` set its atime and mtime back. The stat from before."""
     before = os.stat(path)
     with open(path, "r+b") as f:
-        f.seek(before.st_size // 2)
+        f.seek(at)
         byte = f.read(1)
-        f.seek(before.st_size // 2)
+        f.seek(at)
         f.write(bytes([byte[0] ^ 0xFF]))
     if keep_times:
         os.utime(path, ns=(before.st_atime_ns, before.st_mtime_ns))
     return before
 
 
-def test_open_log_reads_ranges_and_verifies_each_file_once(
-    store: PlanStore, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    pid = plan_id("ranges")
-    log = log_of(pid, 3 * 2**20 + 7)
-    store.put(pid, response_of(pid), log)
-    settle()
-    hashes = count_hashes(monkeypatch)
-    for offset in [0, 1, 2**20 - 1, len(log) - 1, len(log), len(log) + 5] * 20:
-        artefact = store.open_log(pid)
-        assert artefact is not None
-        with artefact:
-            assert artefact.size == len(log)
-            assert artefact.read(offset, 2) == log[offset : offset + 2]
-    assert hashes[0] == 1
-    assert store.get_log(pid) == log  # whole reads use the remembered result too
-    assert hashes[0] == 1
-    assert store.open_log(plan_id("absent")) is None
-    store.put(plan_id("nolog"), b"{}", None)
-    assert store.open_log(plan_id("nolog")) is None
+def damage_point(root: Path, pid: str, what: str) -> tuple[Path, int]:
+    """The file and the offset of a byte in the middle of ``what`` (a part or the log)."""
+    if what == LOG:
+        path = paths(root, pid)[LOG]
+        return path, path.stat().st_size // 2
+    start, size = part_range(root, pid, what)
+    return paths(root, pid)["plan"], start + size // 2
+
+
+def reader_of(store: PlanStore, what: str) -> Callable[[str], object]:
+    """The whole read of ``what`` (a part or the log)."""
+    if what == LOG:
+        return lambda pid: store.get_artefact(pid, LOG)
+    return store.get_request if what == "request" else store.get_response
 
 
 def test_a_file_changed_just_before_its_verification_is_not_remembered(
-    store: PlanStore, monkeypatch: pytest.MonkeyPatch
+    store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     pid = plan_id("racy")
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     hashes = count_hashes(monkeypatch)
     for _ in range(3):
-        assert store.get_log(pid) == log_of(pid)
-    assert hashes[0] == 3  # written < RACY_WINDOW_S ago: its times may not change again
-    flip_in_place(paths(store.root, pid)["mcap"], keep_times=True)
-    with pytest.raises(CorruptPlanError, match=pid):
-        store.get_log(pid)
+        assert store.get_artefact(pid, LOG) == log_of(pid)
+        assert store.get_response(pid) == response_of(pid)
+    assert hashes[0] == 6  # written < RACY_WINDOW_S ago: its times may not change again
+    for what in (LOG, "response"):
+        flip_in_place(*damage_point(root, pid, what), keep_times=True)
+        with pytest.raises(CorruptPlanError, match=pid):
+            reader_of(store, what)(pid)
 
 
 @pytest.mark.parametrize("keep_times", [False, True])
-@pytest.mark.parametrize("artefact", ["json", "mcap"])
+@pytest.mark.parametrize("what", ["request", "response", LOG])
 def test_in_place_damage_after_a_remembered_verification_is_found(
-    store: PlanStore, root: Path, artefact: str, keep_times: bool
+    store: PlanStore, root: Path, what: str, keep_times: bool
 ) -> None:
     """Same inode and size, mtime set back with os.utime: the ctime still tells."""
-    pid = plan_id(f"in-place-{artefact}-{keep_times}")
-    store.put(pid, response_of(pid), log_of(pid))
+    pid = plan_id(f"in-place-{what}-{keep_times}")
+    put_plan(store, pid)
     settle()
-    read = store.get_response if artefact == "json" else store.get_log
+    read = reader_of(store, what)
     assert read(pid) is not None  # verified and remembered
-    path = paths(root, pid)[artefact]
-    before = flip_in_place(path, keep_times=keep_times)
+    path, at = damage_point(root, pid, what)
+    before = flip_in_place(path, at, keep_times=keep_times)
     after = os.stat(path)
     assert (after.st_ino, after.st_size) == (before.st_ino, before.st_size)
     if keep_times:
         assert after.st_mtime_ns == before.st_mtime_ns
     with pytest.raises(CorruptPlanError, match=pid):
         read(pid)
-    if artefact == "mcap":
+    if what != "request":
         with pytest.raises(CorruptPlanError, match=pid):
-            store.open_log(pid)
+            if what == LOG:
+                store.open_artefact(pid, LOG)
+            else:
+                store.open_response(pid)
 
 
-def test_damage_between_open_and_read_is_not_served(store: PlanStore, root: Path) -> None:
-    pid = plan_id("open-then-damage")
-    store.put(pid, response_of(pid), log_of(pid, 4096))
+@pytest.mark.parametrize("what", ["response", LOG])
+def test_damage_between_open_and_read_is_not_served(
+    store: PlanStore, root: Path, what: str
+) -> None:
+    pid = plan_id(f"open-then-damage-{what}")
+    put_plan(store, pid, size=4096, log=4096)
     settle()
-    store.get_log(pid)
-    artefact = store.open_log(pid)
-    assert artefact is not None
-    with artefact:
-        flip_in_place(paths(root, pid)["mcap"], keep_times=True)
+
+    def open_() -> Any:
+        return store.open_artefact(pid, LOG) if what == LOG else store.open_response(pid)
+
+    open_().close()  # verified and remembered
+    reader = open_()
+    assert reader is not None
+    with reader:
+        assert reader.read(0, 10)
+        flip_in_place(*damage_point(root, pid, what), keep_times=True)
         with pytest.raises(CorruptPlanError, match=pid):
-            artefact.read(0, 10)
+            reader.read(0, 10)
     with pytest.raises(CorruptPlanError, match=pid):
-        store.open_log(pid)
+        open_()
 
 
 def test_a_replaced_file_is_verified_again(
     store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     pid = plan_id("replaced")
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     settle()
     hashes = count_hashes(monkeypatch)
-    store.get_log(pid)
-    store.get_log(pid)
+    store.get_response(pid)
+    store.get_response(pid)
     assert hashes[0] == 1
-    store.put(pid, response_of(pid), log_of(pid))  # a new inode, same bytes
-    assert store.get_log(pid) == log_of(pid)
+    store.put(pid, request_of(pid), response_of(pid))  # a new inode, same bytes
+    assert store.get_response(pid) == response_of(pid)
     assert hashes[0] == 2
 
 
@@ -886,93 +1345,103 @@ def test_remembered_verifications_expire_and_are_bounded(
     store = PlanStore(root, max_bytes=BIG)
     ids = [plan_id(f"lru-{i}") for i in range(3)]
     for pid in ids:
-        store.put(pid, response_of(pid), log_of(pid))
+        put_plan(store, pid)
     settle()
     hashes = count_hashes(monkeypatch)
     for pid in ids:
-        store.get_log(pid)
+        store.get_artefact(pid, LOG)
     assert hashes[0] == 3
-    store.get_log(ids[2])
-    store.get_log(ids[1])
+    store.get_artefact(ids[2], LOG)
+    store.get_artefact(ids[1], LOG)
     assert hashes[0] == 3  # the two most recent are remembered
-    store.get_log(ids[0])
+    store.get_artefact(ids[0], LOG)
     assert hashes[0] == 4  # the least recent was dropped
     monkeypatch.setattr(service.store.verify, "VERIFIED_TTL_S", 0.0)
     time.sleep(0.01)
-    store.get_log(ids[0])
+    store.get_artefact(ids[0], LOG)
     assert hashes[0] == 5
 
 
-def test_artefact_reads_are_clipped_and_checked(store: PlanStore) -> None:
-    pid = plan_id("clip")
+@pytest.mark.parametrize("what", ["response", LOG])
+def test_reads_are_clipped_and_checked(store: PlanStore, what: str) -> None:
+    pid = plan_id(f"clip-{what}")
     store.put(pid, b"{}", b"0123456789")
-    artefact = store.open_log(pid)
-    assert artefact is not None
-    with artefact:
-        assert artefact.read() == b"0123456789"
-        assert artefact.read(8) == b"89"
-        assert artefact.read(3, 4) == b"3456"
-        assert artefact.read(9, 10**19) == b"9"
-        assert artefact.read(10**19, 1) == b""
+    assert store.put_artefact(pid, LOG, b"0123456789")
+    reader = store.open_artefact(pid, LOG) if what == LOG else store.open_response(pid)
+    assert reader is not None
+    with reader:
+        assert reader.read() == b"0123456789"
+        assert reader.read(8) == b"89"
+        assert reader.read(3, 4) == b"3456"
+        assert reader.read(9, 10**19) == b"9"
+        assert reader.read(10**19, 1) == b""
         with pytest.raises(ValueError):
-            artefact.read(-1, 1)
-    artefact.close()  # idempotent
+            reader.read(-1, 1)
+    reader.close()  # idempotent
+    with pytest.raises(ValueError, match="closed"):
+        reader.read(0, 1)
 
 
-# -- named artefacts (figures) ---------------------------------------------------------
+# -- named artefacts (log, figures) ----------------------------------------------------
 
 FIGURE = b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4
 """Stand-in bytes of a rendered figure."""
 
 
-def figure_path(root: Path, pid: str, name: str = "figure.png") -> Path:
-    """Where a plan's named artefact is stored."""
-    return root / pid[:2] / f"{pid}.{name}"
-
-
 def test_artefact_round_trip_and_manifest(store: PlanStore, root: Path) -> None:
     pid = plan_id("fig")
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     assert store.get_artefact(pid, "figure.png") is None
     assert store.put_artefact(pid, "figure.png", FIGURE) is True
     assert store.put_artefact(pid, "figure.svg", b"<svg/>") is True
     assert store.get_artefact(pid, "figure.png") == FIGURE
     assert store.get_artefact(pid, "figure.svg") == b"<svg/>"
     manifest = json.loads(paths(root, pid)["manifest"].read_bytes())
+    assert manifest["format"] == 2 and manifest["plan_id"] == pid
+    assert set(manifest["artefacts"]) == {LOG, "figure.png", "figure.svg"}
     assert manifest["artefacts"]["figure.png"] == {
         "sha256": hashlib.sha256(FIGURE).hexdigest(),
         "size": len(FIGURE),
     }
     assert store.get_response(pid) == response_of(pid)  # the rest is untouched
-    assert store.get_log(pid) == log_of(pid)
+    assert store.get_artefact(pid, LOG) == log_of(pid)
     assert not temp_files(root)
-    # replacing an artefact keeps the other one
+    # replacing an artefact keeps the other ones
     assert store.put_artefact(pid, "figure.png", FIGURE[::-1]) is True
     assert store.get_artefact(pid, "figure.png") == FIGURE[::-1]
     assert store.get_artefact(pid, "figure.svg") == b"<svg/>"
+    assert store.get_artefact(pid, LOG) == log_of(pid)
 
 
-def test_manifest_without_artefacts_is_unchanged(store: PlanStore, root: Path) -> None:
+def test_a_plan_without_artefacts_has_no_manifest(store: PlanStore, root: Path) -> None:
     pid = plan_id("plain")
-    store.put(pid, b"{}", None)
-    assert "artefacts" not in json.loads(paths(root, pid)["manifest"].read_bytes())
+    store.put(pid, b"{}", b"{}")
+    assert not paths(root, pid)["manifest"].exists()
 
 
 def test_artefact_of_unknown_plan_is_not_stored(store: PlanStore, root: Path) -> None:
     pid = plan_id("nobody")
     assert store.put_artefact(pid, "figure.png", FIGURE) is False
     assert store.get_artefact(pid, "figure.png") is None
-    assert not all_files(root) - {root / ".lock", root / USAGE_NAME}
+    assert not root.exists()
+    store.put(plan_id("somebody"), b"{}", b"{}")
+    assert store.put_artefact(pid, LOG, FIGURE) is False
+    assert not (root / pid[:2]).exists() or not any((root / pid[:2]).iterdir())
 
 
-@pytest.mark.parametrize("name", ["figure.jpg", "../x", "json", "manifest.json", ""])
+@pytest.mark.parametrize(
+    "name",
+    ["figure.jpg", "../x", "json", "manifest.json", "artefacts.json", "plan", "used", "log", ""],
+)
 def test_unknown_artefact_names_are_refused(store: PlanStore, name: str) -> None:
     pid = plan_id("names")
-    store.put(pid, b"{}", None)
+    store.put(pid, b"{}", b"{}")
     with pytest.raises(ValueError, match="artefact name"):
         store.put_artefact(pid, name, b"x")
     with pytest.raises(ValueError, match="artefact name"):
         store.get_artefact(pid, name)
+    with pytest.raises(ValueError, match="artefact name"):
+        store.open_artefact(pid, name)
 
 
 def test_artefact_of_malformed_id_is_refused(store: PlanStore) -> None:
@@ -985,9 +1454,9 @@ def test_artefact_of_malformed_id_is_refused(store: PlanStore) -> None:
 @pytest.mark.parametrize("damage", ["flip", "truncate", "delete"])
 def test_damaged_artefact_is_never_served(store: PlanStore, root: Path, damage: str) -> None:
     pid = plan_id("bad-fig")
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     store.put_artefact(pid, "figure.png", FIGURE)
-    path = figure_path(root, pid)
+    path = paths(root, pid)["figure.png"]
     if damage == "flip":
         data = bytearray(path.read_bytes())
         data[100] ^= 0x10
@@ -999,7 +1468,7 @@ def test_damaged_artefact_is_never_served(store: PlanStore, root: Path, damage: 
     with pytest.raises(CorruptPlanError, match=pid):
         PlanStore(root, max_bytes=BIG).get_artefact(pid, "figure.png")
     assert store.get_response(pid) == response_of(pid)
-    assert store.get_log(pid) == log_of(pid)
+    assert store.get_artefact(pid, LOG) == log_of(pid)
     # rendering it again repairs it
     assert store.put_artefact(pid, "figure.png", FIGURE)
     assert store.get_artefact(pid, "figure.png") == FIGURE
@@ -1007,26 +1476,26 @@ def test_damaged_artefact_is_never_served(store: PlanStore, root: Path, damage: 
 
 def test_artefacts_are_counted_and_deleted_with_the_plan(store: PlanStore, root: Path) -> None:
     pid = plan_id("count")
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     store.put_artefact(pid, "figure.png", FIGURE)
     store.put_artefact(pid, "figure.svg", b"<svg/>")
     on_disk = sum(p.stat().st_size for p in all_files(root) if p.parent != root)
     assert store.stats() == {"plans": 1, "bytes": on_disk}
     assert usage_total(root) == on_disk  # the running total, without a scan
     assert store.delete(pid) is True
-    assert not figure_path(root, pid).exists()
-    assert not figure_path(root, pid, "figure.svg").exists()
+    assert not any(p.exists() for p in paths(root, pid).values())
     assert store.stats() == {"plans": 0, "bytes": 0}
     assert usage_total(root) == 0
 
 
-def test_re_put_drops_the_artefacts(store: PlanStore, root: Path) -> None:
+def test_re_put_keeps_the_artefacts(store: PlanStore, root: Path) -> None:
+    """The same id carries the same bytes, so what was rendered from it still holds."""
     pid = plan_id("re-put")
-    store.put(pid, response_of(pid), log_of(pid))
+    put_plan(store, pid)
     store.put_artefact(pid, "figure.png", FIGURE)
-    store.put(pid, response_of(pid), log_of(pid))
-    assert store.get_artefact(pid, "figure.png") is None
-    assert not figure_path(root, pid).exists()
+    store.put(pid, request_of(pid), response_of(pid))
+    assert store.get_artefact(pid, "figure.png") == FIGURE
+    assert store.get_artefact(pid, LOG) == log_of(pid)
     assert usage_total(root) == store.stats()["bytes"]
 
 
@@ -1037,9 +1506,9 @@ def test_artefacts_count_against_the_bound_and_are_evicted_with_their_plan(
     one = plan_bytes(tmp_path, a)
     s = PlanStore(root, max_bytes=3 * one + len(FIGURE) // 2)
     for pid, age in ((a, 300), (b, 200)):
-        s.put(pid, response_of(pid), log_of(pid))
-        set_age(paths(root, pid)["manifest"], age)
-    s.put(c, response_of(c), log_of(c))
+        put_plan(s, pid)
+        age_plan(root, pid, age)
+    put_plan(s, c)
     assert s.stats()["plans"] == 3
     # The figure takes the store over the bound: the least recently used plan goes.
     assert s.put_artefact(c, "figure.png", FIGURE)
@@ -1047,29 +1516,28 @@ def test_artefacts_count_against_the_bound_and_are_evicted_with_their_plan(
     assert s.get_response(b) == response_of(b)
     assert s.get_artefact(c, "figure.png") == FIGURE
     assert s.stats()["bytes"] <= s.max_bytes
-    # Over the bound again: c, the only other plan, goes, and its figure with it.
+    # Over the bound again: c, the only other plan, goes, and its artefacts with it.
     assert s.put_artefact(b, "figure.svg", FIGURE)
     assert s.get_response(c) is None
-    assert not figure_path(root, c).exists()
+    assert not any(p.exists() for p in paths(root, c).values())
     assert s.get_artefact(b, "figure.svg") == FIGURE
     assert s.stats()["bytes"] <= s.max_bytes
     assert usage_total(root) == s.stats()["bytes"]
 
 
-def test_reading_an_artefact_refreshes_recency(store: PlanStore, root: Path) -> None:
+def test_put_artefact_refreshes_recency(store: PlanStore, root: Path) -> None:
     pid = plan_id("recent-fig")
-    store.put(pid, b"{}", None)
+    store.put(pid, b"{}", b"{}")
+    age_plan(root, pid, 1000)
     store.put_artefact(pid, "figure.svg", b"<svg/>")
-    set_age(paths(root, pid)["manifest"], 1000)
-    store.get_artefact(pid, "figure.svg")
-    assert time.time() - paths(root, pid)["manifest"].stat().st_mtime < 60
+    assert time.time() - last_use(root, pid) < 60
 
 
 def test_put_artefact_commits_manifest_last(
     store: PlanStore, root: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     pid = plan_id("order")
-    store.put(pid, b"{}", b"log")
+    put_plan(store, pid)
     replaced: list[str] = []
     real = os.replace
 
@@ -1077,38 +1545,19 @@ def test_put_artefact_commits_manifest_last(
         replaced.append(Path(dst).name)
         real(src, dst)
 
-    monkeypatch.setattr(service.store.files.os, "replace", replace)
+    monkeypatch.setattr(os, "replace", replace)
     store.put_artefact(pid, "figure.png", FIGURE)
-    assert replaced == [f"{pid}.figure.png", f"{pid}.manifest.json"]
+    assert replaced == [f"{pid}.figure.png", f"{pid}.artefacts.json"]
 
 
 def test_a_killed_put_artefact_leaves_an_unreferenced_file_that_is_harmless(
     store: PlanStore, root: Path
 ) -> None:
     pid = plan_id("killed")
-    store.put(pid, b"{}", b"log")
-    figure_path(root, pid).write_bytes(b"half a figure")  # renamed, manifest not yet
+    store.put(pid, b"{}", b"{}")
+    paths(root, pid)["figure.png"].write_bytes(b"half a figure")  # renamed, manifest not yet
     assert store.get_artefact(pid, "figure.png") is None  # not in the manifest
     fresh = PlanStore(root, max_bytes=BIG)
     assert fresh.put_artefact(pid, "figure.png", FIGURE)
     assert fresh.get_artefact(pid, "figure.png") == FIGURE
     assert usage_total(root) == fresh.stats()["bytes"]
-
-
-def test_health_reports_a_full_disk_until_a_put_succeeds(
-    store: PlanStore, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    assert store.health() == (True, None, None)
-    real = service.store.sync.sync_data
-
-    def full(fd: int) -> None:
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    monkeypatch.setattr(service.store.sync, "sync_data", full)
-    with pytest.raises(StoreFullError):
-        store.put(plan_id("h"), b"{}", None)
-    ok, code, _ = store.health()
-    assert (ok, code) == (False, "store_full")
-    monkeypatch.setattr(service.store.sync, "sync_data", real)
-    store.put(plan_id("h"), b"{}", None)
-    assert store.health() == (True, None, None)
