@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import datetime as dt
 import itertools
 import json
@@ -29,6 +30,7 @@ from typing import Any
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from benchmarks import (
+    capacity,
     cold_start,
     figure,
     flatness,
@@ -93,6 +95,8 @@ class Config:
     """Measure process start to healthy with an empty and a warm numba cache."""
     profile_select_calls: int = 2
     """Calls of the obstacle search under the profiler."""
+    capacity: capacity.Counts = capacity.FULL
+    """Sizes of the capacity runs (default-settings servers, wrk, the overload burst)."""
 
 
 FULL = Config(
@@ -152,6 +156,7 @@ QUICK = Config(
     arm_paired_rounds=1,
     arm_per_round=2,
     profile_select_calls=1,
+    capacity=capacity.QUICK,
 )
 PACKAGES = (
     "numpy",
@@ -292,6 +297,13 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
         per_round=cfg.arm_per_round,
         ipopt=inprocess.ipopt_solver(arm, shooting),
     )
+    _log("HTTP: capacity", t0)
+    measured_a = next(c for c in results["cases"] if c["case"] == case_a.name)
+    results["capacity"] = capacity.measure(
+        case_a,
+        ipopt_seconds=measured_a["summary"]["ipopt_solve"]["median"],
+        counts=cfg.capacity,
+    )
     _log("HTTP: file store against Redis store", t0)
     results["store"] = store_latency.measure(case_a, plans=cfg.store_plans)
     if cfg.cold_start:
@@ -344,6 +356,8 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
 
 
 def _jsonable(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _jsonable(dataclasses.asdict(value))
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -478,7 +492,7 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             "the argument checks."
         )
         out[target_id] = prof
-    if {"http_chained", "http_arm", "throughput"} & missed.keys():
+    if {"http_chained", "http_arm", "goodput"} & missed.keys():
         harness = profiling.RouteHarness()
         counter = itertools.count(1)
         try:
@@ -494,7 +508,6 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             "solve": ("solve.py:", "(solve)"),
             "validation": ("solution.py:", "(validate)"),
             "response model": ("(chained_response)",),
-            "MCAP log": ("(write_plan_log)",),
             "JSON body": ("encoding.py:", "(encode)"),
             "store put (syncs)": ("files.py:", "(put)"),
         }
@@ -515,15 +528,14 @@ def _profiles(results: dict[str, Any], cfg: Config) -> dict[str, Any]:
             f"of which {_share(prof, parts)}. Over HTTP the median was "
             f"{report.t(paired['http_post_distinct']['median'])} against "
             f"{report.t(paired['in_process_validated']['median'])} for the in-process "
-            "validated plan: the difference is the response model, the MCAP log and the "
-            "store's fdatasyncs (above), plus the ASGI stack, the pool's hand-off and the "
+            "validated plan: the difference is the response model, the JSON body and the "
+            "store's data sync (above; the MCAP log is written on its first GET, not here), "
+            "plus the ASGI stack, the pool's hand-off and the "
             "loopback. Server CPU per request under load (lowest over "
             f"concurrency): {cpu_text}; a plan costs that many /healthz requests of work, "
-            "which bounds the throughput share whatever the worker count. What would close "
-            "it: writing the MCAP log on its first GET instead of in every POST (as the "
-            "figures are; the log is a pure function of the request, so it needs the request "
-            "stored beside the response), and a plan record of one file (one data sync "
-            "instead of three); beyond that the h11/ASGI stack's own per-request cost, which "
+            "and the goodput per core is at most one over it. Beyond the planner's own "
+            "work (plan, sampling, validation) that is the response model, the JSON body, "
+            "the store's data sync, and the HTTP/ASGI stack's per-request cost, which "
             "/healthz pays too."
         )
         out["route"] = prof

@@ -100,7 +100,7 @@ class RouteHarness:
         pid = self._plan_id(request)
         self._check(request, self.settings)
         outcome = self._plan(request, self.settings, pid)
-        self.store.put(pid, outcome.body, outcome.log)
+        self.store.put(pid, outcome.request_json, outcome.body)
         return bytes(outcome.body)
 
     def close(self) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from benchmarks import capacity
 from benchmarks.multiple_shooting import GUESS_AMPLITUDE, INTERVALS
 
 
@@ -104,6 +105,7 @@ def render(r: dict[str, Any]) -> str:
     _feedback(r, w)
     _search(r, w)
     _http(r, w)
+    capacity.section(r, w)
     _store(r, w)
     _cold_start(r, w)
     _figures(r, w)
@@ -118,10 +120,12 @@ def _targets(r: dict[str, Any], w: Any) -> None:
     w("## Targets")
     w("")
     w(
-        'Issue "compiled kernels" (plan, validated plan, POST /plan, throughput, obstacle '
-        'search), issue "executable plans" (feedback, Monte Carlo) and the refinement '
-        "targets; every ratio to IPOPT is paired per round with one IPOPT solve of the same "
-        "case in this run. A missed target's profile is in "
+        'Issue "compiled kernels" (plan, validated plan, POST /plan, obstacle search), issue '
+        '"executable plans" (feedback, Monte Carlo), the refinement targets and issue "load" '
+        "(requests served at every concurrency, p99, goodput, /healthz against the service "
+        "before it, overload: see [Capacity](#capacity)); every ratio to IPOPT is paired per "
+        "round with one IPOPT solve of the same case in this run, the goodput's is case A's "
+        "in-process median. A missed target's profile is in "
         "[Profiles of the missed targets](#profiles-of-the-missed-targets)."
     )
     w("")
@@ -136,7 +140,8 @@ def _targets(r: dict[str, Any], w: Any) -> None:
             )
         for label, extra in g.get("also", {}).items():
             parts += f"; {label}: " + ", ".join(
-                f"{case_label(k)} {ratio(v)}" for k, v in extra.items()
+                f"{case_label(k)} {v if isinstance(v, str) else ratio(v)}".strip()
+                for k, v in extra.items()
             )
         verdict = "**met**" if g["met"] else "**missed**"
         w(f"| {g['target']} | {bound(g)} | {parts} | {verdict} |")
@@ -333,8 +338,9 @@ def _http(r: dict[str, Any], w: Any) -> None:
     w("")
     w(
         f"A real `python -m service` (uvicorn, **{h['workers']} workers**, "
-        f"`HOLOPLAN_PLANNING_WORKERS={h.get('planning_workers', 'default')}` so a request "
-        "beyond the CPUs waits instead of being refused 503 busy, log level "
+        f"`HOLOPLAN_PLANNING_WORKERS={h.get('planning_workers', 'default')}` as before the "
+        "planning queue, so that these runs stay comparable with earlier reports; the "
+        "default settings are measured in [Capacity](#capacity)), log level "
         f"{h['log_level']}, fresh store in a temporary directory) on 127.0.0.1 of this "
         f"{r['meta']['cpus']}-CPU machine; a closed-loop asyncio keep-alive driver in the "
         "benchmark process (it shares the CPUs with the server), connections opened 20 ms "
@@ -345,7 +351,8 @@ def _http(r: dict[str, Any], w: Any) -> None:
         "the identical case A request every time, served from the content-addressed plan "
         "store; *plan distinct*: case A with the goal's xi3 raised by 1e-9 per request, so "
         "each one is planned, validated, serialised, logged and stored. *requests/s* counts "
-        "200 responses only, and the share is of /healthz's at the same concurrency."
+        "200 responses only, and the share is of /healthz's at the same concurrency (no "
+        "longer a target: the load issue's goodput replaced it)."
     )
     w("")
     w(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -13,6 +14,7 @@ import urllib.request
 from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
 STARTUP_SECONDS = 60.0
@@ -43,6 +45,16 @@ def _children(pid: int) -> list[int]:
     return kids
 
 
+def default_workers() -> int:
+    """The service's default worker count: the CPUs available to a process (affinity and
+    cgroup quota, ``service.settings.available_cpus``; the CPU count if it lacks it)."""
+    try:
+        from service.settings import available_cpus
+    except ImportError:
+        return os.cpu_count() or 1
+    return available_cpus()
+
+
 def memory_kib(pid: int) -> dict[str, int]:
     """VmRSS (resident now) and VmHWM (peak resident) of a process, KiB, from /proc."""
     out = {}
@@ -57,23 +69,30 @@ class Server:
     """``python -m service`` with HOLOPLAN_PORT, HOLOPLAN_WORKERS and a fresh store.
 
     Use as a context manager; the store and the server's output live in a temporary
-    directory removed on exit. ``env`` adds to (or overrides) the server's environment
-    (e.g. ``HOLOPLAN_STORE_URL``, ``NUMBA_CACHE_DIR``); ``poll`` is the interval of the
-    /healthz probes while it starts, s (``startup_seconds`` is accurate to about that).
+    directory removed on exit. ``workers=None`` leaves HOLOPLAN_WORKERS unset, so the
+    service's default applies (:func:`default_workers` processes are waited for). No
+    HOLOPLAN_* variable of this process's environment is passed on: the server gets only
+    those set here and in ``env``, which adds to (or overrides) the server's environment
+    (e.g. ``HOLOPLAN_STORE_URL``, ``NUMBA_CACHE_DIR``, ``PYTHONPATH``); ``cwd`` is its
+    working directory (default: the repository); ``poll`` is the interval of the /healthz
+    probes while it starts, s (``startup_seconds`` is accurate to about that).
     """
 
     def __init__(
         self,
         *,
-        workers: int,
+        workers: int | None,
         log_level: str = "info",
         env: Mapping[str, str] | None = None,
         poll: float = 0.1,
+        cwd: Path | None = None,
     ) -> None:
-        self.workers = workers
+        self.default_workers = workers is None
+        self.workers = workers if workers is not None else default_workers()
         self.log_level = log_level
         self.extra_env = dict(env or {})
         self.poll = poll
+        self.cwd = cwd or REPO
         self.port = free_port()
         self._tmp = tempfile.TemporaryDirectory(prefix="holoplan-bench-")
         self.store = Path(self._tmp.name) / "plans"
@@ -82,22 +101,23 @@ class Server:
         self.startup_seconds = float("nan")
 
     def __enter__(self) -> Server:
-        env = dict(os.environ)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("HOLOPLAN_")}
         env.update(
             {
                 "HOLOPLAN_HOST": "127.0.0.1",
                 "HOLOPLAN_PORT": str(self.port),
-                "HOLOPLAN_WORKERS": str(self.workers),
                 "HOLOPLAN_STORE_PATH": str(self.store),
                 "HOLOPLAN_LOG_LEVEL": self.log_level,
             }
         )
+        if not self.default_workers:
+            env["HOLOPLAN_WORKERS"] = str(self.workers)
         env.update(self.extra_env)
         t0 = time.perf_counter()
         with self.output.open("wb") as log:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "service"],
-                cwd=REPO,
+                cwd=self.cwd,
                 env=env,
                 stdout=log,
                 stderr=subprocess.STDOUT,
@@ -167,3 +187,25 @@ def cpu_seconds(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     ticks = os.sysconf("SC_CLK_TCK")
     return (int(fields[11]) + int(fields[12])) / ticks
+
+
+class Usage:
+    """CPU seconds of the server's workers, and of this process's children that ended
+    (wrk, a probe), between construction and :meth:`done`; the load average at both."""
+
+    def __init__(self, server: Server) -> None:
+        self.pids = server.worker_pids()
+        self.before = {p: cpu_seconds(p) for p in self.pids}
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        self.children = kids.ru_utime + kids.ru_stime
+        self.load = os.getloadavg()
+
+    def done(self) -> dict[str, Any]:
+        """The CPU seconds so far and the load averages, for the results."""
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return {
+            "worker_cpu_seconds": {str(p): cpu_seconds(p) - self.before[p] for p in self.pids},
+            "client_children_cpu_seconds": kids.ru_utime + kids.ru_stime - self.children,
+            "load_average_before": self.load,
+            "load_average_after": os.getloadavg(),
+        }

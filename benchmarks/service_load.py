@@ -17,9 +17,10 @@ from benchmarks.server import Server, cpu_seconds
 from benchmarks.timing import summarize, time_once
 
 PLANNING_WORKERS = 32
-"""HOLOPLAN_PLANNING_WORKERS of the load-test server: at least the highest concurrency, so
-a request waits for a CPU instead of being refused 503 busy (the default, the CPU count,
-refuses most of them at concurrency 8 with 2 CPUs); the service's own load tests run so."""
+"""HOLOPLAN_PLANNING_WORKERS of the :func:`throughput` server: at least the highest
+concurrency, so that, as before the service queued plans, a request waits for a CPU
+instead of being refused 503 busy; kept so that these runs compare with earlier reports.
+The default settings (queue included) are measured by :mod:`benchmarks.capacity`."""
 GOAL_STEP = 1e-9
 """Added to the goal's xi3 per distinct request: a new plan id, the same work."""
 _SERIAL = itertools.count(1)
@@ -121,7 +122,7 @@ def throughput(
             run["workload"] = "arm_distinct"
             out["runs"].append(run)
         out["memory_at_end_kib"] = {str(k): v for k, v in server.memory().items()}
-        out["plans_stored"] = sum(1 for _ in server.store.rglob("*.manifest.json"))
+        out["plans_stored"] = sum(1 for _ in server.store.rglob("*.plan"))
     return out
 
 
@@ -204,7 +205,7 @@ def memory(
         order = run.pop("latencies_in_order")
         head = order[: max(1, len(order) // 10)]
         tail = order[-max(1, len(order) // 10) :]
-        stored = sum(1 for _ in server.store.rglob("*.manifest.json"))
+        stored = sum(1 for _ in server.store.rglob("*.plan"))
         probe = [
             load.fetch(server.port, "POST", "/plan", distinct.next_body())[1] for _ in range(20)
         ]

@@ -24,8 +24,8 @@ import gc
 import hashlib
 import importlib
 import importlib.util
+import inspect
 import io
-import json
 import os
 import subprocess
 import sys
@@ -55,6 +55,8 @@ STORE_SIZES = (0, 1000, 5000)
 RESPONSE_BYTES = 52_000
 LOG_BYTES = 38_000
 """Sizes of a case A plan at the default 100 Hz (docs/benchmarks.md, scaling table), B."""
+REQUEST_BYTES = 400
+"""A case A request, canonical, about, B."""
 FILLER_BYTES = 200
 """Size of each artefact of the plans that fill an unbounded store, B: a scan's cost
 depends on the number of files, not their size."""
@@ -191,7 +193,7 @@ def _log_inputs(case_name: str, rate: float, duration: float | None = None) -> d
         request: Any = TypeAdapter(PlanRequest).validate_python(body)
         with tempfile.TemporaryDirectory() as store:
             settings = Settings(store_path=Path(store))
-            planning.plan_request(request, settings, planning.plan_id(request))
+            planning.plan_request(request, settings, planning.plan_id(request)).log()
     finally:
         setattr(topics, "write_plan_log", write_plan_log)  # noqa: B010
     captured.pop("deadline", None)
@@ -323,33 +325,31 @@ def _payload(pid: str, size: int) -> bytes:
     return (seed * (size // len(seed) + 1))[:size]
 
 
-def _fill(root: Path, count: int, size: int) -> int:
-    """Write ``count`` committed plans straight into the documented layout; their bytes.
+def _put(store: Any, pid: str, response: bytes, log: bytes) -> None:
+    """Store a plan through ``store``'s own API: ``put(id, request, response)`` (the log
+    written later, as the service does on its first GET), or at revisions before it
+    ``put(id, response, log)``."""
+    parameters = inspect.signature(store.put).parameters
+    if "request_json" in parameters:
+        store.put(pid, _payload(pid[::-1], REQUEST_BYTES), response)
+    else:
+        store.put(pid, response, log)
 
-    No fsync per file: the filler only has to be there, and fast to make (the caller
+
+def _fill(store: Any, count: int, size: int) -> None:
+    """Put ``count`` plans of ``size``-byte responses through ``store`` (its own layout).
+
+    No data sync per file: the filler only has to be there, and fast to make (the caller
     flushes it all at once).
     """
-    total = 0
-    for i in range(count):
-        pid = hashlib.sha256(f"filler-{i}".encode()).hexdigest()
-        shard = root / pid[:2]
-        shard.mkdir(parents=True, exist_ok=True)
-        response, log = _payload(pid, size), _payload(pid[::-1], size)
-        manifest = json.dumps(
-            {
-                "format": 1,
-                "plan_id": pid,
-                "response": {"sha256": hashlib.sha256(response).hexdigest(), "size": size},
-                "log": {"sha256": hashlib.sha256(log).hexdigest(), "size": size},
-            },
-            sort_keys=True,
-            separators=(",", ":"),
-        ).encode()
-        (shard / f"{pid}.json").write_bytes(response)
-        (shard / f"{pid}.mcap").write_bytes(log)
-        (shard / f"{pid}.manifest.json").write_bytes(manifest)
-        total += 2 * size + len(manifest)
-    return total
+    real = os.fsync, os.fdatasync
+    os.fsync = os.fdatasync = lambda fd: None
+    try:
+        for i in range(count):
+            pid = hashlib.sha256(f"filler-{i}".encode()).hexdigest()
+            _put(store, pid, _payload(pid, size), _payload(pid[::-1], size))
+    finally:
+        os.fsync, os.fdatasync = real
 
 
 @contextlib.contextmanager
@@ -381,7 +381,10 @@ def bench_store(baseline: ModuleType | None, rounds: int, *, full: bool, where: 
     versions: dict[str, Any] = {"after": store_module.PlanStore}
     if baseline is not None:
         versions = {"before": baseline.PlanStore, **versions}
-    print("\n## PlanStore.put of a case A plan (52 kB response, 38 kB log)\n")
+    print(
+        "\n## PlanStore.put of a case A plan (52 kB response; with its 38 kB log at "
+        "revisions that stored the log in the put)\n"
+    )
     print("| plans in store | bound | version | first put | put median [q1, q3] | syncs per put |")
     print("|---|---|---|---|---|---|")
     setups = [(n, False) for n in STORE_SIZES] + [(1000, True)] + ([(5000, True)] * full)
@@ -391,10 +394,11 @@ def bench_store(baseline: ModuleType | None, rounds: int, *, full: bool, where: 
         with contextlib.ExitStack() as stack:
             for version, cls in versions.items():
                 root = Path(stack.enter_context(tempfile.TemporaryDirectory(dir=where))) / "s"
-                total = _fill(root, count, filler)
+                _fill(cls(root, max_bytes=10**12), count, filler)
                 # Flush the filler's dirty pages now, so that they are not written back
                 # during (and charged to) the timed puts' syncs.
                 os.sync()
+                total = cls(root, max_bytes=10**12).stats()["bytes"]
                 bound = total if bounded else 10**12
                 stores[version] = cls(root, max_bytes=max(bound, 1))
             first: dict[str, float] = {}
@@ -406,7 +410,7 @@ def bench_store(baseline: ModuleType | None, rounds: int, *, full: bool, where: 
                     response, log = _payload(pid, RESPONSE_BYTES), _payload(pid, LOG_BYTES)
                     with _counting_syncs() as counts:
                         t0 = time.perf_counter()
-                        store.put(pid, response, log)
+                        _put(store, pid, response, log)
                         elapsed = time.perf_counter() - t0
                     if k == 0:
                         first[version] = elapsed

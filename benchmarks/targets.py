@@ -3,8 +3,12 @@
 Issue "compiled kernels" (superseding the first targets: plan >= 1e4x faster than IPOPT,
 validated plan <= 1 IPOPT solve, POST /plan <= 1.5x the in-process validated plan,
 throughput peak >= 25 % of the /healthz peak), issue "executable plans" (feedback and
-Monte Carlo), and the refinement targets (kept). Ratios to IPOPT are paired per round
-with one IPOPT solve of the same case (in process, or in the HTTP rounds).
+Monte Carlo), the refinement targets (kept), and issue "load" (superseding the distinct
+POST throughput >= 25 % of /healthz's at concurrency 8: every request served at every
+concurrency, p99 under load, goodput, /healthz against the service before the issue, and
+overload; the arm's POST median bound tightened from 1 to 0.5 IPOPT solves). Ratios to
+IPOPT are paired per round with one IPOPT solve of the same case (in process, or in the
+HTTP rounds); the goodput's IPOPT solve is case A's in-process median of the same run.
 """
 
 from __future__ import annotations
@@ -23,12 +27,21 @@ VALIDATED_ARM_OVER_IPOPT = 0.5
 """A validated arm plan may take at most this many IPOPT solves."""
 HTTP_CHAINED_OVER_IPOPT = 0.3
 """POST /plan (distinct chained, concurrency 1) median, in IPOPT solves."""
-HTTP_ARM_OVER_IPOPT = 1.0
+HTTP_ARM_OVER_IPOPT = 0.5
 """POST /plan (distinct arm, concurrency 1) median, in IPOPT solves."""
-THROUGHPUT_SHARE = 0.25
-"""Distinct chained POST /plan throughput, share of GET /healthz at the same concurrency."""
-THROUGHPUT_CONCURRENCY = 8
-"""The concurrency at which the throughput share is judged."""
+SERVED_SHARE = 1.0
+"""Distinct chained POSTs answered 200 within the deadline, share, at every concurrency."""
+P99_OVER_MEDIAN = 20.0
+"""p99 latency at the highest concurrency (32), in medians at concurrency 1."""
+GOODPUT_PER_IPOPT = 10.0
+"""Validated distinct chained plans per second (wrk, 8 connections) x one IPOPT solve."""
+HEALTHZ_OVER_BASELINE = 3.0
+"""GET /healthz req/s (wrk, 8 connections), in the service's before the load issue."""
+ISSUE_HEALTHZ_RPS = 1200.0
+"""/healthz req/s of the service before the load issue, as the issue quotes it (the
+bound's reference when that service cannot be measured)."""
+OVERLOAD_HEALTHZ_P99_SECONDS = 0.1
+"""/healthz p99 while the overload burst is served, s."""
 FEEDBACK_OVER_IPOPT = 1.0
 """Feedback gains at 1 kHz for the 3 s Section 4 plan, in IPOPT solves."""
 ROBUSTNESS_SECONDS = 1.0
@@ -41,15 +54,6 @@ REFINE_OVER_IPOPT = 1.0
 """One refinement may take at most one IPOPT solve."""
 
 
-def _runs(http: dict[str, Any], workload: str) -> list[dict[str, Any]]:
-    return [r for r in http["runs"] if r["workload"] == workload]
-
-
-def _ok_rate(run: dict[str, Any]) -> float:
-    """200 responses per second of a load run (all responses for older results)."""
-    return float(run.get("ok_per_second", run["requests_per_second"]))
-
-
 def _judged(
     target_id: str,
     target: str,
@@ -58,12 +62,13 @@ def _judged(
     *,
     unit: str = "x",
     at_least: bool = False,
-    also: dict[str, dict[str, float]] | None = None,
+    also: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """A target whose every value must be >= bound (``at_least``) or <= bound.
 
     ``unit``: "x" (a ratio), "s" (seconds) or "share" (a fraction shown as %); ``also``:
-    further per-item ratios shown beside the values, not judged.
+    further per-item values shown beside the values, not judged (a number is shown as a
+    ratio, a string as it is).
     """
     if at_least:
         worst = min(values, key=lambda k: values[k])
@@ -161,24 +166,9 @@ def judge(results: dict[str, Any]) -> list[dict[str, Any]]:
                 HTTP_ARM_OVER_IPOPT,
             )
         )
-    http = results["http"]
-    health = {r["concurrency"]: _ok_rate(r) for r in _runs(http, "healthz")}
-    shares = {
-        f"c={r['concurrency']}": _ok_rate(r) / health[r["concurrency"]]
-        for r in _runs(http, "plan_distinct")
-        if r["concurrency"] == THROUGHPUT_CONCURRENCY
-    }
-    out.append(
-        _judged(
-            "throughput",
-            f"distinct chained POST /plan throughput >= {THROUGHPUT_SHARE:.0%} of GET /healthz "
-            f"at concurrency {THROUGHPUT_CONCURRENCY} (same server, validation on, 200s only)",
-            shares,
-            THROUGHPUT_SHARE,
-            unit="share",
-            at_least=True,
-        )
-    )
+    capacity = results.get("capacity")
+    if capacity:
+        out += capacity_targets(capacity)
     fb = results.get("feedback")
     if fb:
         out.append(
@@ -213,3 +203,136 @@ def judge(results: dict[str, Any]) -> list[dict[str, Any]]:
             )
         )
     return out
+
+
+def capacity_targets(c: dict[str, Any]) -> list[dict[str, Any]]:
+    """The load issue's targets on :func:`benchmarks.capacity.measure`'s results; a
+    measurement that could not run is a missed target (its value NaN)."""
+    nan = float("nan")
+    rows = {r["concurrency"]: r for r in c["concurrency"]}
+    out = [
+        _judged(
+            "capacity_served",
+            f"every distinct chained POST /plan answered 200 within {c['deadline_seconds']:g} s "
+            "at concurrency " + ", ".join(str(k) for k in rows) + " (default settings; share "
+            "of the requests sent)",
+            {f"c={k}": r["served_share"] for k, r in rows.items()},
+            SERVED_SHARE,
+            unit="share",
+            at_least=True,
+        )
+    ]
+    top = max(rows)
+    p99_ratio = rows[top]["p99"] / rows[1]["p50"] if 1 in rows else nan
+    out.append(
+        _judged(
+            "capacity_p99",
+            f"p99 at concurrency {top} <= {P99_OVER_MEDIAN:g} x the median at concurrency 1 "
+            "(distinct chained POST /plan, default settings)",
+            {f"c={top}": p99_ratio},
+            P99_OVER_MEDIAN,
+            also={
+                "p99, median": {
+                    f"c={top}": f"{rows[top]['p99'] * 1e3:.3g} ms",
+                    "c=1": f"{rows[1]['p50'] * 1e3:.3g} ms" if 1 in rows else "n/a",
+                }
+            },
+        )
+    )
+    g = c.get("goodput", {})
+    out.append(
+        _judged(
+            "goodput",
+            f"goodput >= {GOODPUT_PER_IPOPT:g} validated plans per IPOPT-solve time (distinct "
+            "chained POST /plan by wrk at 8 connections, 200s that passed validation; plans/s "
+            "x case A's IPOPT solve)",
+            {"A": g.get("plans_per_ipopt_solve", nan)},
+            GOODPUT_PER_IPOPT,
+            at_least=True,
+            also={
+                "plans/s": {"A": f"{g.get('plans_per_second', nan):.4g}"},
+                "IPOPT solve": {"A": f"{g.get('ipopt_seconds', nan) * 1e3:.3g} ms"},
+            },
+        )
+    )
+    h = c.get("healthz", {})
+    current = h.get("current", {}).get("requests_per_second", nan)
+    base = h.get("baseline", {})
+    issue = current / ISSUE_HEALTHZ_RPS
+    if "skipped" in base or "requests_per_second" not in base:
+        values = {"vs 1,200 req/s (issue; baseline n/a)": issue}
+        also: dict[str, dict[str, Any]] = {"req/s": {"current": f"{current:.4g}"}}
+    else:
+        values = {f"vs {base['revision'][:7]}": current / base["requests_per_second"]}
+        also = {
+            "req/s": {
+                "current": f"{current:.4g}",
+                base["revision"][:7]: f"{base['requests_per_second']:.4g}",
+            },
+            "vs 1,200 req/s (issue)": {"current": issue},
+        }
+    out.append(
+        _judged(
+            "healthz_capacity",
+            f"GET /healthz >= {HEALTHZ_OVER_BASELINE:g} x the service before the load issue "
+            "(wrk, 8 connections, both default settings, same run)",
+            values,
+            HEALTHZ_OVER_BASELINE,
+            at_least=True,
+            also=also,
+        )
+    )
+    out += _overload_targets(c["overload"])
+    return out
+
+
+def _overload_targets(o: dict[str, Any]) -> list[dict[str, Any]]:
+    n = o["requests"]
+    well = min(o["ok_in_deadline"], o["ok"]) + o["busy_retry_after_ok"]
+    probe = o["healthz_probe"]
+    retried, read = o["retried"], o["read_back"]
+    failed_probes = sum(probe["errors"].values())
+    return [
+        _judged(
+            "overload_answers",
+            f"overload ({n} heavy arm POSTs at once): each answered 200 within the deadline or "
+            "503 busy with a numeric Retry-After >= 1 (share of the requests)",
+            {f"{n} sent": well / n},
+            SERVED_SHARE,
+            unit="share",
+            at_least=True,
+            also={
+                "200 / busy / other": {
+                    f"{n} sent": f"{o['ok']} / {o['busy']} / {sum(o['other'].values())}"
+                }
+            },
+        ),
+        _judged(
+            "overload_healthz",
+            f"/healthz p99 <= {OVERLOAD_HEALTHZ_P99_SECONDS * 1e3:g} ms during the overload "
+            f"(probed every {probe['interval'] * 1e3:g} ms on its own connection)",
+            {"p99": probe["p99"]},
+            OVERLOAD_HEALTHZ_P99_SECONDS,
+            unit="s",
+            also={"max, failed probes": {"": f"{probe['max'] * 1e3:.3g} ms, {failed_probes}"}},
+        ),
+        _judged(
+            "overload_retry",
+            "a refused client that waits its Retry-After is served (up to "
+            f"{o['retry_sample']} refused requests retried as refused, up to "
+            f"{o['retry_rounds_max']} rounds; share served)",
+            {f"{retried} retried": o["retried_served"] / retried if retried else 1.0},
+            SERVED_SHARE,
+            unit="share",
+            at_least=True,
+        ),
+        _judged(
+            "overload_stored",
+            "nothing stored was lost: every plan answered 200 is returned by GET /plans/{id} "
+            "with the same bytes (share)",
+            {f"{read['checked']} plans": read["same"] / max(read["checked"], 1)},
+            SERVED_SHARE,
+            unit="share",
+            at_least=True,
+        ),
+    ]

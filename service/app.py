@@ -13,6 +13,7 @@ from fastapi import FastAPI
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.types import ASGIApp
 
 from service.http import ROUTERS
 from service.http.admission import AdmissionSlot, PlanningGate
@@ -20,7 +21,9 @@ from service.http.body_limit import SettingsBodyLimit
 from service.http.cors import PathCors
 from service.http.errors import register_error_handlers
 from service.http.headers import SecurityHeaders, page_csp
+from service.http.health import HealthFastPath
 from service.http.openapi import keep_null_arguments
+from service.http.renders import Renders
 from service.planning import holoplan_version, warm_up
 from service.settings import Settings, get_settings
 
@@ -91,6 +94,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(SettingsBodyLimit, settings=resolve)
     slot = AdmissionSlot(resolve)
     app.state.admission = slot
+    app.state.renders = Renders()
     app.add_middleware(PlanningGate, admission=slot.get)
 
     @contextlib.asynccontextmanager
@@ -103,8 +107,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app.router.lifespan_context = lifespan
     build_stack = app.build_middleware_stack
-    # Outside every other layer, ServerErrorMiddleware's 500s included.
-    app.build_middleware_stack = lambda: SecurityHeaders(build_stack())  # type: ignore[method-assign]
+
+    def stack() -> ASGIApp:
+        # Security headers outside every other layer, ServerErrorMiddleware's 500s
+        # included; /healthz answered before the routing.
+        return SecurityHeaders(HealthFastPath(build_stack(), resolve, slot))
+
+    app.build_middleware_stack = stack  # type: ignore[method-assign]
     return app
 
 

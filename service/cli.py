@@ -27,6 +27,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse
 import contextlib
 import json
+import random
 import secrets
 import sys
 import threading
@@ -58,6 +59,8 @@ EXIT_SERVER = 3
 FIGURE_FORMATS: tuple[Literal["png", "svg"], ...] = ("png", "svg")
 HEARTBEAT_S = 5.0
 """Seconds between progress lines while one step of the work goes on."""
+DEFAULT_RETRIES = 5
+"""Times a 503 busy is retried by default (after its Retry-After, with jitter)."""
 DEFAULT_HTTP_TIMEOUT_S = 120.0
 """Default bound on one HTTP exchange with a server (its own bound is request_timeout)."""
 
@@ -357,16 +360,16 @@ def plan_local(body: bytes, out: Path, progress: Progress) -> Result:
     request = parse_request(body, settings)
     pid = plan_id(request)
     outcome: PlanOutcome
+    deadline = ProgressDeadline(settings.request_timeout, progress)
     try:
         check_request(request, settings)
         progress.step("planning")
-        outcome = plan_request(
-            request, settings, pid, ProgressDeadline(settings.request_timeout, progress)
-        )
+        outcome = plan_request(request, settings, pid, deadline)
+        log = outcome.log(deadline)
     except (ServiceError, planner.PlannerError, planner.DeadlineExceededError) as exc:
         raise _planner_failure(exc) from None
     data = outcome.data()
-    outputs = {"response.json": outcome.body, "log.mcap": outcome.log}
+    outputs = {"response.json": outcome.body, "log.mcap": log}
     outputs |= _figures(outcome, progress)
     progress.step("writing files")
     written = []
@@ -386,18 +389,19 @@ def _http(
     body: bytes | None = None,
     timeout: float,
     server: str,
-) -> tuple[int, bytes]:
-    """(status, body) of one exchange; error statuses are returned, not raised."""
+) -> tuple[int, bytes, str | None]:
+    """(status, body, Retry-After) of one exchange; error statuses are returned, not
+    raised."""
     headers = {"Accept": "*/*", "User-Agent": "holoplan-cli"}
     if body is not None:
         headers["Content-Type"] = "application/json"
     request = urllib.request.Request(url, data=body, method=method, headers=headers)
     try:
         with urllib.request.urlopen(request, timeout=timeout) as response:
-            return int(response.status), bytes(response.read())
+            return int(response.status), bytes(response.read()), None
     except urllib.error.HTTPError as exc:
         with exc:
-            return int(exc.code), exc.read()
+            return int(exc.code), exc.read(), exc.headers.get("Retry-After")
     except TimeoutError:
         raise CliError(
             "client_timeout",
@@ -412,6 +416,48 @@ def _http(
             "--server",
             status=EXIT_IO,
         ) from None
+
+
+def _exchange(
+    method: str,
+    url: str,
+    *,
+    body: bytes | None = None,
+    timeout: float,
+    server: str,
+    progress: Progress,
+    retries: int,
+) -> tuple[int, bytes]:
+    """(status, body) of an exchange, retried after a 503 ``busy`` as the server asks:
+    at most ``retries`` more times, each after its Retry-After plus up to 25 % of jitter
+    (so that clients refused together do not all come back together)."""
+    for attempt in range(retries + 1):
+        status, answer, retry_after = _http(method, url, body=body, timeout=timeout, server=server)
+        if status != 503 or _error_code(answer) != "busy " or attempt == retries:
+            return status, answer
+        wait = _retry_delay(retry_after)
+        progress.warn(
+            f"{server} is busy: retrying in {wait:.1f} s (Retry-After {retry_after} s; "
+            f"retry {attempt + 1} of {retries})"
+        )
+        time.sleep(wait)
+    raise AssertionError("unreachable")  # pragma: no cover - the loop returns
+
+
+RETRY_AFTER_DEFAULT_S = 1.0
+"""s to wait after a 503 busy without a (readable) Retry-After."""
+RETRY_AFTER_MAX_S = 60.0
+"""Longest wait the CLI accepts from a Retry-After, s."""
+
+
+def _retry_delay(retry_after: str | None) -> float:
+    """s to wait: the server's Retry-After (bounded), plus up to 25 % of jitter."""
+    try:
+        base = float(retry_after) if retry_after is not None else RETRY_AFTER_DEFAULT_S
+    except ValueError:
+        base = RETRY_AFTER_DEFAULT_S
+    base = min(max(base, 0.0), RETRY_AFTER_MAX_S)
+    return base * (1.0 + 0.25 * random.random())
 
 
 def _error_code(body: bytes) -> str:
@@ -438,10 +484,16 @@ def _http_failure(status: int, body: bytes) -> Exception:
 
 
 def plan_remote(
-    body: bytes, server: str, out: Path | None, progress: Progress, timeout: float
+    body: bytes,
+    server: str,
+    out: Path | None,
+    progress: Progress,
+    timeout: float,
+    retries: int = DEFAULT_RETRIES,
 ) -> Result:
     """POST the request to ``server``; write response.json (and with ``out`` the log and
-    the figures) to ``out`` or the current directory."""
+    the figures) to ``out`` or the current directory. A 503 ``busy`` is retried after
+    its Retry-After (see :func:`_exchange`), at most ``retries`` times per exchange."""
     base = server.rstrip("/")
     if urllib.parse.urlsplit(base).scheme not in ("http", "https"):
         raise CliError(
@@ -453,7 +505,15 @@ def plan_remote(
     directory = output_dir(out) if out is not None else Path(".")
     progress.step(f"planning on {base}")
     with progress.ticking():
-        status, response = _http("POST", f"{base}/plan", body=body, timeout=timeout, server=base)
+        status, response = _exchange(
+            "POST",
+            f"{base}/plan",
+            body=body,
+            timeout=timeout,
+            server=base,
+            progress=progress,
+            retries=retries,
+        )
     if status != 200:
         raise _http_failure(status, response)
     try:
@@ -470,7 +530,14 @@ def plan_remote(
         progress.warn("the server kept no log of this plan (log_url null: its store is full)")
     elif out is not None:
         progress.step("downloading log.mcap")
-        status, log = _http("GET", f"{base}/plans/{pid}/log.mcap", timeout=timeout, server=base)
+        status, log = _exchange(
+            "GET",
+            f"{base}/plans/{pid}/log.mcap",
+            timeout=timeout,
+            server=base,
+            progress=progress,
+            retries=retries,
+        )
         if status != 200:
             raise _http_failure(status, log)
         outputs["log.mcap"] = log
@@ -478,7 +545,9 @@ def plan_remote(
         for fmt in FIGURE_FORMATS:
             progress.step(f"downloading figure.{fmt}")
             url = f"{base}/plans/{pid}/figure.{fmt}"
-            status, figure = _http("GET", url, timeout=timeout, server=base)
+            status, figure = _exchange(
+                "GET", url, timeout=timeout, server=base, progress=progress, retries=retries
+            )
             if status == 404:
                 progress.warn(
                     f"GET {url} answered 404 {_error_code(figure)}(a server without figures, "
@@ -514,7 +583,7 @@ def _plan(args: argparse.Namespace) -> int:
     progress = Progress(quiet=args.quiet)
     body = read_request(args.request)
     if args.server is not None:
-        result = plan_remote(body, args.server, args.out, progress, args.timeout)
+        result = plan_remote(body, args.server, args.out, progress, args.timeout, args.retries)
     else:
         result = plan_local(body, args.out if args.out is not None else Path("."), progress)
     progress.done()
@@ -570,6 +639,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_HTTP_TIMEOUT_S,
         metavar="S",
         help=f"with --server: seconds to wait for an answer (default {DEFAULT_HTTP_TIMEOUT_S:g})",
+    )
+    plan.add_argument(
+        "--retries",
+        type=int,
+        default=DEFAULT_RETRIES,
+        metavar="N",
+        help="with --server: times an exchange answered 503 busy is tried again, each "
+        f"after the server's Retry-After plus up to 25%% jitter (default {DEFAULT_RETRIES}; 0: "
+        "none)",
     )
     plan.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
     plan.set_defaults(func=_plan)

@@ -2,12 +2,30 @@
 
 from __future__ import annotations
 
+import math
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on: its affinity (a container's cpuset), capped by a
+    cgroup v2 CPU quota (``cpu.max``) where one is set; at least 1."""
+    try:
+        count = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        count = os.cpu_count() or 1
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            count = min(count, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return max(1, count)
 
 
 class Settings(BaseSettings):
@@ -20,7 +38,14 @@ class Settings(BaseSettings):
 
     host: str = Field("127.0.0.1", description="Interface to listen on.")
     port: int = Field(8000, ge=1, le=65535, description="TCP port.")
-    workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes.")
+    workers: int = Field(
+        default_factory=available_cpus,
+        ge=1,
+        le=64,
+        description="Server worker processes (default: the CPUs available to the process, "
+        "its affinity and cgroup quota, so planning uses every core; each has its own "
+        "planning pool and queue).",
+    )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
     store_path: Path = Field(Path("var/plans"), description="Directory of the plan store.")
     store_url: str | None = Field(
@@ -54,8 +79,16 @@ class Settings(BaseSettings):
         None,
         ge=1,
         le=256,
-        description="Plans computed at once per process (None: the CPU count); a POST "
-        "beyond gets 503 busy at once.",
+        description="Plans computed at once per process (None: the CPU count); beyond, "
+        "a plan waits in the queue (max_queue) or gets 503 busy.",
+    )
+    max_queue: int = Field(
+        128,
+        ge=0,
+        le=100_000,
+        description="Plans that may wait for a planning worker, per process (0: none, a "
+        "busy pool refuses at once); a plan is queued only if it can still finish within "
+        "request_timeout.",
     )
     max_cost: float = Field(
         3e7,

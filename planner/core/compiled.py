@@ -2,10 +2,11 @@
 
 JIT without surprises
 ---------------------
-* Every compiled entry point is ``numba.njit(cache=True)`` (:func:`jit`): the machine code
+* Every compiled entry point is ``numba.njit(cache=True, nogil=True)`` (:func:`jit`): run
+  without the interpreter lock (they touch no Python object), its machine code
   is written to numba's cache on first use and loaded from it by later processes. The
   kernels it calls (the ``*_terms`` functions of :mod:`planner.core.chained`,
-  :mod:`planner.arm.transform`, :mod:`planner.arm.manipulator`,
+  :mod:`planner.arm.transform`, :mod:`planner.arm.kinematics`, :mod:`planner.arm.dynamics`,
   :mod:`planner.arm.pointwise`) are the very Python functions the numpy and float paths
   run, made callable from compiled code by :func:`jitable` (numba's ``register_jitable``):
   no formula is restated for numba. A kernel that takes ``xp`` gets the ``math`` module,
@@ -87,14 +88,19 @@ numpy and scipy paths the kernels must agree with."""
 
 
 def jit(function: _F) -> _F:
-    """``numba.njit(cache=True)``, typed for mypy: a compiled entry point."""
-    return cast(_F, numba.njit(cache=True, **_OPTIONS)(function))
+    """``numba.njit(cache=True, nogil=True)``, typed for mypy: a compiled entry point.
+
+    ``nogil``: the kernels touch no Python object, so they run without the interpreter
+    lock: plans in other threads run meanwhile (on other cores), and the server's event
+    loop answers while a long kernel runs.
+    """
+    return cast(_F, numba.njit(cache=True, nogil=True, **_OPTIONS)(function))
 
 
 def jit_inline(function: _F) -> _F:
     """:func:`jit` inlined into its compiled callers (a right-hand side: no call, no
     reference counting of its array arguments per evaluation)."""
-    return cast(_F, numba.njit(cache=True, inline="always", **_OPTIONS)(function))
+    return cast(_F, numba.njit(cache=True, nogil=True, inline="always", **_OPTIONS)(function))
 
 
 _JITABLE: set[Callable[..., Any]] = set()

@@ -76,11 +76,17 @@ def estimate_cost(
     return _estimate(problem, system.costs, own, samples=samples, duration=duration)
 
 
-def check_problem(problem: Problem, bounds: Bounds | None = None) -> None:
+def check_problem(problem: Problem, bounds: Bounds | None = None) -> Cost:
     """Every refusal that needs no planning: conflicting or missing options, the
     duration and sample count (when the duration is given) and the estimated cost.
 
     :func:`solve` starts with it; a caller may run it alone to refuse early.
+
+    Returns
+    -------
+    Cost
+        The estimated cost (an open duration's without its per-sample and per-step
+        factors, which :func:`solve` adds once the duration is known).
 
     Raises
     ------
@@ -95,7 +101,9 @@ def check_problem(problem: Problem, bounds: Bounds | None = None) -> None:
     if problem.duration is not None:
         check_duration(problem, limits, problem.duration, computed=False)
         samples = sample_count(problem.duration, problem.sample_rate)
-    check_cost(estimate_cost(problem, samples=samples), limits)
+    cost = estimate_cost(problem, samples=samples)
+    check_cost(cost, limits)
+    return cost
 
 
 @overload

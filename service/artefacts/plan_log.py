@@ -7,13 +7,10 @@ is in docs/mcap.md.
 
 from __future__ import annotations
 
-import io
-import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from mcap.reader import make_reader
 from numpy.typing import NDArray
 
 from planner import Deadline
@@ -162,50 +159,3 @@ def _metadata(metadata: Mapping[str, str]) -> dict[str, str]:
         if not isinstance(key, str) or not isinstance(value, str):
             raise TypeError(f"metadata: expected str keys and values, got {key!r}: {value!r}")
     return {key: metadata[key] for key in sorted(metadata)}
-
-
-class _Ranges(io.RawIOBase):
-    """A seekable binary stream over ``read(offset, length)`` of ``size`` bytes."""
-
-    def __init__(self, size: int, read: Callable[[int, int], bytes]) -> None:
-        self._size = size
-        self._read = read
-        self._at = 0
-
-    def readable(self) -> bool:
-        return True
-
-    def seekable(self) -> bool:
-        return True
-
-    def tell(self) -> int:
-        return self._at
-
-    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
-        base = {io.SEEK_SET: 0, io.SEEK_CUR: self._at, io.SEEK_END: self._size}[whence]
-        self._at = max(0, base + offset)
-        return self._at
-
-    def readinto(self, buffer: Any) -> int:
-        view = memoryview(buffer).cast("B")
-        data = self._read(self._at, min(len(view), max(0, self._size - self._at)))
-        view[: len(data)] = data
-        self._at += len(data)
-        return len(data)
-
-
-def read_request(size: int, read: Callable[[int, int], bytes]) -> Any:
-    """The request a plan log carries (its ``request.json`` attachment, parsed), reading
-    only the summary and the attachment through ``read(offset, length)`` of a log of
-    ``size`` bytes.
-
-    Raises
-    ------
-    ValueError
-        The log has no request attachment.
-    """
-    reader = make_reader(io.BufferedReader(_Ranges(size, read)))
-    for attachment in reader.iter_attachments():
-        if attachment.name == REQUEST_ATTACHMENT:
-            return json.loads(attachment.data)
-    raise ValueError(f"the log has no {REQUEST_ATTACHMENT} attachment")

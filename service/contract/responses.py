@@ -444,6 +444,19 @@ PlanResponse = Annotated[
 ]
 
 
+class PlanningLoad(BaseModel):
+    """The planning pool of the server process that answered (each worker process has
+    its own)."""
+
+    model_config = _FROM
+    workers: int = Field(description="Plans computed at once.")
+    running: int
+    queued: int = Field(description="Plans waiting for a planning worker.")
+    max_queue: int
+    refused_last_minute: int = Field(description="503 busy answers in the last 60 s.")
+    service_time: float = Field(description="Mean wall time of a plan's work, s (moving).")
+
+
 class Health(BaseModel):
     """Liveness."""
 
@@ -454,3 +467,4 @@ class Health(BaseModel):
         description="State of the plan store: unavailable (cannot be reached) or full "
         "(refuses writes): plans are then returned with log_url null and not stored.",
     )
+    planning: PlanningLoad | None = Field(None, description="The planning pool's load.")

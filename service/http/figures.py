@@ -8,19 +8,19 @@ from typing import Literal
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
-from pydantic import TypeAdapter
+from pydantic import TypeAdapter, ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from planner import Deadline
-from service.artefacts.plan_log import read_request
 from service.contract import PlanRequest, PlanRequestModel
 from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
-from service.http.lookup import checked_id, not_found, store_errors
+from service.http.lookup import checked_id, corrupt, read, store_errors
 from service.http.openapi import ERRORS, TIMEOUT_EXAMPLES, response
-from service.planning import plan_figure
+from service.http.renders import Renders
+from service.planning import check_request, plan_figure
 from service.store import CorruptPlanError, Store, StoreFullError
 
-__all__ = ["FIGURE_MEDIA_TYPES", "router"]
+__all__ = ["FIGURE_MEDIA_TYPES", "router", "stored_request"]
 
 logger = logging.getLogger("holoplan")
 router = APIRouter()
@@ -29,15 +29,14 @@ FIGURE_MEDIA_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
 _REQUESTS: TypeAdapter[PlanRequestModel] = TypeAdapter(PlanRequest)
 
 
-def _stored_request(store: Store, pid: str) -> PlanRequestModel:
-    """The request of a stored plan (carried by its log); 404 when there is none."""
-    with store_errors(pid):
-        log = store.open_log(pid)
-        if log is None:
-            raise not_found(pid)
-        with log:
-            data = read_request(log.size, log.read)
-    return _REQUESTS.validate_python(data)
+def stored_request(store: Store, pid: str) -> PlanRequestModel:
+    """The request of a stored plan (stored beside its response); 404 ``plan_not_found``
+    when there is none, ``plan_corrupt`` when it is no request of this version (its
+    bytes verified, but of another schema)."""
+    try:
+        return _REQUESTS.validate_json(read(store.get_request, pid))
+    except ValidationError:
+        raise corrupt(pid) from None
 
 
 @router.get(
@@ -68,9 +67,10 @@ async def get_figure(
     """Inputs with the phase boundaries, the chained states and, for the arm, the task
     pose, joint angles, torques and a stroboscopic drawing; the same bytes every time.
 
-    The first request solves the plan's request again (the same plan) and draws it in
-    the planning pool, then stores the figure with the plan, under the same size bound
-    and eviction; later ones read it back.
+    The first request solves the plan's stored request again (the same plan) and draws
+    it in the planning pool (after a wait in its queue, as a plan), then stores the
+    figure with the plan, under the same size bound and eviction; later ones read it
+    back.
     """
     pid = checked_id(plan_id)
     name = f"figure.{fmt}"
@@ -84,9 +84,9 @@ async def get_figure(
 
     data = await run_in_threadpool(stored)
     if data is None:
-        request = await run_in_threadpool(_stored_request, store, pid)
+        request = await run_in_threadpool(stored_request, store, pid)
 
-        def render(deadline: Deadline) -> bytes:
+        def draw(deadline: Deadline) -> bytes:
             image = plan_figure(request, settings, fmt, deadline)
             try:
                 store.put_artefact(pid, name, image)
@@ -94,7 +94,11 @@ async def get_figure(
                 logger.warning("figure of plan %s not stored: store full or unavailable", pid)
             return image
 
-        data = await admission.run(pid, render, client)
+        async def render() -> bytes:
+            return await admission.run(pid, draw, client, check_request(request, settings))
+
+        renders: Renders[bytes] = client.app.state.renders
+        data = await renders.once((pid, name), render)
     return Response(
         content=data,
         media_type=FIGURE_MEDIA_TYPES[fmt],

@@ -3,25 +3,35 @@
 
 from __future__ import annotations
 
+import logging
 import re
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Request
 from fastapi.responses import Response
+from starlette.concurrency import run_in_threadpool
 
+from planner import Deadline
 from service.contract.errors import ErrorResponse
-from service.http.dependencies import StoreDep
+from service.http.admission import Admission
+from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
+from service.http.figures import stored_request
 from service.http.lookup import checked_id, not_found, store_errors
-from service.http.openapi import ERRORS
-from service.planning import canonical_json
-from service.store import Store
+from service.http.openapi import ERRORS, TIMEOUT_EXAMPLES, response
+from service.http.renders import Renders
+from service.planning import canonical_json, check_request, plan_log
+from service.settings import Settings
+from service.store import ArtefactReader, CorruptPlanError, Store, StoreFullError
 
 __all__ = ["MCAP_MEDIA_TYPE", "byte_range", "router"]
 
+logger = logging.getLogger("holoplan")
 router = APIRouter()
 
 MCAP_MEDIA_TYPE = "application/x-mcap"
 """No media type is registered for MCAP; Foxglove and browsers accept this one."""
+LOG_NAME = "log.mcap"
+"""The log's name among the plan's artefacts."""
 
 
 RANGE_DIGITS = 19
@@ -57,37 +67,112 @@ def byte_range(header: str, size: int) -> tuple[int, int] | None:
         206: {"content": {MCAP_MEDIA_TYPE: {}}, "description": "A byte range of the log."},
         416: {"model": ErrorResponse, "description": "Unsatisfiable range."},
         **ERRORS,
+        503: response(
+            "Every planning worker is busy (busy; a first write shares them), or the write "
+            "ran out of time (plan_timeout).",
+            TIMEOUT_EXAMPLES,
+        ),
     },
     response_class=Response,
-    summary="The plan's MCAP trajectory log (opens in Foxglove)",
+    summary="The plan's MCAP trajectory log (opens in Foxglove; written on first request)",
 )
-def get_log(
+async def get_log(
     plan_id: str,
+    client: Request,
+    settings: SettingsDep,
     store: StoreDep,
-    request: Request,
+    admission: AdmissionDep,
     range_header: Annotated[str | None, Header(alias="range")] = None,
 ) -> Response:
-    """Download the log; supports single byte ranges, as Foxglove's remote-file reader uses."""
-    return _log(checked_id(plan_id), store, range_header, with_body=True)
+    """Download the log; supports single byte ranges, as Foxglove's remote-file reader uses.
+
+    The first request writes it (the plan's stored request solved again, in the planning
+    pool, after a wait in its queue as a plan) and stores it with the plan (under the same
+    size bound and eviction); later ones read it back.
+    """
+    pid = checked_id(plan_id)
+    log = await _open_log(pid, client, settings, store, admission)
+    return await run_in_threadpool(_serve, pid, log, range_header, True)
 
 
 @router.head("/plans/{plan_id}/log.mcap", include_in_schema=False)
-def head_log(
+async def head_log(
     plan_id: str,
+    client: Request,
+    settings: SettingsDep,
     store: StoreDep,
+    admission: AdmissionDep,
     range_header: Annotated[str | None, Header(alias="range")] = None,
 ) -> Response:
     """GET's status and headers (Content-Length, Content-Range) without the bytes."""
-    return _log(checked_id(plan_id), store, range_header, with_body=False)
+    pid = checked_id(plan_id)
+    log = await _open_log(pid, client, settings, store, admission)
+    return await run_in_threadpool(_serve, pid, log, range_header, False)
 
 
-def _log(pid: str, store: Store, range_header: str | None, *, with_body: bool) -> Response:
-    """The log, whole or one range; the log is hashed only if this file was not verified
-    before, and only the bytes served are read."""
-    with store_errors(pid):
-        log = store.open_log(pid)
-    if log is None:
-        raise not_found(pid)
+class _Written:
+    """A log just written that the store could not take: served from memory."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    @property
+    def size(self) -> int:
+        return len(self.data)
+
+    def read(self, offset: int = 0, length: int | None = None) -> bytes:
+        end = len(self.data) if length is None else offset + length
+        return self.data[offset:end]
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> _Written:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        pass
+
+
+async def _open_log(
+    pid: str, client: Request, settings: Settings, store: Store, admission: Admission
+) -> ArtefactReader:
+    """The plan's log, verified: the stored one, or written now (it was not stored, or
+    failed its checksum) and stored, or when the store cannot take it, served from
+    memory all the same (written again next time)."""
+
+    def stored() -> ArtefactReader | None:
+        with store_errors(pid):
+            try:
+                return store.open_artefact(pid, LOG_NAME)
+            except CorruptPlanError:
+                return None  # written again and replaced below
+
+    log = await run_in_threadpool(stored)
+    if log is not None:
+        return log
+    request = await run_in_threadpool(stored_request, store, pid)
+
+    def write(deadline: Deadline) -> bytes:
+        data = plan_log(request, settings, pid, deadline)
+        deadline.check("storing the log")
+        try:
+            with store_errors(pid):
+                if not store.put_artefact(pid, LOG_NAME, data):
+                    raise not_found(pid)  # evicted meanwhile
+        except StoreFullError:
+            logger.warning("log of plan %s not stored: store full or unavailable", pid)
+        return data
+
+    async def render() -> bytes:
+        return await admission.run(pid, write, client, check_request(request, settings))
+
+    renders: Renders[bytes] = client.app.state.renders
+    return _Written(await renders.once((pid, LOG_NAME), render))
+
+
+def _serve(pid: str, log: ArtefactReader, range_header: str | None, with_body: bool) -> Response:
+    """The log, whole or one range; only the bytes served are read."""
     with log:
         size = log.size
         headers = {

@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator
 from service.contract.errors import RETRY_AFTER_S, ServiceError
 from service.store import CorruptPlanError, InvalidPlanIdError, StoreUnavailableError, is_plan_id
 
-__all__ = ["checked_id", "not_found", "read", "store_errors"]
+__all__ = ["checked_id", "corrupt", "not_found", "read", "store_errors"]
 
 
 def checked_id(plan_id: str) -> str:
@@ -32,12 +32,7 @@ def store_errors(pid: str) -> Iterator[None]:
             422, "invalid_plan_id", "malformed plan id", argument="plan_id"
         ) from None
     except CorruptPlanError:
-        raise ServiceError(
-            404,
-            "plan_corrupt",
-            "the stored plan failed its checksum and is not served; POST the request again",
-            argument="plan_id",
-        ) from None
+        raise corrupt(pid) from None
     except StoreUnavailableError:
         raise ServiceError(
             503,
@@ -45,6 +40,16 @@ def store_errors(pid: str) -> Iterator[None]:
             "the plan store cannot be reached; retry later",
             headers={"Retry-After": str(RETRY_AFTER_S), "Cache-Control": "no-store"},
         ) from None
+
+
+def corrupt(pid: str) -> ServiceError:
+    """404 ``plan_corrupt``: the stored plan cannot be served as it is."""
+    return ServiceError(
+        404,
+        "plan_corrupt",
+        "the stored plan failed its checksum and is not served; POST the request again",
+        argument="plan_id",
+    )
 
 
 def not_found(pid: str) -> ServiceError:

@@ -12,6 +12,7 @@ from starlette.concurrency import run_in_threadpool
 
 from planner import Deadline
 from service.contract import PlanRequest, PlanResponse
+from service.http.admission import ARRIVAL
 from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
 from service.http.lookup import checked_id, read
 from service.http.openapi import (
@@ -23,7 +24,7 @@ from service.http.openapi import (
     error_responses,
     response,
 )
-from service.planning import check_request, plan_id, plan_request
+from service.planning import check_request, plan_id, plan_request, request_json
 from service.store import CorruptPlanError, Store, StoreFullError, StoreUnavailableError
 
 __all__ = ["json_response", "router"]
@@ -38,19 +39,13 @@ def json_response(body: bytes, status: int = 200) -> Response:
 
 
 def _cached(store: Store, pid: str) -> bytes | None:
-    """The stored body if the plan and its log are intact; a damaged entry is dropped.
+    """The stored body if the plan is intact; a damaged entry is dropped.
 
     None too when the store cannot be reached: the plan is computed (and its put
     degrades to no log).
     """
     try:
-        body = store.get_response(pid)
-        if body is not None and store.has_log(pid):
-            # Verifies its checksum too (once per file): a bad log is recomputed.
-            log = store.open_log(pid)
-            if log is not None:
-                log.close()
-        return body
+        return store.get_response(pid)
     except CorruptPlanError:
         logger.warning("stored plan %s failed its checksum; recomputing", pid)
         with contextlib.suppress(StoreUnavailableError):
@@ -84,31 +79,35 @@ async def create_plan(
     store: StoreDep,
     admission: AdmissionDep,
 ) -> Response:
-    """Plan with the holonomy method, validate by simulation, store the plan and its log.
+    """Plan with the holonomy method, validate by simulation, store the plan (its
+    request and its response; the log is written on its first GET).
 
     The same request (after defaults are filled) always gives the same id, body and log.
-    The work runs in the bounded planning pool (503 ``busy`` when it is full) under one
-    deadline of ``request_timeout`` s (503 ``plan_timeout``, nothing stored); it is
-    cancelled if the client goes away.
+    The work runs in the bounded planning pool, after a wait in its queue when every
+    worker is busy (503 ``busy`` with Retry-After when it could not finish in time),
+    under one deadline of ``request_timeout`` s from its arrival (503 ``plan_timeout``,
+    nothing stored); it leaves the queue, or is cancelled, if the client goes away.
     """
-    pid = plan_id(request)
+    canonical = request_json(request)
+    pid = plan_id(request, canonical)
     cached = await run_in_threadpool(_cached, store, pid)
     if cached is not None:
         return json_response(cached)
     admission.refuse_if_timed_out(pid)
-    check_request(request, settings)  # every refusal that needs no planning, at once
+    cost = check_request(request, settings)  # every refusal that needs no planning, at once
 
     def work(deadline: Deadline) -> bytes:
         outcome = plan_request(request, settings, pid, deadline)
         deadline.check("storing the plan")
         try:
-            store.put(pid, outcome.body, outcome.log)
+            store.put(pid, canonical, outcome.body)
         except StoreFullError:
             logger.error("plan store full: returning plan %s without storing it", pid)
             return outcome.without_log()
         return outcome.body
 
-    return json_response(await admission.run(pid, work, client))
+    arrival = getattr(client.state, ARRIVAL, None)
+    return json_response(await admission.run(pid, work, client, cost, arrival))
 
 
 @router.get(

@@ -7,9 +7,11 @@ from service.planning.encoding import encode as encode
 from service.planning.identity import canonical_json as canonical_json
 from service.planning.identity import holoplan_version as holoplan_version
 from service.planning.identity import plan_id as plan_id
+from service.planning.identity import request_json as request_json
 from service.planning.pipeline import PlanOutcome as PlanOutcome
 from service.planning.pipeline import check_request as check_request
 from service.planning.pipeline import plan_figure as plan_figure
+from service.planning.pipeline import plan_log as plan_log
 from service.planning.pipeline import plan_request as plan_request
 from service.planning.pipeline import solve_request as solve_request
 from service.planning.pipeline import warm_up as warm_up
@@ -26,8 +28,10 @@ __all__ = [
     "holoplan_version",
     "plan_figure",
     "plan_id",
+    "plan_log",
     "plan_request",
     "problem",
+    "request_json",
     "solve_request",
     "warm_up",
 ]

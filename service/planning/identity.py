@@ -10,7 +10,7 @@ from typing import Any
 
 from service.contract import PlanRequestModel
 
-__all__ = ["canonical_json", "holoplan_version", "plan_id"]
+__all__ = ["canonical_json", "holoplan_version", "plan_id", "request_json"]
 
 
 @functools.cache
@@ -27,9 +27,26 @@ def canonical_json(value: Any) -> bytes:
     return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
 
-def plan_id(request: PlanRequestModel) -> str:
-    """sha256 of the holoplan version and the canonical request with defaults filled."""
-    body = canonical_json(
-        {"holoplan": holoplan_version(), "request": request.model_dump(mode="json")}
+def request_json(request: PlanRequestModel) -> bytes:
+    """The canonical request, defaults filled: what the plan id hashes, and what is stored
+    beside the response."""
+    return canonical_json(request.model_dump(mode="json"))
+
+
+def plan_id(request: PlanRequestModel, canonical: bytes | None = None) -> str:
+    """sha256 of the holoplan version and the canonical request with defaults filled
+    (``canonical``: :func:`request_json` of it, when already made).
+
+    The hashed bytes are ``canonical_json({"holoplan": version, "request": ...})``,
+    written around the canonical request (the same bytes: the keys sort in that order).
+    """
+    body = b"".join(
+        (
+            b'{"holoplan":',
+            canonical_json(holoplan_version()),
+            b',"request":',
+            request_json(request) if canonical is None else canonical,
+            b"}",
+        )
     )
     return hashlib.sha256(body).hexdigest()

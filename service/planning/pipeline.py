@@ -21,7 +21,7 @@ from service.artefacts.topics import solution_log
 from service.contract import PlanRequestModel, PlanResponseModel
 from service.contract import requests as rq
 from service.planning.encoding import check_response_size, encode
-from service.planning.identity import holoplan_version
+from service.planning.identity import holoplan_version, request_json
 from service.planning.problems import arm_problem, bounds, chained_problem, problem
 from service.planning.responses import arm_response, chained_response
 from service.settings import Settings
@@ -30,6 +30,7 @@ __all__ = [
     "PlanOutcome",
     "check_request",
     "plan_figure",
+    "plan_log",
     "plan_request",
     "solve_request",
     "warm_up",
@@ -38,15 +39,33 @@ __all__ = [
 
 @dataclass(frozen=True, eq=False)
 class PlanOutcome:
-    """A finished plan: its id, the response model, its JSON body and the MCAP log, and
-    the solution and validation they were made from."""
+    """A finished plan: its id, its request, the response model and its JSON body, and
+    the solution and validation they were made from (from which its artefacts, the log
+    and the figure, are made when asked for)."""
 
     plan_id: str
+    request: PlanRequestModel
     response: PlanResponseModel
     body: bytes
-    log: bytes
     solution: planner.Solution
     validation: planner.Validation
+
+    @property
+    def request_json(self) -> bytes:
+        """The canonical request, defaults filled (what the plan id hashes, and what is
+        stored beside the response)."""
+        return request_json(self.request)
+
+    def log(self, deadline: planner.Deadline | None = None) -> bytes:
+        """The plan's MCAP log (:func:`~service.artefacts.topics.solution_log`)."""
+        return solution_log(
+            pid=self.plan_id,
+            request=self.request.model_dump(mode="json"),
+            version=holoplan_version(),
+            solution=self.solution,
+            validation=self.validation,
+            deadline=deadline,
+        )
 
     def figure(self, fmt: Literal["png", "svg"]) -> bytes:
         """The plan's figure (:func:`~service.artefacts.figure.render_figure`)."""
@@ -70,11 +89,11 @@ def warm_up() -> float:
     return time.perf_counter() - start
 
 
-def check_request(request: PlanRequestModel, settings: Settings) -> None:
+def check_request(request: PlanRequestModel, settings: Settings) -> float:
     """Refuse at once what :func:`plan_request` would refuse before planning, and a
     response over ``max_response_bytes`` (for a given duration; an open one is checked
-    once computed)."""
-    planner.check_problem(problem(request), bounds(settings))
+    once computed); the request's estimated cost, s."""
+    cost = planner.check_problem(problem(request), bounds(settings))
     if request.duration is not None:
         tracked = request.feedback is not None or request.robustness is not None
         rate = request.feedback.rate if request.feedback is not None else 1000.0
@@ -84,6 +103,7 @@ def check_request(request: PlanRequestModel, settings: Settings) -> None:
             settings,
             math.ceil(request.duration * rate) if tracked else 0,
         )
+    return cost.total / 1e6
 
 
 def _solve_chained(
@@ -125,7 +145,7 @@ def plan_request(
     pid: str,
     deadline: planner.Deadline | None = None,
 ) -> PlanOutcome:
-    """Solve, validate and log a request (``pid`` from
+    """Solve and validate a request, and answer it (``pid`` from
     :func:`~service.planning.identity.plan_id`).
 
     The whole work must finish by ``deadline`` (default ``settings.request_timeout`` s
@@ -144,16 +164,9 @@ def plan_request(
         arm, arm_checked = _solve_arm(request, settings, deadline)
         response = arm_response(pid, request, arm, arm_checked)
         solution, validation = arm, arm_checked
-    log = solution_log(
-        pid=pid,
-        request=request.model_dump(mode="json"),
-        version=holoplan_version(),
-        solution=solution,
-        validation=validation,
-        deadline=deadline,
-    )
+    body = encode(response)
     deadline.check("the response")
-    return PlanOutcome(pid, response, encode(response), log, solution, validation)
+    return PlanOutcome(pid, request, response, body, solution, validation)
 
 
 def plan_figure(
@@ -170,3 +183,24 @@ def plan_figure(
     image = render_figure(solution, validation.passed, fmt)
     deadline.check("the figure")
     return image
+
+
+def plan_log(
+    request: PlanRequestModel,
+    settings: Settings,
+    pid: str,
+    deadline: planner.Deadline | None = None,
+) -> bytes:
+    """The MCAP log of a request's plan: solved and validated again (the same request
+    gives the same plan, so the same bytes), then written."""
+    if deadline is None:
+        deadline = planner.Deadline(settings.request_timeout)
+    solution, validation = solve_request(request, settings, deadline)
+    return solution_log(
+        pid=pid,
+        request=request.model_dump(mode="json"),
+        version=holoplan_version(),
+        solution=solution,
+        validation=validation,
+        deadline=deadline,
+    )

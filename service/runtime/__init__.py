@@ -9,7 +9,7 @@ from .internals import TESTED_UVICORN as TESTED_UVICORN
 from .internals import UvicornInternalsError as UvicornInternalsError
 from .internals import check_uvicorn_internals as check_uvicorn_internals
 from .protocol import CLOSE_GRACE_S as CLOSE_GRACE_S
-from .protocol import ReadTimeoutH11Protocol as ReadTimeoutH11Protocol
+from .protocol import DeadlineHttpProtocol as DeadlineHttpProtocol
 from .server import ServerConfig as ServerConfig
 from .server import build_config as build_config
 from .server import serve as serve
@@ -26,7 +26,7 @@ __all__ = [
     "TESTED_UVICORN",
     "WATCHDOG_PERIOD_S",
     "BoundedServer",
-    "ReadTimeoutH11Protocol",
+    "DeadlineHttpProtocol",
     "ServerConfig",
     "Supervisor",
     "UvicornInternalsError",

@@ -1,7 +1,7 @@
 """The uvicorn internals service/runtime relies on, imported here only, and their check.
 
-uvicorn's h11 protocol, its request cycle, server state and worker process class are not
-public API: pyproject.toml pins uvicorn to :data:`TESTED_UVICORN`, and
+uvicorn's httptools protocol, its request cycle, server state and worker process class
+are not public API: pyproject.toml pins uvicorn to :data:`TESTED_UVICORN`, and
 :func:`check_uvicorn_internals` (run by ``serve`` before it starts) fails loudly if the
 installed uvicorn lacks any of them. See docs/runtime.md.
 """
@@ -15,13 +15,13 @@ import types
 from collections.abc import Callable, Coroutine
 from typing import Any
 
-import h11
+import httptools
 import uvicorn
 
 __all__ = [
     "STARTUP_FAILURE",
     "TESTED_UVICORN",
-    "H11Protocol",
+    "HttpToolsProtocol",
     "Process",
     "RequestResponseCycle",
     "ServerState",
@@ -60,7 +60,7 @@ def _mismatch(problems: list[str]) -> UvicornInternalsError:
 
 try:
     from uvicorn.config import STARTUP_FAILURE
-    from uvicorn.protocols.http.h11_impl import H11Protocol, RequestResponseCycle
+    from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol, RequestResponseCycle
     from uvicorn.server import ServerState
     from uvicorn.supervisors.multiprocess import Process
 except ImportError as exc:  # an untested uvicorn: say so, not just what is missing
@@ -121,79 +121,87 @@ async def _no_app(scope: Any, receive: Any, send: Any) -> None:  # pragma: no co
     """The app of the throw-away protocol built by the check (never called)."""
 
 
+_IMPL = "uvicorn.protocols.http.httptools_impl"
+
+
 def _check_protocol(problems: list[str]) -> None:
-    """H11Protocol: the hooks ReadTimeoutH11Protocol overrides and the state it reads."""
-    if not (isinstance(H11Protocol, type) and issubclass(H11Protocol, asyncio.Protocol)):
-        problems.append("uvicorn.protocols.http.h11_impl.H11Protocol: not an asyncio.Protocol")
+    """HttpToolsProtocol: the hooks DeadlineHttpProtocol overrides and the state it reads."""
+    if not (
+        isinstance(HttpToolsProtocol, type) and issubclass(HttpToolsProtocol, asyncio.Protocol)
+    ):
+        problems.append(f"{_IMPL}.HttpToolsProtocol: not an asyncio.Protocol")
         return
     for name, params in [
         ("__init__", ("config", "server_state", "app_state", "_loop")),
         ("connection_made", ("transport",)),
         ("connection_lost", ("exc",)),
-        ("handle_events", ()),
-        ("on_response_complete", ()),
+        ("send_400_response", ("msg",)),
+        ("on_message_begin", ()),
+        ("on_headers_complete", ()),
+        ("on_message_complete", ()),
     ]:
-        _check_method(problems, H11Protocol, name, params)
-    # uvicorn calls the overridden hooks: data arrives through handle_events, which starts
-    # each request's cycle with on_response_complete as its callback.
-    _check_uses(problems, H11Protocol, "data_received", ("handle_events",))
-    started = ("cycle", "RequestResponseCycle", "on_response_complete")
-    _check_uses(problems, H11Protocol, "handle_events", started)
+        _check_method(problems, HttpToolsProtocol, name, params)
+    # uvicorn calls the overridden hooks: a parse error is answered by send_400_response,
+    # and each request's cycle is made when its headers are complete.
+    _check_uses(problems, HttpToolsProtocol, "data_received", ("send_400_response",))
+    started = ("cycle", "RequestResponseCycle")
+    _check_uses(problems, HttpToolsProtocol, "on_headers_complete", started)
+    _check_uses(problems, HttpToolsProtocol, "on_message_begin", ("headers",))
+    _check_uses(problems, HttpToolsProtocol, "on_header", ("headers",))
     loop = asyncio.new_event_loop()
     try:
         config = uvicorn.Config(_no_app, log_config=None, lifespan="off")
-        protocol = H11Protocol(config, ServerState(), {}, loop)
+        protocol = HttpToolsProtocol(config, ServerState(), {}, loop)
     except Exception as exc:
-        problems.append(f"uvicorn.protocols.http.h11_impl.H11Protocol(...): {exc!r}")
+        problems.append(f"{_IMPL}.HttpToolsProtocol(...): {exc!r}")
         return
     finally:
         loop.close()
     for name, expected in [
         ("loop", asyncio.AbstractEventLoop),
-        ("conn", h11.Connection),
+        ("parser", httptools.HttpRequestParser),
         ("server_state", ServerState),
         ("transport", type(None)),  # set by connection_made
         ("client", type(None)),  # set by connection_made
-        ("cycle", type(None)),  # set by handle_events
+        ("cycle", type(None)),  # set by on_headers_complete
     ]:
         _check_attribute(problems, protocol, name, expected)
 
 
 def _check_cycle(problems: list[str]) -> None:
-    """RequestResponseCycle: the attributes a body timeout writes, and what they do."""
+    """RequestResponseCycle: the attributes a body timeout reads and writes, and what they do."""
     before = len(problems)
     event = asyncio.Event()
-    conn = h11.Connection(h11.SERVER)
+    written: list[bytes] = []
+    transport = types.SimpleNamespace(write=written.append, is_closing=lambda: False)
     flow = types.SimpleNamespace(write_paused=False, resume_reading=lambda: None)
     scope: Any = {"type": "http", "method": "GET", "headers": []}
     try:
         cycle = RequestResponseCycle(
             scope=scope,
-            conn=conn,
-            transport=None,  # type: ignore[arg-type]
+            transport=transport,  # type: ignore[arg-type]
             flow=flow,  # type: ignore[arg-type]
             logger=logger,
             access_logger=logger,
             access_log=False,
             default_headers=[],
             message_event=event,
+            expect_100_continue=False,
+            keep_alive=True,
             on_response=lambda: None,
         )
     except Exception as exc:
-        problems.append(f"uvicorn.protocols.http.h11_impl.RequestResponseCycle(...): {exc!r}")
+        problems.append(f"{_IMPL}.RequestResponseCycle(...): {exc!r}")
         return
-    for name in ("disconnected", "response_started"):
+    for name in ("disconnected", "response_started", "more_body"):
         _check_attribute(problems, cycle, name, bool)
     if getattr(cycle, "message_event", None) is not event:
-        problems.append(
-            "uvicorn.protocols.http.h11_impl.RequestResponseCycle().message_event: "
-            "not the event it was given"
-        )
+        problems.append(f"{_IMPL}.RequestResponseCycle().message_event: not the event it was given")
     if len(problems) > before:
         return
     # What the body timeout relies on: once disconnected, the app receives http.disconnect
-    # at once and whatever it sends is dropped (the transport, None here, is not touched).
-    where = "uvicorn.protocols.http.h11_impl.RequestResponseCycle"
+    # at once and whatever it sends is dropped (nothing is written to the transport).
+    where = f"{_IMPL}.RequestResponseCycle"
     cycle.disconnected = True
     try:
         done, message = _run_now(cycle.receive())
@@ -201,7 +209,7 @@ def _check_cycle(problems: list[str]) -> None:
             problems.append(f"{where}.receive: not http.disconnect at once when disconnected")
         start: Any = {"type": "http.response.start", "status": 200, "headers": []}
         done, _ = _run_now(cycle.send(start))
-        if not done or conn.our_state is not h11.IDLE:
+        if not done or written:
             problems.append(f"{where}.send: not dropped when disconnected")
     except Exception as exc:
         problems.append(f"{where}: receive or send when disconnected raised {exc!r}")

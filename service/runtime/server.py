@@ -1,6 +1,6 @@
 """The server's configuration and entry point: one process, or a supervisor of workers.
 
-:func:`serve` is ``python -m service``: uvicorn with :class:`ReadTimeoutH11Protocol`,
+:func:`serve` is ``python -m service``: uvicorn with :class:`DeadlineHttpProtocol`,
 the connection cap, keep-alive and graceful bound of the HOLOPLAN_* settings, in a
 :class:`BoundedServer`, or in a :class:`Supervisor` of workers; see docs/runtime.md.
 """
@@ -16,9 +16,9 @@ import uvicorn
 from service.settings import Settings
 
 from .internals import STARTUP_FAILURE, check_uvicorn_internals
-from .protocol import ReadTimeoutH11Protocol
+from .protocol import DeadlineHttpProtocol
 from .shutdown import GRACEFUL_SHUTDOWN_S, BoundedServer
-from .supervisor import Supervisor
+from .supervisor import Supervisor, reserve_port
 
 if TYPE_CHECKING:
     from uvicorn._types import ASGIApplication
@@ -27,7 +27,9 @@ __all__ = ["ServerConfig", "build_config", "serve"]
 
 
 class ServerConfig(uvicorn.Config):
-    """uvicorn's configuration plus the two read deadlines, in seconds."""
+    """uvicorn's configuration plus the two read deadlines (s) and the connection cap
+    (:class:`~.protocol.DeadlineHttpProtocol` answers it; uvicorn's own
+    ``limit_concurrency`` stays off, it answers in plain text)."""
 
     def __init__(
         self,
@@ -35,11 +37,13 @@ class ServerConfig(uvicorn.Config):
         *,
         header_timeout: float,
         body_timeout: float,
+        connection_cap: int | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(app, **kwargs)
         self.header_timeout = header_timeout
         self.body_timeout = body_timeout
+        self.connection_cap = connection_cap
 
 
 def build_config(settings: Settings) -> ServerConfig:
@@ -52,8 +56,8 @@ def build_config(settings: Settings) -> ServerConfig:
         port=settings.port,
         workers=settings.workers,
         log_level=settings.log_level,
-        http=ReadTimeoutH11Protocol,
-        limit_concurrency=settings.max_concurrency,
+        http=DeadlineHttpProtocol,
+        connection_cap=settings.max_concurrency,
         timeout_keep_alive=int(max(1, round(settings.keep_alive_timeout))),
         timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
     )
@@ -68,11 +72,14 @@ def serve(settings: Settings) -> int:
     check_uvicorn_internals()
     config = build_config(settings)
     if config.workers > 1:
-        sock = config.bind_socket()
         try:
-            return Supervisor(config, [sock]).run()
+            hold = reserve_port(config)
+        except SystemExit as exc:
+            return int(exc.code or STARTUP_FAILURE)
+        try:
+            return Supervisor(config).run()
         finally:
-            sock.close()
+            hold.close()
     server = BoundedServer(config)
     with contextlib.suppress(KeyboardInterrupt):
         server.run()

@@ -1,7 +1,10 @@
-"""Several worker processes: bound once, each dying with its master, replaced when they die.
+"""Several worker processes, each with its own listening socket on the port
+(``SO_REUSEPORT``: the kernel spreads new connections over them), each dying with its
+master, replaced when they die.
 
 Used by ``serve`` when ``workers > 1``, in place of uvicorn's ``Multiprocess``, whose
-workers outlive a SIGKILLed master; see docs/runtime.md.
+workers outlive a SIGKILLed master and share one socket (the first process to wake takes
+every connection waiting); see docs/runtime.md.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import uvicorn
 from . import shutdown
 from .internals import STARTUP_FAILURE, Process
 
-__all__ = ["WATCHDOG_PERIOD_S", "Supervisor"]
+__all__ = ["WATCHDOG_PERIOD_S", "Supervisor", "listener", "reserve_port"]
 
 WATCHDOG_PERIOD_S = 0.5
 """How often a worker checks that its master is still its parent."""
@@ -52,16 +55,64 @@ def _die_with_master(master_pid: int) -> None:
     threading.Thread(target=watch, name="holoplan-master-watchdog", daemon=True).start()
 
 
-class _Worker(Process):
-    """uvicorn's worker process, which also dies with its master and exits in bounded time."""
+def _address(config: uvicorn.Config) -> tuple[int, tuple[str, int]]:
+    family = socket.AF_INET6 if config.host and ":" in config.host else socket.AF_INET
+    return family, (config.host, config.port)
 
-    def __init__(self, config: uvicorn.Config, sockets: list[socket.socket]) -> None:
+
+def listener(config: uvicorn.Config) -> socket.socket:
+    """A listening socket on the configured host and port that others may share
+    (``SO_REUSEPORT``): each worker has its own, and the kernel balances new
+    connections over them."""
+    family, address = _address(config)
+    sock = socket.socket(family=family, type=socket.SOCK_STREAM, proto=socket.IPPROTO_TCP)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    try:
+        sock.bind(address)
+        sock.listen(config.backlog)
+    except OSError as exc:
+        sock.close()
+        logger.error("cannot listen on %s:%s: %s", *address, exc)
+        raise SystemExit(STARTUP_FAILURE) from exc
+    return sock
+
+
+def reserve_port(config: uvicorn.Config) -> socket.socket:
+    """The master's hold on the port: refused if anything else listens there (a plain
+    bind first: ``SO_REUSEPORT`` alone would join another server's group), then bound
+    with ``SO_REUSEPORT`` without listening, so the workers can join it and nothing else
+    can take the port while they come and go. Receives no connections."""
+    family, address = _address(config)
+    with socket.socket(family=family, type=socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind(address)
+        except OSError as exc:
+            logger.error("cannot listen on %s:%s: %s", *address, exc)
+            raise SystemExit(STARTUP_FAILURE) from exc
+        if address[1] == 0:  # an ephemeral port: the workers must all take this one
+            address = (address[0], probe.getsockname()[1])
+            config.port = address[1]
+    sock = socket.socket(family=family, type=socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    sock.bind(address)
+    logger.info("Uvicorn running on http://%s:%d (Press CTRL+C to quit)", *address)
+    return sock
+
+
+class _Worker(Process):
+    """uvicorn's worker process, which listens on its own socket, dies with its master and
+    exits in bounded time."""
+
+    def __init__(self, config: uvicorn.Config) -> None:
         self.master_pid = os.getpid()
-        super().__init__(config, sockets)
+        super().__init__(config, [])
 
     def target(self, sockets: list[socket.socket] | None = None) -> None:  # pragma: no cover
         _die_with_master(self.master_pid)
-        super().target(sockets)
+        super().target([listener(self.config)])
 
     @property
     def server(self) -> uvicorn.Server:
@@ -71,7 +122,7 @@ class _Worker(Process):
 
 
 class Supervisor:
-    """Bind once, run ``config.workers`` worker processes, replace those that die.
+    """Hold the port, run ``config.workers`` worker processes, replace those that die.
 
     In place of ``uvicorn.supervisors.Multiprocess`` (which instantiates its own process
     class, so its workers cannot be told to die with it): the same worker class, health
@@ -85,14 +136,13 @@ class Supervisor:
     *thread* that created the child ends.
     """
 
-    def __init__(self, config: uvicorn.Config, sockets: list[socket.socket]) -> None:
+    def __init__(self, config: uvicorn.Config) -> None:
         self.config = config
-        self.sockets = sockets
         self.workers: list[_Worker] = []
         self.should_exit = threading.Event()
 
     def _spawn(self) -> _Worker:
-        worker = _Worker(self.config, self.sockets)
+        worker = _Worker(self.config)
         worker.start()
         return worker
 

@@ -18,6 +18,7 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
+import planner
 from planner import Arm, TaskPose
 from planner.arm.arm_plan import arm_endpoints
 from planner.arm.kinematics import joint_angles
@@ -91,10 +92,15 @@ def test_the_cost_estimate_bounds_the_work() -> None:
 
     problem = to_problem(ManipulatorRequest.model_validate(attack()))
     estimate = estimate_cost(problem, samples=301).total / 1e6
-    start = time.monotonic()
+    # The estimate counts CPU time of the work (docs/reliability.md), so the work is timed
+    # by the CPU time of the thread that does it, after the kernels are compiled: on a
+    # shared machine wall time also counts whatever else runs, and on a fresh clone's
+    # first run numba compiles the kernels (about 10 s) at their first call.
+    planner.warm_up()
+    start = time.thread_time()
     with pytest.raises(Exception):  # noqa: B017 - collision or timeout, either ends it
         solve(problem, deadline=Deadline(60.0))
-    assert time.monotonic() - start < estimate
+    assert time.thread_time() - start < estimate
 
 
 def test_a_planner_deadline_stops_the_search_in_time() -> None:
@@ -188,8 +194,9 @@ def test_forty_attacks_leave_healthz_answering(server: Server) -> None:
 
 
 def test_busy_is_answered_at_once_and_a_disconnect_frees_the_slot(tmp_path: Path) -> None:
-    """One planning worker: a second plan gets 503 busy at once; when the first's client
-    goes away its work is cancelled and the worker is free well before it would end."""
+    """One planning worker and no queue: a second plan gets 503 busy at once; when the
+    first's client goes away its work is cancelled and the worker is free well before it
+    would end."""
     slow = {
         "system": "manipulator",
         "start": {"x": 0, "y": 0, "theta": 0},
@@ -199,7 +206,11 @@ def test_busy_is_answered_at_once_and_a_disconnect_frees_the_slot(tmp_path: Path
         "refine": "torque",  # several seconds of SLSQP
     }
     other = {"system": "chained_form", "start": [0, 0, 0], "goal": [1, 1, 1], "duration": 4.0}
-    env = {"HOLOPLAN_PLANNING_WORKERS": "1", "HOLOPLAN_REQUEST_TIMEOUT": "60"}
+    env = {
+        "HOLOPLAN_PLANNING_WORKERS": "1",
+        "HOLOPLAN_REQUEST_TIMEOUT": "60",
+        "HOLOPLAN_MAX_QUEUE": "0",  # no queue: refused at once (the queue: tests below)
+    }
     with run_server(tmp_path, store=tmp_path / "store", workers=1, env=env) as s:
         payload = httpx.Request("POST", f"{s.url}/plan", json=slow).content
         host, port = s.url.removeprefix("http://").split(":")
@@ -223,6 +234,43 @@ def test_busy_is_answered_at_once_and_a_disconnect_frees_the_slot(tmp_path: Path
             assert reply.json()["code"] == "busy"
             assert time.monotonic() - freed < 2.5, "the cancelled plan kept its worker"
             time.sleep(0.1)
+
+
+def test_a_busy_pool_queues_instead_of_refusing(tmp_path: Path) -> None:
+    """One planning worker, the default queue: 16 distinct plans at once all answered 200
+    (waiting their turn), none refused; /healthz reports the pool meanwhile."""
+    env = {"HOLOPLAN_PLANNING_WORKERS": "1"}
+    with run_server(tmp_path, store=tmp_path / "store", workers=1, env=env) as s:
+        statuses: list[int] = []
+        threads = [
+            threading.Thread(
+                target=_post,
+                args=(
+                    s.url,
+                    {
+                        "system": "chained_form",
+                        "start": [0, 0, 0],
+                        "goal": [1, 1, 1 + 1e-6 * k],
+                        "duration": 4.0,
+                    },
+                    statuses,
+                ),
+            )
+            for k in range(16)
+        ]
+        for t in threads:
+            t.start()
+        seen = []
+        while any(t.is_alive() for t in threads):
+            seen.append(httpx.get(f"{s.url}/healthz", timeout=5).json()["planning"])
+            time.sleep(0.005)
+        for t in threads:
+            t.join(timeout=30)
+        health = httpx.get(f"{s.url}/healthz", timeout=5).json()["planning"]
+    assert statuses == [200] * 16, statuses
+    assert health["workers"] == 1 and health["refused_last_minute"] == 0
+    assert all(p["running"] <= 1 for p in seen)
+    assert max(p["queued"] for p in seen) >= 1, "some waited in the queue"
 
 
 PEAK_PER_PLAN_MIB = 400

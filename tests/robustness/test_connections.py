@@ -234,11 +234,12 @@ CAP = 4
 
 
 def test_connection_cap_gives_503_at_once(tmp_path: Path) -> None:
-    """uvicorn's limit_concurrency, from HOLOPLAN_MAX_CONCURRENCY.
+    """The connection cap, HOLOPLAN_MAX_CONCURRENCY, as uvicorn's limit_concurrency was.
 
-    Its real behaviour: a request is answered 503 (text/plain, ``connection: close``)
-    when the worker has >= cap connections open, the requesting one and idle ones
-    included (or >= cap requests in flight); connections are still accepted beyond it.
+    A request is answered 503 ``over_capacity`` (the service's JSON error, Retry-After,
+    ``connection: close``) when the worker has >= cap connections open, the requesting one
+    and idle ones included (or >= cap requests in flight); connections are still accepted
+    beyond it.
     So with cap 4, three open connections are served, a fourth's requests get 503, and
     once 4 or more are open even an existing connection's /healthz gets 503.
     """
@@ -256,6 +257,7 @@ def test_connection_cap_gives_503_at_once(tmp_path: Path) -> None:
                 closed, _ = read_until_closed(extra, 2)
             print(f"\nconnection {CAP} of cap {CAP}: {status} {body!r} in {took:.4f} s")
             assert status == 503 and took < FAST_S
+            assert json.loads(body)["code"] == "over_capacity"
             assert closed is not None  # the 503 closes its connection, freeing the slot
             time.sleep(0.1)
             assert request(held[1], "GET", "/healthz")[0] == 200  # back to 3 open
@@ -407,7 +409,7 @@ def healthz() -> dict[str, str]:
     return {"status": "ok"}
 
 config = srv.ServerConfig(app, header_timeout=5, body_timeout=5, port=port,
-                          http=srv.ReadTimeoutH11Protocol, timeout_graceful_shutdown=1)
+                          http=srv.DeadlineHttpProtocol, timeout_graceful_shutdown=1)
 server = srv.BoundedServer(config) if kind == "bounded" else srv.uvicorn.Server(config)
 server.run()
 """

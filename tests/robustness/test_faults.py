@@ -17,9 +17,9 @@ import asyncio
 import contextlib
 import hashlib
 import io
-import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -36,6 +36,7 @@ from mcap.reader import make_reader
 from service.app import create_app
 from service.settings import Settings
 from service.store import CorruptPlanError, PlanStore
+from service.store.records import HEADER_BYTES
 
 from .load import CLIENT_KEEPALIVE_S, REPO, Server, run_server
 
@@ -77,7 +78,8 @@ print("ready", flush=True)
 for _ in range(100_000):  # bounded; the test kills it long before
     pid = rng.choice(ids)
     response, log = payload(pid)
-    store.put(pid, response, log)
+    store.put(pid, pid.encode(), response)
+    store.put_artefact(pid, "log.mcap", log)
     print(pid, flush=True)
 """
 )
@@ -121,10 +123,10 @@ def _run_writer_and_kill(root: Path, max_bytes: int, seed: int, rng: random.Rand
 
 
 def _store_files(root: Path) -> tuple[list[Path], list[Path], list[Path]]:
-    """(manifests, artefacts, temp files) on disk."""
+    """(plan files, other files, temp files) on disk."""
     files = [p for p in root.glob("*/*") if p.is_file()]
     temps = [p for p in files if p.name.endswith(".tmp")]
-    manifests = [p for p in files if p.name.endswith(".manifest.json")]
+    manifests = [p for p in files if p.name.endswith(".plan")]
     artefacts = [p for p in files if p not in temps and p not in manifests]
     return manifests, artefacts, temps
 
@@ -136,13 +138,16 @@ def _check_store(root: Path, max_bytes: int, must_have: set[str]) -> dict[str, i
     for pid in _pool():
         response, log = payload(pid)
         try:
+            got_request = store.get_request(pid)
             got_response = store.get_response(pid)
-            got_log = store.get_log(pid)
+            got_log = store.get_artefact(pid, "log.mcap")
         except CorruptPlanError as exc:  # a committed plan with damaged bytes
             pytest.fail(f"{pid} is corrupt after a SIGKILL: {exc}")
+        assert got_request in (None, pid.encode()), f"{pid}: partial or wrong request served"
         assert got_response in (None, response), f"{pid}: partial or wrong response served"
         assert got_log in (None, log), f"{pid}: partial or wrong log served"
-        assert (got_response is None) == (got_log is None), f"{pid}: half a plan"
+        assert (got_request is None) == (got_response is None), f"{pid}: half a plan"
+        assert got_log is None or got_response is not None, f"{pid}: a log without its plan"
         if pid in must_have:
             assert got_response == response, f"acknowledged put of {pid} was lost"
         present += got_response is not None
@@ -185,7 +190,7 @@ def test_sigkill_during_put(tmp_path: Path, phase: str, max_bytes: int) -> None:
         os.utime(temp, (old, old))
     store = PlanStore(root, max_bytes=max_bytes)
     fresh = _pool()[0]
-    store.put(fresh, *payload(fresh))
+    store.put(fresh, fresh.encode(), payload(fresh)[0])
     assert _store_files(root)[2] == [], "stale temp files survived a put"
     assert store.get_response(fresh) == payload(fresh)[0]
     if phase == "eviction":
@@ -438,53 +443,69 @@ def stored_plan(tmp_path: Path) -> tuple[TestClient, Path, str, bytes]:
     return client, store / pid[:2], pid, r.content
 
 
+def _response_offset(plan_file: Path) -> int:
+    """Where the response starts in a plan file (after its header and the request)."""
+    header = plan_file.read_bytes()[:HEADER_BYTES]
+    request_size = int(re.search(rb"request=[0-9a-f]{64}:(\d+)", header).group(1))  # type: ignore[union-attr]
+    return HEADER_BYTES + request_size
+
+
+def _logged(client: TestClient, pid: str) -> bytes:
+    """The plan's log, written by its first GET (the log is made lazily)."""
+    r = client.get(f"/plans/{pid}/log.mcap")
+    assert r.status_code == 200 and _log_ok(r.content, pid)
+    return r.content
+
+
 def test_corrupt_response_is_not_served_and_repost_heals(stored_plan: Any) -> None:
     client, shard, pid, content = stored_plan
-    _flip(shard / f"{pid}.json")
+    plan_file = shard / f"{pid}.plan"
+    _flip(plan_file, _response_offset(plan_file) + len(content) // 2)
     r = client.get(f"/plans/{pid}")
     assert (r.status_code, r.json()["code"]) == (404, "plan_corrupt")
     again = client.post("/plan", json=_distinct(0))
     assert again.status_code == 200 and again.content == content  # recomputed, same bytes
     assert client.get(f"/plans/{pid}").content == content
-    assert (shard / f"{pid}.json").read_bytes() == content
+    assert plan_file.read_bytes()[_response_offset(plan_file) :] == content
 
 
 @pytest.mark.parametrize("range_header", [None, "bytes=0-99", "bytes=-10"])
-def test_corrupt_log_is_not_served(stored_plan: Any, range_header: str | None) -> None:
+def test_corrupt_log_is_never_served_it_is_written_again(
+    stored_plan: Any, range_header: str | None
+) -> None:
+    """The log is a function of the stored request: a damaged one is detected, never
+    served, and written again from the intact plan."""
     client, shard, pid, content = stored_plan
-    _flip(shard / f"{pid}.mcap")
+    good = _logged(client, pid)
+    _flip(shard / f"{pid}.log.mcap")
     headers = {} if range_header is None else {"Range": range_header}
     r = client.get(f"/plans/{pid}/log.mcap", headers=headers)
-    assert (r.status_code, r.json()["code"]) == (404, "plan_corrupt")
+    assert r.status_code == (200 if range_header is None else 206), r.text
+    if range_header is None:
+        assert r.content == good
+    else:
+        first, last = (
+            int(v) for v in r.headers["content-range"].split()[1].split("/")[0].split("-")
+        )
+        assert r.content == good[first : last + 1]
+    assert (shard / f"{pid}.log.mcap").read_bytes() == good  # replaced on disk
     assert client.get(f"/plans/{pid}").content == content  # the response itself is intact
 
 
-def test_corrupt_log_is_healed_by_repost(stored_plan: Any) -> None:
-    """Was never repaired: POST returned the intact response only (fixed c107f26)."""
-    client, shard, pid, content = stored_plan
-    _flip(shard / f"{pid}.mcap")
-    assert client.post("/plan", json=_distinct(0)).content == content
-    r = client.get(f"/plans/{pid}/log.mcap")
-    assert r.status_code == 200, r.text
-    assert _log_ok(r.content, pid)
-
-
 @pytest.mark.parametrize(
-    "damage", ["flip_manifest", "truncate_json", "truncate_log", "delete_log", "delete_json"]
+    "damage", ["flip_header", "truncate_plan", "delete_plan", "truncate_log", "delete_log"]
 )
 def test_other_damage_is_never_served(stored_plan: Any, damage: str) -> None:
     client, shard, pid, content = stored_plan
-    paths = {
-        "manifest": shard / f"{pid}.manifest.json",
-        "json": shard / f"{pid}.json",
-        "log": shard / f"{pid}.mcap",
-    }
+    good = _logged(client, pid)
+    paths = {"plan": shard / f"{pid}.plan", "log": shard / f"{pid}.log.mcap"}
     what = damage.split("_")[1]
-    if damage.startswith("flip"):
-        manifest = json.loads(paths["manifest"].read_bytes())
-        sha = manifest["response"]["sha256"]
-        manifest["response"]["sha256"] = ("0" if sha[0] != "0" else "1") + sha[1:]
-        paths["manifest"].write_bytes(json.dumps(manifest).encode())
+    if damage == "flip_header":  # the response's sha256 in the plan file's header
+        data = paths["plan"].read_bytes()
+        at = data.index(b"response=") + len(b"response=")
+        paths["plan"].write_bytes(
+            data[:at] + (b"0" if data[at : at + 1] != b"0" else b"1") + data[at + 1 :]
+        )
     elif damage.startswith("truncate"):
         data = paths[what].read_bytes()
         paths[what].write_bytes(data[: len(data) // 2])
@@ -499,5 +520,8 @@ def test_other_damage_is_never_served(stored_plan: Any, damage: str) -> None:
     if plan.status_code == 200:
         assert plan.content == content
     if log.status_code == 200:
-        assert _log_ok(log.content, pid)
-    assert "plan_corrupt" in (plan.text + log.text)
+        assert log.content == good
+    if what in ("plan", "header"):  # the plan itself: its response is never served
+        assert plan.status_code == 404  # (its log, verified on its own, may be)
+    else:  # only the log: the plan is served, the log written again
+        assert plan.status_code == 200 and log.status_code == 200

@@ -27,7 +27,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-import service.store.files
+import service.store.verify
 from service.app import create_app
 from service.contract.errors import MAX_ECHO, MAX_ERRORS
 from service.http.headers import API_CSP, inline_script_hashes
@@ -67,7 +67,9 @@ def store_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def small(store_root: Path) -> str:
     """Id of a stored fake plan with a LOG_BYTES log (stored directly, no planning)."""
     pid = fake_id("small")
-    PlanStore(store_root, max_bytes=2**34).put(pid, b'{"fake": true}', fake_log(LOG_BYTES))
+    store = PlanStore(store_root, max_bytes=2**34)
+    store.put(pid, b'{"fake": "request"}', b'{"fake": true}')
+    store.put_artefact(pid, "log.mcap", fake_log(LOG_BYTES))
     return pid
 
 
@@ -531,16 +533,18 @@ def test_range_reads_of_a_large_log_hash_it_once(
 ) -> None:
     pid = fake_id("large")
     log = fake_log(LARGE_LOG_BYTES)
-    PlanStore(store_root, max_bytes=2**34).put(pid, b'{"fake": "large"}', log)
+    store = PlanStore(store_root, max_bytes=2**34)
+    store.put(pid, b'{"fake": "request"}', b'{"fake": "large"}')
+    store.put_artefact(pid, "log.mcap", log)
     time.sleep(RACY_WINDOW_S + 0.05)  # a file changed just before is not remembered
     hashes = [0]
-    real = service.store.files.matches
+    real = service.store.verify.matches
 
-    def counting(fd: int, expected: Any, *, keep: bool) -> Any:
+    def counting(fd: int, expected: Any, *, keep: bool, offset: int = 0) -> Any:
         hashes[0] += 1
-        return real(fd, expected, keep=keep)
+        return real(fd, expected, keep=keep, offset=offset)
 
-    monkeypatch.setattr(service.store.files, "matches", counting)
+    monkeypatch.setattr(service.store.verify, "matches", counting)
     path = f"/plans/{pid}/log.mcap"
     start = time.perf_counter()
     first = client.get(path, headers={"range": "bytes=0-0"})
@@ -561,7 +565,7 @@ def test_range_reads_of_a_large_log_hash_it_once(
     whole = client.get(path)
     assert whole.content == log and hashes[0] == 1
     # Damage in place, same size, mtime set back: found, and never served.
-    file = store_root / pid[:2] / f"{pid}.mcap"
+    file = store_root / pid[:2] / f"{pid}.log.mcap"
     before = os.stat(file)
     with open(file, "r+b") as f:
         f.seek(LARGE_LOG_BYTES // 3)

@@ -227,7 +227,7 @@ def test_arm_validation_over_the_time_budget_is_503_and_not_stored(tmp_path) -> 
     assert response.status_code == 503
     assert response.json()["code"] == "plan_timeout"
     assert response.headers["retry-after"] == "5"
-    assert not list((tmp_path / "store").rglob("*.manifest.json"))
+    assert not list((tmp_path / "store").rglob("*.plan"))
 
 
 def test_body_that_is_not_utf8_is_json_invalid(client) -> None:
@@ -236,18 +236,22 @@ def test_body_that_is_not_utf8_is_json_invalid(client) -> None:
     assert response.json()["code"] == "json_invalid"
 
 
-def test_corrupt_log_is_recomputed_by_posting_again(tmp_path) -> None:
+def test_corrupt_log_is_written_again_not_served(tmp_path) -> None:
+    """The log is written on its first GET; damaged on disk, it is detected, never served,
+    and written again from the stored request (the same bytes)."""
     client = make_client(tmp_path / "store")
     body = client.post("/plan", json=CHAINED).json()
-    (log_path,) = (tmp_path / "store").rglob(f"{body['id']}.mcap")
+    assert not list((tmp_path / "store").rglob(f"{body['id']}.log.mcap"))  # not yet
+    good = client.get(body["log_url"])
+    assert good.status_code == 200 and good.content[:8] == b"\x89MCAP0\r\n"
+    (log_path,) = (tmp_path / "store").rglob(f"{body['id']}.log.mcap")
     data = bytearray(log_path.read_bytes())
     data[len(data) // 2] ^= 0xFF
     log_path.write_bytes(bytes(data))
-    assert client.get(body["log_url"]).json()["code"] == "plan_corrupt"
-    again = client.post("/plan", json=CHAINED)
-    assert again.json() == body
-    log = client.get(body["log_url"])
-    assert log.status_code == 200 and log.content[:8] == b"\x89MCAP0\r\n"
+    again = client.get(body["log_url"])
+    assert again.status_code == 200 and again.content == good.content
+    assert log_path.read_bytes() == good.content
+    assert client.post("/plan", json=CHAINED).json() == body
 
 
 def test_plan_timeout_is_declared_in_openapi(client) -> None:

@@ -160,11 +160,11 @@ def test_other_error_examples_are_what_the_app_answers(tmp_path: Path) -> None:
     assert big.json() == TOO_LARGE_EXAMPLES["body_too_large"]["value"]
 
     plan = client.post("/plan", json=CHAINED).json()
-    (log,) = (tmp_path / "store").rglob(f"{plan['id']}.mcap")
-    data = bytearray(log.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    log.write_bytes(bytes(data))
-    _same_error(client.get(plan["log_url"]), 404, NOT_FOUND_EXAMPLES["plan_corrupt"])
+    (stored,) = (tmp_path / "store").rglob(f"{plan['id']}.plan")
+    data = bytearray(stored.read_bytes())
+    data[-len(data) // 4] ^= 0xFF  # in the response, the file's last part
+    stored.write_bytes(bytes(data))
+    _same_error(client.get(f"/plans/{plan['id']}"), 404, NOT_FOUND_EXAMPLES["plan_corrupt"])
 
     slow = make_client(tmp_path / "slow", request_timeout=1e-6)
     _same_error(slow.post("/plan", json=SECTION4), 503, TIMEOUT_EXAMPLES["plan_timeout"])

@@ -98,7 +98,7 @@ def test_response_is_the_model_and_its_bytes_are_deterministic(
     pid = plan_id(request)
     first, second = plan_request(request, settings, pid), plan_request(request, settings, pid)
     assert first.body == second.body
-    assert first.log == second.log
+    assert first.log() == second.log()
     model = TypeAdapter(schemas.PlanResponse).validate_json(first.body)  # the contract
     data = first.data()
     assert data == model.model_dump(mode="json")

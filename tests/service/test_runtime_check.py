@@ -61,11 +61,11 @@ def _cycle_keeps_receiving(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(internals.RequestResponseCycle, "receive", receive)
 
 
-def _data_bypasses_handle_events(monkeypatch: pytest.MonkeyPatch) -> None:
+def _parse_errors_bypass_the_400(monkeypatch: pytest.MonkeyPatch) -> None:
     def data_received(self: Any, data: bytes) -> None:
-        self.conn.receive_data(data)
+        self.parser.feed_data(data)
 
-    monkeypatch.setattr(internals.H11Protocol, "data_received", data_received)
+    monkeypatch.setattr(internals.HttpToolsProtocol, "data_received", data_received)
 
 
 def _no_server_cache(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -79,20 +79,22 @@ def _no_server_cache(monkeypatch: pytest.MonkeyPatch) -> None:
     ("break_it", "named"),
     [
         (
-            lambda m: m.delattr(internals.H11Protocol, "on_response_complete"),
-            "uvicorn.protocols.http.h11_impl.H11Protocol.on_response_complete: no such method",
+            lambda m: m.delattr(internals.HttpToolsProtocol, "on_message_begin"),
+            "uvicorn.protocols.http.httptools_impl.HttpToolsProtocol.on_message_begin: "
+            "no such method",
         ),
         (
-            lambda m: m.delattr(internals.H11Protocol, "handle_events"),
-            "uvicorn.protocols.http.h11_impl.H11Protocol.handle_events: no such method",
+            lambda m: m.delattr(internals.HttpToolsProtocol, "send_400_response"),
+            "uvicorn.protocols.http.httptools_impl.HttpToolsProtocol.send_400_response: "
+            "no such method",
         ),
         (
-            _data_bypasses_handle_events,
-            "H11Protocol.data_received: no longer uses 'handle_events'",
+            _parse_errors_bypass_the_400,
+            "HttpToolsProtocol.data_received: no longer uses 'send_400_response'",
         ),
         (
             _drop_cycle_attribute,
-            "uvicorn.protocols.http.h11_impl.RequestResponseCycle().disconnected: "
+            "uvicorn.protocols.http.httptools_impl.RequestResponseCycle().disconnected: "
             "no such attribute",
         ),
         (
@@ -153,7 +155,7 @@ def test_serve_checks_before_it_starts(monkeypatch: pytest.MonkeyPatch, tmp_path
 
     monkeypatch.setattr(server_module, "BoundedServer", not_started)
     monkeypatch.setattr(server_module, "Supervisor", not_started)
-    monkeypatch.delattr(internals.H11Protocol, "on_response_complete")
+    monkeypatch.delattr(internals.HttpToolsProtocol, "on_message_begin")
     for workers in (1, 2):
-        with pytest.raises(UvicornInternalsError, match="on_response_complete"):
+        with pytest.raises(UvicornInternalsError, match="on_message_begin"):
             serve(Settings(store_path=tmp_path, workers=workers))

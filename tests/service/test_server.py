@@ -21,7 +21,7 @@ from service.app import create_app
 from service.runtime import (
     GRACEFUL_SHUTDOWN_S,
     BoundedServer,
-    ReadTimeoutH11Protocol,
+    DeadlineHttpProtocol,
     ServerConfig,
     build_config,
 )
@@ -61,15 +61,13 @@ def test_config_from_settings(tmp_path: Path) -> None:
         workers=3,
     )
     config = build_config(settings)
-    assert config.http is ReadTimeoutH11Protocol
+    assert config.http is DeadlineHttpProtocol
     assert (config.header_timeout, config.body_timeout) == (2.5, 3.5)
-    assert config.limit_concurrency == 7
+    assert config.connection_cap == 7 and config.limit_concurrency is None
     assert config.timeout_keep_alive == 4
     assert config.timeout_graceful_shutdown == GRACEFUL_SHUTDOWN_S
     assert config.workers == 3
-    assert (
-        build_config(Settings(store_path=tmp_path, max_concurrency=None)).limit_concurrency is None
-    )
+    assert build_config(Settings(store_path=tmp_path, max_concurrency=None)).connection_cap is None
 
 
 def test_first_signal_arms_the_hard_exit(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -86,14 +84,14 @@ def test_first_signal_arms_the_hard_exit(monkeypatch: pytest.MonkeyPatch) -> Non
 
 @pytest.fixture
 def deadline_server(tmp_path: Path) -> Iterator[str]:
-    """The app under uvicorn with ReadTimeoutH11Protocol (0.3 s deadlines), in a thread."""
+    """The app under uvicorn with DeadlineHttpProtocol (0.3 s deadlines), in a thread."""
     port = free_port()
     config = ServerConfig(
         create_app(Settings(store_path=tmp_path / "store")),
         header_timeout=0.3,
         body_timeout=0.3,
         port=port,
-        http=ReadTimeoutH11Protocol,
+        http=DeadlineHttpProtocol,
         log_level="warning",
     )
     server = uvicorn.Server(config)
