@@ -655,12 +655,54 @@ def _scaling(r: dict[str, Any], w: Any) -> None:
         w("")
 
 
+def _capacity_floor(r: dict[str, Any]) -> str | None:
+    """Why p99 at the top concurrency cannot be far below its floor, from the sweep's own
+    figures: CPU per request (the worker processes' CPU over the requests) times the
+    requests in flight, over the cores, is the mean latency of a perfectly fair server."""
+    c = r.get("capacity") or {}
+    rows = {x["concurrency"]: x for x in c.get("concurrency", [])}
+    if 1 not in rows or len(rows) < 2:
+        return None
+    top = rows[max(rows)]
+    cores = int(c.get("server", {}).get("workers", 1))
+    cpu = sum(top.get("worker_cpu_seconds", {}).values()) / max(1, top["requests"])
+    cpu1 = sum(rows[1].get("worker_cpu_seconds", {}).values()) / max(1, rows[1]["requests"])
+    floor = top["concurrency"] * cpu / cores
+    mean = top["concurrency"] / top["requests_per_second"]
+    median1 = rows[1]["p50"]
+    return (
+        f"**p99 at concurrency {top['concurrency']}** (from the sweep's own figures). "
+        f"The worker processes spent {t(cpu)} of CPU per request at concurrency "
+        f"{top['concurrency']} ({t(cpu1)} at 1); with {top['concurrency']} requests in "
+        f"flight on {cores} cores a perfectly fair server's mean latency is "
+        f"{top['concurrency']} x {t(cpu)} / {cores} = {t(floor)}, {floor / median1:.3g}x the "
+        f"median at concurrency 1 ({t(median1)}, which includes the store's sync wait that "
+        f"overlaps with other work under load). Measured: mean {t(mean)} "
+        f"({top['requests_per_second']:.0f} requests/s), p99 {t(top['p99'])} "
+        f"({top['p99'] / mean:.2g}x the mean). So the target needs both less CPU per "
+        "request and a tighter spread. Where a request's CPU goes (a py-spy profile of a "
+        "one-process server, not part of this run): a little over half is interpreter time "
+        "holding the lock (the planner's Python, the response model, the JSON body, the ASGI "
+        "stack, in that order), about a third kernel time (the store's data sync and "
+        "directory fsync, the loopback), the rest the lock's hand-offs. The spread "
+        "comes from the interpreter lock shared by the event loop and the planning "
+        "threads of a process, and from the kernel's hashing of connections over the "
+        "worker processes (not per request). The goodput target is the same "
+        "figure seen from the throughput side."
+    )
+
+
 def _profiles(r: dict[str, Any], w: Any) -> None:
     profiles = r.get("profiles") or {}
-    if not profiles:
+    missed = {g["id"] for g in r.get("targets", []) if not g["met"]}
+    floor = _capacity_floor(r) if missed & {"capacity_p99", "goodput"} else None
+    if not profiles and floor is None:
         return
     w("## Profiles of the missed targets")
     w("")
+    if floor is not None:
+        w(floor)
+        w("")
     for p in profiles.values():
         w(
             f"**{p['title']}** ({p['calls']} calls under cProfile, sorted by {p['sort']}; "
