@@ -68,6 +68,7 @@ from planner.errors import UnreachablePoseError as UnreachablePoseError
 from planner.options.checks import ArmCheck as ArmCheck
 from planner.options.checks import InputJump as InputJump
 from planner.options.checks import OrientationCheck as OrientationCheck
+from planner.options.feedback import WEIGHT_RANGE as FEEDBACK_WEIGHT_RANGE
 from planner.options.feedback import Feedback as Feedback
 from planner.options.feedback import FeedbackOptions as FeedbackOptions
 from planner.options.feedback import LoopReport as LoopReport
@@ -108,6 +109,7 @@ from planner.solver import SolutionBase as SolutionBase
 from planner.solver import Tracking as Tracking
 from planner.solver import Validation as Validation
 from planner.solver import ValidationOptions as ValidationOptions
+from planner.solver import check_memory as check_memory
 from planner.solver import check_problem as check_problem
 from planner.solver import estimate_cost as estimate_cost
 from planner.solver import solve as solve
@@ -119,6 +121,7 @@ __all__ = [
     "DEFAULT_FORM",
     "DEFAULT_LINK",
     "DEFAULT_PHASE_ORDER",
+    "FEEDBACK_WEIGHT_RANGE",
     "HOLONOMY_FORMS",
     "PAPER_LINK3",
     "SMOOTH_FORMS",
@@ -201,6 +204,7 @@ __all__ = [
     "Validation",
     "ValidationOptions",
     "arm_points",
+    "check_memory",
     "check_problem",
     "estimate_cost",
     "grid_with_boundaries",

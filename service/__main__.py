@@ -15,12 +15,16 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from service.runtime import serve
+from service.runtime.memory import apply_memory_limit
 from service.settings import get_settings
 
 
 def main() -> None:
-    """Run uvicorn on the configured host, port and worker count."""
-    sys.exit(serve(get_settings()))
+    """Run uvicorn on the configured host, port and worker count, under the memory limit
+    (:mod:`service.runtime.memory`)."""
+    settings = get_settings()
+    apply_memory_limit(settings)
+    sys.exit(serve(settings))
 
 
 if __name__ == "__main__":

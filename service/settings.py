@@ -123,6 +123,49 @@ class Settings(BaseSettings):
         ge=1,
         description="Connections uvicorn serves at once; beyond, 503 (None: no cap).",
     )
+    max_connections_per_client: int | None = Field(
+        128,
+        ge=1,
+        description="Connections one client address may hold open in a worker process; "
+        "beyond, a new one is answered 503 over_capacity and closed (None: no per-address "
+        "cap). Behind a proxy every connection comes from the proxy: raise it to the "
+        "proxy's pool or set it to null.",
+    )
+    first_byte_timeout: float = Field(
+        2.0,
+        gt=0,
+        description="Seconds a new connection has to send the first byte of its first "
+        "request; a silent connection is closed then.",
+    )
+    send_timeout: float = Field(
+        30.0,
+        gt=0,
+        description="Seconds a client may go without accepting any byte of a response "
+        "before its connection is closed.",
+    )
+    max_header_bytes: int = Field(
+        16 * 1024,
+        ge=1024,
+        description="Largest request head (request line and headers), bytes; beyond, 431.",
+    )
+    max_header_count: int = Field(
+        100, ge=8, description="Most header fields in a request; beyond, 431."
+    )
+    max_plan_memory: int = Field(
+        512 * 1024 * 1024,
+        ge=16 * 1024 * 1024,
+        description="Largest estimated peak memory of one request's work, bytes "
+        "(planner.estimate_memory, see docs/reliability.md); beyond, 422 too_expensive "
+        "before any work.",
+    )
+    memory_limit: int | None = Field(
+        None,
+        ge=256 * 1024 * 1024,
+        description="Hard limit of a worker process's address space, bytes (RLIMIT_AS): a "
+        "request that would pass it fails with 503 out_of_memory instead of the server "
+        "being killed. None: the documented formula of the other settings "
+        "(docs/deployment.md).",
+    )
     header_timeout: float = Field(
         10.0, gt=0, description="Seconds a client has to send a request's headers."
     )

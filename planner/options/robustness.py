@@ -3,8 +3,9 @@
 Each sample draws a true system and a start state, then simulates it under the
 controller designed on the nominal model (:func:`planner.options.feedback.design_feedback`)
 and open loop under the same zero-order hold (the feedforward alone), with the same
-kernels as :func:`planner.options.feedback.closed_loop_check`: all samples, closed and
-open loop, in one stack through one RK4 loop.
+kernels as :func:`planner.options.feedback.closed_loop_check`, in batches of samples
+(:func:`batch_samples`: at most :data:`BATCH_BYTES` of trajectories at once, whatever
+the number of samples); each sample's run does not depend on the others in its batch.
 
 Draws (deterministic for a ``seed``: ``numpy.random.default_rng(seed)``, always in this
 order and always all of them, so that changing one magnitude changes no other draw):
@@ -41,12 +42,15 @@ from planner.options.feedback import (
 )
 
 __all__ = [
+    "BATCH_BYTES",
+    "BYTES_PER_SAMPLE_STEP",
     "DEFAULT_MAX_SAMPLES",
     "Percentiles",
     "Perturbation",
     "RobustnessOptions",
     "RobustnessReport",
     "RunStatistics",
+    "batch_samples",
     "run_robustness",
 ]
 
@@ -54,6 +58,14 @@ FloatArray = NDArray[np.float64]
 
 DEFAULT_MAX_SAMPLES = 1024
 """Most samples :func:`run_robustness` accepts by default."""
+
+BATCH_BYTES = 64 * 1024 * 1024
+"""Most bytes of one batch of the Monte Carlo's trajectories (states, held inputs and
+measurement noise of its closed- and open-loop runs): the samples are simulated in
+batches of :func:`batch_samples` so that memory does not grow with their number."""
+BYTES_PER_SAMPLE_STEP = 8 * (6 + 2 + 6)
+"""Bytes per control step of one sample's run: its state (6), held input (2) and noise
+(6), float64. One batch holds a closed-loop run (noise included) and an open-loop run."""
 
 _ARM_ONLY = ("mass", "inertia", "com", "com_offset", "length")
 _RELATIVE = ("mass", "inertia", "com", "input_gain")
@@ -236,6 +248,12 @@ class RobustnessReport:
     open_pose_errors: FloatArray
 
 
+def batch_samples(steps: int) -> int:
+    """Samples per batch of the Monte Carlo at ``steps`` control steps (>= 1): as many as
+    fit :data:`BATCH_BYTES` with both runs of each."""
+    return max(1, BATCH_BYTES // (2 * BYTES_PER_SAMPLE_STEP * (steps + 1)))
+
+
 def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
     links = []
     for i, link in enumerate(nominal.links):
@@ -341,38 +359,43 @@ def run_robustness(
     ):
         unit = rng.uniform(-1.0, 1.0, (samples, width))
         draws[name] = float(getattr(options, name)) * unit + 0.0  # + 0.0: no -0.0
-    noise = None
-    if options.noise > 0.0:
-        measured = options.noise * rng.standard_normal((samples, feedback.steps, 6))
-        noise = np.concatenate([measured, np.zeros_like(measured)])  # open loop measures nothing
     arms: list[Arm] | None = None
-    params = np.zeros((2 * samples, 14))
+    params = np.zeros((samples, 14))
     if feedback.arm is not None:
         arms = [_perturbed_arm(feedback.arm, draws, s) for s in range(samples)]
-        params[:samples] = np.array([arm_parameters(arm) for arm in arms])
-        params[samples:] = params[:samples]
+        params[:] = np.array([arm_parameters(arm) for arm in arms])
     start = feedback.start_state + np.concatenate([draws["q0"], draws["q_dot0"]], axis=1)
-    closed = np.zeros(2 * samples, dtype=np.bool_)
-    closed[:samples] = True
-    gain = np.vstack([draws["input_gain"], draws["input_gain"]])
-    batch = simulate_batch(
-        feedback,
-        params,
-        np.vstack([start, start]),
-        closed,
-        input_gain=gain,
-        noise=noise,
-        delay_steps=options.delay_steps,
-        max_substep=max_substep,
-        backend=backend,
-        deadline=deadline,
-        what="the robustness analysis",
-    )
-    final = batch.states[:, -1]
+    gain = draws["input_gain"]
+    final = np.empty((2 * samples, 6))
+    peaks = np.empty((2 * samples, 2))
+    batch = batch_samples(feedback.steps)
+    for s0 in range(0, samples, batch):
+        s1 = min(samples, s0 + batch)
+        # Drawn batch by batch, in sample order: the same numbers as one draw of
+        # (samples, steps, 6) (a Generator's normals are a sequential stream).
+        noise = None
+        if options.noise > 0.0:
+            noise = options.noise * rng.standard_normal((s1 - s0, feedback.steps, 6))
+        for closed, rows in ((True, slice(s0, s1)), (False, slice(samples + s0, samples + s1))):
+            run = simulate_batch(
+                feedback,
+                params[s0:s1],
+                start[s0:s1],
+                np.full(s1 - s0, closed),
+                input_gain=gain[s0:s1],
+                noise=noise if closed else None,  # open loop measures nothing
+                delay_steps=options.delay_steps,
+                max_substep=max_substep,
+                backend=backend,
+                deadline=deadline,
+                what="the robustness analysis",
+            )
+            final[rows] = run.states[:, -1]
+            peaks[rows] = np.max(np.abs(run.applied), axis=1)
+            del run
     errors = final_errors(feedback, final, None if arms is None else arms + arms)
     pose = np.max(np.abs(errors), axis=1)
     speed = np.max(np.abs(final[:, 3:]), axis=1)
-    peaks = np.max(np.abs(batch.applied), axis=1)
     worst = int(np.argmax(pose[:samples]))
     return RobustnessReport(
         samples=samples,

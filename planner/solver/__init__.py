@@ -11,6 +11,7 @@ is returned), :mod:`~planner.solver.solve` (the order in which options compose),
 from planner.solver.arm import ARM_FORM_ORDER as ARM_FORM_ORDER
 from planner.solver.chained import DEFAULT_CHAINED_FORM as DEFAULT_CHAINED_FORM
 from planner.solver.cost import Cost as Cost
+from planner.solver.cost import check_memory as check_memory
 from planner.solver.problem import ArmLimits as ArmLimits
 from planner.solver.problem import ArmProblem as ArmProblem
 from planner.solver.problem import Bounds as Bounds
@@ -63,6 +64,7 @@ __all__ = [
     "Tracking",
     "Validation",
     "ValidationOptions",
+    "check_memory",
     "check_problem",
     "estimate_cost",
     "solve",

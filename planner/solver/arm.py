@@ -368,6 +368,8 @@ ARM = ArmSystem(
         base=6e5,  # one arm plan, its q1 track and the full-dynamics validation
         per_sample=80.0,  # the chained samples plus joint and torque channels, the 3D scene
         per_candidate=4e3,  # one arm candidate: its plan, q1 track and feasibility grid
+        base_bytes=32 * 2**20,  # a plan, its searches and checks (< 1 MiB measured)
+        bytes_per_sample=1200.0,  # 783 B measured (100,001 samples), x 1.5
     )
 )
 """The arm's system (costs in CPU us, see :mod:`planner.solver.cost`)."""

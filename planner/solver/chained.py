@@ -117,6 +117,8 @@ CHAINED = ChainedSystem(
         base=3e4,  # one chained plan and its DOP853 validation
         per_sample=15.0,  # evaluation, comparison, response and log of a sample
         per_candidate=150.0,  # one 'select' candidate
+        base_bytes=16 * 2**20,  # a plan, its searches and checks (< 1 MiB measured)
+        bytes_per_sample=600.0,  # 404 B measured (100,001 samples), x 1.5
     )
 )
 """The chained form's system (costs in CPU us, see :mod:`planner.solver.cost`)."""

@@ -1,26 +1,33 @@
-"""The work a problem asks for, estimated before any of it is done (CPU us).
+"""The work a problem asks for, estimated before any of it is done: CPU us and peak
+memory, bytes.
 
 Each figure is a safe upper bound for its step on the reference machine (2 cores, one
 used), measured with the benchmarks (docs/reliability.md, "Cost and admission"), so a
 request's estimate bounds its work from above. The counts (candidates, ratios, grids)
 come from the modules that do the work; the per-unit figures of each system from its
-:class:`~planner.solver.system.SystemCosts`.
+:class:`~planner.solver.system.SystemCosts`. Memory is the peak the work adds to the
+process (its arrays and temporaries), measured as the growth of the peak resident set
+over a warm process, with a margin of 1.5; the Monte Carlo's is bounded by its batches
+(:func:`planner.options.robustness.batch_samples`), whatever its number of samples.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from planner.core.holonomy import SIGNS
 from planner.errors import TooExpensiveError
 from planner.options.feedback import FeedbackOptions
+from planner.options.robustness import BYTES_PER_SAMPLE_STEP, batch_samples
 from planner.options.selection import PHASE_ORDERS
 from planner.solver.problem import Bounds, PlanOptions
 from planner.solver.system import CostFactor, SystemCosts
 
 __all__ = [
+    "BYTES_FEEDBACK_STEP",
+    "BYTES_ROBUSTNESS_SAMPLE",
     "COST_CANDIDATE_TORQUE",
     "COST_FEEDBACK_STEP",
     "COST_REFINE",
@@ -28,6 +35,7 @@ __all__ = [
     "COST_ROBUSTNESS_STEP",
     "Cost",
     "check_cost",
+    "check_memory",
     "estimate_cost",
 ]
 
@@ -41,18 +49,25 @@ COST_FEEDBACK_STEP = 30.0
 """us per control step: discretisation, Riccati, closed and open loop, response and log."""
 COST_ROBUSTNESS_STEP = 2.0
 """us per control step and Monte Carlo sample (closed and open loop, vectorised)."""
+BYTES_FEEDBACK_STEP = 4800.0
+"""Bytes per control step of the feedback: its discretisation, gains, references and the
+closed- and open-loop checks (3.2 kB measured on the arm and the chained form, x 1.5)."""
+BYTES_ROBUSTNESS_SAMPLE = 2048.0
+"""Bytes per Monte Carlo sample beyond its batch: its draws, true arm and results."""
 
 
 @dataclass(frozen=True)
 class Cost:
-    """A problem's estimated cost, CPU us, by factor.
+    """A problem's estimated cost by factor: CPU us (``factors``) and peak memory, bytes
+    (``memory``).
 
-    ``factors`` maps each factor's name to its cost; ``fields`` maps it to the problem
-    field whose size sets it (what to reduce).
+    ``fields`` maps each factor's name (of either) to the problem field whose size sets
+    it (what to reduce).
     """
 
     factors: dict[str, float]
     fields: dict[str, str]
+    memory: dict[str, float] = field(default_factory=dict)
 
     @property
     def total(self) -> float:
@@ -60,9 +75,19 @@ class Cost:
         return float(sum(self.factors.values()))
 
     @property
+    def memory_total(self) -> float:
+        """Bytes."""
+        return float(sum(self.memory.values()))
+
+    @property
     def largest(self) -> str:
-        """The factor that costs most."""
+        """The factor that costs most CPU."""
         return max(self.factors, key=lambda k: self.factors[k])
+
+    @property
+    def largest_memory(self) -> str:
+        """The factor that needs most memory."""
+        return max(self.memory, key=lambda k: self.memory[k])
 
 
 def estimate_cost(
@@ -92,15 +117,18 @@ def estimate_cost(
         duration = problem.duration
     factors: dict[str, float] = {}
     fields: dict[str, str] = {}
+    memory: dict[str, float] = {}
 
-    def add(name: str, value: float, field_name: str) -> None:
+    def add(name: str, value: float, field_name: str, nbytes: float | None = None) -> None:
         factors[name] = value
         fields[name] = field_name
+        if nbytes is not None:
+            memory[name] = nbytes
 
     builds = planned_builds(problem)
-    add("plan", costs.base, "system")
+    add("plan", costs.base, "system", costs.base_bytes)
     if samples is not None:
-        add("samples", samples * costs.per_sample, "sample_rate")
+        add("samples", samples * costs.per_sample, "sample_rate", samples * costs.bytes_per_sample)
     if problem.select is not None:
         count = len(problem.selectable) * len(SIGNS) * len(PHASE_ORDERS)
         each = costs.per_candidate
@@ -112,12 +140,15 @@ def estimate_cost(
     if (problem.feedback is not None or problem.robustness is not None) and duration is not None:
         rate = (problem.feedback or FeedbackOptions()).rate
         steps = math.ceil(duration * rate)
-        add("feedback", steps * COST_FEEDBACK_STEP, "feedback.rate")
+        add("feedback", steps * COST_FEEDBACK_STEP, "feedback.rate", steps * BYTES_FEEDBACK_STEP)
         if problem.robustness is not None:
+            count = problem.robustness.samples
+            batch = min(count, batch_samples(steps))
             add(
                 "robustness",
-                problem.robustness.samples * steps * COST_ROBUSTNESS_STEP,
+                count * steps * COST_ROBUSTNESS_STEP,
                 "robustness.samples",
+                batch * 2 * BYTES_PER_SAMPLE_STEP * (steps + 1) + count * BYTES_ROBUSTNESS_SAMPLE,
             )
     criterion = problem.refine_criterion
     if criterion is not None:
@@ -126,7 +157,7 @@ def estimate_cost(
             builds * (COST_REFINE_TORQUE if criterion == "torque" else COST_REFINE),
             "refine",
         )
-    return Cost(factors, fields)
+    return Cost(factors, fields, memory)
 
 
 def planned_builds(problem: PlanOptions) -> int:
@@ -136,8 +167,9 @@ def planned_builds(problem: PlanOptions) -> int:
 
 
 def check_cost(cost: Cost, bounds: Bounds, duration_note: str = "") -> None:
-    """TooExpensiveError over ``bounds.max_cost``, naming every factor and the field to
-    reduce first."""
+    """TooExpensiveError over ``bounds.max_cost`` or ``bounds.max_memory``, naming every
+    factor and the field to reduce first."""
+    check_memory(cost.memory, cost.fields, bounds.max_memory, duration_note)
     if cost.total <= bounds.max_cost:
         return
     name = cost.largest
@@ -149,4 +181,23 @@ def check_cost(cost: Cost, bounds: Bounds, duration_note: str = "") -> None:
         f"the budget of {bounds.max_cost / 1e6:.3g} s ({parts}): reduce '{cost.fields[name]}'"
         " first",
         argument=cost.fields[name],
+    )
+
+
+def check_memory(
+    memory: dict[str, float], fields: dict[str, str], budget: float, note: str = ""
+) -> None:
+    """TooExpensiveError when the factors of ``memory`` (bytes) add up to over ``budget``
+    (bytes), naming every factor (MiB) and the field (of ``fields``) to reduce first."""
+    total = sum(memory.values())
+    if total <= budget:
+        return
+    name = max(memory, key=lambda k: memory[k])
+    parts = ", ".join(
+        f"{k} {v / 2**20:.3g} MiB" for k, v in sorted(memory.items(), key=lambda kv: -kv[1])
+    )
+    raise TooExpensiveError(
+        f"the request would need about {total / 2**20:.3g} MiB of memory{note}, over the "
+        f"budget of {budget / 2**20:.3g} MiB ({parts}): reduce '{fields[name]}' first",
+        argument=fields[name],
     )

@@ -62,8 +62,8 @@ class ValidationOptions:
 @dataclass(frozen=True, kw_only=True)
 class Bounds:
     """What the caller accepts: durations (s), sample rate (Hz), samples, |u| (per s^2),
-    the estimated cost (:func:`planner.solver.estimate_cost`, CPU us), the feedback rate
-    (Hz) and the Monte Carlo's samples."""
+    the estimated cost (:func:`planner.solver.estimate_cost`, CPU us) and peak memory
+    (bytes), the feedback rate (Hz) and the Monte Carlo's samples."""
 
     min_duration: float = 1e-3
     max_duration: float = 3600.0
@@ -71,6 +71,7 @@ class Bounds:
     max_samples: int = 100_001
     max_input: float = 1e12
     max_cost: float = math.inf
+    max_memory: float = math.inf
     max_feedback_rate: float = 1e4
     max_robustness_samples: int = 1024
 

@@ -82,13 +82,17 @@ CostFactor = tuple[str, float, str]
 
 @dataclass(frozen=True)
 class SystemCosts:
-    """A system's cost model, CPU us on the reference machine (upper figures):
+    """A system's cost model on the reference machine (upper figures): CPU us of
     ``base`` one plan and its validation, ``per_sample`` one sample's evaluation,
-    comparison, response and log, ``per_candidate`` one ``select`` candidate."""
+    comparison, response and log, ``per_candidate`` one ``select`` candidate; peak memory,
+    bytes, of ``base_bytes`` one plan (its searches and checks), ``bytes_per_sample`` one
+    sample's arrays and the validation's."""
 
     base: float
     per_sample: float
     per_candidate: float
+    base_bytes: float
+    bytes_per_sample: float
 
 
 class DurationPlanner(Protocol[Target, SolutionT]):

@@ -11,6 +11,7 @@ from planner import (
     DEFAULT_FORM,
     DEFAULT_LINK,
     DEFAULT_PHASE_ORDER,
+    FEEDBACK_WEIGHT_RANGE,
     HOLONOMY_FORMS,
     PAPER_LINK3,
 )
@@ -61,6 +62,19 @@ class ValidationOptions(BaseModel):
 
 
 Vector6 = Annotated[list[Finite], Field(min_length=6, max_length=6)]
+Weight = Annotated[
+    float,
+    Field(
+        strict=True,
+        allow_inf_nan=False,
+        ge=FEEDBACK_WEIGHT_RANGE[0],
+        le=FEEDBACK_WEIGHT_RANGE[1],
+    ),
+]
+"""One LQR weight: only the weights' ratios shape the controller, and within this range
+every pair gives finite gains."""
+Weights2 = Annotated[list[Weight], Field(min_length=2, max_length=2)]
+Weights6 = Annotated[list[Weight], Field(min_length=6, max_length=6)]
 
 
 class FeedbackSpec(BaseModel):
@@ -75,12 +89,18 @@ class FeedbackSpec(BaseModel):
     rate: Positive = Field(
         1000.0, description="Controller rate, Hz (the last step may be shorter)."
     )
-    q: Vector6 | None = Field(
-        None, description="State-error weights; default 1e6 on angles, 1e3 on rates."
+    q: Weights6 | None = Field(
+        None,
+        description="State-error weights, each in [1e-12, 1e12]; default 1e6 on angles, "
+        "1e3 on rates.",
     )
-    r: Vector2 | None = Field(None, description="Input weights; default (1, 1).")
-    q_final: Vector6 | None = Field(
-        None, description="Final-state weights; default 1e6 on angles, 1e4 on rates."
+    r: Weights2 | None = Field(
+        None, description="Input weights, each in [1e-12, 1e12]; default (1, 1)."
+    )
+    q_final: Weights6 | None = Field(
+        None,
+        description="Final-state weights, each in [1e-12, 1e12]; default 1e6 on angles, "
+        "1e4 on rates.",
     )
 
 

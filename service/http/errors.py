@@ -69,6 +69,20 @@ async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
     )
 
 
+async def _out_of_memory(_: Request, exc: MemoryError) -> JSONResponse:
+    logger.error("a request ran out of memory (the process limit, RLIMIT_DATA): %r", exc)
+    return JSONResponse(
+        error_body(
+            "out_of_memory",
+            "the request's work ran out of the memory this server process may use; nothing "
+            "was stored. Retry later, or make it cheaper (lower sample_rate, duration, "
+            "feedback.rate or robustness.samples)",
+        ),
+        status_code=503,
+        headers={"Retry-After": str(RETRY_AFTER_S), "Cache-Control": "no-store"},
+    )
+
+
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     logger.exception("unhandled error", exc_info=exc)
     return JSONResponse(
@@ -83,6 +97,7 @@ def register_error_handlers(app: FastAPI) -> None:
     _on(app, planner.DeadlineExceededError, _deadline_error)
     _on(app, RequestValidationError, _validation_error)
     _on(app, StarletteHTTPException, _http_error)
+    _on(app, MemoryError, _out_of_memory)
     _on(app, Exception, _unexpected)
 
 

@@ -53,9 +53,10 @@ RESPONSE_BYTES_PER_STEP = 1_000
 """Upper JSON size of one feedback step (reference, gains, both loops), bytes."""
 
 
-def check_response_size(system: str, samples: int, settings: Settings, steps: int = 0) -> None:
+def check_response_size(system: str, samples: int, settings: Settings, steps: int = 0) -> int:
     """422 ``response_too_large`` if the body would exceed ``max_response_bytes``
-    (``samples`` trajectory samples, ``steps`` feedback control steps)."""
+    (``samples`` trajectory samples, ``steps`` feedback control steps); else the body's
+    estimated size, bytes."""
     size = (
         RESPONSE_BYTES_FIXED
         + samples * RESPONSE_BYTES_PER_SAMPLE[system]
@@ -74,3 +75,4 @@ def check_response_size(system: str, samples: int, settings: Settings, steps: in
             "(lower sample_rate or duration)",
             argument="sample_rate",
         )
+    return size

@@ -27,6 +27,7 @@ from service.planning.responses import arm_response, chained_response
 from service.settings import Settings
 
 __all__ = [
+    "RESPONSE_MEMORY_FACTOR",
     "PlanOutcome",
     "check_request",
     "plan_figure",
@@ -81,6 +82,11 @@ class PlanOutcome:
         return encode(self.response.model_copy(update={"log_url": None}))
 
 
+RESPONSE_MEMORY_FACTOR = 2
+"""Peak bytes of answering, per byte of the estimated body: the body itself, and the log
+or the figure written from the same solution (on their first GET, in the same pool)."""
+
+
 def warm_up() -> float:
     """Compile (or load from the cache) every compiled kernel of the planner; seconds it
     took. The app calls it at startup, before serving."""
@@ -97,12 +103,16 @@ def check_request(request: PlanRequestModel, settings: Settings) -> float:
     if request.duration is not None:
         tracked = request.feedback is not None or request.robustness is not None
         rate = request.feedback.rate if request.feedback is not None else 1000.0
-        check_response_size(
+        body = check_response_size(
             request.system,
             planner.sample_count(request.duration, request.sample_rate),
             settings,
             math.ceil(request.duration * rate) if tracked else 0,
         )
+        # The body, and the log or figure drawn from the same solution on their first GET.
+        memory = cost.memory | {"response": RESPONSE_MEMORY_FACTOR * body}
+        fields = cost.fields | {"response": "sample_rate"}
+        planner.check_memory(memory, fields, settings.max_plan_memory)
     return cost.total / 1e6
 
 

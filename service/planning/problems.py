@@ -21,6 +21,7 @@ def bounds(settings: Settings) -> planner.Bounds:
         max_samples=settings.max_samples,
         max_input=settings.max_input,
         max_cost=settings.max_cost,
+        max_memory=settings.max_plan_memory,
         max_feedback_rate=settings.max_feedback_rate,
         max_robustness_samples=settings.max_robustness_samples,
     )

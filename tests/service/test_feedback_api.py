@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from .conftest import CHAINED, SECTION4, make_client
 
@@ -61,8 +63,8 @@ def test_the_monte_carlo_is_deterministic_for_a_seed(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("change", "argument"),
     [
-        ({"feedback": {"q": [1, 1, 1, 1, 1, 0]}}, "feedback.q"),
-        ({"feedback": {"r": [-1, 1]}}, "feedback.r"),
+        ({"feedback": {"q": [1, 1, 1, 1, 1, 0]}}, "feedback.q.5"),  # the schema: [1e-12, 1e12]
+        ({"feedback": {"r": [-1, 1]}}, "feedback.r.0"),
         ({"feedback": {"rate": 20_000}}, "feedback.rate"),
         ({"feedback": {"rate": 1.0}}, "feedback.rate"),  # below the plan's resolution
         ({"robustness": {"samples": 10_000}}, "robustness.samples"),
@@ -77,6 +79,44 @@ def test_bad_feedback_input_is_a_422_naming_the_field(
     assert response.status_code == 422, response.text[:300]
     body = response.json()
     assert body["argument"] == argument, body
+
+
+_WEIGHT = st.one_of(
+    st.integers(-12, 12).map(lambda k: 10.0**k),  # the accepted range, every decade
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.sampled_from([1e300, 1e-300, 1e-12, 1e12, 1e-13, 1.1e12, 5e-324, 0.0, -1.0]),
+)
+
+
+@settings(
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    q=st.lists(_WEIGHT, min_size=6, max_size=6),
+    r=st.lists(_WEIGHT, min_size=2, max_size=2),
+    q_final=st.one_of(st.none(), st.lists(_WEIGHT, min_size=6, max_size=6)),
+)
+def test_any_weights_get_a_plan_or_a_422_naming_them(
+    tmp_path_factory: pytest.TempPathFactory, q: list, r: list, q_final: list | None
+) -> None:
+    """The issue's 500 (q 1e300, r 1e-300: NaN gains, then the log writer's ValueError):
+    any weights give a validated plan with finite gains, or a 422 on a weight field."""
+    feedback = {"rate": 50.0, "q": q, "r": r} | ({"q_final": q_final} if q_final else {})
+    body = CHAINED | {"duration": 1.0, "sample_rate": 20.0, "feedback": feedback}
+    with make_client(tmp_path_factory.mktemp("w") / "s") as client:
+        response = client.post("/plan", json=body)
+        if response.status_code == 200:
+            gains = np.array(response.json()["feedback"]["gains"], dtype=float)
+            assert np.all(np.isfinite(gains))
+            assert client.get(response.json()["log_url"]).status_code == 200
+            return
+    assert response.status_code == 422, response.text[:300]
+    error = response.json()
+    assert error["code"] in {"request_invalid", "invalid_input"}, error
+    assert error["argument"].split(".")[:2][0] == "feedback", error
+    assert error["argument"].split(".")[1] in {"q", "r", "q_final"}, error
 
 
 def test_a_robustness_run_past_the_deadline_is_a_503_and_nothing_is_stored(tmp_path: Path) -> None:

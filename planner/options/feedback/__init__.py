@@ -23,6 +23,7 @@ from planner.options.feedback.design import DEADLINE_STRIDE as DEADLINE_STRIDE
 from planner.options.feedback.design import DEFAULT_MAX_RATE as DEFAULT_MAX_RATE
 from planner.options.feedback.design import DEFAULT_RATE as DEFAULT_RATE
 from planner.options.feedback.design import MIN_STEPS_PER_SEGMENT as MIN_STEPS_PER_SEGMENT
+from planner.options.feedback.design import WEIGHT_RANGE as WEIGHT_RANGE
 from planner.options.feedback.design import Feedback as Feedback
 from planner.options.feedback.design import FeedbackOptions as FeedbackOptions
 from planner.options.feedback.design import design_feedback as design_feedback
@@ -44,6 +45,7 @@ __all__ = [
     "DEFAULT_MAX_SUBSTEP",
     "DEFAULT_RATE",
     "MIN_STEPS_PER_SEGMENT",
+    "WEIGHT_RANGE",
     "Backend",
     "Feedback",
     "FeedbackOptions",

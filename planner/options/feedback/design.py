@@ -101,6 +101,13 @@ CHAINED_Q_FINAL = (1e6, 1e6, 1e6, 1e4, 1e4, 1e4)
 """Default final-state weights of the chained form."""
 
 
+WEIGHT_RANGE = (1e-12, 1e12)
+"""Smallest and largest accepted weight (each of q, r, q_final), in its own unit: every
+pair of weights in it gives finite gains and costs-to-go (tested from 1e-12 to 1e15 on the
+arm and the chained form); beyond, the Riccati recursion can overflow (q 1e300 with r
+1e-300 gives NaN gains)."""
+
+
 def _weights(value: object, length: int, argument: str) -> tuple[float, ...] | None:
     if value is None:
         return None
@@ -113,6 +120,13 @@ def _weights(value: object, length: int, argument: str) -> tuple[float, ...] | N
     if array.shape != (length,) or not np.all(np.isfinite(array)) or np.any(array <= 0.0):
         raise InvalidInputError(
             f"{argument} must be {length} positive finite numbers, got {value!r}",
+            argument=argument,
+        )
+    low, high = WEIGHT_RANGE
+    if np.any(array < low) or np.any(array > high):
+        raise InvalidInputError(
+            f"each weight of {argument} must lie in [{low:g}, {high:g}], got {value!r}: "
+            "scale the weights together (only their ratios shape the controller)",
             argument=argument,
         )
     return tuple(float(v) for v in array)
@@ -448,6 +462,12 @@ def design_feedback(
         else (ARM_Q_FINAL if is_arm else CHAINED_Q_FINAL)
     )
     gains, cost = riccati(phi, gamma, q, r, q_final, dt, backend=backend, deadline=deadline)
+    if not (np.all(np.isfinite(gains)) and np.all(np.isfinite(cost))):
+        raise InvalidInputError(
+            "the LQR design gave non-finite gains (the Riccati recursion overflowed): bring "
+            "the weights of feedback.q and feedback.q_final closer to those of feedback.r",
+            argument="feedback.q",
+        )
     if isinstance(plan, ArmPlan):
         arm: Arm | None = plan.arm
         goal = np.asarray(plan.goal_chi, dtype=np.float64).copy()

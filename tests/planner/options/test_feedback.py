@@ -14,6 +14,7 @@ from planner.core.chained import jacobians as chained_jacobians
 from planner.core.deadline import Deadline
 from planner.errors import DeadlineExceededError, InvalidInputError
 from planner.options.feedback import (
+    WEIGHT_RANGE,
     Feedback,
     FeedbackOptions,
     closed_loop_check,
@@ -233,12 +234,45 @@ def test_chained_closed_loop(chained_feedback: Feedback) -> None:
         ({"r": [1, -1]}, "feedback.r"),
         ({"q_final": [1, 1, 1, 1, 1, float("inf")]}, "feedback.q_final"),
         ({"feedforward": "mean"}, "feedback.feedforward"),
+        ({"q": [1e300] * 6, "r": [1e-300] * 2}, "feedback.q"),  # the issue's NaN gains
+        ({"r": [1e300, 1.0]}, "feedback.r"),
+        ({"q_final": [1e-13] * 6}, "feedback.q_final"),
     ],
 )
 def test_bad_options(options: dict[str, Any], argument: str) -> None:
     with pytest.raises(InvalidInputError) as info:
         FeedbackOptions(**options)
     assert info.value.argument == argument
+
+
+@pytest.mark.parametrize("q", [1e-12, 1.0, 1e12])
+@pytest.mark.parametrize("r", [1e-12, 1.0, 1e12])
+def test_every_weight_in_range_gives_finite_gains(solution: Any, q: float, r: float) -> None:
+    """The corners of WEIGHT_RANGE (the most extreme ratios accepted), on both systems."""
+    low, high = WEIGHT_RANGE
+    assert (low, high) == (1e-12, 1e12)
+    options = FeedbackOptions(rate=200.0, q=[q] * 6, r=[r] * 2, q_final=[q] * 6)
+    for plan in (solution.arm_plan, solution.plan):
+        fb = design_feedback(plan, options)
+        assert np.all(np.isfinite(fb.gains)) and np.all(np.isfinite(fb.cost_to_go))
+
+
+def test_non_finite_gains_are_refused(solution: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Should the recursion still overflow, nothing is returned: invalid_input on q."""
+    from planner.options.feedback import design
+
+    real = design.riccati
+
+    def overflowing(*args: Any, **kwargs: Any) -> Any:
+        gains, cost = real(*args, **kwargs)
+        gains = gains.copy()
+        gains[3, 0, 0] = np.nan
+        return gains, cost
+
+    monkeypatch.setattr(design, "riccati", overflowing)
+    with pytest.raises(InvalidInputError) as info:
+        design_feedback(solution.arm_plan, FeedbackOptions(rate=200.0))
+    assert info.value.argument == "feedback.q"
 
 
 def test_rate_limits(solution: Any) -> None:

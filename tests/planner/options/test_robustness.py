@@ -12,6 +12,7 @@ import pytest
 from planner import Arm, ArmProblem, Holonomy, TaskPose, solve
 from planner.core.deadline import Deadline
 from planner.errors import DeadlineExceededError, InvalidInputError
+from planner.options import robustness
 from planner.options.feedback import Feedback, closed_loop_check, design_feedback, warm_up
 from planner.options.robustness import RobustnessOptions, RobustnessReport, run_robustness
 
@@ -104,6 +105,34 @@ def test_numpy_reference_agrees(feedback: Feedback) -> None:
     slow = run_robustness(feedback, options, backend="numpy")
     np.testing.assert_allclose(fast.closed_pose_errors, slow.closed_pose_errors, atol=1e-11)
     np.testing.assert_allclose(fast.open_pose_errors, slow.open_pose_errors, atol=1e-8)
+
+
+@pytest.mark.parametrize("batch_bytes", [1, 5 * 8 * 28 * 1000])
+def test_batches_change_no_number(
+    feedback: Feedback, monkeypatch: pytest.MonkeyPatch, batch_bytes: int
+) -> None:
+    """One sample per batch, a few per batch, all in one: the same report to the bit (the
+    noise drawn batch by batch is the one draw of (samples, steps, 6))."""
+    options = RobustnessOptions(samples=9, seed=5, mass=0.05, q0=0.01, noise=1e-3, delay_steps=1)
+    whole = run_robustness(feedback, options)
+    assert robustness.batch_samples(feedback.steps) >= options.samples
+    monkeypatch.setattr(robustness, "BATCH_BYTES", batch_bytes)
+    assert robustness.batch_samples(feedback.steps) < options.samples
+    batched = run_robustness(feedback, options)
+    np.testing.assert_array_equal(batched.closed_pose_errors, whole.closed_pose_errors)
+    np.testing.assert_array_equal(batched.open_pose_errors, whole.open_pose_errors)
+    assert batched.closed_loop == whole.closed_loop
+    assert batched.open_loop == whole.open_loop
+    assert batched.worst.index == whole.worst.index
+
+
+def test_a_batch_is_bounded() -> None:
+    """The batch's trajectories fit BATCH_BYTES, whatever the steps (at least a sample)."""
+    for steps in (10, 1000, 50_000, 10**6):
+        b = robustness.batch_samples(steps)
+        assert b >= 1
+        if b > 1:
+            assert b * 2 * robustness.BYTES_PER_SAMPLE_STEP * (steps + 1) <= robustness.BATCH_BYTES
 
 
 def test_noise_and_delay_stay_bounded(feedback: Feedback) -> None:
