@@ -135,19 +135,31 @@ def _check_protocol(problems: list[str]) -> None:
         ("__init__", ("config", "server_state", "app_state", "_loop")),
         ("connection_made", ("transport",)),
         ("connection_lost", ("exc",)),
+        ("data_received", ("data",)),
         ("send_400_response", ("msg",)),
         ("on_message_begin", ()),
+        ("on_url", ("url",)),
+        ("on_header", ("name", "value")),
         ("on_headers_complete", ()),
         ("on_message_complete", ()),
+        ("on_response_complete", ()),
+        ("pause_writing", ()),
     ]:
         _check_method(problems, HttpToolsProtocol, name, params)
-    # uvicorn calls the overridden hooks: a parse error is answered by send_400_response,
-    # and each request's cycle is made when its headers are complete.
-    _check_uses(problems, HttpToolsProtocol, "data_received", ("send_400_response",))
-    started = ("cycle", "RequestResponseCycle")
+    # uvicorn calls the overridden hooks: a parse error (the parser's own, or one a
+    # callback raised) is answered by send_400_response from within the handler of
+    # httptools.HttpParserError (which it reads), and each request's cycle is made when
+    # its headers are complete, from self.url, with on_response_complete as its callback.
+    used = ("feed_data", "HttpParserError", "send_400_response")
+    _check_uses(problems, HttpToolsProtocol, "data_received", used)
+    started = ("cycle", "RequestResponseCycle", "on_response_complete", "url", "app")
     _check_uses(problems, HttpToolsProtocol, "on_headers_complete", started)
-    _check_uses(problems, HttpToolsProtocol, "on_message_begin", ("headers",))
+    _check_uses(problems, HttpToolsProtocol, "on_message_begin", ("headers", "url"))
+    _check_uses(problems, HttpToolsProtocol, "on_url", ("url",))
     _check_uses(problems, HttpToolsProtocol, "on_header", ("headers",))
+    # Flow control: a full output buffer pauses the cycle's send until it drains.
+    _check_uses(problems, HttpToolsProtocol, "pause_writing", ("flow", "pause_writing"))
+    _check_uses(problems, RequestResponseCycle, "send", ("flow", "write_paused", "drain"))
     loop = asyncio.new_event_loop()
     try:
         config = uvicorn.Config(_no_app, log_config=None, lifespan="off")
@@ -161,7 +173,10 @@ def _check_protocol(problems: list[str]) -> None:
         ("loop", asyncio.AbstractEventLoop),
         ("parser", httptools.HttpRequestParser),
         ("server_state", ServerState),
+        ("connections", set),
+        ("tasks", set),
         ("transport", type(None)),  # set by connection_made
+        ("flow", type(None)),  # set by connection_made
         ("client", type(None)),  # set by connection_made
         ("cycle", type(None)),  # set by on_headers_complete
     ]:

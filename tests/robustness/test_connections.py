@@ -231,6 +231,8 @@ def test_normal_requests_unaffected(slow_server: Server) -> None:
 # -- the connection cap ----------------------------------------------------------------
 
 CAP = 4
+CAPPED = "/openapi.json"
+"""A path the connection cap applies to (not /healthz)."""
 
 
 def test_connection_cap_gives_503_at_once(tmp_path: Path) -> None:
@@ -241,18 +243,23 @@ def test_connection_cap_gives_503_at_once(tmp_path: Path) -> None:
     and idle ones included (or >= cap requests in flight); connections are still accepted
     beyond it.
     So with cap 4, three open connections are served, a fourth's requests get 503, and
-    once 4 or more are open even an existing connection's /healthz gets 503.
+    once 4 or more are open even an existing connection's requests get 503; ``GET
+    /healthz`` is exempt (tests/robustness/test_http_limits.py), so another path is asked.
     """
-    env = {"HOLOPLAN_MAX_CONCURRENCY": str(CAP), "HOLOPLAN_HEADER_TIMEOUT": "30"}
+    env = {
+        "HOLOPLAN_MAX_CONCURRENCY": str(CAP),
+        "HOLOPLAN_HEADER_TIMEOUT": "30",
+        "HOLOPLAN_FIRST_BYTE_TIMEOUT": "30",
+    }
     with run_server(tmp_path, store=tmp_path / "store", workers=1, env=env) as server:
         held = [connect(server.url) for _ in range(CAP - 1)]
         try:
             time.sleep(0.2)
-            assert request(held[0], "GET", "/healthz")[0] == 200
+            assert request(held[0], "GET", CAPPED)[0] == 200
             with connect(server.url) as extra:
                 time.sleep(0.1)
                 start = time.monotonic()
-                status, body = request(extra, "GET", "/healthz")
+                status, body = request(extra, "GET", CAPPED)
                 took = time.monotonic() - start
                 closed, _ = read_until_closed(extra, 2)
             print(f"\nconnection {CAP} of cap {CAP}: {status} {body!r} in {took:.4f} s")
@@ -260,10 +267,10 @@ def test_connection_cap_gives_503_at_once(tmp_path: Path) -> None:
             assert json.loads(body)["code"] == "over_capacity"
             assert closed is not None  # the 503 closes its connection, freeing the slot
             time.sleep(0.1)
-            assert request(held[1], "GET", "/healthz")[0] == 200  # back to 3 open
+            assert request(held[1], "GET", CAPPED)[0] == 200  # back to 3 open
             more = [connect(server.url) for _ in range(2)]
             time.sleep(0.2)
-            status, _ = request(held[2], "GET", "/healthz")
+            status, _ = request(held[2], "GET", CAPPED)
             assert status == 503  # 5 open: an existing connection is refused too
             for sock in more:
                 sock.close()
