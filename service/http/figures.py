@@ -16,9 +16,10 @@ from service.contract import PlanRequest, PlanRequestModel
 from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
 from service.http.lookup import checked_id, corrupt, read, store_errors
 from service.http.openapi import ERRORS, TIMEOUT_EXAMPLES, response
-from service.http.renders import Renders
+from service.http.renders import Renders, refuse_if_busy
+from service.http.streaming import MemoryBody, StoredBody
 from service.planning import check_request, plan_figure
-from service.store import CorruptPlanError, Store, StoreFullError
+from service.store import ArtefactReader, CorruptPlanError, Store, StoreFullError
 
 __all__ = ["FIGURE_MEDIA_TYPES", "router", "stored_request"]
 
@@ -74,40 +75,40 @@ async def get_figure(
     """
     pid = checked_id(plan_id)
     name = f"figure.{fmt}"
+    headers = {
+        "Cache-Control": "public, max-age=31536000, immutable",
+        "ETag": f'"{pid}-{fmt}"',
+        "Content-Disposition": f'inline; filename="holoplan-{pid[:12]}.{fmt}"',
+        # an SVG is a document: its text and lines carry inline style attributes
+        "Content-Security-Policy": "default-src 'none'; style-src 'unsafe-inline'; "
+        "frame-ancestors 'none'",
+    }
+    media_type = FIGURE_MEDIA_TYPES[fmt]
 
-    def stored() -> bytes | None:
+    def stored() -> ArtefactReader | None:
         with store_errors(pid):
             try:
-                return store.get_artefact(pid, name)
+                return store.open_artefact(pid, name)
             except CorruptPlanError:
                 return None  # rendered again and replaced below
 
-    data = await run_in_threadpool(stored)
-    if data is None:
-        request = await run_in_threadpool(stored_request, store, pid)
+    reader = await run_in_threadpool(stored)
+    if reader is not None:
+        return StoredBody(reader, plan_id=pid, what=name, media_type=media_type, headers=headers)
+    renders: Renders[bytes] = client.app.state.renders
+    refuse_if_busy(renders, (pid, name), admission)  # before the plan's request is read
+    request = await run_in_threadpool(stored_request, store, pid)
 
-        def draw(deadline: Deadline) -> bytes:
-            image = plan_figure(request, settings, fmt, deadline)
-            try:
-                store.put_artefact(pid, name, image)
-            except StoreFullError:  # served all the same, rendered again next time
-                logger.warning("figure of plan %s not stored: store full or unavailable", pid)
-            return image
+    def draw(deadline: Deadline) -> bytes:
+        image = plan_figure(request, settings, fmt, deadline)
+        try:
+            store.put_artefact(pid, name, image)
+        except StoreFullError:  # served all the same, rendered again next time
+            logger.warning("figure of plan %s not stored: store full or unavailable", pid)
+        return image
 
-        async def render() -> bytes:
-            return await admission.run(pid, draw, client, check_request(request, settings))
+    async def render() -> bytes:
+        return await admission.run(pid, draw, client, check_request(request, settings))
 
-        renders: Renders[bytes] = client.app.state.renders
-        data = await renders.once((pid, name), render)
-    return Response(
-        content=data,
-        media_type=FIGURE_MEDIA_TYPES[fmt],
-        headers={
-            "Cache-Control": "public, max-age=31536000, immutable",
-            "ETag": f'"{pid}-{fmt}"',
-            "Content-Disposition": f'inline; filename="holoplan-{pid[:12]}.{fmt}"',
-            # an SVG is a document: its text and lines carry inline style attributes
-            "Content-Security-Policy": "default-src 'none'; style-src 'unsafe-inline'; "
-            "frame-ancestors 'none'",
-        },
-    )
+    data = await renders.once((pid, name), render)
+    return MemoryBody(content=data, media_type=media_type, headers=headers)

@@ -18,7 +18,8 @@ from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
 from service.http.figures import stored_request
 from service.http.lookup import checked_id, not_found, store_errors
 from service.http.openapi import ERRORS, TIMEOUT_EXAMPLES, response
-from service.http.renders import Renders
+from service.http.renders import Renders, refuse_if_busy
+from service.http.streaming import MemoryBody, StoredBody, head_response
 from service.planning import canonical_json, check_request, plan_log
 from service.settings import Settings
 from service.store import ArtefactReader, CorruptPlanError, Store, StoreFullError
@@ -92,7 +93,7 @@ async def get_log(
     """
     pid = checked_id(plan_id)
     log = await _open_log(pid, client, settings, store, admission)
-    return await run_in_threadpool(_serve, pid, log, range_header, True)
+    return _serve(pid, log, range_header, True)
 
 
 @router.head("/plans/{plan_id}/log.mcap", include_in_schema=False)
@@ -107,39 +108,19 @@ async def head_log(
     """GET's status and headers (Content-Length, Content-Range) without the bytes."""
     pid = checked_id(plan_id)
     log = await _open_log(pid, client, settings, store, admission)
-    return await run_in_threadpool(_serve, pid, log, range_header, False)
-
-
-class _Written:
-    """A log just written that the store could not take: served from memory."""
-
-    def __init__(self, data: bytes) -> None:
-        self.data = data
-
-    @property
-    def size(self) -> int:
-        return len(self.data)
-
-    def read(self, offset: int = 0, length: int | None = None) -> bytes:
-        end = len(self.data) if length is None else offset + length
-        return self.data[offset:end]
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self) -> _Written:
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        pass
+    return _serve(pid, log, range_header, False)
 
 
 async def _open_log(
     pid: str, client: Request, settings: Settings, store: Store, admission: Admission
-) -> ArtefactReader:
-    """The plan's log, verified: the stored one, or written now (it was not stored, or
-    failed its checksum) and stored, or when the store cannot take it, served from
-    memory all the same (written again next time)."""
+) -> ArtefactReader | bytes:
+    """The plan's log, verified: the stored one (open), or written now (it was not
+    stored, or failed its checksum) and stored, its bytes served from memory (also when
+    the store cannot take it: written again next time).
+
+    A log to write is refused 503 ``busy`` before the plan's request is read when even
+    the cheapest job could not wait for a planning worker (and no write of it is in
+    flight to share)."""
 
     def stored() -> ArtefactReader | None:
         with store_errors(pid):
@@ -151,6 +132,8 @@ async def _open_log(
     log = await run_in_threadpool(stored)
     if log is not None:
         return log
+    renders: Renders[bytes] = client.app.state.renders
+    refuse_if_busy(renders, (pid, LOG_NAME), admission)
     request = await run_in_threadpool(stored_request, store, pid)
 
     def write(deadline: Deadline) -> bytes:
@@ -167,36 +150,55 @@ async def _open_log(
     async def render() -> bytes:
         return await admission.run(pid, write, client, check_request(request, settings))
 
-    renders: Renders[bytes] = client.app.state.renders
-    return _Written(await renders.once((pid, LOG_NAME), render))
+    return await renders.once((pid, LOG_NAME), render)
 
 
-def _serve(pid: str, log: ArtefactReader, range_header: str | None, with_body: bool) -> Response:
-    """The log, whole or one range; only the bytes served are read."""
-    with log:
-        size = log.size
-        headers = {
-            "Accept-Ranges": "bytes",
-            "Content-Disposition": f'attachment; filename="holoplan-{pid[:12]}.mcap"',
-            "ETag": f'"{pid}"',
-            "Cache-Control": "public, max-age=31536000, immutable",
-        }
-        status, first, length = 200, 0, size
-        if range_header is not None:
-            span = byte_range(range_header, size)
-            if span is None:
-                return _unsatisfiable(size)
-            first, length = span[0], span[1] - span[0] + 1
-            status = 206
-            headers["Content-Range"] = f"bytes {span[0]}-{span[1]}/{size}"
-        headers["Content-Length"] = str(length)
-        content = b""
-        if with_body:
-            with store_errors(pid):
-                content = log.read(first, length)
-    return Response(
-        content=content, status_code=status, media_type=MCAP_MEDIA_TYPE, headers=headers
+def _serve(
+    pid: str, log: ArtefactReader | bytes, range_header: str | None, with_body: bool
+) -> Response:
+    """The log, whole or one range (Content-Length is the range's); a stored one is
+    streamed from its reader, reading only the bytes served (docs/api.md)."""
+    size = len(log) if isinstance(log, bytes) else log.size
+    headers = {
+        "Accept-Ranges": "bytes",
+        "Content-Disposition": f'attachment; filename="holoplan-{pid[:12]}.mcap"',
+        "ETag": f'"{pid}"',
+        "Cache-Control": "public, max-age=31536000, immutable",
+    }
+    status, first, length = 200, 0, size
+    if range_header is not None:
+        span = byte_range(range_header, size)
+        if span is None:
+            _close(log)
+            return _unsatisfiable(size)
+        first, length = span[0], span[1] - span[0] + 1
+        status = 206
+        headers["Content-Range"] = f"bytes {span[0]}-{span[1]}/{size}"
+    if not with_body:
+        _close(log)
+        return head_response(
+            length, status_code=status, media_type=MCAP_MEDIA_TYPE, headers=headers
+        )
+    if isinstance(log, bytes):
+        part = memoryview(log)[first : first + length]
+        return MemoryBody(
+            content=part, status_code=status, media_type=MCAP_MEDIA_TYPE, headers=headers
+        )
+    return StoredBody(
+        log,
+        plan_id=pid,
+        what=LOG_NAME,
+        first=first,
+        length=length,
+        status_code=status,
+        media_type=MCAP_MEDIA_TYPE,
+        headers=headers,
     )
+
+
+def _close(log: ArtefactReader | bytes) -> None:
+    if not isinstance(log, bytes):
+        log.close()
 
 
 def _unsatisfiable(size: int) -> Response:

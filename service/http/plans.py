@@ -14,7 +14,7 @@ from planner import Deadline
 from service.contract import PlanRequest, PlanResponse
 from service.http.admission import ARRIVAL
 from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
-from service.http.lookup import checked_id, read
+from service.http.lookup import checked_id, not_found, store_errors
 from service.http.openapi import (
     ERROR_EXAMPLES,
     ERRORS,
@@ -24,28 +24,50 @@ from service.http.openapi import (
     error_responses,
     response,
 )
+from service.http.streaming import MemoryBody, StoredBody, head_response
+from service.http.strict_json import StrictJsonRoute
 from service.planning import check_request, plan_id, plan_request, request_json
-from service.store import CorruptPlanError, Store, StoreFullError, StoreUnavailableError
+from service.store import (
+    ArtefactReader,
+    CorruptPlanError,
+    Store,
+    StoreFullError,
+    StoreUnavailableError,
+)
 
 __all__ = ["json_response", "router"]
 
 logger = logging.getLogger("holoplan")
-router = APIRouter()
+router = APIRouter(route_class=StrictJsonRoute)  # a body with a key twice: 422
+
+STREAM_STORED_BYTES = 1 << 20
+"""A computed body larger than this (bytes) is answered from the store once stored,
+streamed: a client that reads slowly then holds a chunk of it, not all of it (the
+computed bytes are released when the work returns)."""
+
+
+JSON_MEDIA_TYPE = "application/json"
 
 
 def json_response(body: bytes, status: int = 200) -> Response:
-    """A JSON body already encoded."""
-    return Response(content=body, status_code=status, media_type="application/json")
+    """A JSON body already encoded, sent in chunks (docs/api.md)."""
+    return MemoryBody(content=body, status_code=status, media_type=JSON_MEDIA_TYPE)
 
 
-def _cached(store: Store, pid: str) -> bytes | None:
-    """The stored body if the plan is intact; a damaged entry is dropped.
+def stored_json(pid: str, reader: ArtefactReader) -> Response:
+    """The stored response of plan ``pid``, streamed from its verified reader."""
+    return StoredBody(reader, plan_id=pid, what="response", media_type=JSON_MEDIA_TYPE)
+
+
+def _cached(store: Store, pid: str) -> ArtefactReader | None:
+    """The stored body, open and verified, if the plan is intact; a damaged entry is
+    dropped.
 
     None too when the store cannot be reached: the plan is computed (and its put
     degrades to no log).
     """
     try:
-        return store.get_response(pid)
+        return store.open_response(pid)
     except CorruptPlanError:
         logger.warning("stored plan %s failed its checksum; recomputing", pid)
         with contextlib.suppress(StoreUnavailableError):
@@ -92,11 +114,11 @@ async def create_plan(
     pid = plan_id(request, canonical)
     cached = await run_in_threadpool(_cached, store, pid)
     if cached is not None:
-        return json_response(cached)
+        return stored_json(pid, cached)
     admission.refuse_if_timed_out(pid)
     cost = check_request(request, settings)  # every refusal that needs no planning, at once
 
-    def work(deadline: Deadline) -> bytes:
+    def work(deadline: Deadline) -> bytes | ArtefactReader:
         outcome = plan_request(request, settings, pid, deadline)
         deadline.check("storing the plan")
         try:
@@ -104,10 +126,17 @@ async def create_plan(
         except StoreFullError:
             logger.error("plan store full: returning plan %s without storing it", pid)
             return outcome.without_log()
+        if len(outcome.body) > STREAM_STORED_BYTES:
+            stored = _cached(store, pid)  # None if already evicted: then from memory
+            if stored is not None:
+                return stored
         return outcome.body
 
     arrival = getattr(client.state, ARRIVAL, None)
-    return json_response(await admission.run(pid, work, client, cost, arrival))
+    answer = await admission.run(pid, work, client, cost, arrival)
+    if isinstance(answer, bytes):
+        return json_response(answer)
+    return stored_json(pid, answer)
 
 
 @router.get(
@@ -116,16 +145,26 @@ async def create_plan(
     responses=ERRORS,
     summary="A stored plan",
 )
-def get_plan(plan_id: str, store: StoreDep) -> Response:
+async def get_plan(plan_id: str, store: StoreDep) -> Response:
     """The response body that POST /plan returned for this id."""
     pid = checked_id(plan_id)
-    body = read(store.get_response, pid)
-    return json_response(body)
+    return stored_json(pid, await run_in_threadpool(_open, store, pid))
 
 
 @router.head("/plans/{plan_id}", include_in_schema=False)
-def head_plan(plan_id: str, store: StoreDep) -> Response:
-    """GET /plans/{id}'s status and headers (Content-Length included), without the body."""
-    response = get_plan(plan_id, store)
-    response.body = b""
-    return response
+async def head_plan(plan_id: str, store: StoreDep) -> Response:
+    """GET /plans/{id}'s status and headers (Content-Length included), without the body:
+    the plan verified as for a GET, none of it sent."""
+    pid = checked_id(plan_id)
+    with await run_in_threadpool(_open, store, pid) as reader:
+        return head_response(reader.size, media_type=JSON_MEDIA_TYPE)
+
+
+def _open(store: Store, pid: str) -> ArtefactReader:
+    """The stored response, open and verified; 404 ``plan_not_found`` or
+    ``plan_corrupt``, 503 ``store_unavailable``."""
+    with store_errors(pid):
+        reader = store.open_response(pid)
+    if reader is None:
+        raise not_found(pid)
+    return reader

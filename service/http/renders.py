@@ -1,5 +1,6 @@
 """First requests for the same artefact share one render: the log or figure of a plan is
-made once however many clients ask for it at the same moment."""
+made once however many clients ask for it at the same moment; and a first request that
+could not get a planning worker is refused before it reads anything."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import asyncio
 from collections.abc import Awaitable, Callable
 from typing import Generic, TypeVar
 
-__all__ = ["Renders"]
+from service.http.admission import Admission
+
+__all__ = ["Renders", "refuse_if_busy"]
 
 T = TypeVar("T")
 
@@ -22,6 +25,10 @@ class Renders(Generic[T]):
 
     def __init__(self) -> None:
         self._inflight: dict[tuple[str, str], asyncio.Future[T]] = {}
+
+    def running(self, key: tuple[str, str]) -> bool:
+        """Whether a render of ``key`` is in flight (a caller now would share it)."""
+        return key in self._inflight
 
     async def once(self, key: tuple[str, str], render: Callable[[], Awaitable[T]]) -> T:
         """``render()``'s result, shared with concurrent callers of the same ``key``."""
@@ -46,3 +53,17 @@ class Renders(Generic[T]):
         finally:
             if self._inflight.get(key) is future:
                 del self._inflight[key]
+
+
+def refuse_if_busy(renders: Renders[T], key: tuple[str, str], admission: Admission) -> None:
+    """503 ``busy`` now, before the plan's stored request is read, if a render of ``key``
+    would be refused whatever its cost: even the cheapest job could not wait for a
+    planning worker, and no render of ``key`` is in flight to share.
+
+    The render decides again once its cost is known (:meth:`Admission.run`).
+    """
+    if renders.running(key):
+        return
+    refusal = admission.refusal()
+    if refusal is not None:
+        raise admission.record(refusal)
