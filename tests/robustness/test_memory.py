@@ -4,10 +4,14 @@ the server."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import socket
 import subprocess
 import sys
 import textwrap
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +23,7 @@ from service.contract.requests import PlanRequest
 from service.planning.encoding import check_response_size
 from service.planning.pipeline import RESPONSE_MEMORY_FACTOR
 from service.planning.problems import bounds, problem
+from service.runtime.memory import memory_bound
 from service.settings import Settings
 
 from .load import REPO, run_server
@@ -166,3 +171,83 @@ def test_the_process_limit_fails_the_request_not_the_server(tmp_path: Path) -> N
         assert small.status_code == 200
         assert server.proc.poll() is None
     assert "out of memory" in server.log_path.read_text()
+
+
+def _tree(pid: int) -> list[int]:
+    try:
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except FileNotFoundError:
+        return []
+    return [pid, *(p for child in children for p in _tree(int(child)))]
+
+
+def _rss(pid: int) -> int:
+    """VmRSS of ``pid`` and its descendants, bytes."""
+    total = 0
+    for p in _tree(pid):
+        with contextlib.suppress(FileNotFoundError):
+            for line in Path(f"/proc/{p}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total += int(line.split()[1]) * 1024
+    return total
+
+
+MEMORY_HEAVIEST = ARM | {"duration": 5.0, "feedback": {"rate": 10_000}}
+"""The largest memory estimate the defaults accept among the kinds measured above
+(about 370 MiB of 512: 50,000 control steps and a 50 MB body); a Monte Carlo adds CPU,
+not memory."""
+BIG = ARM | {"duration": 9.99, "sample_rate": 10_000}
+"""A 36.7 MB plan to GET."""
+
+
+def test_two_heaviest_plans_and_60_stalled_readers_stay_under_the_bound(tmp_path: Path) -> None:
+    """The issue's case: the server (default settings, one process, its 2 planning
+    workers) runs two of the heaviest requests while 60 clients GET a 36.7 MB plan and
+    read nothing. Its resident set stays under the documented bound (memory_bound, the
+    process limit) and under rest + the two estimates + 60 x (chunk + buffers)."""
+    env = {"HOLOPLAN_PLANNING_WORKERS": "2", "HOLOPLAN_FIRST_BYTE_TIMEOUT": "30"}
+    settings = Settings(planning_workers=2)
+    with run_server(tmp_path, store=tmp_path / "store", workers=1, env=env) as server:
+        host, port = server.url.removeprefix("http://").split(":")
+        big = httpx.post(f"{server.url}/plan", json=BIG, timeout=120)
+        assert big.status_code == 200
+        pid = big.json()["id"]
+        rest = _rss(server.proc.pid)
+        sockets = []
+        for _ in range(60):
+            s = socket.create_connection((host, int(port)))
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 64 * 1024)
+            s.sendall(f"GET /plans/{pid} HTTP/1.1\r\nHost: test\r\n\r\n".encode())
+            sockets.append(s)
+        answers: list[int] = []
+
+        def post(k: int) -> None:
+            body = MEMORY_HEAVIEST | {"goal": {"x": 1, "y": 1, "theta": 1e-6 * (k + 1)}}
+            answers.append(httpx.post(f"{server.url}/plan", json=body, timeout=120).status_code)
+
+        threads = [threading.Thread(target=post, args=(k,)) for k in range(2)]
+        for t in threads:
+            t.start()
+        peak, health = rest, []
+        while any(t.is_alive() for t in threads):
+            peak = max(peak, _rss(server.proc.pid))
+            start = time.monotonic()
+            assert httpx.get(f"{server.url}/healthz", timeout=10).status_code == 200
+            health.append(time.monotonic() - start)
+            time.sleep(0.05)
+        for t in threads:
+            t.join()
+        peak = max(peak, _rss(server.proc.pid))
+        for s in sockets:
+            s.close()
+    assert answers == [200, 200]
+    bound = memory_bound(settings)
+    tight = rest + 2 * _estimate(MEMORY_HEAVIEST) + 60 * 2 * 2**20
+    print(
+        f"\nRSS {rest / 2**20:.0f} -> peak {peak / 2**20:.0f} MiB; documented bound "
+        f"{bound / 2**20:.0f} MiB, rest + estimates {tight / 2**20:.0f} MiB; /healthz max "
+        f"{max(health) * 1e3:.0f} ms over {len(health)}"
+    )
+    assert peak < bound
+    assert peak < tight
+    assert max(health) < 1.0

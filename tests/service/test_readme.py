@@ -42,3 +42,12 @@ def test_the_curl_examples_answer_plans(live_server: str) -> None:
         )
         answer = json.loads(done.stdout)
         assert answer["validation"]["passed"] is True, answer
+
+
+def test_every_setting_is_in_the_readmes_table() -> None:
+    """Each HOLOPLAN_* setting of service/settings.py has its row (name, default, meaning)."""
+    from service.settings import Settings
+
+    rows = "\n".join(line for line in README.splitlines() if line.startswith("| `HOLOPLAN_"))
+    missing = [n for n in Settings.model_fields if f"`HOLOPLAN_{n.upper()}`" not in rows]
+    assert not missing, missing
