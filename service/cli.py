@@ -12,8 +12,9 @@ The local mode parses, checks and plans exactly as ``POST /plan`` does, under th
 ``HOLOPLAN_*`` settings, so ``response.json`` and ``log.mcap`` are the bytes the service
 would store and serve for the request. Errors are one JSON line on stderr with the API's
 ``{"code", "detail", "argument"}``; the exit status is 2 for a request that cannot be
-planned (the API's 4xx), 3 for a server failure or timeout (5xx), 1 for an I/O failure
-(unreadable request, unwritable output, unreachable server).
+planned (the API's 4xx), 3 for a server failure or timeout (5xx, or an answer cut off
+or not HTTP), 1 for an I/O failure (unreadable request, unwritable output, unreachable
+server).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import contextlib
+import http.client
 import json
 import random
 import secrets
@@ -398,16 +400,13 @@ def _http(
     request = urllib.request.Request(url, data=body, method=method, headers=headers)
     try:
         with urllib.request.urlopen(request, timeout=timeout) as response:
-            return int(response.status), bytes(response.read()), None
+            return int(response.status), _body(response, method, url, timeout), None
     except urllib.error.HTTPError as exc:
         with exc:
-            return int(exc.code), exc.read(), exc.headers.get("Retry-After")
+            answer = _body(exc, method, url, timeout)
+            return int(exc.code), answer, exc.headers.get("Retry-After")
     except TimeoutError:
-        raise CliError(
-            "client_timeout",
-            f"{method} {url}: no answer from the server within {timeout:g} s (--timeout)",
-            status=EXIT_SERVER,
-        ) from None
+        raise _timed_out(method, url, timeout) from None
     except (urllib.error.URLError, OSError, ValueError) as exc:
         reason = getattr(exc, "reason", exc)
         raise CliError(
@@ -415,6 +414,44 @@ def _http(
             f"cannot reach the server {server}: {reason}",
             "--server",
             status=EXIT_IO,
+        ) from None
+    except http.client.HTTPException as exc:  # e.g. a status line that is not HTTP
+        raise CliError(
+            "bad_response",
+            f"{method} {url}: the answer is not HTTP ({type(exc).__name__}: {exc})",
+            status=EXIT_SERVER,
+        ) from None
+
+
+def _timed_out(method: str, url: str, timeout: float) -> CliError:
+    return CliError(
+        "client_timeout",
+        f"{method} {url}: no answer from the server within {timeout:g} s (--timeout)",
+        status=EXIT_SERVER,
+    )
+
+
+def _body(response: Any, method: str, url: str, timeout: float) -> bytes:
+    """The whole body of ``response`` (an HTTPResponse, or the HTTPError wrapping one):
+    ``response_incomplete`` if the connection ends before it does (shorter than its
+    Content-Length, a chunk cut off, a reset), ``client_timeout`` if it stalls."""
+    try:
+        return bytes(response.read())
+    except TimeoutError:
+        raise _timed_out(method, url, timeout) from None
+    except http.client.IncompleteRead as exc:
+        got = len(exc.partial)
+        of = "" if exc.expected is None else f" of the {got + exc.expected} it announced"
+        raise CliError(
+            "response_incomplete",
+            f"{method} {url}: the server's answer ended after {got} bytes{of}",
+            status=EXIT_SERVER,
+        ) from None
+    except (http.client.HTTPException, OSError, ValueError) as exc:
+        raise CliError(
+            "response_incomplete",
+            f"{method} {url}: the server's answer was cut off ({type(exc).__name__}: {exc})",
+            status=EXIT_SERVER,
         ) from None
 
 
@@ -518,6 +555,8 @@ def plan_remote(
         raise _http_failure(status, response)
     try:
         data: dict[str, Any] = json.loads(response)
+        if not isinstance(data, dict):
+            raise TypeError(type(data).__name__)
         pid = str(data["id"])
     except (ValueError, KeyError, TypeError):
         raise CliError(
@@ -571,10 +610,13 @@ def plan_remote(
 def summary(result: Result) -> str:
     """The one-line report of a plan: id, duration, validation, files."""
     data = result.response
-    passed = bool(data.get("validation", {}).get("passed"))
+    validation = data.get("validation")
+    passed = isinstance(validation, dict) and bool(validation.get("passed"))
+    duration = data.get("duration")
+    shown = f"{duration:.6g}" if isinstance(duration, int | float) else "?"
     files = " ".join(str(p) for p in result.files)
     return (
-        f"{result.plan_id} duration {data.get('duration', float('nan')):.6g} s, "
+        f"{result.plan_id} duration {shown} s, "
         f"validation {'passed' if passed else 'FAILED'}, wrote {files}"
     )
 
@@ -612,7 +654,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="holoplan",
         description="Plan rest-to-rest motions by holonomy extraction, here or on a server.",
         epilog="Errors: one JSON line {code, detail, argument} on stderr, as the HTTP API; "
-        "exit 2: the request cannot be planned, 3: server failure or timeout, 1: I/O.",
+        "exit 2: the request cannot be planned, 3: server failure or timeout (or an answer "
+        "cut off), 1: I/O.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     plan = commands.add_parser(

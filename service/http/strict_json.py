@@ -13,8 +13,9 @@ import json
 from collections.abc import Callable, Coroutine
 from typing import Any
 
-from fastapi import Request, Response
+from fastapi import HTTPException, Request, Response
 from fastapi.routing import APIRoute
+from starlette.requests import ClientDisconnect
 
 from service.contract.errors import ServiceError
 
@@ -46,13 +47,17 @@ def loads_strict(text: bytes | str) -> Any:
 
 class StrictJsonRoute(APIRoute):
     """A route whose JSON body is parsed by :func:`loads_strict` before FastAPI reads it
-    (Starlette's ``Request.json`` returns the value parsed here)."""
+    (Starlette's ``Request.json`` returns the value parsed here). A body cut off (the
+    client gone, or closed by the body timeout) is the 400 FastAPI's own read gives."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handler = super().get_route_handler()
 
         async def strict(request: Request) -> Response:
-            body = await request.body()
+            try:
+                body = await request.body()
+            except ClientDisconnect:  # as FastAPI answers it when it reads the body
+                raise HTTPException(400, "There was an error parsing the body") from None
             if body:
                 try:
                     request._json = loads_strict(body)

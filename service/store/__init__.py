@@ -5,13 +5,16 @@ one is never served), each write committed atomically, bounded by least-recently
 eviction of whole plans. ``interface`` (:class:`Store`, :func:`open_store`), ``errors``,
 ``records`` (the plan file's header, the manifests); the file store ``files`` (with
 ``layout``, ``bound``, ``usage``, ``sync``, ``verify``) and the Redis store
-``redis_store`` (with ``redis_records``; imported only when a redis URL is used).
+``redis_store`` (with ``redis_records``; imported only when a redis URL is used), behind
+the circuit breaker of ``breaker``.
 Design: docs/store.md.
 """
 
+from .breaker import Breaker as Breaker
 from .errors import ARTEFACT_NAMES as ARTEFACT_NAMES
 from .errors import CorruptPlanError as CorruptPlanError
 from .errors import InvalidPlanIdError as InvalidPlanIdError
+from .errors import StoreAccountingError as StoreAccountingError
 from .errors import StoreError as StoreError
 from .errors import StoreFullError as StoreFullError
 from .errors import StoreUnavailableError as StoreUnavailableError
@@ -24,10 +27,12 @@ from .interface import open_store as open_store
 __all__ = [
     "ARTEFACT_NAMES",
     "ArtefactReader",
+    "Breaker",
     "CorruptPlanError",
     "InvalidPlanIdError",
     "PlanStore",
     "Store",
+    "StoreAccountingError",
     "StoreError",
     "StoreFullError",
     "StoreUnavailableError",

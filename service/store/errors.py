@@ -51,7 +51,31 @@ class StoreUnavailableError(StoreFullError):
     A subclass of StoreFullError so that a caller that degrades on a full store (returns
     the plan without storing it) degrades the same way when the store is down; readers
     answer it with 503 ``store_unavailable``.
+
+    ``unreachable`` is whether the store could not be reached or did not answer in time
+    (a connection error, a timeout, a busy server): what opens the store's circuit
+    breaker (``breaker.py``). False when the store answered but could not do the
+    operation (e.g. concurrent writers kept changing what it extends).
     """
+
+    def __init__(self, message: str = "", *, unreachable: bool = True) -> None:
+        super().__init__(message)
+        self.unreachable = unreachable
+
+
+class StoreAccountingError(StoreUnavailableError):
+    """The shared store's running total of bytes (the size bound's accounting) is not
+    valid and could not be recomputed now; nothing of the write is left behind.
+
+    A total that is not a non-negative integer, or counts more than Redis holds, is
+    normally recomputed by the write that finds it (and a warning logged); this is raised
+    only when that recount is refused (more plans than ``RECOUNT_MAX_PLANS``: see
+    docs/store.md). A StoreUnavailableError (callers degrade as when the store is down)
+    that does not open the circuit breaker (Redis answered).
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, unreachable=False)
 
 
 def check_artefact_name(name: str) -> None:

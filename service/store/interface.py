@@ -2,7 +2,8 @@
 
 What the routes use of a store is :class:`Store`: :class:`~service.store.files.PlanStore`
 (``file:``, a local disk) or :class:`~service.store.redis_store.RedisPlanStore`
-(``redis://``, shared by every replica); what both promise: docs/store.md.
+(``redis://``, shared by every replica, behind a :class:`~service.store.breaker.Breaker`);
+what both promise: docs/store.md.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Protocol
 
+from .breaker import Breaker
 from .files import PlanStore
 
 Health = tuple[bool, str | None, str | None]
@@ -108,7 +110,9 @@ def open_store(url: str | None, *, store_path: Path, max_bytes: int) -> Store:
 
     ``file:`` is the file store at ``store_path``; ``file:/path`` (or ``file:///path``) at
     ``/path``; ``redis://[user:password@]host:port/db`` and ``rediss://...`` a
-    RedisPlanStore. Raises ValueError for any other scheme.
+    RedisPlanStore behind a circuit breaker (:class:`~service.store.breaker.Breaker`:
+    while Redis does not answer, calls fail at once instead of each waiting its socket
+    timeout). Raises ValueError for any other scheme.
     """
     if url is None or url == "file:":
         return PlanStore(store_path, max_bytes=max_bytes)
@@ -122,12 +126,12 @@ def open_store(url: str | None, *, store_path: Path, max_bytes: int) -> Store:
     if url.startswith(("redis://", "rediss://")):
         from .redis_store import RedisPlanStore  # redis-py only when it is used
 
-        return RedisPlanStore(url, max_bytes=max_bytes)
+        return Breaker(RedisPlanStore(url, max_bytes=max_bytes))
     raise ValueError(f"store URL must start with file: or redis:// or rediss://; got {url!r}")
 
 
 if TYPE_CHECKING:  # mypy checks that both implementations conform
     from .redis_store import RedisPlanStore
 
-    def _conforms(file: PlanStore, shared: RedisPlanStore) -> list[Store]:
-        return [file, shared]
+    def _conforms(file: PlanStore, shared: RedisPlanStore, breaker: Breaker) -> list[Store]:
+        return [file, shared, breaker]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import logging
 import threading
 import time
 from collections import OrderedDict
@@ -19,11 +20,13 @@ from typing import NoReturn
 import redis
 import redis.exceptions
 from redis.backoff import NoBackoff
+from redis.commands.core import Script
 from redis.retry import Retry
 
 from .errors import (
     ARTEFACT_NAMES,
     CorruptPlanError,
+    StoreAccountingError,
     StoreFullError,
     StoreUnavailableError,
     check_artefact_name,
@@ -36,10 +39,15 @@ KEY_PREFIX = "holoplan:"
 """Prefix of every key the store uses (one Redis database may hold other data)."""
 
 CONNECT_TIMEOUT_S = 0.5
-"""Seconds to open a connection to Redis."""
+"""Seconds to open a connection to Redis (a stalled Redis still accepts connections:
+the kernel completes them, so a stall is found by the read timeout)."""
 
 SOCKET_TIMEOUT_S = 2.0
-"""Seconds one command may take (a put of the largest plan moves ~70 MB)."""
+"""Seconds each send or receive on a connection may take (a put of the largest plan
+moves ~70 MB, sent in chunks, each bounded by it): a stalled Redis fails a command after
+about this long. Retried once on a fresh connection only after a connection error (a
+pooled connection is stale after Redis restarts), never after a timeout, which would
+only double the wait."""
 
 HEALTH_TTL_S = 1.0
 """Seconds :meth:`RedisPlanStore.health` reuses its last answer."""
@@ -54,6 +62,15 @@ VERIFIED_TTL_S = 60.0
 """Seconds a full verification is trusted by :meth:`RedisPlanStore.open_response` and
 :meth:`RedisPlanStore.open_artefact`."""
 
+RECOUNT_MAX_PLANS = 100_000
+"""Most plans a write recounts the running total over, in its script, when it finds the
+total invalid (~17 us per plan: Redis runs nothing else meanwhile, and answers others
+BUSY after 5 s); beyond, the write raises StoreAccountingError and
+:meth:`RedisPlanStore.recount` must be run (docs/store.md)."""
+
+_FORCE_RECOUNT = 10**15
+"""A recount budget no store reaches (:meth:`RedisPlanStore.recount`)."""
+
 RECENCY_RESOLUTION_S = 30.0
 """A read refreshes its plan's recency at most this often per process: recency is a
 write (fsynced with ``appendfsync always``), and LRU needs no finer clock."""
@@ -67,11 +84,14 @@ the log of the layout before the log was an artefact (dropped with the plan)."""
 
 _Health = tuple[bool, str | None, str | None]
 
+logger = logging.getLogger("holoplan.store")
+
 _LUA_COMMON = """#!lua
 local prefix = ARGV[1]
 local id = ARGV[2]
 local now = ARGV[3]
 local max = tonumber(ARGV[4])
+local budget = tonumber(ARGV[5])
 local total_key = prefix .. 'bytes'
 local recency_key = prefix .. 'recency'
 local parts = {PARTS}
@@ -91,31 +111,83 @@ local function evict(total, keep)
     local ids = redis.call('ZRANGE', recency_key, 0, 1)
     local victim = ids[1]
     if victim == keep then victim = ids[2] end
-    if not victim then break end
+    if not victim then return total, evicted, true end
     total = total - drop(victim)
     evicted = evicted + 1
   end
-  return total, evicted
+  return total, evicted, false
 end
-local total = tonumber(redis.call('GET', total_key) or '0')
+local function recount()
+  local sum = 0
+  for _, pid in ipairs(redis.call('ZRANGE', recency_key, 0, -1)) do
+    for _, part in ipairs(parts) do sum = sum + redis.call('STRLEN', key(pid, part)) end
+  end
+  return sum
+end
+local function recountable() return redis.call('ZCARD', recency_key) <= budget end
+-- The running total as read, if valid: a decimal integer, at most the bound or else at
+-- most what Redis holds (over the bound is right after the bound was lowered, or with
+-- one plan larger than it); missing is valid (0) only for a store without plans.
+local raw = redis.pcall('GET', total_key)
+local read = nil
+if type(raw) == 'string' and #raw <= 15 and string.match(raw, '^%d+$') then
+  read = tonumber(raw)
+  if read > max then
+    local used = tonumber(string.match(redis.call('INFO', 'memory'), 'used_memory:(%d+)'))
+    if used ~= nil and read > used then read = nil end
+  end
+elseif raw == false and redis.call('ZCARD', recency_key) == 0 then
+  read = 0
+end
+local replaced = nil
+local total = read
+if read == nil then
+  if type(raw) == 'string' then replaced = '"' .. string.sub(raw, 1, 40) .. '"'
+  elseif raw == false then replaced = '(missing)'
+  else replaced = '(not a string)' end
+  if recountable() then total = recount() end
+end
+local function finish(outcome, t, exhausted)
+  if t < 0 or exhausted then
+    if recountable() then
+      local exact = recount()
+      if exact ~= t and replaced == nil then replaced = string.format('%d', t) end
+      t = exact
+    elseif t < 0 then
+      redis.call('DEL', total_key)
+      return {outcome, replaced or string.format('%d', t), -1}
+    end
+  end
+  if t ~= read then redis.call('SET', total_key, string.format('%d', t)) end
+  return {outcome, replaced or '', t}
+end
+local function refuse()
+  return redis.error_reply('HOLOPLAN_ACCOUNTING the running total of bytes is ' ..
+    replaced .. ', and recounting it over more than ' .. budget .. ' plans is refused')
+end
 """.replace("PARTS", ", ".join(f"'{p}'" for p in _PARTS))
-"""Shared head of the scripts: ARGV[1..4] = prefix, plan id, now, max_bytes."""
+"""Shared head of the scripts: ARGV[1..5] = prefix, plan id, now, max_bytes, the recount
+budget (plans). It reads the running total and validates it (``read``, nil if invalid),
+recounting it from the plans in ``recency`` when invalid and the plans are within the
+budget (``total``, nil if not; ``replaced``, the invalid value, for the warning).
+``finish`` writes the total (recounted when it went negative or eviction ran out of
+plans) and returns {outcome, replaced or '', total} (total -1: unknown, deleted)."""
 
 _PUT = (
     _LUA_COMMON
     + """
--- ARGV[5] request, ARGV[6] response, ARGV[7] manifest; the plan's artefacts are kept
+-- ARGV[6] request, ARGV[7] response, ARGV[8] manifest; the plan's artefacts are kept
+if total == nil then return refuse() end
 local old = redis.call('STRLEN', key(id, 'log'))
 for _, part in ipairs({PLAN_PARTS}) do old = old + redis.call('STRLEN', key(id, part)) end
 redis.call('DEL', key(id, 'log'))
-local evicted
-total, evicted = evict(total - old + #ARGV[5] + #ARGV[6] + #ARGV[7], id)
-redis.call('SET', key(id, 'request'), ARGV[5])
-redis.call('SET', key(id, 'response'), ARGV[6])
-redis.call('SET', key(id, 'manifest'), ARGV[7])
+local evicted, exhausted
+total, evicted, exhausted = evict(total - old + #ARGV[6] + #ARGV[7] + #ARGV[8], id)
+redis.call('SET', key(id, 'request'), ARGV[6])
+redis.call('SET', key(id, 'response'), ARGV[7])
+redis.call('SET', key(id, 'manifest'), ARGV[8])
 redis.call('ZADD', recency_key, now, id)
-redis.call('SET', total_key, string.format('%d', math.max(total, 0)))
-return evicted
+return finish(evicted, total, exhausted)
 """.replace("PLAN_PARTS", ", ".join(f"'{p}'" for p in _PLAN_PARTS))
 )
 """Store a plan: replace its request, response and manifest (and drop a log of the layout
@@ -124,19 +196,19 @@ before), evict, then write them, the manifest last."""
 _PUT_ARTEFACT = (
     _LUA_COMMON
     + """
--- ARGV[5] name, ARGV[6] data, ARGV[7] the artefacts' manifest it extends ('' for none),
--- ARGV[8] the new one
-if redis.call('EXISTS', key(id, 'manifest')) == 0 then return -1 end
+-- ARGV[6] name, ARGV[7] data, ARGV[8] the artefacts' manifest it extends ('' for none),
+-- ARGV[9] the new one
+if total == nil then return refuse() end
+if redis.call('EXISTS', key(id, 'manifest')) == 0 then return finish(-1, total, false) end
 local current = redis.call('GET', key(id, 'artefacts')) or ''
-if current ~= ARGV[7] then return -2 end
-local old = redis.call('STRLEN', key(id, ARGV[5])) + #current
-local evicted
-total, evicted = evict(total - old + #ARGV[6] + #ARGV[8], id)
-redis.call('SET', key(id, ARGV[5]), ARGV[6])
-redis.call('SET', key(id, 'artefacts'), ARGV[8])
+if current ~= ARGV[8] then return finish(-2, total, false) end
+local old = redis.call('STRLEN', key(id, ARGV[6])) + #current
+local evicted, exhausted
+total, evicted, exhausted = evict(total - old + #ARGV[7] + #ARGV[9], id)
+redis.call('SET', key(id, ARGV[6]), ARGV[7])
+redis.call('SET', key(id, 'artefacts'), ARGV[9])
 redis.call('ZADD', recency_key, now, id)
-redis.call('SET', total_key, string.format('%d', math.max(total, 0)))
-return evicted
+return finish(evicted, total, exhausted)
 """
 )
 """Add an artefact to a stored plan, if its artefacts' manifest is still the one read
@@ -146,15 +218,38 @@ _DELETE = (
     _LUA_COMMON
     + """
 local existed = redis.call('EXISTS', key(id, 'manifest'))
-total = total - drop(id)
-redis.call('SET', total_key, string.format('%d', math.max(total, 0)))
-return existed
+local freed = drop(id)
+if total == nil then return {existed, replaced, -1} end  -- left invalid: the next put reports it
+return finish(existed, total - freed, false)
 """
 )
-"""Remove a plan's keys; 1 if it had a manifest."""
+"""Remove a plan's keys; 1 if it had a manifest. Deletes even when the total is invalid
+and cannot be recounted (the total is then left as it is)."""
+
+_RECOUNT = (
+    _LUA_COMMON
+    + """
+-- ARGV[6] '1': recount even if the total is valid
+if total == nil then return refuse() end
+if ARGV[6] == '1' and read ~= nil then
+  local exact = recount()
+  if exact ~= total and replaced == nil then replaced = string.format('%d', total) end
+  total = exact
+end
+return finish(redis.call('ZCARD', recency_key), total, false)
+"""
+)
+"""The number of plans, and the running total (validated as every script does, or
+recounted with ARGV[6] = '1')."""
 
 _ARTEFACT_ATTEMPTS = 5
 """Tries of put_artefact when concurrent writers change the manifest under it."""
+
+
+def _text(value: object) -> str:
+    """A reply of Redis that is a string, decoded ('' for none)."""
+    data = _bytes(value)
+    return "" if data is None else data.decode("utf-8", "replace")
 
 
 def _bytes(value: object) -> bytes | None:
@@ -288,7 +383,7 @@ class RedisPlanStore:
             url,
             socket_connect_timeout=CONNECT_TIMEOUT_S,
             socket_timeout=SOCKET_TIMEOUT_S,
-            retry=Retry(NoBackoff(), 1),
+            retry=Retry(NoBackoff(), 1, supported_errors=(redis.exceptions.ConnectionError,)),
         )
         self._probe = redis.Redis.from_url(
             url,
@@ -299,6 +394,7 @@ class RedisPlanStore:
         self._put_script = self._redis.register_script(_PUT)
         self._artefact_script = self._redis.register_script(_PUT_ARTEFACT)
         self._delete_script = self._redis.register_script(_DELETE)
+        self._recount_script = self._redis.register_script(_RECOUNT)
         self._verified = _Lru(VERIFIED_ENTRIES)
         self._touched = _Lru(VERIFIED_ENTRIES)
         self._health_lock = threading.Lock()
@@ -322,13 +418,12 @@ class RedisPlanStore:
         kept), then evict to the bound.
 
         Raises InvalidPlanIdError, StoreFullError when Redis is out of memory (nothing
-        written), StoreUnavailableError when Redis cannot be reached.
+        written), StoreUnavailableError when Redis cannot be reached, StoreAccountingError
+        when the running total is invalid and cannot be recounted (nothing written).
         """
         check_plan_id(plan_id)
         manifest = PlanManifest.of(request_json, response_json).encode(plan_id)
-        args = [*self._head(plan_id), request_json, response_json, manifest]
-        with self._errors():
-            self._put_script(keys=[], args=args)
+        self._run(self._put_script, plan_id, request_json, response_json, manifest)
         self._note((True, None, None))
 
     def get_request(self, plan_id: str) -> bytes | None:
@@ -358,9 +453,7 @@ class RedisPlanStore:
     def delete(self, plan_id: str) -> bool:
         """Remove the plan and its artefacts atomically; whether it was stored."""
         check_plan_id(plan_id)
-        with self._errors():
-            existed = self._delete_script(keys=[], args=self._head(plan_id))
-        return bool(existed)
+        return bool(self._run(self._delete_script, plan_id))
 
     def put_artefact(self, plan_id: str, name: str, data: bytes) -> bool:
         """Store a named artefact with a stored plan, atomically, its manifest last.
@@ -383,15 +476,17 @@ class RedisPlanStore:
             manifest = None if current is None else ArtefactManifest.decode(plan_id, current)
             artefacts = {} if manifest is None else manifest.artefacts  # damaged: rewritten
             extended = ArtefactManifest(artefacts | {name: blocks}).encode(plan_id)
-            args = [*self._head(plan_id), name, data, current or b"", extended]
-            with self._errors():
-                outcome = self._artefact_script(keys=[], args=args)
+            outcome = self._run(
+                self._artefact_script, plan_id, name, data, current or b"", extended
+            )
             if outcome == -1:
                 return False
             if outcome != -2:
                 self._note((True, None, None))
                 return True
-        raise StoreUnavailableError(f"the artefacts of plan {plan_id} kept changing")
+        raise StoreUnavailableError(
+            f"the artefacts of plan {plan_id} kept changing", unreachable=False
+        )
 
     def get_artefact(self, plan_id: str, name: str) -> bytes | None:
         """A named artefact, verified; None if the plan or the artefact is not stored.
@@ -431,13 +526,36 @@ class RedisPlanStore:
         return None if blocks is None else self._open(plan_id, name, blocks)
 
     def stats(self) -> dict[str, int]:
-        """``plans``: stored plans; ``bytes``: the running total against the bound."""
+        """``plans``: stored plans; ``bytes``: the running total against the bound
+        (validated, and recounted if invalid, as every write does)."""
         with self._errors():
             pipe = self._redis.pipeline(transaction=True)
             pipe.zcard(self._prefix + "recency")
             pipe.get(self._prefix + "bytes")
-            plans, total = pipe.execute()
-        return {"plans": int(plans), "bytes": int(total or 0)}
+            plans, total = pipe.execute(raise_on_error=False)  # a total of another type too
+        if isinstance(plans, int) and isinstance(total, bytes | None):
+            if total is None and not plans:
+                return {"plans": 0, "bytes": 0}
+            if total and total.isdigit() and len(total) <= 15 and int(total) <= self._max_bytes:
+                return {"plans": plans, "bytes": int(total)}
+        plans, _, counted = self._script(self._recount_script, "0", "0")
+        return {"plans": plans, "bytes": counted}
+
+    def recount(self) -> dict[str, int]:
+        """Recount the running total from the stored plans, whatever it holds, in one
+        script without a budget (~17 us per plan, Redis serving nothing else meanwhile;
+        waited for without a timeout): what an operator runs after StoreAccountingError.
+        Returns :meth:`stats`."""
+        patient = redis.Redis.from_url(
+            self._url, socket_connect_timeout=CONNECT_TIMEOUT_S, socket_timeout=None
+        )
+        try:
+            plans, _, counted = self._script(
+                self._recount_script, "0", "1", budget=_FORCE_RECOUNT, client=patient
+            )
+        finally:
+            patient.close()
+        return {"plans": plans, "bytes": counted}
 
     def health(self) -> _Health:
         """(ok, code, detail), cached ``HEALTH_TTL_S``; refreshed by one ``INFO memory``
@@ -475,9 +593,49 @@ class RedisPlanStore:
     def _key(self, plan_id: str, part: str) -> str:
         return f"{self._prefix}plan:{{{plan_id}}}:{part}"
 
-    def _head(self, plan_id: str) -> list[str | int | bytes]:
-        """ARGV[1..4] of every script."""
-        return [self._prefix, plan_id, repr(time.time()), self._max_bytes]
+    def _head(self, plan_id: str, budget: int) -> list[str | int | bytes]:
+        """ARGV[1..5] of every script."""
+        return [self._prefix, plan_id, repr(time.time()), self._max_bytes, budget]
+
+    def _run(self, script: Script, plan_id: str, *args: str | bytes) -> int:
+        """Run a write script on ``plan_id``; its outcome (see _LUA_COMMON's ``finish``)."""
+        outcome, _, _ = self._script(script, plan_id, *args)
+        return outcome
+
+    def _script(
+        self,
+        script: Script,
+        plan_id: str,
+        *args: str | bytes,
+        budget: int | None = None,
+        client: redis.Redis | None = None,
+    ) -> tuple[int, str, int]:
+        """Run a script (on ``client``, default the store's); (outcome, the invalid total
+        it found or '', the total it wrote, -1 if none).
+
+        Logs a warning when the script found the running total invalid and recounted it,
+        an error when it could not.
+        """
+        if budget is None:
+            budget = RECOUNT_MAX_PLANS
+        with self._errors():
+            reply = script(keys=[], args=[*self._head(plan_id, budget), *args], client=client)
+        outcome, replaced, total = int(reply[0]), _text(reply[1]), int(reply[2])
+        if replaced and total >= 0:
+            logger.warning(
+                "the Redis store's running total of bytes was %s, not what it holds:"
+                " recounted from the stored plans, %d B",
+                replaced,
+                total,
+            )
+        elif replaced:
+            logger.error(
+                "the Redis store's running total of bytes is %s and was not recounted (more"
+                " than %d plans): writes are refused until RedisPlanStore.recount() is run",
+                replaced,
+                budget,
+            )
+        return outcome, replaced, total
 
     def _note(self, health: _Health) -> None:
         """Record the outcome of an operation as the store's health, as of now."""
@@ -492,11 +650,25 @@ class RedisPlanStore:
             self._fail(exc)
 
     def _fail(self, exc: redis.exceptions.RedisError) -> NoReturn:
-        if isinstance(exc, redis.exceptions.OutOfMemoryError) or str(exc).startswith("OOM"):
+        message = str(exc)
+        if isinstance(exc, redis.exceptions.OutOfMemoryError) or message.startswith("OOM"):
             self._note((False, "store_full", f"Redis is out of memory: {exc}"))
             raise StoreFullError(f"Redis refused the write: {exc}") from exc
+        if message.startswith("HOLOPLAN_ACCOUNTING "):
+            detail = message.removeprefix("HOLOPLAN_ACCOUNTING ")
+            logger.error(
+                "the Redis store refuses writes: %s; run RedisPlanStore.recount() (docs/store.md)",
+                detail,
+            )
+            self._note((False, "store_unavailable", f"the Redis store refuses writes: {detail}"))
+            raise StoreAccountingError(f"the Redis store refuses writes: {detail}") from exc
         self._note((False, "store_unavailable", f"Redis cannot be used: {exc}"))
-        raise StoreUnavailableError(f"Redis cannot be used: {exc}") from exc
+        unreachable = isinstance(
+            exc, (redis.exceptions.ConnectionError, redis.exceptions.TimeoutError)
+        ) or message.startswith("BUSY")
+        raise StoreUnavailableError(
+            f"Redis cannot be used: {exc}", unreachable=unreachable
+        ) from exc
 
     def _plan_manifest(self, plan_id: str) -> PlanManifest | None:
         with self._errors():

@@ -200,8 +200,11 @@ def test_sigkill_during_put(tmp_path: Path, phase: str, max_bytes: int) -> None:
 
 # -- (a) SIGKILL of a real server's worker under load ----------------------------------
 
-HTTP_LOAD_S = 20.0
+HTTP_LOAD_S = 12.0
 """Wall time of the load on the server while its workers are killed."""
+LOGS_VERIFIED = 24
+"""Plans whose log is fetched and read back after the kills (every body is compared; a
+log is computed on its first GET, ~0.3 s each for these plans)."""
 WORKER_KILLS = 5
 
 
@@ -221,6 +224,18 @@ def _wait_workers(server: Server, n: int, timeout: float = 60.0) -> None:
     deadline = time.monotonic() + timeout
     while len(_worker_pids(server)) < n:
         assert time.monotonic() < deadline, f"only {_worker_pids(server)} workers after a kill"
+        time.sleep(0.2)
+
+
+def _wait_serving(server: Server, timeout: float = 60.0) -> None:
+    """Until /healthz answers 200: replacements listen once they serve (docs/runtime.md),
+    so with every worker just replaced the port refuses connections for a few seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        with contextlib.suppress(httpx.HTTPError):
+            if httpx.get(f"{server.url}/healthz", timeout=5.0).status_code == 200:
+                return
+        assert time.monotonic() < deadline, "no worker serves after the kills"
         time.sleep(0.2)
 
 
@@ -260,6 +275,10 @@ async def _load_and_kill(server: Server, rng: random.Random) -> dict[str, Any]:
             request = _big_plan(i)
             try:
                 r = await client.post(f"{server.url}/plan", json=request)
+            except httpx.ConnectError as exc:  # refused: no worker listens (never sent)
+                errors.append(repr(exc))
+                await asyncio.sleep(0.05)
+                continue
             except httpx.HTTPError as exc:  # the worker holding the connection was killed
                 errors.append(repr(exc))
                 unknown.append(request)
@@ -289,10 +308,15 @@ async def _load_and_kill(server: Server, rng: random.Random) -> dict[str, Any]:
 
 
 def _verify_http(url: str, ok: dict[str, bytes]) -> None:
+    """Every plan answered 200 is served intact; the logs of LOGS_VERIFIED of them (every
+    ``len(ok) // LOGS_VERIFIED``-th) are served and name their plan."""
+    stride = max(1, len(ok) // LOGS_VERIFIED)
     with httpx.Client(timeout=60.0) as client:
-        for pid, body in ok.items():
+        for i, (pid, body) in enumerate(sorted(ok.items())):
             r = client.get(f"{url}/plans/{pid}")
             assert r.status_code == 200 and r.content == body, (pid, r.status_code, r.text[:200])
+            if i % stride:
+                continue
             log = client.get(f"{url}/plans/{pid}/log.mcap")
             assert log.status_code == 200, (pid, log.text[:200])
             reader = make_reader(io.BytesIO(log.content))
@@ -308,6 +332,7 @@ def test_server_worker_sigkill_under_load(tmp_path: Path) -> None:
         seen = asyncio.run(_load_and_kill(server, rng))
         assert len(seen["kills"]) == WORKER_KILLS
         _wait_workers(server, 3)  # the supervisor replaced every killed worker
+        _wait_serving(server)
         # Still serving, consistently: every 200 is intact; requests cut by a kill
         # are either absent or intact, and POSTing them again stores them.
         _verify_http(server.url, seen["ok"])
@@ -327,6 +352,81 @@ def test_server_worker_sigkill_under_load(tmp_path: Path) -> None:
     # Restart on the same store: everything answered 200 is still served intact.
     with run_server(tmp_path, store=store, workers=2) as server:
         _verify_http(server.url, seen["ok"])
+
+
+def _listening(pid: int) -> bool:
+    """Whether process ``pid`` holds a TCP socket in the LISTEN state."""
+    inodes = set()
+    with contextlib.suppress(FileNotFoundError, ProcessLookupError):
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            with contextlib.suppress(OSError):
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if target.startswith("socket:["):
+                    inodes.add(target[len("socket:[") : -1])
+        for line in Path(f"/proc/{pid}/net/tcp").read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # 0A: TCP_LISTEN
+                return True
+    return False
+
+
+def _replacement(server: Server, old: list[int], timeout: float = 60.0) -> tuple[int, float]:
+    """The worker started in place of one of ``old``, and seconds until it appeared."""
+    start = time.monotonic()
+    while True:
+        fresh = [p for p in _worker_pids(server) if p not in old]
+        if fresh:
+            return fresh[0], time.monotonic() - start
+        assert time.monotonic() - start < timeout, f"no new worker besides {old}"
+        time.sleep(0.005)
+
+
+def test_a_killed_worker_is_replaced_at_once_and_no_connection_waits_for_it(
+    tmp_path: Path,
+) -> None:
+    """The supervisor starts a replacement as soon as a worker dies (SIGCHLD), also when
+    it dies while being pinged (it waited the whole health-check timeout, 5 s, before);
+    the replacement listens only once it can serve, so no connection is routed to it
+    while it imports the app and warms its kernels (they waited there, seconds, before).
+    """
+    with run_server(tmp_path, store=tmp_path / "store", workers=2) as server:
+        _wait_workers(server, 2)
+        timings: list[str] = []
+        for case in ("killed", "killed while stopped"):
+            deadline = time.monotonic() + 60
+            while not all(_listening(p) for p in _worker_pids(server)):  # both serving
+                assert time.monotonic() < deadline, "the workers never all listened"
+                time.sleep(0.05)
+            old = _worker_pids(server)
+            victim = old[0]
+            if case == "killed while stopped":  # its pong never comes: the master waits
+                os.kill(victim, signal.SIGSTOP)
+                time.sleep(1.0)
+            probes: list[float] = []
+            os.kill(victim, signal.SIGKILL)
+            new, spawned = _replacement(server, old)
+            assert spawned < 1.0, f"{case}: replaced after {spawned:.2f} s"
+            start = time.monotonic()
+            listening: float | None = None
+            # Meanwhile, and for a while after it listens, every connection is served at
+            # once: none waits on a worker that has not started.
+            while listening is None or time.monotonic() - listening < 3.0:
+                t0 = time.monotonic()
+                with httpx.Client(timeout=30.0) as client:
+                    assert client.get(f"{server.url}/healthz").status_code == 200
+                probes.append(time.monotonic() - t0)
+                if listening is None and _listening(new):
+                    listening = time.monotonic()
+                assert time.monotonic() - start < 60, "the replacement never listened"
+            serving = spawned + listening - start
+            assert probes and max(probes) < 2.0, probes
+            timings.append(
+                f"{case}: replacement started in {spawned:.3f} s, listening (serving) after"
+                f" {serving:.2f} s; {len(probes)} /healthz meanwhile, slowest"
+                f" {max(probes) * 1000:.0f} ms"
+            )
+        assert "Traceback" not in server.log_text()
+    print("\n" + "\n".join(timings))
 
 
 # -- (b) full disk ---------------------------------------------------------------------

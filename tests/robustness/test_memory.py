@@ -194,7 +194,7 @@ def _rss(pid: int) -> int:
 
 MEMORY_HEAVIEST = ARM | {"duration": 5.0, "feedback": {"rate": 10_000}}
 """The largest memory estimate the defaults accept among the kinds measured above
-(about 370 MiB of 512: 50,000 control steps and a 50 MB body); a Monte Carlo adds CPU,
+(359 MiB of 512: 50,000 control steps and a 50 MB body); a Monte Carlo adds CPU,
 not memory."""
 BIG = ARM | {"duration": 9.99, "sample_rate": 10_000}
 """A 36.7 MB plan to GET."""

@@ -6,7 +6,8 @@
 - Redis SIGKILLed mid-load with ``appendonly yes``/``appendfsync always`` and restarted:
   no acknowledged plan is lost; meanwhile POSTs are 200 with ``log_url`` null (or 503
   busy), never a 5xx else; GETs are 503 ``store_unavailable``; /healthz says
-  ``store: unavailable``, then ``ok`` again without a restart of the service.
+  ``store: unavailable``, then ``ok`` again without a restart of the service (within the
+  circuit breaker's cool-down, ``COOLDOWN_S``, of Redis being back).
 
 Loopback only; each test bounded well under 60 s. ``python tests/robustness/test_shared_store.py``
 measures POST /plan with the Redis store against the file store (docs/deployment.md).
@@ -31,6 +32,7 @@ import pytest
 if __name__ == "__main__":  # run as a script: the repository on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from service.store.breaker import COOLDOWN_S
 from service.store.redis_store import RedisPlanStore
 from tests.robustness.load import run_server
 from tests.service.test_redis_store import REDIS_SERVER, RedisServer, redis_server
@@ -185,7 +187,7 @@ def test_redis_restarted_mid_load_loses_no_acknowledged_plan(tmp_path: Path) -> 
         time.sleep(3.0)
         restarted = time.monotonic()
         redis.start()  # same port, same directory: it loads its AOF
-        time.sleep(3.0)
+        time.sleep(COOLDOWN_S + 3.0)  # the breaker tries Redis again within its cool-down
         stop.set()
         for t in threads:
             t.join(timeout=40)
@@ -206,6 +208,9 @@ def test_redis_restarted_mid_load_loses_no_acknowledged_plan(tmp_path: Path) -> 
     assert during and all(not stored for _, stored in during), "no log_url while Redis is down"
     assert any(s == 200 for s, _ in during), "plans are still answered while Redis is down"
     assert any(stored for t, _, stored in statuses if t > restarted + 1.5), "stored again"
+    assert any(stored for t, _, stored in statuses if t < restarted + COOLDOWN_S + 1.5), (
+        "stored again within the breaker's cool-down"
+    )
     assert any(code == 503 and reason == "store_unavailable" for _, code, reason in gets)
     states = [s for _, s in health]
     assert "unavailable" in states, states

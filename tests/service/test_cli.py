@@ -422,3 +422,192 @@ def test_stdin_dash_in_process(
     assert status == 0 and stdout.count("\n") == 1
     assert json.loads((tmp_path / "response.json").read_bytes())["system"] == "chained_form"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+# ---------------------------------------------------------------------------- a broken server
+
+PLAN_ID = "ab" * 32
+
+
+class RawServer:
+    """A tiny HTTP server on a raw socket, answering each request with the bytes
+    ``answer(method, path)`` gives (then, unless ``reset``, a clean close; with ``reset``
+    an RST); the answers of a broken server or a proxy cutting its body short."""
+
+    def __init__(self, answer: Any, *, reset: bool = False) -> None:
+        import socket
+        import threading
+
+        self.answer = answer
+        self.reset = reset
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.url = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
+        self.requests: list[tuple[str, str]] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.serve, daemon=True)
+        self.thread.start()
+
+    def serve(self) -> None:
+        import socket
+        import struct
+
+        while not self.stop.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except TimeoutError:
+                continue
+            with conn:
+                conn.settimeout(5)
+                data = b""
+                while b"\r\n\r\n" not in data:
+                    chunk = conn.recv(65536)
+                    if not chunk:
+                        break
+                    data += chunk
+                head, _, body = data.partition(b"\r\n\r\n")
+                lines = head.decode("latin-1").split("\r\n")
+                method, path, _ = lines[0].split(" ", 2)
+                length = next(
+                    (int(v) for k, _, v in (h.partition(":") for h in lines[1:])
+                     if k.strip().lower() == "content-length"),
+                    0,
+                )  # fmt: skip
+                while len(body) < length:  # read it all: unread bytes would reset the close
+                    body += conn.recv(65536)
+                self.requests.append((method, path))
+                conn.sendall(self.answer(method, path))
+                if self.reset:
+                    conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        self.sock.close()
+
+
+def http_answer(status: str, body: bytes, *, length: int | None = None, extra: str = "") -> bytes:
+    """An HTTP/1.1 answer announcing ``length`` bytes (default: the body's)."""
+    announced = len(body) if length is None else length
+    head = (
+        f"HTTP/1.1 {status}\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {announced}\r\nConnection: close\r\n{extra}\r\n"
+    )
+    return head.encode() + body
+
+
+PLAN_BODY = json.dumps(
+    {"id": PLAN_ID, "duration": 4.0, "validation": {"passed": True},
+     "log_url": f"/plans/{PLAN_ID}/log.mcap"}
+).encode()  # fmt: skip
+
+BROKEN = {
+    "truncated": (lambda m, p: http_answer("200 OK", b'{"id": "ab', length=1000), False),
+    "truncated_error": (
+        lambda m, p: http_answer("503 Service Unavailable", b'{"code": "', length=1000),
+        False,
+    ),
+    "chunk_cut": (
+        lambda m, p: b"HTTP/1.1 200 OK\r\nTransfer-Encoding: chunked\r\n\r\na\r\n0123456789\r\n",
+        False,
+    ),
+    "reset_mid_body": (lambda m, p: http_answer("200 OK", b'{"id": "ab', length=1000), True),
+    "log_truncated": (
+        lambda m, p: (
+            http_answer("200 OK", PLAN_BODY)
+            if m == "POST"
+            else http_answer("200 OK", b"\x89MCAP0\r\n", length=5000)
+        ),
+        False,
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BROKEN))
+def test_an_answer_cut_off_is_one_error_line_not_a_traceback(
+    env: dict[str, str], tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str
+) -> None:
+    answer, reset = BROKEN[case]
+    server = RawServer(answer, reset=reset)
+    try:
+        path = write_request(tmp_path, CHAINED)
+        argv = ["plan", str(path), "--server", server.url, "--out", str(tmp_path / "out"), "-q"]
+        status, stdout, stderr = run(argv, capsys)
+    finally:
+        server.close()
+    assert status == cli.EXIT_SERVER, stderr
+    assert stdout == "" and "Traceback" not in stderr
+    assert len(stderr.splitlines()) == 1
+    error = error_line(stderr)
+    assert error["code"] == "response_incomplete" and error["argument"] is None
+    assert server.url in error["detail"]
+    if case in ("truncated", "log_truncated"):
+        assert "1000" in error["detail"] or "5000" in error["detail"]
+    assert not (tmp_path / "out" / "response.json").exists()  # nothing written of it
+
+
+@pytest.mark.parametrize(
+    ("body", "code"),
+    [
+        (http_answer("200 OK", b"not json at all"), "bad_response"),
+        (http_answer("200 OK", b"[1, 2, 3]"), "bad_response"),
+        (http_answer("200 OK", b'"a string"'), "bad_response"),
+        (http_answer("200 OK", b""), "bad_response"),
+        (b"SPEAK FRIEND\r\n\r\n", "bad_response"),
+        (http_answer("500 Internal Server Error", b"<html>oops</html>"), "http_500"),
+    ],
+)
+def test_an_answer_that_is_no_plan_is_one_error_line(
+    env: dict[str, str],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    body: bytes,
+    code: str,
+) -> None:
+    server = RawServer(lambda m, p: body)
+    try:
+        path = write_request(tmp_path, CHAINED)
+        status, _, stderr = run(["plan", str(path), "--server", server.url, "-q"], capsys)
+    finally:
+        server.close()
+    assert status == cli.EXIT_SERVER and "Traceback" not in stderr
+    assert len(stderr.splitlines()) == 1 and error_line(stderr)["code"] == code
+
+
+def test_a_plan_with_odd_fields_still_gets_its_summary_line(
+    env: dict[str, str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    odd = json.dumps({"id": PLAN_ID, "duration": "long", "validation": [], "log_url": None})
+    server = RawServer(lambda m, p: http_answer("200 OK", odd.encode()))
+    try:
+        path = write_request(tmp_path, CHAINED)
+        status, stdout, _ = run(
+            ["plan", str(path), "--server", server.url, "-q", "--out", str(tmp_path / "o")],
+            capsys,
+        )
+    finally:
+        server.close()
+    assert status == 0
+    assert stdout.startswith(f"{PLAN_ID} duration ? s, validation FAILED")
+
+
+def test_a_truncated_answer_through_the_console_script(env: dict[str, str], tmp_path: Path) -> None:
+    server = RawServer(BROKEN["truncated"][0])
+    try:
+        path = write_request(tmp_path, CHAINED)
+        done = subprocess.run(
+            [str(SCRIPT), "plan", str(path), "--server", server.url, "-q"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=env,
+            check=False,
+        )
+    finally:
+        server.close()
+    assert done.returncode == cli.EXIT_SERVER
+    assert done.stdout == "" and "Traceback" not in done.stderr
+    assert len(done.stderr.splitlines()) == 1
+    error = json.loads(done.stderr)
+    assert error["code"] == "response_incomplete"
+    assert "after 10 bytes of the 1000 it announced" in error["detail"]

@@ -23,9 +23,11 @@ import pytest
 import redis
 
 from service.store import (
+    Breaker,
     CorruptPlanError,
     InvalidPlanIdError,
     PlanStore,
+    StoreAccountingError,
     StoreError,
     StoreFullError,
     StoreUnavailableError,
@@ -329,6 +331,7 @@ def test_malformed_id_is_refused_before_talking_to_redis(bad_id: str) -> None:
 
 
 def test_errors_share_a_base() -> None:
+    assert issubclass(StoreAccountingError, StoreUnavailableError)
     assert issubclass(StoreUnavailableError, StoreFullError)
     assert issubclass(StoreFullError, StoreError)
 
@@ -651,6 +654,164 @@ def test_concurrent_puts_from_threads_keep_the_total_exact(
         assert log is None or log == log_of(pid, size=len(log))
 
 
+# -- a damaged running total -------------------------------------------------------------
+
+TOTAL = "holoplan:bytes"
+
+
+def corrupt_total(r: redis.Redis, damage: str) -> None:
+    """Damage the running total as ``damage`` says."""
+    if damage == "missing":
+        r.delete(TOTAL)
+    elif damage == "a list":
+        r.delete(TOTAL)
+        r.rpush(TOTAL, b"1")
+    else:
+        r.set(TOTAL, damage.encode())
+
+
+DAMAGES = [
+    "garbage",
+    "",
+    "-5",
+    "1.5e3",
+    " 12",
+    "100000000000000",  # 10^14 B: more than the store and all Redis hold
+    "99999999999999999999999",
+    "missing",
+    "a list",
+]
+
+
+def bounded_store(server: RedisServer, plans: int) -> RedisPlanStore:
+    """A store bounded to about ``plans`` plans made by put_plan (with their logs)."""
+    return RedisPlanStore(server.url, max_bytes=plans * plan_bytes(server, plan_id(0)) + 10)
+
+
+@pytest.mark.parametrize("damage", DAMAGES)
+@pytest.mark.parametrize("write", ["put", "put_artefact", "delete", "stats"])
+def test_a_damaged_total_is_recounted_by_the_next_write_and_nothing_is_lost(
+    server: RedisServer,
+    r: redis.Redis,
+    caplog: pytest.LogCaptureFixture,
+    damage: str,
+    write: str,
+) -> None:
+    s = bounded_store(server, 6)
+    kept = [plan_id(f"kept-{n}") for n in range(4)]
+    for pid in kept:
+        put_plan(s, pid)
+    before = {k: r.get(k) for k in plan_keys(r)}
+    corrupt_total(r, damage)
+    new = plan_id("new")
+    with caplog.at_level("WARNING", logger="holoplan.store"):
+        if write == "put":
+            s.put(new, request_of(new), response_of(new))
+        elif write == "put_artefact":
+            assert s.put_artefact(kept[0], "figure.svg", b"<svg/>")
+        elif write == "delete":
+            assert s.delete(kept[-1])
+            kept.pop()
+        else:
+            assert s.stats()["plans"] == len(kept)
+    assert "recounted" in caplog.text and "running total" in caplog.text
+    assert r.get(TOTAL) == str(sum(plan_keys(r).values())).encode()  # right again
+    assert s.stats() == {"plans": r.zcard("holoplan:recency"), "bytes": sum(plan_keys(r).values())}
+    for pid in kept:  # nothing stored was lost (the bound has room for them all)
+        assert s.get_response(pid) == response_of(pid)
+        assert s.get_artefact(pid, LOG) == log_of(pid)
+    changed = key(kept[0], "artefacts") if write == "put_artefact" else None
+    for k, value in before.items():  # byte for byte
+        if any(pid in k for pid in kept) and k != changed:
+            assert r.get(k) == value, k
+    if write == "put":
+        assert s.get_response(new) == response_of(new)
+    caplog.clear()
+    put_plan(s, plan_id("later"))  # and the next writes keep it exact, without a warning
+    assert "recounted" not in caplog.text
+    assert s.stats()["bytes"] == sum(plan_keys(r).values()) <= s.max_bytes
+
+
+def test_a_total_gone_negative_is_recounted(server: RedisServer, r: redis.Redis) -> None:
+    s = bounded_store(server, 6)
+    a, b = plan_id("neg-a"), plan_id("neg-b")
+    put_plan(s, a)
+    put_plan(s, b)
+    r.set(TOTAL, b"0")  # too low, yet valid: not found until it goes below zero
+    assert s.delete(a)
+    assert s.stats()["bytes"] == sum(plan_keys(r).values()) > 0
+    assert s.get_response(b) == response_of(b)
+
+
+def test_a_total_too_high_is_recounted_when_eviction_runs_out_of_plans(
+    server: RedisServer, r: redis.Redis
+) -> None:
+    """Over the bound yet below what Redis holds: not found at once (it could be a bound
+    just lowered), so it evicts too much; but found and fixed once no plan is left."""
+    s = RedisPlanStore(server.url, max_bytes=3 * plan_bytes(server, plan_id(0)))
+    for n in range(2):
+        put_plan(s, plan_id(f"high-{n}"))
+    used = int(r.info("memory")["used_memory"])
+    r.set(TOTAL, str(used // 4).encode())
+    last = plan_id("high-last")
+    s.put(last, request_of(last), response_of(last))
+    assert s.stats() == {"plans": 1, "bytes": sum(plan_keys(r).values())}
+    assert s.get_response(last) == response_of(last)
+
+
+def test_a_lowered_bound_evicts_down_to_it_without_a_recount(
+    server: RedisServer, r: redis.Redis, caplog: pytest.LogCaptureFixture
+) -> None:
+    one = plan_bytes(server, plan_id(0))
+    s = RedisPlanStore(server.url, max_bytes=10 * one)
+    for n in range(8):
+        put_plan(s, plan_id(f"lowered-{n}"))
+    lowered = RedisPlanStore(server.url, max_bytes=3 * one)
+    with caplog.at_level("WARNING", logger="holoplan.store"):
+        put_plan(lowered, plan_id("lowered-new"))
+    assert "recounted" not in caplog.text
+    assert lowered.stats()["bytes"] == sum(plan_keys(r).values()) <= 3 * one
+
+
+def test_a_damaged_total_that_cannot_be_recounted_refuses_writes_loudly(
+    server: RedisServer,
+    r: redis.Redis,
+    monkeypatch: pytest.MonkeyPatch,
+    tmp_path: Path,
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    monkeypatch.setattr(redis_store, "RECOUNT_MAX_PLANS", 2)  # as if the store were huge
+    store = open_store(server.url, store_path=tmp_path, max_bytes=BIG)
+    assert isinstance(store, Breaker)
+    s = store.inner
+    assert isinstance(s, RedisPlanStore)
+    kept = [plan_id(f"over-{n}") for n in range(3)]
+    for pid in kept:
+        put_plan(s, pid)
+    r.set(TOTAL, b"garbage")
+    before = plan_keys(r)
+    refused = plan_id("refused")
+    with caplog.at_level("ERROR", logger="holoplan.store"):
+        with pytest.raises(StoreAccountingError, match="garbage") as exc:
+            store.put(refused, request_of(refused), response_of(refused))
+        with pytest.raises(StoreAccountingError):
+            store.put_artefact(kept[0], "figure.png", FIGURE)
+    assert isinstance(exc.value, StoreUnavailableError) and not exc.value.unreachable
+    assert "garbage" in caplog.text
+    assert plan_keys(r) == before and r.get(TOTAL) == b"garbage"  # nothing written
+    assert store.state == "closed"  # Redis answered: not a stall
+    assert store.health()[1] == "store_unavailable"
+    for pid in kept:  # reads go on
+        assert store.get_response(pid) == response_of(pid)
+    assert store.delete(kept[-1])  # and deletes, leaving the total to the recount
+    assert r.get(TOTAL) == b"garbage"
+    assert s.recount() == {"plans": 2, "bytes": sum(plan_keys(r).values())}
+    store.put(refused, request_of(refused), response_of(refused))
+    assert store.stats()["bytes"] == sum(plan_keys(r).values())
+    assert s.recount()["bytes"] == sum(plan_keys(r).values())  # a valid one is unchanged
+    assert store.health()[0]
+
+
 # -- named artefacts -------------------------------------------------------------------
 
 FIGURE = b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4
@@ -847,7 +1008,8 @@ def test_open_store_chooses_by_url(tmp_path: Path, server: RedisServer) -> None:
     triple = open_store(f"file://{tmp_path}/c", store_path=tmp_path / "a", max_bytes=BIG)
     assert isinstance(triple, PlanStore) and triple.root == tmp_path / "c"
     shared = open_store(server.url, store_path=tmp_path / "a", max_bytes=123)
-    assert isinstance(shared, RedisPlanStore) and shared.max_bytes == 123
+    assert isinstance(shared, Breaker)  # behind a circuit breaker (test_store_breaker.py)
+    assert isinstance(shared.inner, RedisPlanStore) and shared.inner.max_bytes == 123
     for bad in ("s3://bucket", "/plain/path", "file://host/path", "memcached://x"):
         with pytest.raises(ValueError):
             open_store(bad, store_path=tmp_path, max_bytes=BIG)
