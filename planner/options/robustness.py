@@ -15,7 +15,9 @@ per link ``mass``, ``inertia``, ``com`` (relative, uniform in ``[-e, e]``), ``co
 input (relative); then, only when ``noise > 0``, the Gaussian measurement errors (standard
 deviation ``noise`` per state component and step).
 
-Statistics are over samples, of the max-norm of the final pose error (x, y in m and
+Statistics (:class:`Percentiles`: p50, p95, max, the number of samples and a 95 % upper
+confidence bound on the p95 from order statistics, :mod:`planner.options.order_statistics`)
+are over samples, of the max-norm of the final pose error (x, y in m and
 theta in rad together, as in :class:`~planner.options.feedback.LoopReport`), of the
 max-norm of the final joint speeds, and of each joint's peak torque.
 """
@@ -40,6 +42,7 @@ from planner.options.feedback import (
     final_errors,
     simulate_batch,
 )
+from planner.options.order_statistics import quantile_upper_bound
 
 __all__ = [
     "BATCH_BYTES",
@@ -160,17 +163,39 @@ class RobustnessOptions:
 
 @dataclass(frozen=True)
 class Percentiles:
-    """p50, p95 and max of one figure over the samples (``numpy.percentile``, linear)."""
+    """p50, p95 and max of one figure over the samples (``numpy.percentile``, linear),
+    their number and a 95 % upper confidence bound on the true p95.
+
+    Attributes
+    ----------
+    p50, p95, max : float
+        Of the samples.
+    n : int
+        Number of samples.
+    p95_upper : float or None
+        Distribution-free 95 % upper confidence bound on the 95th percentile of the
+        sampled distribution: the order statistic ``X_(j)``,
+        :func:`~planner.options.order_statistics.upper_rank` (for 64 samples ``j = 64``,
+        the max; for 1024, ``j = 985``). None below 59 samples, too few for such a bound.
+    """
 
     p50: float
     p95: float
     max: float
+    n: int
+    p95_upper: float | None
 
     @classmethod
     def of(cls, values: FloatArray) -> Percentiles:
         """Of values (S,)."""
         p50, p95 = np.percentile(values, [50.0, 95.0])
-        return cls(float(p50), float(p95), float(np.max(values)))
+        return cls(
+            float(p50),
+            float(p95),
+            float(np.max(values)),
+            int(values.size),
+            quantile_upper_bound(values),
+        )
 
 
 @dataclass(frozen=True)
