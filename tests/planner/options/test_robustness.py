@@ -3,13 +3,15 @@ form, determinism, the worst sample, speed, bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from planner import Arm, ArmProblem, Holonomy, TaskPose, solve
+from planner import Arm, ArmProblem, ChainedProblem, Holonomy, TaskPose, solve
 from planner.core.deadline import Deadline
 from planner.errors import DeadlineExceededError, InvalidInputError
 from planner.options import robustness
@@ -192,3 +194,102 @@ def test_bad_runs(feedback: Feedback) -> None:
 def test_deadline(feedback: Feedback) -> None:
     with pytest.raises(DeadlineExceededError, match="the robustness analysis"):
         run_robustness(feedback, RobustnessOptions(samples=2), deadline=Deadline(-1.0))
+
+
+FEATURES = Path(__file__).resolve().parents[3] / "docs" / "features.md"
+
+
+def _documented() -> str:
+    """docs/features.md with its line breaks and runs of spaces as single spaces."""
+    return " ".join(FEATURES.read_text(encoding="utf-8").split())
+
+
+def _sci(value: float, digits: int = 2) -> str:
+    """As docs/features.md writes it: 1.5e-4 (two significant digits by default)."""
+    mantissa, exponent = f"{value:.{digits - 1}e}".split("e")
+    return f"{mantissa}e{int(exponent)}"
+
+
+def test_statistics_report_their_count_and_upper_bound(report: RobustnessReport) -> None:
+    for stats in (report.closed_loop, report.open_loop):
+        for figure in (stats.final_pose_error, stats.final_speed, stats.peak_torque1):
+            assert figure.n == 64
+            assert figure.p95_upper == figure.max  # j = 64 for 64 samples
+            assert figure.p95 <= figure.p95_upper
+
+
+def test_documented_section4_figures(report: RobustnessReport) -> None:
+    """docs/features.md §7's Section 4 Monte Carlo (64 samples, seed 1) is what the code
+    computes."""
+    closed, open_loop = report.closed_loop.final_pose_error, report.open_loop.final_pose_error
+    docs = _documented()
+    assert '"samples": 64, "seed": 1, "mass": 0.02, "inertia": 0.02, "com_offset": 0.001' in docs
+    assert (
+        f"over the 64 samples is p50 {_sci(closed.p50)}, p95 {_sci(closed.p95)}, "
+        f"max {_sci(closed.max)}" in docs
+    )
+    assert f"same samples: p50 {open_loop.p50:.2f}, p95 {open_loop.p95:.2f}" in docs
+    row = (
+        f"| 1 | 64 | {_sci(closed.p50, 3)} | {_sci(closed.p95, 3)} | "
+        f"{_sci(float(np.percentile(report.closed_pose_errors, 99)), 3)} | "
+        f"{_sci(closed.max, 3)} | {_sci(closed.p95_upper or 0.0, 3)} (X_(64)) |"
+    )
+    assert row in docs
+
+
+def test_documented_1024_sample_tail(feedback: Feedback, report: RobustnessReport) -> None:
+    """The tail table's seed-1 row at 1,024 samples; the 64-sample max is below the
+    1,024-sample max (by 19 %) and above its p95 and p95_upper."""
+    options = dataclasses.replace(SECTION4_MC, samples=1024)
+    run = run_robustness(feedback, options)
+    big = run.closed_loop.final_pose_error
+    assert big.n == 1024 and big.p95_upper is not None
+    assert big.p95_upper == float(np.sort(run.closed_pose_errors)[984])
+    small = report.closed_loop.final_pose_error
+    assert big.p95 <= big.p95_upper <= small.max < big.max
+    assert 1.0 - small.max / big.max == pytest.approx(0.19, abs=0.005)
+    assert f"{_sci(big.max, 3)} | {_sci(big.p95_upper, 3)} (X_(985)) |" in _documented()
+
+
+CHAINED_SECTION4 = ChainedProblem(
+    start=[-0.325, 0, 0],
+    goal=[0.675, 0, 1],
+    duration=3.0,
+    holonomy=Holonomy(form="48", sign="upper"),
+)
+"""The Section 4 motion's chained plan as a chained-form request (docs/features.md §7)."""
+
+
+def test_documented_chained_figures() -> None:
+    """docs/features.md §7's chained-form single run (noise seed 0) and its Monte Carlo
+    (64 samples, seed 0)."""
+    fb = design_feedback(solve(CHAINED_SECTION4).plan)
+    closed, open_loop = closed_loop_check(
+        fb,
+        state_error=[0.01, -0.01, 0.01, 0, 0, 0],
+        input_gain=[0.02, -0.02],
+        noise=1e-4,
+        seed=0,
+    )
+    docs = _documented()
+    assert (
+        '"goal": [0.675, 0, 1], "duration": 3, "holonomy": {"form": "48", "sign": "upper"}' in docs
+    )
+    assert (
+        f"of {_sci(closed.final_pose_error_max)} closed loop against "
+        f"{open_loop.final_pose_error_max:.3f} open loop" in docs
+    )
+    mc = run_robustness(
+        fb, RobustnessOptions(samples=64, seed=0, q0=0.01, input_gain=0.02, noise=1e-4)
+    )
+    c, o = mc.closed_loop.final_pose_error, mc.open_loop.final_pose_error
+    assert (
+        f"over the 64 samples of p50 {_sci(c.p50)}, p95 {_sci(c.p95)}, max {_sci(c.max)} "
+        f"(open loop: p50 {_sci(o.p50)}, p95 {_sci(o.p95)})" in docs
+    )
+
+
+def test_fewer_than_59_samples_have_no_upper_bound(feedback: Feedback) -> None:
+    result = run_robustness(feedback, RobustnessOptions(samples=8, seed=3, q0=0.005))
+    assert result.closed_loop.final_pose_error.n == 8
+    assert result.closed_loop.final_pose_error.p95_upper is None
