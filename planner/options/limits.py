@@ -15,6 +15,11 @@ So a bound ``|f| <= f_max`` on a quantity with peak ``p`` at ``T0`` and exponent
 (1 or 2) holds exactly when ``T >= T0 * (p / f_max)^(1/k)``, and the shortest duration
 meeting every bound is the largest of these (:attr:`LimitReport.shortest_duration`);
 callers re-plan at that duration and check (:func:`chained_limits`, :func:`arm_limits`).
+
+Headroom: with a fraction ``h`` the inputs and torques are held to ``(1 - h) * limit``
+instead (:attr:`Bound.allowed`), so a tracking controller has ``h * limit`` left before
+the drive saturates; by the same scaling the shortest duration grows by
+``(1 - h)^(-1/2)`` where a torque or input binds. ``h = 0`` is the plain limit, exactly.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from planner.arm.arm_plan import ArmPlan
 from planner.core.arguments import positive_scalar
 from planner.core.motion import ChainedMotion
 from planner.core.sampling import grid_with_boundaries
+from planner.errors import InvalidInputError
 
 __all__ = [
     "DURATION_SLACK",
@@ -39,6 +45,7 @@ __all__ = [
     "LimitReport",
     "arm_limits",
     "chained_limits",
+    "headroom_fraction",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -70,6 +77,9 @@ class Bound:
         Where it occurs, s.
     exponent : int
         2 for inputs and torques, 1 for speeds: how the peak scales with 1/T.
+    headroom : float
+        Fraction ``h`` in [0, 1) of the limit kept free for feedback: the plan must stay
+        within :attr:`allowed`, ``(1 - h) * limit`` (0 for speeds).
     """
 
     name: str
@@ -77,16 +87,23 @@ class Bound:
     peak: float
     peak_time: float
     exponent: int
+    headroom: float = 0.0
+
+    @property
+    def allowed(self) -> float:
+        """``(1 - headroom) * limit``: what the plan may use, same units (``limit`` when
+        ``headroom`` is 0, exactly)."""
+        return float((1.0 - self.headroom) * self.limit)
 
     @property
     def satisfied(self) -> bool:
-        """``peak <= limit``."""
-        return self.peak <= self.limit
+        """``peak <= allowed``."""
+        return self.peak <= self.allowed
 
     @property
     def utilization(self) -> float:
-        """``peak / limit``: 1 is on the bound, above 1 violates it."""
-        return float(self.peak / self.limit)
+        """``peak / allowed``: 1 is on the bound (less the headroom), above 1 violates it."""
+        return float(self.peak / self.allowed)
 
     def shortest(self, duration: float) -> float:
         """Shortest duration, s, at which this bound holds (plan evaluated at ``duration``).
@@ -136,12 +153,37 @@ def _limits(values: Sequence[float | None], names: Sequence[str]) -> list[tuple[
     ]
 
 
-def chained_limits(plan: ChainedMotion, u_max: Sequence[float | None]) -> LimitReport:
+def headroom_fraction(value: object) -> float:
+    """``value`` as a headroom fraction in [0, 1).
+
+    Raises
+    ------
+    InvalidInputError
+        Not a real number in [0, 1); ``argument`` ``"limits.headroom"``.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise InvalidInputError(
+            f"headroom must be a number in [0, 1), got {value!r}", argument="limits.headroom"
+        )
+    number = float(value)
+    if not 0.0 <= number < 1.0:  # NaN fails too
+        raise InvalidInputError(
+            f"headroom must be a fraction in [0, 1) of each limit, got {value!r}",
+            argument="limits.headroom",
+        )
+    return number
+
+
+def chained_limits(
+    plan: ChainedMotion, u_max: Sequence[float | None], *, headroom: float = 0.0
+) -> LimitReport:
     """Bounds on |u1|, |u2| (per s^2; None = unbounded) against a chained plan.
 
     Peaks are the plan's exact ``peak_input``; ``peak_time`` is the grid time (of
     :data:`PEAK_GRID` intervals) with the largest sample, within T / 4096 of the peak.
+    ``headroom`` (in [0, 1)): the plan must stay within ``(1 - headroom) * u_max``.
     """
+    headroom = headroom_fraction(headroom)
     named = _limits(u_max, ("u1", "u2"))
     if not named:
         return LimitReport(plan.duration, ())
@@ -151,7 +193,8 @@ def chained_limits(plan: ChainedMotion, u_max: Sequence[float | None]) -> LimitR
     bounds = []
     for name, limit in named:
         i = int(name[1]) - 1
-        bounds.append(Bound(name, limit, float(peaks[i]), float(grid[np.argmax(u[:, i])]), 2))
+        where = float(grid[np.argmax(u[:, i])])
+        bounds.append(Bound(name, limit, float(peaks[i]), where, 2, headroom))
     return LimitReport(plan.duration, tuple(bounds))
 
 
@@ -187,13 +230,19 @@ def arm_limits(
     plan: ArmPlan,
     tau_max: Sequence[float | None] = (None, None),
     speed_max: Sequence[float | None] = (None, None, None),
+    *,
+    headroom: float = 0.0,
 ) -> LimitReport:
     """Bounds on |tau1|, |tau2| (N m) and |q1'|, |q2'|, |q3'| (rad/s) against an arm plan.
 
     Peaks are found on a grid of :data:`PEAK_GRID` intervals (plus every boundary and
     its left limit, where torques may jump) and refined by a bounded scalar search
     around the largest sample, so they are the true suprema to about 1e-10 relative.
+    ``headroom`` (in [0, 1)): the planned torques must stay within
+    ``(1 - headroom) * tau_max``, leaving the rest to feedback; speed bounds keep their
+    full value (feedback adds torque, the drive saturates in torque).
     """
+    headroom = headroom_fraction(headroom)
     named = _limits(tau_max, ("tau1", "tau2")) + _limits(speed_max, ("q1_dot", "q2_dot", "q3_dot"))
     if not named:
         return LimitReport(plan.duration, ())
@@ -217,5 +266,6 @@ def arm_limits(
 
             samples = np.abs(traj.q_dot[:, i])
         peak, where = _sup(value, grid, samples, edges)
-        bounds.append(Bound(name, limit, peak, where, exponent))
+        reserve = headroom if name.startswith("tau") else 0.0
+        bounds.append(Bound(name, limit, peak, where, exponent, reserve))
     return LimitReport(plan.duration, tuple(bounds))

@@ -209,7 +209,11 @@ class ArmPlanner:
         final = refinement or seed
         arm_plan = assemble(ends, phi, final)
         limits = p.limits
-        report = None if limits is None else arm_limits(arm_plan, limits.torques, limits.speeds)
+        report = (
+            None
+            if limits is None
+            else arm_limits(arm_plan, limits.torques, limits.speeds, headroom=limits.headroom)
+        )
         return Built(seed, final, refinement, form, choice, arm_plan, report)
 
     def _avoid(

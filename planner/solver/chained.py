@@ -61,7 +61,11 @@ class ChainedPlanner:
             seed = plan_with(p, form, p.start, p.goal, duration)
         refinement = refined(p, seed, self.refiners, self.deadline)
         final: ChainedMotion = refinement or seed
-        report = None if p.limits is None else chained_limits(final, p.limits.bounds)
+        report = (
+            None
+            if p.limits is None
+            else chained_limits(final, p.limits.bounds, headroom=p.limits.headroom)
+        )
         return Built(seed, final, refinement, form, choice, final, report)
 
     def finish(

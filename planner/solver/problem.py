@@ -23,6 +23,7 @@ from planner.core.plan import DEFAULT_PHASE_ORDER
 from planner.core.simulate import DEFAULT_ATOL, DEFAULT_RTOL
 from planner.errors import InvalidInputError
 from planner.options.feedback import FeedbackOptions
+from planner.options.limits import headroom_fraction
 from planner.options.obstacles import Obstacle
 from planner.options.robustness import RobustnessOptions
 
@@ -80,9 +81,21 @@ class Bounds:
 class Limits(ABC):
     """Bounds of one system; ``enforce``: a plan at a given duration that breaks a bound
     is refused (:class:`~planner.errors.LimitsViolatedError`, naming the shortest
-    duration that meets them); False returns it with the report instead."""
+    duration that meets them); False returns it with the report instead. ``headroom``: a
+    fraction h in [0, 1) of each input or torque limit kept free for feedback, the plan's
+    feedforward staying within ``(1 - h) * limit`` (speed limits keep their full value).
+
+    Raises
+    ------
+    InvalidInputError
+        ``headroom`` not in [0, 1); ``argument`` ``"limits.headroom"``.
+    """
 
     enforce: bool = True
+    headroom: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "headroom", headroom_fraction(self.headroom))
 
     @property
     @abstractmethod

@@ -101,7 +101,9 @@ def limits_violation(report: LimitReport, duration: float) -> LimitsViolatedErro
     """The error of a plan at a given ``duration`` (s) that breaks its limits."""
     broken = [b for b in report.bounds if not b.satisfied]
     named = "; ".join(
-        f"{b.name} peaks at {b.peak:.6g} (limit {b.limit:g}) at t = {b.peak_time:.6g} s"
+        f"{b.name} peaks at {b.peak:.6g} (limit {b.limit:g}"
+        + (f", {b.allowed:g} with headroom {b.headroom:g}" if b.headroom else "")
+        + f") at t = {b.peak_time:.6g} s"
         for b in broken
     )
     return LimitsViolatedError(

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -10,11 +12,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
-from planner import plan
+from planner import (
+    ArmLimits,
+    ArmProblem,
+    ChainedLimits,
+    ChainedProblem,
+    FeedbackOptions,
+    Holonomy,
+    plan,
+    solve,
+)
 from planner.arm.arm_plan import TaskPose, plan_arm
 from planner.arm.manipulator import Arm
 from planner.arm.multibody import simulate_arm
-from planner.errors import InvalidInputError
+from planner.errors import InvalidInputError, LimitsViolatedError
 from planner.options.limits import arm_limits, chained_limits
 
 ARM = Arm()
@@ -104,3 +115,98 @@ def test_bad_limits_are_refused_and_none_means_unbounded() -> None:
         chained_limits(p, (math.nan, None))
     empty = chained_limits(p, (None, None))
     assert empty.bounds == () and empty.satisfied and empty.shortest_duration == 0.0
+
+
+SECTION4_LIMITS = {"tau1_max": 20.0, "tau2_max": 5.0, "q2_dot_max": 2.0}
+"""docs/features.md §1: plans in 4.549 s, tau2 binding."""
+
+
+def _section4_limited(headroom: float, **options: Any) -> Any:
+    return solve(
+        ArmProblem(
+            start=TaskPose(0, 0, 0),
+            goal=TaskPose(1, 1, 0),
+            holonomy=Holonomy(form="48"),
+            limits=ArmLimits(**SECTION4_LIMITS, headroom=headroom),
+            **options,
+        )
+    )
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.0, 1.5, math.nan, math.inf, True, "0.2", None])
+def test_bad_headroom_is_refused(value: Any) -> None:
+    with pytest.raises(InvalidInputError, match="headroom") as info:
+        ArmLimits(tau2_max=5.0, headroom=value)
+    assert info.value.argument == "limits.headroom"
+    with pytest.raises(InvalidInputError) as info:
+        ChainedLimits(u1_max=3.0, headroom=value)
+    assert info.value.argument == "limits.headroom"
+    with pytest.raises(InvalidInputError) as info:
+        chained_limits(plan((0, 0, 0), (1, 1, 1), 4.0), (3.0, None), headroom=value)
+    assert info.value.argument == "limits.headroom"
+
+
+def test_headroom_keeps_the_feedforward_below_its_share_of_each_torque_limit() -> None:
+    """h = 0.2 on the torque-limited Section 4 plan: tau2 binds at 0.8 x 5 N m, the
+    duration grows by 1/sqrt(0.8) (4.549 s -> 5.086 s), and the feedforward of the
+    tracking controller (the step-averaged planned torque), as well as the planned torque
+    on an independent dense grid, stays within (1 - h) x each limit; the speed bound is
+    not reduced."""
+    base = _section4_limited(0.0)
+    h = 0.2
+    solution = _section4_limited(h, feedback=FeedbackOptions())
+    assert base.duration == pytest.approx(4.549, abs=5e-4)
+    assert solution.duration > base.duration
+    assert solution.duration == pytest.approx(base.duration / math.sqrt(1 - h), rel=1e-9)
+    report = {b.name: b for b in solution.limits.bounds}
+    assert solution.limits.binding == "tau2" and solution.limits.satisfied
+    assert report["tau2"].allowed == pytest.approx(4.0, rel=1e-15)
+    assert report["q2_dot"].allowed == 2.0 and report["q2_dot"].headroom == 0.0
+    torque_limits = np.array([SECTION4_LIMITS["tau1_max"], SECTION4_LIMITS["tau2_max"]])
+    feedforward = np.max(np.abs(solution.tracking.feedback.tau_ref), axis=0)
+    assert np.all(feedforward <= (1 - h) * torque_limits)
+    assert feedforward[1] == pytest.approx((1 - h) * 5.0, rel=1e-4)  # and it is used
+    dense = np.linspace(0.0, solution.duration, 20_001)
+    planned = np.max(np.abs(solution.arm_plan.evaluate(dense).tau[:, :2]), axis=0)
+    assert np.all(planned <= (1 - h) * torque_limits * (1 + 1e-9))
+
+
+def test_headroom_on_the_chained_inputs() -> None:
+    """h = 0.36 with |u| <= 3: the inputs peak at 0.64 x 3 and the duration is 1/0.8 times
+    the plain one (8.2815 s)."""
+    limits = {"u1_max": 3.0, "u2_max": 3.0}
+    problem = ChainedProblem(start=[0, 0, 0], goal=[1, 1, 1], limits=ChainedLimits(**limits))
+    base = solve(problem)
+    kept = solve(
+        ChainedProblem(
+            start=[0, 0, 0], goal=[1, 1, 1], limits=ChainedLimits(**limits, headroom=0.36)
+        )
+    )
+    assert kept.duration == pytest.approx(base.duration / 0.8, rel=1e-9)
+    assert np.all(np.asarray(kept.plan.peak_input) <= 0.64 * 3.0)
+    assert np.max(kept.plan.peak_input) == pytest.approx(0.64 * 3.0, rel=1e-9)
+
+
+def test_zero_headroom_is_the_plain_limit_to_the_bit() -> None:
+    """h = 0 gives the figures of the plain limits, exactly (as before headroom existed:
+    4.549130127838771 s)."""
+    solution = _section4_limited(0.0)
+    assert solution.duration == 4.549130127838771
+    tau2 = next(b for b in solution.limits.bounds if b.name == "tau2")
+    assert tau2.allowed == tau2.limit == 5.0 and tau2.headroom == 0.0
+    assert tau2.utilization == tau2.peak / tau2.limit
+
+
+def test_a_given_duration_inside_the_limit_but_not_its_headroom_is_refused() -> None:
+    """At 4.6 s tau2 peaks at 4.89 N m: within 5, not within 0.8 x 5."""
+    problem = ArmProblem(
+        start=TaskPose(0, 0, 0),
+        goal=TaskPose(1, 1, 0),
+        holonomy=Holonomy(form="48"),
+        duration=4.6,
+        limits=ArmLimits(**SECTION4_LIMITS, headroom=0.2),
+    )
+    with pytest.raises(LimitsViolatedError, match=r"tau2 .*limit 5, 4 with headroom 0\.2"):
+        solve(problem)
+    plain = solve(dataclasses.replace(problem, limits=ArmLimits(**SECTION4_LIMITS)))
+    assert plain.limits.satisfied
