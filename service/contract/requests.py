@@ -201,6 +201,15 @@ _ENFORCE: Any = Field(
 )
 
 
+_HEADROOM: Any = Field(
+    0.0,
+    description="Fraction h in [0, 1) of each input or torque limit kept free for "
+    "feedback: the plan's feedforward stays within (1 - h) x the limit (the shortest "
+    "duration grows by (1 - h)^-1/2 where one binds); speed limits are not reduced.",
+)
+Headroom = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, lt=1)]
+
+
 class ChainedLimits(BaseModel):
     """Bounds on the chained inputs, per s^2; null = unbounded."""
 
@@ -208,6 +217,7 @@ class ChainedLimits(BaseModel):
     u1_max: Positive | None = None
     u2_max: Positive | None = None
     enforce: StrictBool = _ENFORCE
+    headroom: Headroom = _HEADROOM
 
 
 class ArmLimits(BaseModel):
@@ -220,6 +230,7 @@ class ArmLimits(BaseModel):
     q2_dot_max: Positive | None = None
     q3_dot_max: Positive | None = None
     enforce: StrictBool = _ENFORCE
+    headroom: Headroom = _HEADROOM
 
 
 class ChainedFormRequest(_PlanOptions):

@@ -243,9 +243,11 @@ class BoundReport(BaseModel):
 
     name: str = Field(description="u1, u2, tau1, tau2, q1_dot, q2_dot or q3_dot.")
     limit: float
+    headroom: float = Field(description="The fraction of the limit kept for feedback.")
+    allowed: float = Field(description="(1 - headroom) x limit: what the plan may use.")
     peak: float = Field(description="Largest |value| over the plan (supremum), same units.")
     peak_time: float = Field(description="s")
-    utilization: float = Field(description="peak / limit: above 1 violates the bound.")
+    utilization: float = Field(description="peak / allowed: above 1 violates the bound.")
     satisfied: bool
 
 
@@ -336,6 +338,12 @@ class Spread(BaseModel):
     p50: float
     p95: float
     max: float
+    n: int = Field(description="Number of samples.")
+    p95_upper: float | None = Field(
+        description="95 % upper confidence bound on the true p95, distribution-free: the "
+        "order statistic X_(j) with j - 1 the 0.95-quantile of Binomial(n, 0.95) (the max "
+        "for 64 samples, X_(985) for 1024); null below 59 samples, too few for a bound."
+    )
 
 
 class RunReport(BaseModel):

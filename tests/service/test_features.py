@@ -121,6 +121,28 @@ def test_arm_limits_set_the_duration_and_validation_still_lands(client) -> None:
     assert np.max(np.abs(np.array(data["trajectory"]["q_dot"])[:, 1])) <= 2.0
 
 
+def test_headroom_keeps_the_arm_torques_below_their_share_and_lengthens_the_plan(client) -> None:
+    limits = {"tau1_max": 20.0, "tau2_max": 5.0, "q2_dot_max": 2.0}
+    body = {k: v for k, v in SECTION4.items() if k != "duration"}
+    plain = _post(client, body | {"limits": limits})
+    kept = _post(client, body | {"limits": limits | {"headroom": 0.2}})
+    assert kept["duration"] == pytest.approx(plain["duration"] / math.sqrt(0.8), rel=1e-9)
+    bounds = {b["name"]: b for b in kept["limits"]["bounds"]}
+    assert bounds["tau2"]["headroom"] == 0.2 and bounds["tau2"]["allowed"] == pytest.approx(4.0)
+    assert bounds["tau2"]["utilization"] == pytest.approx(1.0, rel=1e-8)
+    assert bounds["q2_dot"]["headroom"] == 0.0 and bounds["q2_dot"]["allowed"] == 2.0
+    assert {b["headroom"] for b in plain["limits"]["bounds"]} == {0.0}
+    tau = np.abs(np.array(kept["trajectory"]["tau"]))
+    assert np.max(tau[:, 0]) <= 0.8 * 20.0 and np.max(tau[:, 1]) <= 0.8 * 5.0
+
+
+@pytest.mark.parametrize("headroom", [1.0, -0.1, "0.2", None])
+def test_bad_headroom_is_a_422_naming_the_field(client, headroom) -> None:
+    body = CHAINED | {"limits": {"u1_max": 3.0, "headroom": headroom, "enforce": False}}
+    refused = _post(client, body, status=422)
+    assert refused["code"] == "request_invalid" and refused["argument"] == "limits.headroom"
+
+
 def test_rotated_chart_plans_80_to_100_degrees(client) -> None:
     body = SECTION4 | {
         "start": {"x": 0.5, "y": 0.3, "theta": math.radians(80)},

@@ -49,9 +49,28 @@ def test_robustness_reports_both_loops_and_the_worst_sample(arm_body: dict) -> N
     for run in (closed, open_):
         spread = run["final_pose_error"]
         assert spread["p50"] <= spread["p95"] <= spread["max"]
+        for figure in ("final_pose_error", "final_speed", "peak_torque1", "peak_torque2"):
+            assert run[figure]["n"] == 8
+            assert run[figure]["p95_upper"] is None  # below 59 samples: no bound
     assert closed["final_pose_error"]["max"] < 1e-2 < open_["final_pose_error"]["p50"]
     worst = mc["worst"]
     assert 0 <= worst["index"] < 8 and max(abs(m) for m in worst["mass"]) <= 0.02
+
+
+def test_64_samples_bound_the_p95_by_their_maximum(tmp_path: Path) -> None:
+    """docs/features.md's chained Monte Carlo (64 samples, seed 0): n and p95_upper per
+    statistic, the bound being X_(64), the max."""
+    body = CHAINED | {
+        "robustness": {"samples": 64, "seed": 0, "q0": 0.01, "input_gain": 0.02, "noise": 1e-4}
+    }
+    with make_client(tmp_path / "s") as client:
+        response = client.post("/plan", json=body)
+    assert response.status_code == 200, response.text[:300]
+    mc = response.json()["robustness"]
+    for run in (mc["closed_loop"], mc["open_loop"]):
+        for figure in run.values():
+            assert figure["n"] == 64 and figure["p95_upper"] == figure["max"]
+            assert figure["p95"] <= figure["p95_upper"]
 
 
 def test_the_monte_carlo_is_deterministic_for_a_seed(tmp_path: Path) -> None:
