@@ -1,0 +1,414 @@
+"""MuJoCo, an independent physics engine, runs the controller ``planner.solve`` returns.
+
+The arm is built as MJCF from the Arm's parameters alone (:mod:`tests.independent.mjcf`);
+MuJoCo derives its dynamics. First its ``M(q)`` and bias forces are compared with the
+planner's (Appendix A), then the returned :class:`~planner.Feedback` is run as a drive
+runs it: at each control step read the state, compute the torque, hold it for the step
+(zero-order hold, MuJoCo's RK4 with a step that divides the control period), and the
+final tool pose, by this file's own forward kinematics, is compared with the goal.
+
+Run with ``pytest -s`` to see the measured misses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from planner import Arm, ArmProblem, Feedback, FeedbackOptions, Holonomy, Link, TaskPose, solve
+from planner.arm.dynamics import bias_forces, mass_matrix
+from planner.options.feedback import closed_loop_check, design_feedback
+from tests.independent.mjcf import (
+    ACTUATED,
+    TOOL_SITE,
+    arm_model,
+    percussion,
+    tool_pose,
+    wrapped,
+)
+
+FloatArray = NDArray[np.float64]
+
+RATE = 1000.0
+"""Control rate of the runs, Hz."""
+
+SUBSTEPS = 4
+"""MuJoCo steps per control step: 0.25 ms at 1 kHz."""
+
+NOMINAL = Arm()
+
+Law = Callable[[int, FloatArray], FloatArray]
+"""A drive's control law: ``law(k, x_k)`` is the torque (2,) (N m) computed from the state
+``x_k = (q, q')`` (6,) measured at step ``k``; the runner applies it at step ``k + d``."""
+
+
+def _each_link(change: Callable[[Link], Link]) -> Arm:
+    """The nominal arm with ``change`` applied to every link."""
+    l1, l2, l3 = NOMINAL.links
+    return Arm(links=(change(l1), change(l2), change(l3)), base=NOMINAL.base)
+
+
+def _heavier(link: Link) -> Link:
+    """The link 3 % heavier (mass and inertia: the same shape, denser)."""
+    return dataclasses.replace(link, mass=link.mass * 1.03, inertia=link.inertia * 1.03)
+
+
+def _com_shifted(link: Link) -> Link:
+    """The link with its centre of mass 1 mm further from its joint."""
+    return dataclasses.replace(link, com=link.com + 1e-3)
+
+
+HEAVIER = _each_link(_heavier)
+"""Every link 3 % heavier."""
+
+COM_SHIFTED = _each_link(_com_shifted)
+"""Every link's centre of mass 1 mm further out."""
+
+BOTH = _each_link(lambda link: _com_shifted(_heavier(link)))
+"""Both errors at once."""
+
+
+def _options(**changes: Any) -> FeedbackOptions:
+    """FeedbackOptions at :data:`RATE` whose design assumes no delay (``delay_steps`` 0 where
+    the option exists), so that :func:`lqr_law` is its control law."""
+    names = {field.name for field in dataclasses.fields(FeedbackOptions)}
+    if "delay_steps" in names:
+        changes.setdefault("delay_steps", 0)
+    changes.setdefault("rate", RATE)
+    return FeedbackOptions(**changes)
+
+
+@pytest.fixture(scope="module")
+def tracking() -> Any:
+    """The Section 4 plan (docs/features.md, tests/planner/options/test_feedback.py) with
+    its feedback at 1 kHz."""
+    solution = solve(
+        ArmProblem(
+            start=TaskPose(0, 0, 0),
+            goal=TaskPose(1, 1, 0),
+            arm=Arm(),
+            duration=3.0,
+            holonomy=Holonomy(form="48", sign="upper"),
+            feedback=_options(),
+        )
+    )
+    assert solution.tracking is not None
+    fb = solution.tracking.feedback
+    assert fb.gains.shape == (fb.steps, 2, 6)  # the law of lqr_law: a state feedback
+    return solution.tracking
+
+
+# --- the drive ----------------------------------------------------------------------------
+
+
+def lqr_law(feedback: Feedback, delay_steps: int = 0) -> Law:
+    """Today's law, for application ``d`` steps after the measurement: the torque applied
+    at step ``k`` is ``tau_ref_k - K_k (x_{k-d} - state_ref_{k-d})`` (as the planner's
+    ``closed_loop_check(delay_steps=d)`` applies it)."""
+
+    def law(j: int, x: FloatArray) -> FloatArray:
+        k = j + delay_steps
+        return np.asarray(
+            feedback.tau_ref[k] - feedback.gains[k] @ (x - feedback.state_ref[j]),
+            dtype=np.float64,
+        )
+
+    return law
+
+
+def open_law(feedback: Feedback, delay_steps: int = 0) -> Law:
+    """The feedforward alone: ``tau_ref_k`` at step ``k``."""
+
+    def law(j: int, x: FloatArray) -> FloatArray:
+        return np.asarray(feedback.tau_ref[j + delay_steps], dtype=np.float64)
+
+    return law
+
+
+def augmented_law(feedback: Feedback, delay_steps: int) -> Law:
+    """The law of a design for ``d`` steps of delay, on the state augmented with the
+    corrections still in flight, ``z_k = (x_k - state_ref_k, du_{k-d}, ..., du_{k-1})``
+    (gains (N, 2, 6 + 2 d)): ``du_k = -K_k z_k``, applied at step ``k + d`` as
+    ``tau_ref_{k+d} + du_k`` (the feedforward alone before step ``d``). With ``d = 0`` it is
+    :func:`lqr_law`."""
+    if feedback.gains.shape[2] != 6 + 2 * delay_steps:
+        raise ValueError(f"gains {feedback.gains.shape} are not a design for {delay_steps} steps")
+    in_flight: deque[FloatArray] = deque(np.zeros(2) for _ in range(delay_steps))
+
+    def law(k: int, x: FloatArray) -> FloatArray:
+        z = np.concatenate([x - feedback.state_ref[k], *in_flight])
+        du = -(feedback.gains[k] @ z)
+        in_flight.append(du)
+        in_flight.popleft()
+        return np.asarray(feedback.tau_ref[k + delay_steps] + du, dtype=np.float64)
+
+    return law
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One MuJoCo run: the final state, the tool's pose error and the applied torques."""
+
+    final_state: FloatArray
+    pose_error: FloatArray
+    torques: FloatArray
+
+    @property
+    def miss(self) -> float:
+        """Max-norm of the final pose error (m and rad together)."""
+        return float(np.max(np.abs(self.pose_error)))
+
+
+_BAD_NUMBERS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+    mujoco.mjtWarning.mjWARN_BADCTRL,
+)
+"""MuJoCo's warnings of a state or input gone non-finite or huge (it then resets the data)."""
+
+
+def _diverged(data: mujoco.MjData, tau: FloatArray) -> bool:
+    """The run blew up: a torque not finite, or MuJoCo flagged (and reset) its state."""
+    return not np.all(np.isfinite(tau)) or any(
+        data.warning[warning].number > 0 for warning in _BAD_NUMBERS
+    )
+
+
+def run(
+    feedback: Feedback,
+    true_arm: Arm,
+    law: Law,
+    *,
+    delay_steps: int = 0,
+    damping: Sequence[float] = (0.0, 0.0, 0.0),
+    gravity: Sequence[float] = (0.0, 0.0),
+    substeps: int = SUBSTEPS,
+) -> Run:
+    """Run ``law`` on ``true_arm`` in MuJoCo from the plan's start at rest.
+
+    At each control step ``k`` the runner reads ``x_k = (qpos, qvel)``, hands it to the
+    law, and applies the torque computed ``delay_steps`` steps earlier (the feedforward
+    ``tau_ref_k`` for ``k < d``, before any measurement has arrived), held for the step:
+    ``substeps`` MuJoCo steps of ``dt_k / substeps``. The last step may be shorter (the
+    rate need not divide the duration): MuJoCo's timestep is set for it.
+    """
+    assert feedback.arm is not None
+    tool = percussion(feedback.arm)  # the plan's tool point on link 3, m from joint 3
+    period = 1.0 / feedback.rate
+    model = arm_model(
+        true_arm, damping=damping, gravity=gravity, timestep=period / substeps, tool=tool
+    )
+    data = mujoco.MjData(model)
+    motors = [model.actuator(name).id for name in ACTUATED]
+    data.qpos[:] = feedback.start_state[:3]
+    data.qvel[:] = feedback.start_state[3:]
+    mujoco.mj_forward(model, data)
+    pending: deque[FloatArray] = deque()
+    torques = np.empty((feedback.steps, 2))
+    for k in range(feedback.steps):
+        x = np.concatenate([data.qpos, data.qvel])
+        if k + delay_steps < feedback.steps:
+            pending.append(law(k, x))
+        tau = pending.popleft() if k >= delay_steps else feedback.tau_ref[k]
+        torques[k] = tau
+        data.ctrl[motors] = tau
+        model.opt.timestep = float(feedback.dt[k]) / substeps
+        for _ in range(substeps):
+            mujoco.mj_step(model, data)
+        if _diverged(data, tau):
+            torques[k + 1 :] = np.nan
+            return Run(
+                final_state=np.full(6, np.nan), pose_error=np.full(3, np.inf), torques=torques
+            )
+    final = np.concatenate([data.qpos, data.qvel])
+    mujoco.mj_kinematics(model, data)  # mj_step leaves the site at the previous state
+    pose = tool_pose(true_arm, final[:3], tool)
+    site = data.site(TOOL_SITE).xpos
+    np.testing.assert_allclose(site[:2], pose[:2], atol=1e-12)  # own kinematics = MuJoCo's
+    error = pose - feedback.goal
+    error[2] = wrapped(float(error[2]))
+    return Run(final_state=final, pose_error=error, torques=torques)
+
+
+def _report(name: str, closed: Run, open_: Run | None = None, planner: float | None = None) -> None:
+    line = f"[mujoco] {name:<28} closed-loop miss {closed.miss:.3e}"
+    if open_ is not None:
+        line += f"  open-loop miss {open_.miss:.3e}"
+    if planner is not None:
+        line += f"  (planner's check {planner:.3e})"
+    print(line)
+
+
+# --- the model ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("arm", [NOMINAL, HEAVIER, COM_SHIFTED], ids=["nominal", "heavier", "com"])
+def test_mujoco_inertia_and_bias_equal_the_planners(arm: Arm) -> None:
+    model = arm_model(arm, timestep=1e-3)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(22)
+    full = np.zeros((3, 3))
+    worst_m = worst_c = 0.0
+    for _ in range(200):
+        q = rng.uniform(-math.pi, math.pi, 3)
+        w = rng.uniform(-5.0, 5.0, 3)
+        data.qpos[:] = q
+        data.qvel[:] = w
+        mujoco.mj_forward(model, data)
+        mujoco.mj_fullM(model, data, full)
+        worst_m = max(worst_m, float(np.max(np.abs(full - mass_matrix(arm, q)))))
+        c = bias_forces(arm, q, w)
+        worst_c = max(worst_c, float(np.max(np.abs(data.qfrc_bias - c))) / (1.0 + np.abs(c).max()))
+    assert worst_m < 1e-12 and worst_c < 1e-12, (worst_m, worst_c)
+
+
+def test_mujoco_gravity_and_damping_are_the_planes_and_the_joints() -> None:
+    """The builder's gravity is the gradient of this file's own potential and its damping
+    is ``-b q'`` (the terms the planner's model lacks today)."""
+    g = (0.3, -0.8)
+    b = (0.01, 0.02, 0.005)
+    model = arm_model(NOMINAL, gravity=g, damping=b, timestep=1e-3)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(7)
+
+    def potential(q: FloatArray) -> float:
+        energy, angle, joint = 0.0, 0.0, np.array(NOMINAL.base)
+        for link, qi in zip(NOMINAL.links, q, strict=True):
+            angle += qi
+            axis = np.array([math.cos(angle), math.sin(angle)])
+            energy -= link.mass * float(np.dot(g, joint + link.com * axis))
+            joint = joint + link.length * axis
+        return energy
+
+    for _ in range(20):
+        q = rng.uniform(-math.pi, math.pi, 3)
+        w = rng.uniform(-5.0, 5.0, 3)
+        data.qpos[:] = q
+        data.qvel[:] = w
+        mujoco.mj_forward(model, data)
+        h = 1e-6
+        grad = np.array(
+            [(potential(q + h * e) - potential(q - h * e)) / (2 * h) for e in np.eye(3)]
+        )
+        np.testing.assert_allclose(data.qfrc_bias - bias_forces(NOMINAL, q, w), grad, atol=1e-8)
+        np.testing.assert_allclose(data.qfrc_passive, -np.array(b) * w, atol=1e-14)
+
+
+def test_the_model_has_two_motors_and_a_passive_joint() -> None:
+    model = arm_model(NOMINAL, timestep=1e-3)
+    assert model.nu == 2 and model.nv == 3
+    assert [model.joint(model.actuator_trnid[i, 0]).name for i in range(2)] == ["j1", "j2"]
+    assert not model.actuator_ctrllimited.any()
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+
+
+# --- the controller -----------------------------------------------------------------------
+
+
+def test_nominal_lands_as_the_planners_own_check_says(tracking: Any) -> None:
+    fb = tracking.feedback
+    closed = run(fb, NOMINAL, lqr_law(fb))
+    open_ = run(fb, NOMINAL, open_law(fb))
+    planner = tracking.closed_loop
+    _report("nominal", closed, open_, planner.final_pose_error_max)
+    assert closed.miss < 1e-5 and planner.final_pose_error_max < 1e-5
+    # The same physics, integrated by another engine at half the step: the same landing
+    # (measured: 3e-13 closed, 4e-10 open, torques 2e-10 N m).
+    np.testing.assert_allclose(closed.pose_error, planner.final_pose_error, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(
+        open_.pose_error, tracking.open_loop.final_pose_error, rtol=0, atol=1e-8
+    )
+    np.testing.assert_allclose(closed.torques, planner.torques, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(closed.final_state, planner.states[-1], rtol=0, atol=1e-9)
+
+
+def test_the_augmented_law_without_delay_is_the_lqr_law(tracking: Any) -> None:
+    fb = tracking.feedback
+    plain = run(fb, HEAVIER, lqr_law(fb))
+    augmented = run(fb, HEAVIER, augmented_law(fb, 0))
+    np.testing.assert_array_equal(augmented.torques, plain.torques)
+
+
+@pytest.mark.parametrize(
+    ("name", "true_arm"),
+    [("links_3pc_heavier", HEAVIER), ("com_plus_1mm", COM_SHIFTED), ("both", BOTH)],
+)
+def test_parameter_errors_closed_loop_lands_open_loop_misses(
+    tracking: Any, name: str, true_arm: Arm
+) -> None:
+    fb = tracking.feedback
+    closed = run(fb, true_arm, lqr_law(fb))
+    open_ = run(fb, true_arm, open_law(fb))
+    check, open_check = closed_loop_check(fb, arm=true_arm)
+    _report(name, closed, open_, check.final_pose_error_max)
+    assert closed.miss < 1e-3
+    assert open_.miss > 0.1 and open_.miss > 300 * closed.miss
+    np.testing.assert_allclose(closed.pose_error, check.final_pose_error, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(open_.pose_error, open_check.final_pose_error, rtol=0, atol=1e-8)
+
+
+def test_unmodelled_damping_on_the_passive_joint_misses_today(tracking: Any) -> None:
+    """Viscous friction 0.001 N m s/rad on joint 3, which today's model and design do not
+    know: the closed loop ends 1.55e-3 off (issue 22: ~1.6e-3), above the 1e-3 that every
+    parametric case meets, and the arm still moves ~3e-3 rad/s. This asserts today's
+    behaviour; the friction-aware design is to bring it under 1e-3, and then this test
+    changes with it."""
+    fb = tracking.feedback
+    damping = (0.0, 0.0, 1e-3)
+    closed = run(fb, NOMINAL, lqr_law(fb), damping=damping)
+    open_ = run(fb, NOMINAL, open_law(fb), damping=damping)
+    _report("damping_j3_0.001 (today)", closed, open_)
+    assert 1e-3 < closed.miss < 3e-3  # today: misses the 1e-3 bound
+    assert open_.miss > 100 * closed.miss
+
+
+@pytest.mark.parametrize(("delay_steps", "lands"), [(1, True), (5, True), (6, False)])
+def test_todays_design_under_measurement_delay(
+    tracking: Any, delay_steps: int, lands: bool
+) -> None:
+    """The d = 0 design with its torque applied d steps after the measurement, in MuJoCo and
+    in the planner's own check: at 1 kHz it lands up to 5 ms and misses by ~1.4 rad at 6 ms
+    (issue 22; 7 ms diverges)."""
+    fb = tracking.feedback
+    closed = run(fb, NOMINAL, lqr_law(fb, delay_steps), delay_steps=delay_steps)
+    check, _ = closed_loop_check(fb, delay_steps=delay_steps)
+    _report(f"delay_{delay_steps}_steps_1kHz", closed, None, check.final_pose_error_max)
+    if lands:
+        assert closed.miss < 1e-5
+        np.testing.assert_allclose(closed.pose_error, check.final_pose_error, rtol=0, atol=1e-10)
+    else:
+        assert not closed.miss < 0.5  # inf (diverged) counts as a miss
+
+
+def test_one_step_of_delay_at_100_hz_defeats_todays_design(tracking: Any) -> None:
+    """The issue's finding, in MuJoCo: at 100 Hz the d = 0 design lands without delay and
+    diverges (or misses by far) with one step (10 ms)."""
+    fb = design_feedback(tracking.feedback.plan, _options(rate=100.0))
+    on_time = run(fb, NOMINAL, lqr_law(fb))
+    late = run(fb, NOMINAL, lqr_law(fb, 1), delay_steps=1)
+    _report("100Hz_no_delay", on_time)
+    _report("100Hz_delay_1_step", late)
+    assert on_time.miss < 1e-3
+    assert not late.miss < 0.5
+
+
+def test_a_delay_aware_design_lands_in_mujoco(tracking: Any) -> None:
+    """With ``FeedbackOptions.delay_steps`` (issue 22, being added): the design for one step
+    of delay at 100 Hz, run by its augmented law with that delay, lands."""
+    if "delay_steps" not in {field.name for field in dataclasses.fields(FeedbackOptions)}:
+        pytest.skip("FeedbackOptions.delay_steps is not in this tree yet")
+    fb = design_feedback(tracking.feedback.plan, _options(rate=100.0, delay_steps=1))
+    closed = run(fb, NOMINAL, augmented_law(fb, 1), delay_steps=1)
+    heavier = run(fb, HEAVIER, augmented_law(fb, 1), delay_steps=1)
+    _report("100Hz_delay_aware_1_step", closed)
+    _report("100Hz_delay_aware_heavier", heavier)
+    assert closed.miss < 1e-3 and heavier.miss < 1e-3
