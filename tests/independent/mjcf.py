@@ -38,8 +38,8 @@ def percussion(arm: Arm) -> float:
 def arm_mjcf(
     arm: Arm,
     *,
-    damping: Sequence[float] = (0.0, 0.0, 0.0),
-    gravity: Sequence[float] = (0.0, 0.0),
+    damping: Sequence[float] | None = None,
+    gravity: Sequence[float] | None = None,
     timestep: float,
     tool: float | None = None,
 ) -> str:
@@ -51,10 +51,12 @@ def arm_mjcf(
     arm : Arm
         Lengths, masses, centres of mass (distance along the link from its joint),
         inertias about the centres of mass (kg m^2, about z) and base (m).
-    damping : three floats, N m s/rad
-        Viscous friction at each joint (MuJoCo joint ``damping``).
-    gravity : two floats, m/s^2
-        Gravity in the arm's plane (MuJoCo ``option gravity`` ``gx gy 0``).
+    damping : three floats, optional, N m s/rad
+        Viscous friction at each joint (MuJoCo joint ``damping``); default the links'
+        own ``damping`` (0 for a Link without that field).
+    gravity : two floats, optional, m/s^2
+        Gravity in the arm's plane (MuJoCo ``option gravity`` ``gx gy 0``); default the
+        arm's own ``gravity`` ((0, 0) for an Arm without that field).
     timestep : float, s
         MuJoCo's integration step.
     tool : float, optional, m
@@ -65,7 +67,19 @@ def arm_mjcf(
     -------
     str
         The MJCF document.
+
+    Raises
+    ------
+    ValueError
+        If a link has Coulomb friction (``friction > 0``): MuJoCo's ``frictionloss`` is a
+        constraint, not a smooth law, so this builder does not stand in for it.
     """
+    if any(getattr(link, "friction", 0.0) > 0.0 for link in arm.links):
+        raise ValueError("Coulomb friction is not modelled by this MJCF builder")
+    if damping is None:
+        damping = [float(getattr(link, "damping", 0.0)) for link in arm.links]
+    if gravity is None:
+        gravity = tuple(getattr(arm, "gravity", (0.0, 0.0)))
     tool = percussion(arm) if tool is None else tool
     # Each body's frame sits at its joint, its x axis along the link; link 1's at the base.
     origins = (arm.base, (arm.links[0].length, 0.0), (arm.links[1].length, 0.0))
@@ -105,8 +119,8 @@ def arm_mjcf(
 def arm_model(
     arm: Arm,
     *,
-    damping: Sequence[float] = (0.0, 0.0, 0.0),
-    gravity: Sequence[float] = (0.0, 0.0),
+    damping: Sequence[float] | None = None,
+    gravity: Sequence[float] | None = None,
     timestep: float,
     tool: float | None = None,
 ) -> mujoco.MjModel:

@@ -189,8 +189,8 @@ def run(
     law: Law,
     *,
     delay_steps: int = 0,
-    damping: Sequence[float] = (0.0, 0.0, 0.0),
-    gravity: Sequence[float] = (0.0, 0.0),
+    damping: Sequence[float] | None = None,
+    gravity: Sequence[float] | None = None,
     substeps: int = SUBSTEPS,
 ) -> Run:
     """Run ``law`` on ``true_arm`` in MuJoCo from the plan's start at rest.
@@ -199,7 +199,9 @@ def run(
     law, and applies the torque computed ``delay_steps`` steps earlier (the feedforward
     ``tau_ref_k`` for ``k < d``, before any measurement has arrived), held for the step:
     ``substeps`` MuJoCo steps of ``dt_k / substeps``. The last step may be shorter (the
-    rate need not divide the duration): MuJoCo's timestep is set for it.
+    rate need not divide the duration): MuJoCo's timestep is set for it. ``damping`` and
+    ``gravity`` are MuJoCo's (default the true arm's own, see
+    :func:`~tests.independent.mjcf.arm_mjcf`).
     """
     assert feedback.arm is not None
     tool = percussion(feedback.arm)  # the plan's tool point on link 3, m from joint 3
@@ -371,6 +373,29 @@ def test_unmodelled_damping_on_the_passive_joint_misses_today(tracking: Any) -> 
     assert open_.miss > 100 * closed.miss
 
 
+def test_unmodelled_tilt_misses_today(tracking: Any) -> None:
+    """The plane tilted by 0.1 degree (gravity 0.017 m/s^2 along -X in it), which today's
+    model and design do not know: gravity on link 3 acts on the passive joint and the
+    closed loop ends ~3e-3 off (0.5 degree: ~1.5e-2; 5 degrees: diverges in three of four
+    directions). Today's behaviour, to change with the gravity-aware model."""
+    fb = tracking.feedback
+    g = 9.81 * math.sin(math.radians(0.1))
+    closed = run(fb, NOMINAL, lqr_law(fb), gravity=(-g, 0.0))
+    _report("tilt_0.1deg (today)", closed)
+    assert 1e-3 < closed.miss < 1e-2  # today: misses the 1e-3 bound
+
+
+def test_a_rate_that_does_not_divide_the_duration(tracking: Any) -> None:
+    """333 Hz: 999 steps, the last one shorter; MuJoCo's step follows it."""
+    fb = design_feedback(tracking.feedback.plan, _options(rate=333.0))
+    assert fb.dt[-1] < fb.dt[0]
+    closed = run(fb, NOMINAL, lqr_law(fb))
+    check, _ = closed_loop_check(fb)
+    _report("333Hz", closed, None, check.final_pose_error_max)
+    assert closed.miss < 1e-5
+    np.testing.assert_allclose(closed.pose_error, check.final_pose_error, rtol=0, atol=1e-10)
+
+
 @pytest.mark.parametrize(("delay_steps", "lands"), [(1, True), (5, True), (6, False)])
 def test_todays_design_under_measurement_delay(
     tracking: Any, delay_steps: int, lands: bool
@@ -412,3 +437,32 @@ def test_a_delay_aware_design_lands_in_mujoco(tracking: Any) -> None:
     _report("100Hz_delay_aware_1_step", closed)
     _report("100Hz_delay_aware_heavier", heavier)
     assert closed.miss < 1e-3 and heavier.miss < 1e-3
+
+
+def test_a_model_with_known_damping_and_tilt_lands_in_mujoco() -> None:
+    """With ``Link.damping`` and ``Arm.gravity`` (issue 22, being added): the plan and
+    controller for an arm with viscous friction 0.01 N m s/rad at every joint and a 5 degree
+    tilt, run on that arm in MuJoCo (which reads both from the Arm), land open loop and
+    closed loop."""
+    link_fields = {field.name for field in dataclasses.fields(Link)}
+    if "damping" not in link_fields or "gravity" not in {f.name for f in dataclasses.fields(Arm)}:
+        pytest.skip("Link.damping / Arm.gravity are not in this tree yet")
+    g = 9.81 * math.sin(math.radians(5.0))
+    l1, l2, l3 = (dataclasses.replace(link, damping=0.01) for link in NOMINAL.links)
+    arm = dataclasses.replace(NOMINAL, links=(l1, l2, l3), gravity=(0.0, -g))
+    solution = solve(
+        ArmProblem(
+            start=TaskPose(0, 0, 0),
+            goal=TaskPose(1, 1, 0),
+            arm=arm,
+            duration=3.0,
+            holonomy=Holonomy(form="48", sign="upper"),
+            feedback=_options(),
+        )
+    )
+    assert solution.tracking is not None
+    fb = solution.tracking.feedback
+    closed = run(fb, arm, lqr_law(fb))
+    open_ = run(fb, arm, open_law(fb))
+    _report("known_damping_0.01_tilt_5deg", closed, open_)
+    assert closed.miss < 1e-4 and open_.miss < 1e-3
