@@ -24,7 +24,7 @@ import pytest
 from numpy.typing import NDArray
 
 from planner import Arm, ArmProblem, Feedback, FeedbackOptions, Holonomy, Link, TaskPose, solve
-from planner.arm.dynamics import bias_forces, mass_matrix
+from planner.arm.dynamics import bias_forces, forward_dynamics, mass_matrix
 from planner.options.feedback import closed_loop_check, design_feedback
 from tests.independent.mjcf import (
     ACTUATED,
@@ -77,29 +77,35 @@ BOTH = _each_link(lambda link: _com_shifted(_heavier(link)))
 
 
 def _options(**changes: Any) -> FeedbackOptions:
-    """FeedbackOptions at :data:`RATE` whose design assumes no delay (``delay_steps`` 0 where
-    the option exists), so that :func:`lqr_law` is its control law."""
+    """FeedbackOptions at :data:`RATE` whose design assumes no delay and holds nothing after
+    the end (``delay_steps`` 0, ``hold`` 0 where those options exist), so that
+    :func:`lqr_law` is its control law and the planner's check ends at the end time."""
     names = {field.name for field in dataclasses.fields(FeedbackOptions)}
     if "delay_steps" in names:
         changes.setdefault("delay_steps", 0)
+    if "hold" in names:
+        changes.setdefault("hold", 0.0)
     changes.setdefault("rate", RATE)
     return FeedbackOptions(**changes)
 
 
+def tracking_problem(arm: Arm = NOMINAL) -> ArmProblem:
+    """The Section 4 request (docs/features.md, tests/planner/options/test_feedback.py) with
+    feedback by :func:`_options`."""
+    return ArmProblem(
+        start=TaskPose(0, 0, 0),
+        goal=TaskPose(1, 1, 0),
+        arm=arm,
+        duration=3.0,
+        holonomy=Holonomy(form="48", sign="upper"),
+        feedback=_options(),
+    )
+
+
 @pytest.fixture(scope="module")
 def tracking() -> Any:
-    """The Section 4 plan (docs/features.md, tests/planner/options/test_feedback.py) with
-    its feedback at 1 kHz."""
-    solution = solve(
-        ArmProblem(
-            start=TaskPose(0, 0, 0),
-            goal=TaskPose(1, 1, 0),
-            arm=Arm(),
-            duration=3.0,
-            holonomy=Holonomy(form="48", sign="upper"),
-            feedback=_options(),
-        )
-    )
+    """The Section 4 plan with its feedback at 1 kHz (no delay, no hold)."""
+    solution = solve(tracking_problem())
     assert solution.tracking is not None
     fb = solution.tracking.feedback
     assert fb.gains.shape == (fb.steps, 2, 6)  # the law of lqr_law: a state feedback
@@ -109,19 +115,36 @@ def tracking() -> Any:
 # --- the drive ----------------------------------------------------------------------------
 
 
-def lqr_law(feedback: Feedback, delay_steps: int = 0) -> Law:
-    """Today's law, for application ``d`` steps after the measurement: the torque applied
-    at step ``k`` is ``tau_ref_k - K_k (x_{k-d} - state_ref_{k-d})`` (as the planner's
-    ``closed_loop_check(delay_steps=d)`` applies it)."""
+def augmented_law(feedback: Feedback, delay_steps: int = 0, *, extra_steps: int = 0) -> Law:
+    """The documented law of a design for ``d = delay_steps`` steps of delay: on the state
+    augmented with the corrections still in flight, ``z_k = (x_k - state_ref_k, du_{k-d},
+    ..., du_{k-1})`` (gains (N, 2, 6 + 2 d); 0 for a correction before the start),
+    ``du_k = -K_k z_k`` is applied at step ``k + d`` as ``tau_ref_{k+d} + du_k``.
+
+    ``extra_steps`` e more of delay, as the planner's ``closed_loop_check(delay_steps=e)``
+    models it: the law at step ``k`` is handed ``x_{k-e}`` (against ``state_ref_{k-e}``)
+    as if it were ``x_k``; its torque is applied ``d + e`` steps after the measurement
+    (run with ``delay_steps=d + e``). Called with the measurement of step ``j``.
+    """
+    if feedback.gains.shape[2] != 6 + 2 * delay_steps:
+        raise ValueError(f"gains {feedback.gains.shape} are not a design for {delay_steps} steps")
+    in_flight: deque[FloatArray] = deque(np.zeros(2) for _ in range(delay_steps))
 
     def law(j: int, x: FloatArray) -> FloatArray:
-        k = j + delay_steps
-        return np.asarray(
-            feedback.tau_ref[k] - feedback.gains[k] @ (x - feedback.state_ref[j]),
-            dtype=np.float64,
-        )
+        k = j + extra_steps  # the step whose gain and correction slot this measurement feeds
+        z = np.concatenate([x - feedback.state_ref[j], *in_flight])
+        du = -(feedback.gains[k] @ z)
+        in_flight.append(du)
+        in_flight.popleft()
+        return np.asarray(feedback.tau_ref[k + delay_steps] + du, dtype=np.float64)
 
     return law
+
+
+def lqr_law(feedback: Feedback, delay_steps: int = 0) -> Law:
+    """The law of a design without delay, ``tau_k = tau_ref_k - K_k (x_k - state_ref_k)``;
+    with ``d`` steps of delay, ``tau_k = tau_ref_k - K_k (x_{k-d} - state_ref_{k-d})``."""
+    return augmented_law(feedback, 0, extra_steps=delay_steps)
 
 
 def open_law(feedback: Feedback, delay_steps: int = 0) -> Law:
@@ -133,38 +156,28 @@ def open_law(feedback: Feedback, delay_steps: int = 0) -> Law:
     return law
 
 
-def augmented_law(feedback: Feedback, delay_steps: int) -> Law:
-    """The law of a design for ``d`` steps of delay, on the state augmented with the
-    corrections still in flight, ``z_k = (x_k - state_ref_k, du_{k-d}, ..., du_{k-1})``
-    (gains (N, 2, 6 + 2 d)): ``du_k = -K_k z_k``, applied at step ``k + d`` as
-    ``tau_ref_{k+d} + du_k`` (the feedforward alone before step ``d``). With ``d = 0`` it is
-    :func:`lqr_law`."""
-    if feedback.gains.shape[2] != 6 + 2 * delay_steps:
-        raise ValueError(f"gains {feedback.gains.shape} are not a design for {delay_steps} steps")
-    in_flight: deque[FloatArray] = deque(np.zeros(2) for _ in range(delay_steps))
-
-    def law(k: int, x: FloatArray) -> FloatArray:
-        z = np.concatenate([x - feedback.state_ref[k], *in_flight])
-        du = -(feedback.gains[k] @ z)
-        in_flight.append(du)
-        in_flight.popleft()
-        return np.asarray(feedback.tau_ref[k + delay_steps] + du, dtype=np.float64)
-
-    return law
-
-
 @dataclasses.dataclass(frozen=True)
 class Run:
-    """One MuJoCo run: the final state, the tool's pose error and the applied torques."""
+    """One MuJoCo run: the final state, the tool's pose errors and the applied torques.
+
+    ``pose_error`` is at the last step's end (after the hold, if the feedback has one),
+    ``plan_end_error`` at the plan's end time.
+    """
 
     final_state: FloatArray
     pose_error: FloatArray
+    plan_end_error: FloatArray
     torques: FloatArray
 
     @property
     def miss(self) -> float:
         """Max-norm of the final pose error (m and rad together)."""
         return float(np.max(np.abs(self.pose_error)))
+
+    @property
+    def plan_end_miss(self) -> float:
+        """Max-norm of the pose error at the plan's end time."""
+        return float(np.max(np.abs(self.plan_end_error)))
 
 
 _BAD_NUMBERS = (
@@ -214,8 +227,10 @@ def run(
     data.qpos[:] = feedback.start_state[:3]
     data.qvel[:] = feedback.start_state[3:]
     mujoco.mj_forward(model, data)
+    plan_steps = int(getattr(feedback, "plan_steps", feedback.steps))  # before any hold
     pending: deque[FloatArray] = deque()
-    torques = np.empty((feedback.steps, 2))
+    torques = np.full((feedback.steps, 2), np.nan)
+    plan_end_error = np.full(3, np.inf)
     for k in range(feedback.steps):
         x = np.concatenate([data.qpos, data.qvel])
         if k + delay_steps < feedback.steps:
@@ -227,18 +242,25 @@ def run(
         for _ in range(substeps):
             mujoco.mj_step(model, data)
         if _diverged(data, tau):
-            torques[k + 1 :] = np.nan
-            return Run(
-                final_state=np.full(6, np.nan), pose_error=np.full(3, np.inf), torques=torques
-            )
-    final = np.concatenate([data.qpos, data.qvel])
+            inf = np.full(3, np.inf)
+            return Run(np.full(6, np.nan), inf, plan_end_error if k >= plan_steps else inf, torques)
+        if k + 1 == plan_steps:
+            plan_end_error = _pose_error(feedback, true_arm, model, data, tool)
+    error = _pose_error(feedback, true_arm, model, data, tool)
+    return Run(np.concatenate([data.qpos, data.qvel]), error, plan_end_error, torques)
+
+
+def _pose_error(
+    feedback: Feedback, true_arm: Arm, model: mujoco.MjModel, data: mujoco.MjData, tool: float
+) -> FloatArray:
+    """Tool pose minus the goal (m, m, rad; theta wrapped), by this file's kinematics,
+    checked against MuJoCo's site."""
     mujoco.mj_kinematics(model, data)  # mj_step leaves the site at the previous state
-    pose = tool_pose(true_arm, final[:3], tool)
-    site = data.site(TOOL_SITE).xpos
-    np.testing.assert_allclose(site[:2], pose[:2], atol=1e-12)  # own kinematics = MuJoCo's
+    pose = tool_pose(true_arm, np.array(data.qpos), tool)
+    np.testing.assert_allclose(data.site(TOOL_SITE).xpos[:2], pose[:2], rtol=0, atol=1e-12)
     error = pose - feedback.goal
     error[2] = wrapped(float(error[2]))
-    return Run(final_state=final, pose_error=error, torques=torques)
+    return error
 
 
 def _report(name: str, closed: Run, open_: Run | None = None, planner: float | None = None) -> None:
@@ -303,6 +325,47 @@ def test_mujoco_gravity_and_damping_are_the_planes_and_the_joints() -> None:
         )
         np.testing.assert_allclose(data.qfrc_bias - bias_forces(NOMINAL, q, w), grad, atol=1e-8)
         np.testing.assert_allclose(data.qfrc_passive, -np.array(b) * w, atol=1e-14)
+
+
+def _loaded(damping: float, tilt_degrees: float) -> Arm:
+    """The nominal arm with viscous friction at every joint (N m s/rad) and its plane tilted
+    (gravity along -Y of the plane); skips the test where the Arm has no such fields."""
+    if "damping" not in {field.name for field in dataclasses.fields(Link)} or "gravity" not in {
+        field.name for field in dataclasses.fields(Arm)
+    }:
+        pytest.skip("Link.damping / Arm.gravity are not in this tree yet")
+    g = 9.81 * math.sin(math.radians(tilt_degrees))
+    l1, l2, l3 = (dataclasses.replace(link, damping=damping) for link in NOMINAL.links)
+    return dataclasses.replace(NOMINAL, links=(l1, l2, l3), gravity=(0.0, -g))
+
+
+@pytest.mark.parametrize("load", ["none", "damping", "tilt", "both"])
+def test_mujoco_accelerations_equal_the_planners(load: str) -> None:
+    """``q''`` under random states and torques: MuJoCo against the planner's
+    ``forward_dynamics``, with the Arm's own damping and gravity when it has them."""
+    arm = {
+        "none": lambda: HEAVIER,
+        "damping": lambda: _loaded(0.01, 0.0),
+        "tilt": lambda: _loaded(0.0, 5.0),
+        "both": lambda: _loaded(0.01, 5.0),
+    }[load]()
+    model = arm_model(arm, timestep=1e-3)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(200):
+        q = rng.uniform(-math.pi, math.pi, 3)
+        w = rng.uniform(-5.0, 5.0, 3)
+        tau = rng.uniform(-20.0, 20.0, 2)
+        data.qpos[:] = q
+        data.qvel[:] = w
+        data.ctrl[:] = tau
+        mujoco.mj_forward(model, data)
+        expected = forward_dynamics(arm, q, w, np.append(tau, 0.0))
+        worst = max(
+            worst, float(np.max(np.abs(data.qacc - expected))) / (1.0 + np.abs(expected).max())
+        )
+    assert worst < 1e-10, worst
 
 
 def test_the_model_has_two_motors_and_a_passive_joint() -> None:
@@ -426,43 +489,61 @@ def test_one_step_of_delay_at_100_hz_defeats_todays_design(tracking: Any) -> Non
     assert not late.miss < 0.5
 
 
-def test_a_delay_aware_design_lands_in_mujoco(tracking: Any) -> None:
-    """With ``FeedbackOptions.delay_steps`` (issue 22, being added): the design for one step
-    of delay at 100 Hz, run by its augmented law with that delay, lands."""
-    if "delay_steps" not in {field.name for field in dataclasses.fields(FeedbackOptions)}:
+def _has_delay_design() -> bool:
+    return "delay_steps" in {field.name for field in dataclasses.fields(FeedbackOptions)}
+
+
+@pytest.mark.parametrize("rate", [100.0, 1000.0])
+def test_the_default_delay_aware_design_lands_in_mujoco(tracking: Any, rate: float) -> None:
+    """With ``FeedbackOptions.delay_steps`` (issue 22, being added; default 1 step) and its
+    hold: the returned controller, run by its documented law with its delay, lands at the
+    end time and at the end of the hold, nominal and 3 % heavier; and the reported
+    ``delay_margin`` is what MuJoCo finds: at the margin it lands, one step more it does
+    not (unless the search was capped)."""
+    if not _has_delay_design():
         pytest.skip("FeedbackOptions.delay_steps is not in this tree yet")
-    fb = design_feedback(tracking.feedback.plan, _options(rate=100.0, delay_steps=1))
-    closed = run(fb, NOMINAL, augmented_law(fb, 1), delay_steps=1)
-    heavier = run(fb, HEAVIER, augmented_law(fb, 1), delay_steps=1)
-    _report("100Hz_delay_aware_1_step", closed)
-    _report("100Hz_delay_aware_heavier", heavier)
-    assert closed.miss < 1e-3 and heavier.miss < 1e-3
+    solution = solve(dataclasses.replace(tracking_problem(), feedback=FeedbackOptions(rate=rate)))
+    assert solution.tracking is not None
+    fb = solution.tracking.feedback
+    d = int(fb.delay_steps)
+    assert d >= 1
+    for name, arm, bound in (("nominal", NOMINAL, 1e-4), ("heavier", HEAVIER, 1e-3)):
+        closed = run(fb, arm, augmented_law(fb, d), delay_steps=d)
+        _report(f"{rate:g}Hz_delay_aware_d{d}_{name}", closed)
+        assert closed.plan_end_miss < bound and closed.miss < bound
+    margin = solution.tracking.delay_margin
+    assert margin.steps is not None
+    at = run(
+        fb, NOMINAL, augmented_law(fb, d, extra_steps=margin.steps), delay_steps=d + margin.steps
+    )
+    print(f"[mujoco] {rate:g}Hz delay margin {margin.steps} steps: miss there {at.miss:.3e}")
+    assert max(at.miss, at.plan_end_miss) < 1e-3
+    if not margin.capped:
+        beyond = margin.steps + 1
+        past = run(fb, NOMINAL, augmented_law(fb, d, extra_steps=beyond), delay_steps=d + beyond)
+        print(f"[mujoco] {rate:g}Hz one step past the margin: miss {past.miss:.3e}")
+        assert not max(past.miss, past.plan_end_miss) < 1e-3
 
 
 def test_a_model_with_known_damping_and_tilt_lands_in_mujoco() -> None:
     """With ``Link.damping`` and ``Arm.gravity`` (issue 22, being added): the plan and
     controller for an arm with viscous friction 0.01 N m s/rad at every joint and a 5 degree
-    tilt, run on that arm in MuJoCo (which reads both from the Arm), land open loop and
-    closed loop."""
-    link_fields = {field.name for field in dataclasses.fields(Link)}
-    if "damping" not in link_fields or "gravity" not in {f.name for f in dataclasses.fields(Arm)}:
-        pytest.skip("Link.damping / Arm.gravity are not in this tree yet")
-    g = 9.81 * math.sin(math.radians(5.0))
-    l1, l2, l3 = (dataclasses.replace(link, damping=0.01) for link in NOMINAL.links)
-    arm = dataclasses.replace(NOMINAL, links=(l1, l2, l3), gravity=(0.0, -g))
-    solution = solve(
-        ArmProblem(
-            start=TaskPose(0, 0, 0),
-            goal=TaskPose(1, 1, 0),
-            arm=arm,
-            duration=3.0,
-            holonomy=Holonomy(form="48", sign="upper"),
-            feedback=_options(),
-        )
-    )
+    tilt, run on that arm in MuJoCo (which reads both from the Arm): MuJoCo lands where the
+    planner's own checks say, and the corrected plan lands open loop and closed loop."""
+    arm = _loaded(0.01, 5.0)
+    solution = solve(tracking_problem(arm))
     assert solution.tracking is not None
-    fb = solution.tracking.feedback
+    tracking = solution.tracking
+    fb = tracking.feedback
     closed = run(fb, arm, lqr_law(fb))
     open_ = run(fb, arm, open_law(fb))
-    _report("known_damping_0.01_tilt_5deg", closed, open_)
+    _report(
+        "known_damping_0.01_tilt_5deg", closed, open_, tracking.closed_loop.final_pose_error_max
+    )
+    np.testing.assert_allclose(
+        closed.pose_error, tracking.closed_loop.final_pose_error, rtol=0, atol=1e-8
+    )
+    np.testing.assert_allclose(
+        open_.pose_error, tracking.open_loop.final_pose_error, rtol=0, atol=1e-6
+    )
     assert closed.miss < 1e-4 and open_.miss < 1e-3
