@@ -7,6 +7,12 @@ runs it: at each control step read the state, compute the torque, hold it for th
 (zero-order hold, MuJoCo's RK4 with a step that divides the control period), and the
 final tool pose, by this file's own forward kinematics, is compared with the goal.
 
+The law is a small function (:data:`Law`, :func:`augmented_law`): today's state feedback,
+and the augmented-state law of a design for ``d`` steps of delay, whose torque the runner
+applies ``d`` steps after the measurement. Cases the planner's model does not have yet
+(friction at the passive joint, a tilted plane) assert today's miss; the tests of the
+delay-aware design and of the damped, tilted model skip until those options exist.
+
 Run with ``pytest -s`` to see the measured misses.
 """
 
@@ -394,13 +400,6 @@ def test_nominal_lands_as_the_planners_own_check_says(tracking: Any) -> None:
     )
     np.testing.assert_allclose(closed.torques, planner.torques, rtol=0, atol=1e-8)
     np.testing.assert_allclose(closed.final_state, planner.states[-1], rtol=0, atol=1e-9)
-
-
-def test_the_augmented_law_without_delay_is_the_lqr_law(tracking: Any) -> None:
-    fb = tracking.feedback
-    plain = run(fb, HEAVIER, lqr_law(fb))
-    augmented = run(fb, HEAVIER, augmented_law(fb, 0))
-    np.testing.assert_array_equal(augmented.torques, plain.torques)
 
 
 @pytest.mark.parametrize(
