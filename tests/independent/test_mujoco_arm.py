@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import mujoco
@@ -93,6 +93,17 @@ def _options(**changes: Any) -> FeedbackOptions:
         changes.setdefault("hold", 0.0)
     changes.setdefault("rate", RATE)
     return FeedbackOptions(**changes)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _quiet_mujoco() -> Iterator[list[str]]:
+    """MuJoCo's warnings (a diverged run) collected instead of printed and appended to
+    MUJOCO_LOG.TXT in the working directory; the runner reads them from ``data.warning``."""
+    messages: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    yield messages
+    mujoco.set_mju_user_warning(previous)
 
 
 def tracking_problem(arm: Arm = NOMINAL) -> ArmProblem:
