@@ -4,10 +4,15 @@ linearisation of :mod:`.discretise`) and its check on the true nonlinear system
 :mod:`planner.options.robustness`)."""
 
 from planner.options.feedback.closed_loop import DEFAULT_MAX_SUBSTEP as DEFAULT_MAX_SUBSTEP
+from planner.options.feedback.closed_loop import MARGIN_CAP_STEPS as MARGIN_CAP_STEPS
+from planner.options.feedback.closed_loop import MARGIN_RUNS as MARGIN_RUNS
+from planner.options.feedback.closed_loop import MARGIN_TOLERANCE as MARGIN_TOLERANCE
+from planner.options.feedback.closed_loop import DelayMargin as DelayMargin
 from planner.options.feedback.closed_loop import LoopReport as LoopReport
 from planner.options.feedback.closed_loop import SimulationBatch as SimulationBatch
 from planner.options.feedback.closed_loop import arm_parameters as arm_parameters
 from planner.options.feedback.closed_loop import closed_loop_check as closed_loop_check
+from planner.options.feedback.closed_loop import delay_margin as delay_margin
 from planner.options.feedback.closed_loop import final_errors as final_errors
 from planner.options.feedback.closed_loop import kinematic_arm as kinematic_arm
 from planner.options.feedback.closed_loop import loop_report as loop_report
@@ -20,13 +25,19 @@ from planner.options.feedback.design import CHAINED_Q as CHAINED_Q
 from planner.options.feedback.design import CHAINED_Q_FINAL as CHAINED_Q_FINAL
 from planner.options.feedback.design import CHAINED_R as CHAINED_R
 from planner.options.feedback.design import DEADLINE_STRIDE as DEADLINE_STRIDE
+from planner.options.feedback.design import DEFAULT_DELAY_STEPS as DEFAULT_DELAY_STEPS
+from planner.options.feedback.design import DEFAULT_HOLD as DEFAULT_HOLD
 from planner.options.feedback.design import DEFAULT_MAX_RATE as DEFAULT_MAX_RATE
 from planner.options.feedback.design import DEFAULT_RATE as DEFAULT_RATE
+from planner.options.feedback.design import MAX_DELAY_STEPS as MAX_DELAY_STEPS
+from planner.options.feedback.design import MAX_HOLD as MAX_HOLD
 from planner.options.feedback.design import MIN_STEPS_PER_SEGMENT as MIN_STEPS_PER_SEGMENT
 from planner.options.feedback.design import WEIGHT_RANGE as WEIGHT_RANGE
 from planner.options.feedback.design import Feedback as Feedback
 from planner.options.feedback.design import FeedbackOptions as FeedbackOptions
+from planner.options.feedback.design import augmented_dimension as augmented_dimension
 from planner.options.feedback.design import design_feedback as design_feedback
+from planner.options.feedback.design import hold_steps as hold_steps
 from planner.options.feedback.design import riccati as riccati
 from planner.options.feedback.design import warm_up as _warm_design
 from planner.options.feedback.discretise import Backend as Backend
@@ -41,21 +52,32 @@ __all__ = [
     "CHAINED_Q_FINAL",
     "CHAINED_R",
     "DEADLINE_STRIDE",
+    "DEFAULT_DELAY_STEPS",
+    "DEFAULT_HOLD",
     "DEFAULT_MAX_RATE",
     "DEFAULT_MAX_SUBSTEP",
     "DEFAULT_RATE",
+    "MARGIN_CAP_STEPS",
+    "MARGIN_RUNS",
+    "MARGIN_TOLERANCE",
+    "MAX_DELAY_STEPS",
+    "MAX_HOLD",
     "MIN_STEPS_PER_SEGMENT",
     "WEIGHT_RANGE",
     "Backend",
+    "DelayMargin",
     "Feedback",
     "FeedbackOptions",
     "LoopReport",
     "SimulationBatch",
     "arm_parameters",
+    "augmented_dimension",
     "closed_loop_check",
+    "delay_margin",
     "design_feedback",
     "discretise",
     "final_errors",
+    "hold_steps",
     "kinematic_arm",
     "loop_report",
     "riccati",

@@ -37,10 +37,15 @@ from planner.options.feedback.discretise import Backend
 
 __all__ = [
     "DEFAULT_MAX_SUBSTEP",
+    "MARGIN_CAP_STEPS",
+    "MARGIN_RUNS",
+    "MARGIN_TOLERANCE",
+    "DelayMargin",
     "LoopReport",
     "SimulationBatch",
     "arm_parameters",
     "closed_loop_check",
+    "delay_margin",
     "final_errors",
     "kinematic_arm",
     "loop_report",
@@ -102,6 +107,11 @@ def _simulate_numba(
     noise: FloatArray,
     input_gain: FloatArray,
     delay: int,
+    design_delay: int,
+    pending: FloatArray,
+    limits: FloatArray,
+    demanded: FloatArray,
+    saturated: NDArray[np.int64],
 ) -> None:  # pragma: no cover - compiled; _simulate_numpy is the tested reference
     samples = states.shape[0]
     k1 = np.empty(6)
@@ -111,6 +121,8 @@ def _simulate_numba(
     tmp = np.empty(6)
     x = np.empty(6)
     noisy = noise.shape[1] > 1
+    limited = np.isfinite(limits[0]) or np.isfinite(limits[1])
+    d = design_delay
     for s in range(samples):
         p = params[s]
         for k in range(k_start, k_stop):
@@ -118,14 +130,49 @@ def _simulate_numba(
             u1 = u_ref[k, 1]
             if closed[s]:
                 j = k - delay if k >= delay else 0
-                for i in range(6):
-                    e = states[s, j, i] - state_ref[j, i]
-                    if noisy:
-                        e += noise[s, j, i]
-                    u0 -= gains[k, 0, i] * e
-                    u1 -= gains[k, 1, i] * e
+                if d == 0:
+                    for i in range(6):
+                        e = states[s, j, i] - state_ref[j, i]
+                        if noisy:
+                            e += noise[s, j, i]
+                        u0 -= gains[k, 0, i] * e
+                        u1 -= gains[k, 1, i] * e
+                else:  # du_k from dx and the pending du_k-d .. du_k-1 (slot m % d)
+                    c0 = 0.0
+                    c1 = 0.0
+                    for i in range(6):
+                        e = states[s, j, i] - state_ref[j, i]
+                        if noisy:
+                            e += noise[s, j, i]
+                        c0 -= gains[k, 0, i] * e
+                        c1 -= gains[k, 1, i] * e
+                    for m in range(d):
+                        slot = (k + m) % d
+                        w0 = pending[s, slot, 0]
+                        w1 = pending[s, slot, 1]
+                        c0 -= gains[k, 0, 6 + 2 * m] * w0 + gains[k, 0, 7 + 2 * m] * w1
+                        c1 -= gains[k, 1, 6 + 2 * m] * w0 + gains[k, 1, 7 + 2 * m] * w1
+                    slot = k % d
+                    u0 += pending[s, slot, 0]  # du_k-d, computed d steps ago
+                    u1 += pending[s, slot, 1]
+                    pending[s, slot, 0] = c0
+                    pending[s, slot, 1] = c1
             u0 *= 1.0 + input_gain[s, 0]
             u1 *= 1.0 + input_gain[s, 1]
+            if abs(u0) > demanded[s, 0]:
+                demanded[s, 0] = abs(u0)
+            if abs(u1) > demanded[s, 1]:
+                demanded[s, 1] = abs(u1)
+            if limited:
+                clipped = False
+                if u0 > limits[0] or u0 < -limits[0]:
+                    u0 = limits[0] if u0 > 0.0 else -limits[0]
+                    clipped = True
+                if u1 > limits[1] or u1 < -limits[1]:
+                    u1 = limits[1] if u1 > 0.0 else -limits[1]
+                    clipped = True
+                if clipped:
+                    saturated[s] += 1
             applied[s, k, 0] = u0
             applied[s, k, 1] = u1
             for i in range(6):
@@ -181,17 +228,35 @@ def _simulate_numpy(
     noise: FloatArray,
     input_gain: FloatArray,
     delay: int,
+    design_delay: int,
+    pending: FloatArray,
+    limits: FloatArray,
+    demanded: FloatArray,
+    saturated: NDArray[np.int64],
 ) -> None:
     """Reference twin of the compiled kernel, vectorised across samples."""
     noisy = noise.shape[1] > 1
+    limited = bool(np.any(np.isfinite(limits)))
+    d = design_delay
     for k in range(k_start, k_stop):
         j = max(k - delay, 0)
         error = states[:, j] - state_ref[j]
         if noisy:
             error = error + noise[:, j]
         u = np.broadcast_to(u_ref[k], (states.shape[0], 2)).copy()
-        u[closed] -= error[closed] @ gains[k].T
+        if d == 0:
+            u[closed] -= error[closed] @ gains[k].T
+        else:
+            slots = (k + np.arange(d)) % d
+            z = np.concatenate([error, pending[:, slots].reshape(-1, 2 * d)], axis=1)
+            correction = -(z @ gains[k].T)
+            u[closed] += pending[closed, k % d]
+            pending[closed, k % d] = correction[closed]
         u *= 1.0 + input_gain
+        np.maximum(demanded, np.abs(u), out=demanded)
+        if limited:
+            saturated += np.any(np.abs(u) > limits, axis=1)
+            u = np.clip(u, -limits, limits)
         applied[:, k] = u
         x = states[:, k].copy()
         h = dt[k] / substeps[k]
@@ -211,13 +276,21 @@ class SimulationBatch:
     Attributes
     ----------
     states : ndarray, shape (S, N + 1, 6)
-        State at each ``t_k`` and at the end.
+        State at each ``t_k`` and at the end (of the hold).
     applied : ndarray, shape (S, N, 2)
-        The held inputs (torques, N m), input-gain error included.
+        The held inputs (torques, N m), input-gain error included, clipped at the
+        feedback's ``input_limits``.
+    demanded : ndarray, shape (S, 2)
+        Largest ``|tau1|``, ``|tau2|`` demanded before clipping (N m), input-gain error
+        included; with no limits, the largest applied.
+    saturated_steps : ndarray of int, shape (S,)
+        Steps on which an input was clipped.
     """
 
     states: FloatArray
     applied: FloatArray
+    demanded: FloatArray
+    saturated_steps: NDArray[np.int64]
 
 
 def simulate_batch(
@@ -236,6 +309,12 @@ def simulate_batch(
 ) -> SimulationBatch:
     """Integrate ``S`` true systems under the held inputs (closed or open loop each).
 
+    The controller is the feedback's law (:mod:`planner.options.feedback.design`): at
+    step ``k`` it computes ``du_k`` from the measurement and its pending corrections and
+    applies ``tau_ref_k + du_k-d`` (``d`` its ``delay_steps``; ``tau_ref_k`` alone on the
+    first ``d`` steps). The applied input is ``(1 + g)`` times that, clipped at
+    ``feedback.input_limits``.
+
     Parameters
     ----------
     feedback : Feedback
@@ -245,14 +324,16 @@ def simulate_batch(
     start : ndarray, shape (S, 6)
         True initial states.
     closed : ndarray of bool, shape (S,)
-        Feedback on (``tau_ref_k - K_k e``) or off (``tau_ref_k``).
+        Feedback on or off (``tau_ref_k``).
     input_gain : ndarray, shape (S, 2), optional
         Relative input error: the applied input is ``(1 + g) tau``.
     noise : ndarray, shape (S, N, 6), optional
         Measurement error added to the measured state at each step.
     delay_steps : int
-        The controller at step ``k`` sees the measurement of step ``k - d`` (against the
-        reference of that step; the start state before ``d``).
+        Extra delay beyond the design's, whole steps: the controller at step ``k`` is
+        given the measurement of step ``k - delay_steps`` (its error against the
+        reference of that step; the start state before ``delay_steps``) as if it were
+        ``x_k``, so its torque lands ``d + delay_steps`` steps after the measurement.
     max_substep : float, s
         Longest RK4 substep.
     backend : {"numba", "numpy"}
@@ -271,6 +352,10 @@ def simulate_batch(
     substeps = np.maximum(1, np.ceil(feedback.dt / max_substep * (1.0 - 1e-12))).astype(np.int64)
     gain = np.zeros((samples, 2)) if input_gain is None else np.ascontiguousarray(input_gain)
     noise_array = np.zeros((samples, 1, 6)) if noise is None else np.ascontiguousarray(noise)
+    pending = np.zeros((samples, max(1, feedback.delay_steps), 2))
+    demanded = np.zeros((samples, 2))
+    saturated = np.zeros(samples, dtype=np.int64)
+    limits = np.ascontiguousarray(feedback.input_limits, dtype=np.float64)
     kernel = _simulate_numba if backend == "numba" else _simulate_numpy
     system = 0 if feedback.kind == "arm" else 1
     for k_start in range(0, n, DEADLINE_STRIDE):
@@ -291,8 +376,13 @@ def simulate_batch(
             noise_array,
             gain,
             int(delay_steps),
+            feedback.delay_steps,
+            pending,
+            limits,
+            demanded,
+            saturated,
         )
-    return SimulationBatch(states, applied)
+    return SimulationBatch(states, applied, demanded, saturated)
 
 
 # --- reports --------------------------------------------------------------------------------
@@ -307,25 +397,37 @@ class LoopReport:
     closed : bool
         Feedback on (else the feedforward alone, under the same hold).
     final_pose_error : ndarray, shape (3,)
-        Arm: final ``(x, y, theta)`` minus the goal (m, m, rad; theta wrapped), of the
-        plan's tool point (``K`` of the nominal arm from joint 3) on the true arm's
-        lengths. Chained: final ``xi`` minus the goal.
+        Arm: ``(x, y, theta)`` at the end time minus the goal (m, m, rad; theta
+        wrapped), of the plan's tool point (``K`` of the nominal arm from joint 3) on the
+        true arm's lengths. Chained: ``xi`` at the end time minus the goal.
     final_pose_error_max : float
         Max-norm of ``final_pose_error`` (m and rad together).
     final_speeds : ndarray, shape (3,)
-        Final joint rates (rad/s), or ``xi'``.
+        Joint rates at the end time (rad/s), or ``xi'``.
     final_speed_max : float
         Their max-norm.
     max_deviation : ndarray, shape (6,)
-        Max over the ``t_k`` (and the end) of ``|x_k - x_ref_k|`` per component.
+        Max over the ``t_k`` (and the end of the hold) of ``|x_k - x_ref_k|`` per
+        component (the reference is the final state on the hold).
     max_position_deviation, max_rate_deviation : float
         Max-norms of its first and last three components (rad, rad/s).
     peak_torques : ndarray, shape (2,)
         Largest ``|tau1|``, ``|tau2|`` applied (N m), or ``|u1|``, ``|u2|``.
     states : ndarray, shape (N + 1, 6)
-        State at each ``t_k`` and at the end.
+        State at each ``t_k`` and at the end of the hold.
     torques : ndarray, shape (N, 2)
-        Applied (held) inputs.
+        Applied (held) inputs, clipped at the limits.
+    hold_pose_error : ndarray, shape (3,)
+        As ``final_pose_error``, at the end of the hold (the end time without hold).
+    hold_pose_error_max, hold_speed_max : float
+        Max-norms of ``hold_pose_error`` and of the rates at the end of the hold.
+    hold_speeds : ndarray, shape (3,)
+        Joint rates at the end of the hold (rad/s), or ``xi'``.
+    peak_demanded_torque : ndarray, shape (2,)
+        Largest ``|tau1|``, ``|tau2|`` the controller demanded, before clipping (N m);
+        ``peak_torques`` without limits.
+    saturated_fraction : float
+        Fraction of the steps (plan and hold) on which an input was clipped.
     """
 
     closed: bool
@@ -339,6 +441,12 @@ class LoopReport:
     peak_torques: FloatArray
     states: FloatArray
     torques: FloatArray
+    hold_pose_error: FloatArray
+    hold_pose_error_max: float
+    hold_speeds: FloatArray
+    hold_speed_max: float
+    peak_demanded_torque: FloatArray
+    saturated_fraction: float
 
 
 def kinematic_arm(true_arm: Arm, nominal: Arm) -> Arm:
@@ -368,12 +476,25 @@ def final_errors(
 
 
 def loop_report(
-    feedback: Feedback, states: FloatArray, applied: FloatArray, error: FloatArray, closed: bool
+    feedback: Feedback,
+    states: FloatArray,
+    applied: FloatArray,
+    error: FloatArray,
+    closed: bool,
+    *,
+    hold_error: FloatArray | None = None,
+    demanded: FloatArray | None = None,
+    saturated_steps: int = 0,
 ) -> LoopReport:
-    """:class:`LoopReport` of one run: states (N + 1, 6), inputs (N, 2), pose error (3,)."""
+    """:class:`LoopReport` of one run: states (N + 1, 6), inputs (N, 2), pose error (3,)
+    at the end time and ``hold_error`` (3,) at the end of the hold (default ``error``),
+    ``demanded`` (2,) peak before clipping (default the applied peak)."""
     reference = np.vstack([feedback.state_ref, feedback.final_state])
     deviation = np.max(np.abs(states - reference), axis=0)
-    speeds = states[-1, 3:].copy()
+    speeds = states[feedback.plan_steps, 3:].copy()
+    held = states[-1, 3:].copy()
+    hold_error = error if hold_error is None else hold_error
+    peaks = np.max(np.abs(applied), axis=0)
     return LoopReport(
         closed=closed,
         final_pose_error=error,
@@ -383,9 +504,15 @@ def loop_report(
         max_deviation=deviation,
         max_position_deviation=float(np.max(deviation[:3])),
         max_rate_deviation=float(np.max(deviation[3:])),
-        peak_torques=np.max(np.abs(applied), axis=0),
+        peak_torques=peaks,
         states=states,
         torques=applied,
+        hold_pose_error=hold_error,
+        hold_pose_error_max=float(np.max(np.abs(hold_error))),
+        hold_speeds=held,
+        hold_speed_max=float(np.max(np.abs(held))),
+        peak_demanded_torque=peaks if demanded is None else np.asarray(demanded).copy(),
+        saturated_fraction=float(saturated_steps) / max(1, applied.shape[0]),
     )
 
 
@@ -423,7 +550,8 @@ def closed_loop_check(
         step (closed loop only), from ``numpy.random.default_rng(seed)``.
     seed : int
     delay_steps : int
-        Whole control steps of measurement delay.
+        Whole control steps of measurement delay beyond the design's
+        (:func:`simulate_batch`).
     max_substep : float, s
         Longest RK4 substep of the simulation.
     backend : {"numba", "numpy"}
@@ -462,11 +590,127 @@ def closed_loop_check(
         deadline=deadline,
     )
     arms = None if true_arm is None else [true_arm, true_arm]
-    errors = final_errors(feedback, batch.states[:, -1], arms)
+    errors = final_errors(feedback, batch.states[:, feedback.plan_steps], arms)
+    held = final_errors(feedback, batch.states[:, -1], arms)
     return (
-        loop_report(feedback, batch.states[0], batch.applied[0], errors[0], True),
-        loop_report(feedback, batch.states[1], batch.applied[1], errors[1], False),
+        _report(feedback, batch, 0, errors, held, True),
+        _report(feedback, batch, 1, errors, held, False),
     )
+
+
+def _report(
+    feedback: Feedback,
+    batch: SimulationBatch,
+    row: int,
+    errors: FloatArray,
+    held: FloatArray,
+    closed: bool,
+) -> LoopReport:
+    return loop_report(
+        feedback,
+        batch.states[row],
+        batch.applied[row],
+        errors[row],
+        closed,
+        hold_error=held[row],
+        demanded=batch.demanded[row],
+        saturated_steps=int(batch.saturated_steps[row]),
+    )
+
+
+MARGIN_TOLERANCE = 1e-3
+"""Landing bound of the delay margin: final pose error max-norm (m and rad)."""
+MARGIN_CAP_STEPS = 20
+"""Most extra steps of delay the margin search tries: a margin of 20 steps reads "at
+least 20"."""
+MARGIN_RUNS = 10
+"""Most simulations of the margin search (doubling 1, 2, 4, 8, 16, 20, then bisection
+inside the last doubling), for the cost estimate."""
+
+
+@dataclass(frozen=True)
+class DelayMargin:
+    """The largest extra delay the nominal closed loop survives (:func:`delay_margin`).
+
+    Attributes
+    ----------
+    steps : int or None
+        Extra whole control steps beyond the design's at which the nominal closed loop
+        still lands within :data:`MARGIN_TOLERANCE`, at the end time and at the end of
+        the hold; None when it misses even with none.
+    seconds : float or None
+        ``steps / rate``, s (resolution one control step).
+    capped : bool
+        The search stopped at :data:`MARGIN_CAP_STEPS` still landing: at least that.
+    runs : int
+        Simulations made.
+    """
+
+    steps: int | None
+    seconds: float | None
+    capped: bool
+    runs: int
+
+
+def delay_margin(
+    feedback: Feedback,
+    *,
+    tolerance: float = MARGIN_TOLERANCE,
+    cap: int = MARGIN_CAP_STEPS,
+    max_substep: float = DEFAULT_MAX_SUBSTEP,
+    backend: Backend = "numba",
+    deadline: Deadline | None = None,
+) -> DelayMargin:
+    """Search the extra delay (whole steps, ``0 .. cap``) at which the nominal closed loop
+    (true system = nominal model, planned start, no noise) stops landing: doubling from
+    one step, then bisection between the last landing and the first miss. Assumes one
+    threshold (more delay never helps), which the tests check around the answer."""
+    params = np.zeros((1, 14))
+    if feedback.arm is not None:
+        params[0] = arm_parameters(feedback.arm)
+    arms = None if feedback.arm is None else [feedback.arm]
+    cap = min(cap, max(0, feedback.steps - 1))
+    runs = 0
+
+    def lands(extra: int) -> bool:
+        nonlocal runs
+        runs += 1
+        batch = simulate_batch(
+            feedback,
+            params,
+            feedback.start_state[None, :],
+            np.array([True]),
+            delay_steps=extra,
+            max_substep=max_substep,
+            backend=backend,
+            deadline=deadline,
+        )
+        end = final_errors(feedback, batch.states[:, feedback.plan_steps], arms)
+        held = final_errors(feedback, batch.states[:, -1], arms)
+        return bool(max(np.max(np.abs(end)), np.max(np.abs(held))) <= tolerance)
+
+    if not lands(0):
+        return DelayMargin(None, None, False, runs)
+    good, bad = 0, None
+    trial = 1
+    while trial <= cap:
+        if lands(trial):
+            good = trial
+            if trial == cap:
+                break
+            trial = min(2 * trial, cap)
+        else:
+            bad = trial
+            break
+    if bad is None:
+        return DelayMargin(good, good / feedback.rate, good == cap, runs)
+    while bad - good > 1:
+        middle = (good + bad) // 2
+        if lands(middle):
+            good = middle
+        else:
+            bad = middle
+    return DelayMargin(good, good / feedback.rate, False, runs)
 
 
 def warm_up() -> None:
@@ -491,6 +735,11 @@ def warm_up() -> None:
             np.zeros((1, 1, 6)),
             np.zeros((1, 2)),
             0,
+            0,
+            np.zeros((1, 1, 2)),
+            np.array([np.inf, np.inf]),
+            np.zeros((1, 2)),
+            np.zeros(1, dtype=np.int64),
         )
 
 

@@ -32,8 +32,46 @@ Design (:func:`design_feedback`)
       K_k = S_k^-1 Gamma_k' P_k+1 Phi_k
       P_k = Q_k + Phi_k' P_k+1 (Phi_k - Gamma_k K_k)
 
-  executed as ``tau_k = tau_ref_k - K_k (x_k - x_ref(t_k))``.
+  executed as ``tau_k = tau_ref_k - K_k (x_k - x_ref(t_k))`` when ``delay_steps`` is 0.
 
+Delay (``delay_steps`` d >= 1, default 1)
+-----------------------------------------
+A drive measures ``x_k`` at ``t_k`` and can apply what it computes from it only from
+``t_k+d``. The design is the same recursion on the state augmented with the ``d``
+corrections still in flight, ``z_k = (dx_k, du_k-d, ..., du_k-1)`` (dimension
+``6 + 2 d``)::
+
+    dx_k+1 = Phi_k dx_k + Gamma_k du_k-d,    du_k-d+1 .. du_k-1 shift by one slot,
+    du_k   = -K_k z_k,                       K_k of shape (2, 6 + 2 d),
+
+with ``Q_k = diag(q dt_k, 0, ..., 0)`` (the pending corrections are not weighted; each
+costs ``R`` once, when it is computed) and ``P_N = diag(q_final, 0, ..., 0)``.
+The control law a drive must implement, at every step ``k``:
+
+1. measure ``x_k``; ``dx_k = x_k - state_ref_k``;
+2. ``du_k = -K_k[:, :6] dx_k - sum_i K_k[:, 6+2i : 8+2i] du_k-d+i`` (``i = 0 .. d-1``,
+   the corrections it computed at steps ``k-d .. k-1``, in that order; 0 for a step
+   before the start);
+3. apply ``tau_k = tau_ref_k + du_k-d`` on ``[t_k, t_k+1)`` (the correction computed
+   ``d`` steps earlier: on the first ``d`` steps, ``tau_ref_k`` alone, the feedforward);
+4. keep ``du_k``: it is applied on step ``k + d``.
+
+Step 3 happens at ``t_k`` and step 2 may take up to ``d`` whole steps: the measurement is
+acted on exactly ``d T`` after it was taken (``T = 1 / rate``). ``d = 0`` is the law
+above, and the same arithmetic (the kernel is the 6 x 6 one with ``n = 6``).
+
+Hold (``hold`` s, default 0.5)
+------------------------------
+After the end time the controller keeps the goal: ``H = ceil(hold rate)`` more steps of
+``1 / rate`` with reference the final state and feedforward 0 (the static torque of the
+model, which has no gravity), on the linearisation at the goal at rest, discretised
+exactly (:func:`~planner.options.feedback.discretise.rest_discretisation`). The Riccati
+recursion runs through the hold (``Q = q dt`` on it, ``diag(q_final)`` at its end and
+again at the plan's end), so its gains are a finite-horizon LQR at the goal and the
+plan's last gains see the corrections that land after the end time. The arm at rest
+cannot be controlled along one direction to first order (the passive joint's
+momentum ``(M q')_3`` is conserved while the speeds are small): the hold damps what is
+controllable and carries the rest.
 """
 
 from __future__ import annotations
@@ -41,6 +79,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from numbers import Integral
 from typing import Literal
 
 import numpy as np
@@ -52,7 +91,7 @@ from planner.core.compiled import jit, register_warm_up
 from planner.core.deadline import Deadline, check
 from planner.core.motion import ChainedMotion
 from planner.errors import InvalidInputError
-from planner.options.feedback.discretise import Backend, discretise
+from planner.options.feedback.discretise import Backend, discretise, rest_discretisation
 
 __all__ = [
     "ARM_Q",
@@ -62,12 +101,18 @@ __all__ = [
     "CHAINED_Q_FINAL",
     "CHAINED_R",
     "DEADLINE_STRIDE",
+    "DEFAULT_DELAY_STEPS",
+    "DEFAULT_HOLD",
     "DEFAULT_MAX_RATE",
     "DEFAULT_RATE",
+    "MAX_DELAY_STEPS",
+    "MAX_HOLD",
     "MIN_STEPS_PER_SEGMENT",
     "Feedback",
     "FeedbackOptions",
+    "augmented_dimension",
     "design_feedback",
+    "hold_steps",
     "riccati",
     "warm_up",
 ]
@@ -85,6 +130,14 @@ sinusoid period of a holonomy plan; the whole motion for a refined plan). Below 
 hold cannot represent the inputs at all."""
 DEADLINE_STRIDE = 250
 """Control steps between two deadline checks."""
+DEFAULT_DELAY_STEPS = 1
+"""Whole control steps between a measurement and its torque: one sample of latency."""
+MAX_DELAY_STEPS = 10
+"""Most accepted ``delay_steps`` (the design grows as ``(6 + 2 d)^3`` per step)."""
+DEFAULT_HOLD = 0.5
+"""Time the controller keeps the goal after the end, s."""
+MAX_HOLD = 10.0
+"""Longest accepted hold, s (it costs like the plan's own steps)."""
 
 ARM_Q = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
 """Default state weights of the arm, ``(q1, q2, q3, q1', q2', q3')``: 1/(rad^2 s) on the
@@ -152,12 +205,19 @@ class FeedbackOptions:
     feedforward : {"average", "sample"}, default "average"
         The held ``tau_ref_k``: the plan's input averaged over the step, or sampled at
         ``t_k`` (lags the plan by half a step; for comparison).
+    delay_steps : int, default 1
+        Whole control steps between the measurement ``x_k`` and the moment its torque
+        is applied, 0 to :data:`MAX_DELAY_STEPS` (the law in the module docstring).
+    hold : float, default 0.5, s
+        Time the controller keeps the goal after the end, 0 to :data:`MAX_HOLD`.
 
     Raises
     ------
     InvalidInputError
         A non-positive or non-finite rate or weight (``argument`` ``"feedback.rate"``,
-        ``"feedback.q"``, ``"feedback.r"``, ``"feedback.q_final"``).
+        ``"feedback.q"``, ``"feedback.r"``, ``"feedback.q_final"``); ``delay_steps`` not
+        an integer in [0, 10] (``"feedback.delay_steps"``); ``hold`` not in [0, 10] s
+        (``"feedback.hold"``).
     """
 
     rate: float = DEFAULT_RATE
@@ -165,8 +225,32 @@ class FeedbackOptions:
     r: Sequence[float] | None = None
     q_final: Sequence[float] | None = None
     feedforward: Literal["average", "sample"] = "average"
+    delay_steps: int = DEFAULT_DELAY_STEPS
+    hold: float = DEFAULT_HOLD
 
     def __post_init__(self) -> None:
+        delay = self.delay_steps
+        if (
+            isinstance(delay, bool)
+            or not isinstance(delay, Integral)
+            or not 0 <= delay <= MAX_DELAY_STEPS
+        ):
+            raise InvalidInputError(
+                f"delay_steps must be an integer in [0, {MAX_DELAY_STEPS}], got {delay!r}",
+                argument="feedback.delay_steps",
+            )
+        object.__setattr__(self, "delay_steps", int(delay))
+        hold = self.hold
+        if (
+            isinstance(hold, bool)
+            or not isinstance(hold, int | float)
+            or not (math.isfinite(hold) and 0.0 <= hold <= MAX_HOLD)
+        ):
+            raise InvalidInputError(
+                f"hold must be a number of seconds in [0, {MAX_HOLD:g}], got {hold!r}",
+                argument="feedback.hold",
+            )
+        object.__setattr__(self, "hold", float(hold))
         if self.feedforward not in ("average", "sample"):
             raise InvalidInputError(
                 f"feedforward must be 'average' or 'sample', got {self.feedforward!r}",
@@ -197,21 +281,24 @@ class Feedback:
     plan : ArmPlan or ChainedMotion
     rate : float, Hz
     t : ndarray, shape (N,), s
-        Step starts ``k / rate``.
+        Step starts ``k / rate``: the plan's ``plan_steps``, then ``hold_steps`` of hold.
     dt : ndarray, shape (N,), s
-        Step lengths (the last may be shorter).
+        Step lengths (the plan's last may be shorter).
     state_ref : ndarray, shape (N, 6)
-        Reference state at ``t``: ``(q, q')`` (rad, rad/s) or ``(xi, xi')``.
+        Reference state at ``t``: ``(q, q')`` (rad, rad/s) or ``(xi, xi')``; the final
+        state on the hold.
     final_state : ndarray, shape (6,)
         Reference state at the end (the goal at rest).
     tau_ref : ndarray, shape (N, 2)
-        Feedforward held on each step: torques (N m) or chained inputs, step averages.
-    gains : ndarray, shape (N, 2, 6)
-        ``K_k``: ``tau_k = tau_ref_k - K_k (x_k - state_ref_k)``.
+        Feedforward held on each step: torques (N m) or chained inputs, step averages
+        (0 on the hold).
+    gains : ndarray, shape (N, 2, 6 + 2 d)
+        ``K_k`` on ``z_k = (dx_k, du_k-d, ..., du_k-1)`` (module docstring); ``d = 0``:
+        ``tau_k = tau_ref_k - K_k (x_k - state_ref_k)``.
     transition, input_matrix : ndarray, shapes (N, 6, 6) and (N, 6, 2)
         ``Phi_k`` and ``Gamma_k`` of the discretised linearisation.
-    cost_to_go : ndarray, shape (N + 1, 6, 6)
-        Riccati matrices ``P_k``, ``P_N = diag(q_final)``.
+    cost_to_go : ndarray, shape (N + 1, 6 + 2 d, 6 + 2 d)
+        Riccati matrices ``P_k``, ``P_N = diag(q_final, 0)``.
     q, r, q_final : ndarray, shapes (6,), (2,), (6,)
         The weights used.
     arm : Arm or None
@@ -220,6 +307,13 @@ class Feedback:
         Goal task pose ``(x, y, theta)`` of the arm, or goal ``xi``.
     start_state : ndarray, shape (6,)
         Planned state at ``t = 0``.
+    delay_steps : int
+        ``d``, the design's delay in control steps.
+    plan_steps, hold_steps : int
+        Steps of the plan and of the hold (``N = plan_steps + hold_steps``).
+    input_limits : ndarray, shape (2,)
+        The drive's limits on ``|tau1|``, ``|tau2|`` (N m) or ``|u1|``, ``|u2|`` (inf:
+        none): the closed-loop simulations clip the applied inputs there.
     """
 
     kind: Literal["arm", "chained"]
@@ -240,19 +334,55 @@ class Feedback:
     arm: Arm | None
     goal: FloatArray
     start_state: FloatArray
+    delay_steps: int
+    plan_steps: int
+    hold_steps: int
+    input_limits: FloatArray
 
     @property
     def steps(self) -> int:
-        """Number of control steps N."""
+        """Number of control steps N (the plan's and the hold's)."""
         return int(self.t.size)
 
     @property
     def duration(self) -> float:
-        """s."""
+        """The plan's end time, s."""
+        end = self.plan_steps - 1
+        return float(self.t[end] + self.dt[end])
+
+    @property
+    def horizon(self) -> float:
+        """The end of the hold, s."""
         return float(self.t[-1] + self.dt[-1])
+
+    @property
+    def hold(self) -> float:
+        """The hold's length, s (whole steps)."""
+        return self.horizon - self.duration
 
 
 # --- Riccati recursion ----------------------------------------------------------------------
+
+
+def augmented_dimension(delay_steps: int) -> int:
+    """Dimension ``6 + 2 d`` of the augmented state ``z_k`` (see the module docstring)."""
+    return 6 + 2 * delay_steps
+
+
+def _augmented(phi: FloatArray, gamma: FloatArray, delay: int) -> tuple[FloatArray, FloatArray]:
+    """``(F, G)`` of ``z_k+1 = F z_k + G du_k`` for one step: ``Phi``, ``Gamma`` themselves
+    without delay."""
+    if delay == 0:
+        return phi, gamma
+    n = augmented_dimension(delay)
+    f = np.zeros((n, n))
+    g = np.zeros((n, 2))
+    f[:6, :6] = phi
+    f[:6, 6:8] = gamma
+    for i in range(delay - 1):
+        f[6 + 2 * i : 8 + 2 * i, 8 + 2 * i : 10 + 2 * i] = np.eye(2)
+    g[n - 2 :, :] = np.eye(2)
+    return f, g
 
 
 def _riccati_numpy(
@@ -260,22 +390,25 @@ def _riccati_numpy(
     gamma: FloatArray,
     q: FloatArray,
     r: FloatArray,
-    q_final: FloatArray,
     dt: FloatArray,
+    delay: int,
     gains: FloatArray,
     cost: FloatArray,
     k_start: int,
     k_stop: int,
 ) -> None:
     """Riccati steps ``k = k_stop - 1 .. k_start`` (reference; fills ``gains``, ``cost``)."""
+    n = augmented_dimension(delay)
+    weights = np.zeros(n)
+    weights[:6] = q
     for k in range(k_stop - 1, k_start - 1, -1):
         p_next = cost[k + 1]
-        f, g = phi[k], gamma[k]
+        f, g = _augmented(phi[k], gamma[k], delay)
         pf = p_next @ f
         pg = p_next @ g
         s = np.diag(r * dt[k]) + g.T @ pg
         gain = np.linalg.solve(s, g.T @ pf)
-        p = np.diag(q * dt[k]) + f.T @ pf - (f.T @ pg) @ gain
+        p = np.diag(weights * dt[k]) + f.T @ pf - (f.T @ pg) @ gain
         cost[k] = 0.5 * (p + p.T)
         gains[k] = gain
 
@@ -286,57 +419,75 @@ def _riccati_numba(
     gamma: FloatArray,
     q: FloatArray,
     r: FloatArray,
-    q_final: FloatArray,
     dt: FloatArray,
+    delay: int,
     gains: FloatArray,
     cost: FloatArray,
     k_start: int,
     k_stop: int,
 ) -> None:  # pragma: no cover - compiled; the numpy twin is the tested reference
-    pf = np.empty((6, 6))
-    pg = np.empty((6, 2))
+    # Dense in n = 6 + 2 d with the loops of the 6 x 6 case: without delay (F = Phi,
+    # G = Gamma) every operation is the one of the design before the delay existed.
+    n = 6 + 2 * delay
+    f = np.zeros((n, n))
+    g = np.zeros((n, 2))
+    for i in range(delay - 1):  # the pending corrections shift by one slot per step
+        f[6 + 2 * i, 8 + 2 * i] = 1.0
+        f[7 + 2 * i, 9 + 2 * i] = 1.0
+    if delay > 0:  # the new correction enters the last slot
+        g[n - 2, 0] = 1.0
+        g[n - 1, 1] = 1.0
+    pf = np.empty((n, n))
+    pg = np.empty((n, 2))
     for k in range(k_stop - 1, k_start - 1, -1):
         p_next = cost[k + 1]
-        f = phi[k]
-        g = gamma[k]
         for i in range(6):
             for j in range(6):
+                f[i, j] = phi[k, i, j]
+            if delay > 0:  # the oldest pending correction is the one applied now
+                f[i, 6] = gamma[k, i, 0]
+                f[i, 7] = gamma[k, i, 1]
+            else:
+                g[i, 0] = gamma[k, i, 0]
+                g[i, 1] = gamma[k, i, 1]
+        for i in range(n):
+            for j in range(n):
                 acc = 0.0
-                for m in range(6):
+                for m in range(n):
                     acc += p_next[i, m] * f[m, j]
                 pf[i, j] = acc
             for j in range(2):
                 acc = 0.0
-                for m in range(6):
+                for m in range(n):
                     acc += p_next[i, m] * g[m, j]
                 pg[i, j] = acc
         s00 = r[0] * dt[k]
         s01 = 0.0
         s11 = r[1] * dt[k]
-        for m in range(6):
+        for m in range(n):
             s00 += g[m, 0] * pg[m, 0]
             s01 += g[m, 0] * pg[m, 1]
             s11 += g[m, 1] * pg[m, 1]
         det = s00 * s11 - s01 * s01
-        for j in range(6):
+        for j in range(n):
             b0 = 0.0
             b1 = 0.0
-            for m in range(6):
+            for m in range(n):
                 b0 += g[m, 0] * pf[m, j]
                 b1 += g[m, 1] * pf[m, j]
             gains[k, 0, j] = (s11 * b0 - s01 * b1) / det
             gains[k, 1, j] = (s00 * b1 - s01 * b0) / det
         p = cost[k]
-        for i in range(6):
-            for j in range(6):
-                acc = q[i] * dt[k] if i == j else 0.0
-                for m in range(6):
+        for i in range(n):
+            for j in range(n):
+                acc = q[i] * dt[k] if i == j and i < 6 else 0.0
+                for m in range(n):
                     acc += f[m, i] * (
                         pf[m, j] - pg[m, 0] * gains[k, 0, j] - pg[m, 1] * gains[k, 1, j]
                     )
                 p[i, j] = acc
-        for i in range(6):
-            for j in range(i + 1, 6):
+        for i in range(n):
+            for j in range(i + 1, n):
                 mean = 0.5 * (p[i, j] + p[j, i])
                 p[i, j] = mean
                 p[j, i] = mean
@@ -350,47 +501,51 @@ def riccati(
     q_final: FloatArray,
     dt: FloatArray,
     *,
+    delay_steps: int = 0,
+    end_step: int | None = None,
     backend: Backend = "numba",
     deadline: Deadline | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """Finite-horizon discrete Riccati recursion (see the module docstring).
+    """Finite-horizon discrete Riccati recursion on the augmented state (see the module
+    docstring).
 
     Parameters
     ----------
     phi, gamma : ndarray, shapes (N, 6, 6) and (N, 6, 2)
     q, r, q_final : ndarray, shapes (6,), (2,), (6,)
-        Diagonal weights (``q``, ``r`` per second, scaled by ``dt``).
+        Diagonal weights (``q``, ``r`` per second, scaled by ``dt``); the pending
+        corrections carry no state weight.
     dt : ndarray, shape (N,), s
+    delay_steps : int, default 0
+        ``d``: the correction computed at step ``k`` is applied on step ``k + d``.
+    end_step : int, optional
+        The plan's last step + 1 when steps of hold follow it: ``diag(q_final)`` is added
+        to ``P`` there as well as at ``N`` (default ``N``: once, at the end).
     backend : {"numba", "numpy"}
     deadline : Deadline, optional
         Checked every :data:`DEADLINE_STRIDE` steps ("the feedback design").
 
     Returns
     -------
-    gains : ndarray, shape (N, 2, 6)
-    cost_to_go : ndarray, shape (N + 1, 6, 6)
+    gains : ndarray, shape (N, 2, 6 + 2 d)
+    cost_to_go : ndarray, shape (N + 1, 6 + 2 d, 6 + 2 d)
     """
     n = dt.size
-    gains = np.empty((n, 2, 6))
-    cost = np.empty((n + 1, 6, 6))
-    cost[n] = np.diag(q_final)
+    dim = augmented_dimension(delay_steps)
+    end = n if end_step is None else end_step
+    gains = np.empty((n, 2, dim))
+    cost = np.zeros((n + 1, dim, dim))
+    cost[n, :6, :6] = np.diag(q_final)
     kernel = _riccati_numba if backend == "numba" else _riccati_numpy
+    phi = np.ascontiguousarray(phi)
+    gamma = np.ascontiguousarray(gamma)
     stop = n
     while stop > 0:
         check(deadline, "the feedback design")
-        start = max(0, stop - DEADLINE_STRIDE * 8)
-        kernel(
-            np.ascontiguousarray(phi),
-            np.ascontiguousarray(gamma),
-            q,
-            r,
-            q_final,
-            dt,
-            gains,
-            cost,
-            start,
-            stop,
-        )
+        start = max(0, stop - DEADLINE_STRIDE * 8, end if stop > end else 0)
+        kernel(phi, gamma, q, r, dt, int(delay_steps), gains, cost, start, stop)
+        if start == end and end < n:  # the plan's end after its hold: weighted too
+            cost[end, :6, :6] += np.diag(q_final)
         stop = start
     return gains, cost
 
@@ -413,15 +568,33 @@ def _check_rate(plan: ArmPlan | ChainedMotion, rate: float, max_rate: float) -> 
         )
 
 
+def hold_steps(hold: float, rate: float) -> int:
+    """Whole control steps of a hold of ``hold`` s at ``rate`` Hz (rounded up)."""
+    return max(0, math.ceil(hold * rate * (1.0 - 1e-12)))
+
+
+def _input_limits(limits: Sequence[float | None] | None) -> FloatArray:
+    values = (None, None) if limits is None else tuple(limits)
+    if len(values) != 2:
+        raise InvalidInputError(
+            f"input_limits must be 2 bounds (or None), got {limits!r}", argument="limits"
+        )
+    out = np.array([np.inf if v is None else float(v) for v in values])
+    if np.any(np.isnan(out)) or np.any(out <= 0.0):
+        raise InvalidInputError(f"input_limits must be positive, got {limits!r}", argument="limits")
+    return out
+
+
 def design_feedback(
     plan: ArmPlan | ChainedMotion,
     options: FeedbackOptions | None = None,
     *,
     max_rate: float = DEFAULT_MAX_RATE,
+    input_limits: Sequence[float | None] | None = None,
     backend: Backend = "numba",
     deadline: Deadline | None = None,
 ) -> Feedback:
-    """The finite-horizon LQR tracking controller along a plan.
+    """The finite-horizon LQR tracking controller along a plan (and its hold).
 
     Parameters
     ----------
@@ -431,6 +604,10 @@ def design_feedback(
         Default ``FeedbackOptions()``.
     max_rate : float, default 10 kHz
         Highest accepted ``options.rate``.
+    input_limits : sequence of 2 (float or None), optional
+        The drive's bounds on ``|tau1|``, ``|tau2|`` (N m) or ``|u1|``, ``|u2|`` (None:
+        unbounded), where the closed-loop simulations clip the applied inputs; they do
+        not change the design.
     backend : {"numba", "numpy"}
         Kernels of the discretisation and the Riccati recursion.
     deadline : Deadline, optional
@@ -449,10 +626,23 @@ def design_feedback(
     options = FeedbackOptions() if options is None else options
     is_arm = isinstance(plan, ArmPlan)
     _check_rate(plan, options.rate, max_rate)
+    limits = _input_limits(input_limits)
     check(deadline, "the feedback design")
     t, dt, state_ref, final_state, u_ref, phi, gamma = discretise(
         plan, options.rate, sample=options.feedforward == "sample", backend=backend
     )
+    plan_steps = int(t.size)
+    hold = hold_steps(options.hold, options.rate)
+    if hold > 0:
+        step = 1.0 / options.rate
+        phi_rest, gamma_rest = rest_discretisation(plan, final_state, step)
+        end = float(plan.duration)
+        t = np.concatenate([t, end + np.arange(hold) * step])
+        dt = np.concatenate([dt, np.full(hold, step)])
+        state_ref = np.vstack([state_ref, np.broadcast_to(final_state, (hold, 6))])
+        u_ref = np.vstack([u_ref, np.zeros((hold, 2))])  # no gravity: no static torque
+        phi = np.concatenate([phi, np.broadcast_to(phi_rest, (hold, 6, 6))])
+        gamma = np.concatenate([gamma, np.broadcast_to(gamma_rest, (hold, 6, 2))])
     check(deadline, "the feedback design")
     q = np.array(options.q if options.q is not None else (ARM_Q if is_arm else CHAINED_Q))
     r = np.array(options.r if options.r is not None else (ARM_R if is_arm else CHAINED_R))
@@ -461,7 +651,18 @@ def design_feedback(
         if options.q_final is not None
         else (ARM_Q_FINAL if is_arm else CHAINED_Q_FINAL)
     )
-    gains, cost = riccati(phi, gamma, q, r, q_final, dt, backend=backend, deadline=deadline)
+    gains, cost = riccati(
+        phi,
+        gamma,
+        q,
+        r,
+        q_final,
+        dt,
+        delay_steps=options.delay_steps,
+        end_step=plan_steps,
+        backend=backend,
+        deadline=deadline,
+    )
     if not (np.all(np.isfinite(gains)) and np.all(np.isfinite(cost))):
         raise InvalidInputError(
             "the LQR design gave non-finite gains (the Riccati recursion overflowed): bring "
@@ -495,6 +696,10 @@ def design_feedback(
         arm=arm,
         goal=goal,
         start_state=start_state,
+        delay_steps=options.delay_steps,
+        plan_steps=plan_steps,
+        hold_steps=hold,
+        input_limits=limits,
     )
 
 
@@ -504,7 +709,8 @@ def warm_up() -> None:
     gamma = np.zeros((1, 6, 2))
     gamma[0, 3:5] = np.eye(2)
     ones = np.ones(6)
-    riccati(eye, gamma, ones, np.ones(2), ones, np.ones(1))
+    for delay in (0, 1):
+        riccati(eye, gamma, ones, np.ones(2), ones, np.ones(1), delay_steps=delay)
 
 
 register_warm_up("feedback.design", warm_up)

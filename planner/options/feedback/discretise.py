@@ -9,6 +9,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import expm
 
 from planner.arm.arm_plan import ArmPlan
 from planner.arm.linearization import jacobians_terms
@@ -16,7 +17,7 @@ from planner.core.chained import jacobians as chained_jacobians
 from planner.core.compiled import jit, register_warm_up
 from planner.core.motion import ChainedMotion
 
-__all__ = ["Backend", "discretise", "step_grid", "warm_up"]
+__all__ = ["Backend", "discretise", "rest_discretisation", "step_grid", "warm_up"]
 
 FloatArray = NDArray[np.float64]
 Backend = Literal["numba", "numpy"]
@@ -253,3 +254,17 @@ def warm_up() -> None:
 
 
 register_warm_up("feedback.discretise", warm_up)
+
+
+def rest_discretisation(
+    plan: ArmPlan | ChainedMotion, state: FloatArray, dt: float
+) -> tuple[FloatArray, FloatArray]:
+    """``(Phi, Gamma)`` (6, 6), (6, 2) of the linearisation at ``state`` (6,) under zero
+    input, held for ``dt`` s: exact (the matrix exponential of ``[[A, B], [0, 0]] dt``),
+    the system being time-invariant there (the hold after a plan's end)."""
+    a, b = _jacobians(plan, state[None, :], np.zeros((1, 2)))
+    block = np.zeros((8, 8))
+    block[:6, :6] = a[0]
+    block[:6, 6:] = b[0]
+    exponential = expm(block * dt)
+    return exponential[:6, :6].copy(), exponential[:6, 6:].copy()

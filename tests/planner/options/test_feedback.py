@@ -77,14 +77,18 @@ def solution() -> Any:
     )
 
 
+LEGACY = FeedbackOptions(delay_steps=0, hold=0.0)
+"""The design before the delay and the hold existed (what most tests here check)."""
+
+
 @pytest.fixture(scope="module")
 def feedback(solution: Any) -> Feedback:
-    return design_feedback(solution.arm_plan)
+    return design_feedback(solution.arm_plan, LEGACY)
 
 
 @pytest.fixture(scope="module")
 def chained_feedback(solution: Any) -> Feedback:
-    return design_feedback(solution.plan)
+    return design_feedback(solution.plan, LEGACY)
 
 
 def test_shapes_and_grid(feedback: Feedback) -> None:
@@ -98,7 +102,7 @@ def test_shapes_and_grid(feedback: Feedback) -> None:
 
 
 def test_last_step_is_shorter_when_the_rate_does_not_divide(solution: Any) -> None:
-    fb = design_feedback(solution.arm_plan, FeedbackOptions(rate=333.0))
+    fb = design_feedback(solution.arm_plan, dataclasses.replace(LEGACY, rate=333.0))
     assert fb.steps == 999
     np.testing.assert_allclose(fb.t, np.arange(999) / 333.0)
     assert fb.dt[-1] == pytest.approx(3.0 - 998 / 333.0, abs=1e-12) and fb.dt[-1] < 1 / 333.0
@@ -137,7 +141,7 @@ def test_discretisation_error_against_32_substeps(solution: Any, rate: float) ->
 
 
 def test_numpy_and_numba_backends_agree(solution: Any, feedback: Feedback) -> None:
-    reference = design_feedback(solution.arm_plan, backend="numpy")
+    reference = design_feedback(solution.arm_plan, LEGACY, backend="numpy")
     scale = np.max(np.abs(reference.gains))
     np.testing.assert_allclose(feedback.gains, reference.gains, rtol=0, atol=1e-10 * scale)
     np.testing.assert_allclose(feedback.transition, reference.transition, rtol=0, atol=1e-12)
