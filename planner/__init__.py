@@ -69,9 +69,11 @@ from planner.options.checks import ArmCheck as ArmCheck
 from planner.options.checks import InputJump as InputJump
 from planner.options.checks import OrientationCheck as OrientationCheck
 from planner.options.feedback import WEIGHT_RANGE as FEEDBACK_WEIGHT_RANGE
+from planner.options.feedback import DelayMargin as DelayMargin
 from planner.options.feedback import Feedback as Feedback
 from planner.options.feedback import FeedbackOptions as FeedbackOptions
 from planner.options.feedback import LoopReport as LoopReport
+from planner.options.feedback import control_steps as control_steps
 from planner.options.limits import Bound as Bound
 from planner.options.limits import LimitReport as LimitReport
 from planner.options.obstacles import Circle as Circle
@@ -156,6 +158,7 @@ __all__ = [
     "Cost",
     "Deadline",
     "DeadlineExceededError",
+    "DelayMargin",
     "DurationError",
     "DurationRequiredError",
     "Feedback",
@@ -206,6 +209,7 @@ __all__ = [
     "arm_points",
     "check_memory",
     "check_problem",
+    "control_steps",
     "estimate_cost",
     "grid_with_boundaries",
     "outline",

@@ -13,13 +13,17 @@ over a warm process, with a margin of 1.5; the Monte Carlo's is bounded by its b
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from planner.core.holonomy import SIGNS
 from planner.errors import TooExpensiveError
-from planner.options.feedback import FeedbackOptions
+from planner.options.feedback import (
+    MARGIN_RUNS,
+    FeedbackOptions,
+    augmented_dimension,
+    control_steps,
+)
 from planner.options.robustness import BYTES_PER_SAMPLE_STEP, batch_samples
 from planner.options.selection import PHASE_ORDERS
 from planner.solver.problem import Bounds, PlanOptions
@@ -27,9 +31,13 @@ from planner.solver.system import CostFactor, SystemCosts
 
 __all__ = [
     "BYTES_FEEDBACK_STEP",
+    "BYTES_MARGIN_STEP",
     "BYTES_ROBUSTNESS_SAMPLE",
     "COST_CANDIDATE_TORQUE",
+    "COST_DELAY_CUBE",
+    "COST_DELAY_STEP",
     "COST_FEEDBACK_STEP",
+    "COST_MARGIN_STEP",
     "COST_REFINE",
     "COST_REFINE_TORQUE",
     "COST_ROBUSTNESS_STEP",
@@ -49,6 +57,16 @@ COST_FEEDBACK_STEP = 30.0
 """us per control step: discretisation, Riccati, closed and open loop, response and log."""
 COST_ROBUSTNESS_STEP = 2.0
 """us per control step and Monte Carlo sample (closed and open loop, vectorised)."""
+COST_DELAY_STEP = 10.0
+"""us per control step and step of design delay (the augmented Riccati recursion's
+larger matrices: 8.6 us per step at d = 1, 83 us at d = 10 measured, 1 kHz)."""
+COST_DELAY_CUBE = 0.006
+"""us per control step and unit of ``(6 + 2 d)^3 - 6^3`` (its dense products)."""
+COST_MARGIN_STEP = 6.0
+"""us per control step of one delay-margin simulation (one nominal run; 4.2 us measured
+at 1 kHz, 1.6 us at 10 kHz), times :data:`MARGIN_RUNS`."""
+BYTES_MARGIN_STEP = 96.0
+"""Bytes per control step of a delay-margin run (state and input, x 1.5)."""
 BYTES_FEEDBACK_STEP = 4800.0
 """Bytes per control step of the feedback: its discretisation, gains, references and the
 closed- and open-loop checks (3.2 kB measured on the arm and the chained form, x 1.5)."""
@@ -138,9 +156,24 @@ def estimate_cost(
     for name, value, field_name in own:
         add(name, value, field_name)
     if (problem.feedback is not None or problem.robustness is not None) and duration is not None:
-        rate = (problem.feedback or FeedbackOptions()).rate
-        steps = math.ceil(duration * rate)
+        options = problem.feedback or FeedbackOptions()
+        steps = control_steps(duration, options)  # the plan's and the hold's
         add("feedback", steps * COST_FEEDBACK_STEP, "feedback.rate", steps * BYTES_FEEDBACK_STEP)
+        delay = options.delay_steps
+        if delay > 0:
+            width = augmented_dimension(delay)
+            add(
+                "delay",
+                steps * (COST_DELAY_STEP * delay + COST_DELAY_CUBE * (width**3 - 6**3)),
+                "feedback.delay_steps",
+                steps * 1.5 * 8 * (width**2 - 36 + 2 * (width - 6)),  # P_k and K_k
+            )
+        add(
+            "delay_margin",
+            MARGIN_RUNS * steps * COST_MARGIN_STEP,
+            "feedback.rate",
+            steps * BYTES_MARGIN_STEP,
+        )
         if problem.robustness is not None:
             count = problem.robustness.samples
             batch = min(count, batch_samples(steps))

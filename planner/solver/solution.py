@@ -28,7 +28,7 @@ from planner.options.checks import (
     input_jumps,
     orientation_check,
 )
-from planner.options.feedback import Feedback, LoopReport
+from planner.options.feedback import DelayMargin, Feedback, LoopReport
 from planner.options.limits import LimitReport
 from planner.options.refine import RefinedPlan
 from planner.options.robustness import RobustnessReport
@@ -113,6 +113,8 @@ class Tracking:
     worst_closed_loop : LoopReport or None
         The worst robustness sample simulated again with its draws (the noise
         realisation is drawn afresh), for the log.
+    delay_margin : DelayMargin
+        The extra delay beyond the design's the nominal closed loop survives.
     """
 
     feedback: Feedback
@@ -120,6 +122,7 @@ class Tracking:
     open_loop: LoopReport
     robustness: RobustnessReport | None
     worst_closed_loop: LoopReport | None
+    delay_margin: DelayMargin
 
 
 @dataclass(frozen=True, eq=False)

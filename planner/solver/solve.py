@@ -24,7 +24,12 @@ from planner.core.deadline import Deadline, check
 from planner.core.motion import ChainedMotion
 from planner.core.sampling import sample_count
 from planner.errors import LimitsUnreachableError
-from planner.options.feedback import FeedbackOptions, closed_loop_check, design_feedback
+from planner.options.feedback import (
+    FeedbackOptions,
+    closed_loop_check,
+    delay_margin,
+    design_feedback,
+)
 from planner.options.robustness import run_robustness
 from planner.solver.arm import ARM
 from planner.solver.chained import CHAINED
@@ -197,10 +202,16 @@ def _tracking(
     if problem.feedback is None and problem.robustness is None:
         return None
     options = problem.feedback or FeedbackOptions()
+    input_limits = None if problem.limits is None else problem.limits.bounds[:2]
     feedback = design_feedback(
-        target, options, max_rate=bounds.max_feedback_rate, deadline=deadline
+        target,
+        options,
+        max_rate=bounds.max_feedback_rate,
+        input_limits=input_limits,
+        deadline=deadline,
     )
     closed, open_ = closed_loop_check(feedback, deadline=deadline)
+    margin = delay_margin(feedback, deadline=deadline)
     report = None
     worst = None
     if problem.robustness is not None:
@@ -219,4 +230,4 @@ def _tracking(
             delay_steps=mc.delay_steps,
             deadline=deadline,
         )
-    return Tracking(feedback, closed, open_, report, worst)
+    return Tracking(feedback, closed, open_, report, worst, margin)

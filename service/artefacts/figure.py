@@ -156,7 +156,8 @@ class _Plan:
     dense: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
     """(t, u, xi, xi_dot) of the plan on :data:`FIGURE_GRID` times and every boundary."""
     feedback: tuple[FloatArray, FloatArray, FloatArray] | None
-    """(t_k, state_ref, closed-loop states) of the tracking controller."""
+    """(t_k and the end of the hold, state_ref, closed-loop states) of the tracking
+    controller."""
 
     @classmethod
     def of(cls, solution: planner.Solution, passed: bool) -> _Plan:
@@ -183,7 +184,7 @@ class _Plan:
             feedback=None
             if tracking is None
             else (
-                tracking.feedback.t,
+                np.append(tracking.feedback.t, tracking.feedback.horizon),
                 tracking.feedback.state_ref,
                 tracking.closed_loop.states,
             ),
@@ -456,8 +457,8 @@ def _closed_loop(
     labels: tuple[str, str, str],
     unit: str,
 ) -> None:
-    t, ref, x = feedback
-    t_x = np.append(t, plan.duration)
+    t_x, ref, x = feedback  # x at the step starts and the end of the hold
+    t = t_x[:-1]
     from matplotlib.lines import Line2D
 
     _mark_phases(ax, plan, names=False)

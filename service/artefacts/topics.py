@@ -76,14 +76,15 @@ def _feedback_topics(
 ) -> TimedSeries:
     """The controller's topics, on its own time base: ``/feedback`` at every step start
     (reference x_ref, feedforward, gains K[i][j]) and ``/closed_loop`` at every step start
-    and t_f (the nominal closed-loop state and held torques, and the worst Monte Carlo
-    sample's), so Foxglove plots reference against closed loop."""
+    and the end of the hold (the nominal closed-loop state and held torques, and the
+    worst Monte Carlo sample's), so Foxglove plots reference against closed loop."""
     if tracking is None:
         return []
     fb = tracking.feedback
     reference: dict[str, FloatArray] = {f"{n}_ref": fb.state_ref[:, i] for i, n in enumerate(names)}
     reference |= {f"{n}_ref": fb.tau_ref[:, i] for i, n in enumerate(inputs)}
-    reference |= {f"k{i + 1}_{j + 1}": fb.gains[:, i, j] for i in range(2) for j in range(6)}
+    width = fb.gains.shape[2]  # 6 + 2 d: k1_7.. weigh the pending corrections
+    reference |= {f"k{i + 1}_{j + 1}": fb.gains[:, i, j] for i in range(2) for j in range(width)}
     closed = tracking.closed_loop
     loop: dict[str, FloatArray] = {n: closed.states[:, i] for i, n in enumerate(names)}
     held = _held(closed.torques)
@@ -93,7 +94,7 @@ def _feedback_topics(
         loop |= {f"worst_{n}": worst.states[:, i] for i, n in enumerate(names)}
         worst_held = _held(worst.torques)
         loop |= {f"worst_{n}": worst_held[:, i] for i, n in enumerate(inputs)}
-    ends = np.append(fb.t, fb.duration)
+    ends = np.append(fb.t, fb.horizon)  # the end of the hold
     return [(fb.t, {"/feedback": reference}), (ends, {"/closed_loop": loop})]
 
 

@@ -81,8 +81,12 @@ class FeedbackSpec(BaseModel):
     """A finite-horizon time-varying LQR along the plan, applied with a zero-order hold.
 
     x = (q1, q2, q3, q1', q2', q3') for the arm (inputs tau1, tau2), (xi, xi') for the
-    chained form (inputs u1, u2); tau_k = tau_ref_k - K_k (x_k - x_ref_k) on
-    [t_k, t_k+1). Weights are diagonal, in the state's and input's units; each > 0.
+    chained form (inputs u1, u2). With d = delay_steps, at each step k the drive
+    measures x_k, computes du_k = -K_k (x_k - x_ref_k, du_k-d, ..., du_k-1) from the
+    measurement and the corrections it computed in the d steps before (0 before the
+    start), and applies tau_ref_k + du_k-d on [t_k, t_k+1) (tau_ref_k alone on the first
+    d steps); d = 0: tau_k = tau_ref_k - K_k (x_k - x_ref_k). Weights are diagonal, in
+    the state's and input's units; each > 0.
     """
 
     model_config = _CLOSED
@@ -101,6 +105,16 @@ class FeedbackSpec(BaseModel):
         None,
         description="Final-state weights, each in [1e-12, 1e12]; default 1e6 on angles, "
         "1e4 on rates.",
+    )
+    delay_steps: Annotated[int, Field(strict=True, ge=0, le=10)] = Field(
+        1,
+        description="Whole control steps between the measurement x_k and the moment its "
+        "torque is applied; the design accounts for them (0 to 10).",
+    )
+    hold: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=10.0)] = Field(
+        0.5,
+        description="Time the controller keeps the goal at rest after the end, s (0 to "
+        "10; whole control steps, rounded up).",
     )
 
 

@@ -306,24 +306,62 @@ class LoopReport(BaseModel):
 
     final_pose_error: list[float] = Field(description="Signed, at t_f.")
     final_pose_error_max: float
-    final_speeds: list[float]
+    final_speeds: list[float] = Field(description="At t_f.")
     final_speed_max: float
-    max_deviation: list[float] = Field(description="Max over steps of |x_k - x_ref_k|.")
+    hold_pose_error: list[float] = Field(
+        description="Signed, at the end of the hold, t_f + hold (t_f without hold)."
+    )
+    hold_pose_error_max: float
+    hold_speeds: list[float] = Field(description="At the end of the hold.")
+    hold_speed_max: float
+    max_deviation: list[float] = Field(
+        description="Max over steps (plan and hold) of |x_k - x_ref_k|."
+    )
     max_position_deviation: float
     max_rate_deviation: float
-    peak_torques: list[float]
-    states: list[list[float]] = Field(description="x at every t_k and at t_f, (N+1, 6).")
-    torques: list[list[float]] = Field(description="Applied input on every step, (N, 2).")
+    peak_torques: list[float] = Field(description="Largest |input| applied (after clipping).")
+    peak_demanded_torque: list[float] = Field(
+        description="Largest |input| the controller demanded, before clipping at the limits "
+        "(N m for the arm); peak_torques without limits."
+    )
+    saturated_fraction: float = Field(
+        description="Fraction of the steps (plan and hold) on which an input was clipped at "
+        "the limits (0 without limits)."
+    )
+    states: list[list[float]] = Field(
+        description="x at every t_k and at the end of the hold, (N+1, 6)."
+    )
+    torques: list[list[float]] = Field(
+        description="Applied input on every step, clipped at the limits, (N, 2)."
+    )
 
 
 class FeedbackReport(BaseModel):
     """The tracking controller: reference and gains per control step, and its checks."""
 
     rate: float = Field(description="Hz")
-    t: list[float] = Field(description="Start of each step k, s.")
-    state_ref: list[list[float]] = Field(description="x_ref_k, (N, 6); angles unwrapped q.")
-    tau_ref: list[list[float]] = Field(description="Feedforward (step average), (N, 2).")
-    gains: list[list[list[float]]] = Field(description="K_k, (N, 2, 6).")
+    delay_steps: int = Field(description="d, the design's delay in control steps.")
+    hold: float = Field(description="Length of the hold after t_f, s (whole steps).")
+    hold_steps: int = Field(description="Steps of the hold, the last of the N.")
+    delay_margin: float | None = Field(
+        description="Largest extra delay beyond the design's at which the nominal closed "
+        "loop still lands within 1e-3 (pose error max-norm, at t_f and at the end of the "
+        "hold), s, in whole steps of 1/rate, searched up to 20 steps; null: it misses "
+        "even with none."
+    )
+    delay_margin_capped: bool = Field(
+        description="The margin search stopped at 20 steps still landing: at least that."
+    )
+    t: list[float] = Field(description="Start of each step k (plan, then hold), s.")
+    state_ref: list[list[float]] = Field(
+        description="x_ref_k, (N, 6); angles unwrapped q; the final state on the hold."
+    )
+    tau_ref: list[list[float]] = Field(
+        description="Feedforward (step average; 0 on the hold), (N, 2)."
+    )
+    gains: list[list[list[float]]] = Field(
+        description="K_k on (x_k - x_ref_k, du_k-d, ..., du_k-1), (N, 2, 6 + 2 d)."
+    )
     closed_loop: LoopReport
     open_loop: LoopReport
 

@@ -15,6 +15,7 @@ from service.settings import Settings
 __all__ = [
     "JSON_OPTIONS",
     "RESPONSE_BYTES_FIXED",
+    "RESPONSE_BYTES_PER_DELAY_STEP",
     "RESPONSE_BYTES_PER_SAMPLE",
     "RESPONSE_BYTES_PER_STEP",
     "check_response_size",
@@ -51,16 +52,20 @@ RESPONSE_BYTES_FIXED = 1_000_000
 """Upper size of the rest of a response (schedule, up to 1404 candidates), bytes."""
 RESPONSE_BYTES_PER_STEP = 1_000
 """Upper JSON size of one feedback step (reference, gains, both loops), bytes."""
+RESPONSE_BYTES_PER_DELAY_STEP = 100
+"""Upper JSON size of the 4 more gains per step and step of design delay, bytes."""
 
 
-def check_response_size(system: str, samples: int, settings: Settings, steps: int = 0) -> int:
+def check_response_size(
+    system: str, samples: int, settings: Settings, steps: int = 0, delay_steps: int = 0
+) -> int:
     """422 ``response_too_large`` if the body would exceed ``max_response_bytes``
-    (``samples`` trajectory samples, ``steps`` feedback control steps); else the body's
-    estimated size, bytes."""
+    (``samples`` trajectory samples, ``steps`` feedback control steps with the hold, of a
+    design for ``delay_steps``); else the body's estimated size, bytes."""
     size = (
         RESPONSE_BYTES_FIXED
         + samples * RESPONSE_BYTES_PER_SAMPLE[system]
-        + steps * RESPONSE_BYTES_PER_STEP
+        + steps * (RESPONSE_BYTES_PER_STEP + delay_steps * RESPONSE_BYTES_PER_DELAY_STEP)
     )
     if size > settings.max_response_bytes:
         fits = (settings.max_response_bytes - RESPONSE_BYTES_FIXED) // RESPONSE_BYTES_PER_SAMPLE[

@@ -8,7 +8,6 @@ mapping and the artefact writers.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -99,15 +98,17 @@ def check_request(request: PlanRequestModel, settings: Settings) -> float:
     """Refuse at once what :func:`plan_request` would refuse before planning, and a
     response over ``max_response_bytes`` (for a given duration; an open one is checked
     once computed); the request's estimated cost, s."""
-    cost = planner.check_problem(problem(request), bounds(settings))
+    built = problem(request)
+    cost = planner.check_problem(built, bounds(settings))
     if request.duration is not None:
         tracked = request.feedback is not None or request.robustness is not None
-        rate = request.feedback.rate if request.feedback is not None else 1000.0
+        options = built.feedback or planner.FeedbackOptions()
         body = check_response_size(
             request.system,
             planner.sample_count(request.duration, request.sample_rate),
             settings,
-            math.ceil(request.duration * rate) if tracked else 0,
+            planner.control_steps(request.duration, options) if tracked else 0,
+            options.delay_steps if tracked else 0,
         )
         # The body, and the log or figure drawn from the same solution on their first GET.
         memory = cost.memory | {"response": RESPONSE_MEMORY_FACTOR * body}
@@ -136,8 +137,10 @@ def _check_size(
     request: PlanRequestModel, solution: planner.SolutionBase, settings: Settings
 ) -> None:
     """The response-size check once the duration (and so the samples) is known."""
-    steps = 0 if solution.tracking is None else solution.tracking.feedback.t.size
-    check_response_size(request.system, solution.times.size, settings, steps)
+    tracking = solution.tracking
+    steps = 0 if tracking is None else tracking.feedback.steps
+    delay = 0 if tracking is None else tracking.feedback.delay_steps
+    check_response_size(request.system, solution.times.size, settings, steps, delay)
 
 
 def solve_request(

@@ -77,7 +77,14 @@ def _options(request: PlanRequestModel) -> _Options:
         "validation": planner.ValidationOptions(**request.validation.model_dump()),
         "feedback": None
         if fb is None
-        else planner.FeedbackOptions(rate=fb.rate, q=fb.q, r=fb.r, q_final=fb.q_final),
+        else planner.FeedbackOptions(
+            rate=fb.rate,
+            q=fb.q,
+            r=fb.r,
+            q_final=fb.q_final,
+            delay_steps=fb.delay_steps,
+            hold=fb.hold,
+        ),
         "robustness": None
         if request.robustness is None
         else planner.RobustnessOptions(**request.robustness.model_dump()),

@@ -28,10 +28,12 @@ def arm_body(tmp_path_factory: pytest.TempPathFactory) -> dict:
 def test_feedback_has_reference_gains_and_both_loops(arm_body: dict) -> None:
     fb = arm_body["feedback"]
     n = len(fb["t"])
-    assert fb["rate"] == 1000.0 and n == 3000
+    # the defaults: one step of delay, a 0.5 s hold
+    assert fb["rate"] == 1000.0 and n == 3500 and fb["hold_steps"] == 500
+    assert fb["delay_steps"] == 1 and fb["hold"] == pytest.approx(0.5, abs=1e-12)
     assert np.array(fb["state_ref"]).shape == (n, 6)
     assert np.array(fb["tau_ref"]).shape == (n, 2)
-    assert np.array(fb["gains"]).shape == (n, 2, 6)
+    assert np.array(fb["gains"]).shape == (n, 2, 8)
     closed, open_ = fb["closed_loop"], fb["open_loop"]
     assert np.array(closed["states"]).shape == (n + 1, 6)
     assert np.array(closed["torques"]).shape == (n, 2)
@@ -143,4 +145,4 @@ def test_the_log_plots_reference_against_closed_loop(tmp_path: Path) -> None:
     last = messages["/closed_loop"][-1]
     assert last["q3"] == fb["closed_loop"]["states"][-1][2]
     assert "worst_q1" in last and "worst_tau2" in last
-    assert times["/closed_loop"][-1] == round(plan["duration"] * 1e9)
+    assert times["/closed_loop"][-1] == round((plan["duration"] + fb["hold"]) * 1e9)

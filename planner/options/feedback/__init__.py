@@ -36,6 +36,7 @@ from planner.options.feedback.design import WEIGHT_RANGE as WEIGHT_RANGE
 from planner.options.feedback.design import Feedback as Feedback
 from planner.options.feedback.design import FeedbackOptions as FeedbackOptions
 from planner.options.feedback.design import augmented_dimension as augmented_dimension
+from planner.options.feedback.design import control_steps as control_steps
 from planner.options.feedback.design import design_feedback as design_feedback
 from planner.options.feedback.design import hold_steps as hold_steps
 from planner.options.feedback.design import riccati as riccati
@@ -73,6 +74,7 @@ __all__ = [
     "arm_parameters",
     "augmented_dimension",
     "closed_loop_check",
+    "control_steps",
     "delay_margin",
     "design_feedback",
     "discretise",

@@ -111,6 +111,7 @@ __all__ = [
     "Feedback",
     "FeedbackOptions",
     "augmented_dimension",
+    "control_steps",
     "design_feedback",
     "hold_steps",
     "riccati",
@@ -571,6 +572,11 @@ def _check_rate(plan: ArmPlan | ChainedMotion, rate: float, max_rate: float) -> 
 def hold_steps(hold: float, rate: float) -> int:
     """Whole control steps of a hold of ``hold`` s at ``rate`` Hz (rounded up)."""
     return max(0, math.ceil(hold * rate * (1.0 - 1e-12)))
+
+
+def control_steps(duration: float, options: FeedbackOptions) -> int:
+    """Control steps of the plan (at most ``ceil(duration rate)``) and of its hold."""
+    return math.ceil(duration * options.rate) + hold_steps(options.hold, options.rate)
 
 
 def _input_limits(limits: Sequence[float | None] | None) -> FloatArray:
