@@ -140,13 +140,18 @@ DEFAULT_HOLD = 0.5
 MAX_HOLD = 10.0
 """Longest accepted hold, s (it costs like the plan's own steps)."""
 
-ARM_Q = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
+ARM_Q = (3e4, 3e4, 3e4, 30.0, 30.0, 30.0)
 """Default state weights of the arm, ``(q1, q2, q3, q1', q2', q3')``: 1/(rad^2 s) on the
-angles, 1/(rad^2 s^-1) on the rates (cost per second, torques in N m)."""
+angles, 1/(rad^2 s^-1) on the rates (cost per second, torques in N m). Chosen for delay
+margin as well as accuracy (docs/features.md, section 7): on the Section 4 plan with one
+step of design delay, an extra delay of 1 step at 100 Hz, 4 at 250 Hz, 18 at 1 kHz still
+lands within 1e-3, and links 1-2 5 % heavier miss by at most 8.3e-4 at any of these
+rates; the former 1e6 (gains up to 7.8e3 N m/rad) had no margin at 100 Hz or 250 Hz."""
 ARM_R = (1.0, 1.0)
 """Default torque weights of the arm, 1/(N^2 m^2 s)."""
-ARM_Q_FINAL = (1e6, 1e6, 1e6, 1e4, 1e4, 1e4)
-"""Default final-state weights of the arm (angles, rates), not per second."""
+ARM_Q_FINAL = (3e4, 3e4, 3e4, 300.0, 300.0, 300.0)
+"""Default final-state weights of the arm (angles, rates), not per second: the state
+weights' proportions (those of the former 1e6, 1e4)."""
 CHAINED_Q = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
 """Default state weights of the chained form on ``(xi, xi')``."""
 CHAINED_R = (1.0, 1.0)

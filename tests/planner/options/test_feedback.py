@@ -9,15 +9,27 @@ from typing import Any
 import numpy as np
 import pytest
 
-from planner import Arm, ArmProblem, Holonomy, Link, TaskPose, solve
+from planner import (
+    Arm,
+    ArmLimits,
+    ArmProblem,
+    Holonomy,
+    Link,
+    RobustnessOptions,
+    TaskPose,
+    estimate_cost,
+    solve,
+)
 from planner.core.chained import jacobians as chained_jacobians
 from planner.core.deadline import Deadline
 from planner.errors import DeadlineExceededError, InvalidInputError
 from planner.options.feedback import (
+    MARGIN_TOLERANCE,
     WEIGHT_RANGE,
     Feedback,
     FeedbackOptions,
     closed_loop_check,
+    delay_margin,
     design_feedback,
     discretise,
     final_errors,
@@ -77,8 +89,14 @@ def solution() -> Any:
     )
 
 
-LEGACY = FeedbackOptions(delay_steps=0, hold=0.0)
-"""The design before the delay and the hold existed (what most tests here check)."""
+LEGACY = FeedbackOptions(
+    delay_steps=0,
+    hold=0.0,
+    q=(1e6, 1e6, 1e6, 1e3, 1e3, 1e3),
+    q_final=(1e6, 1e6, 1e6, 1e4, 1e4, 1e4),
+)
+"""The design before the delay, the hold and the margin's weights (what most tests here
+check; the chained form's defaults are these weights)."""
 
 
 @pytest.fixture(scope="module")
@@ -165,7 +183,7 @@ def test_nominal_closed_loop_lands_within_1e_5(feedback: Feedback) -> None:
 def test_sampled_feedforward_open_loop_is_a_radian_off(solution: Any) -> None:
     """The issue's '~1 rad' of the exact model under a 1 ms hold of the sampled torque,
     which the feedback corrects."""
-    fb = design_feedback(solution.arm_plan, FeedbackOptions(feedforward="sample"))
+    fb = design_feedback(solution.arm_plan, dataclasses.replace(LEGACY, feedforward="sample"))
     closed, open_loop = closed_loop_check(fb)
     assert 0.9 < abs(open_loop.final_pose_error[2]) < 1.1
     assert closed.final_pose_error_max < 1e-5
@@ -241,6 +259,13 @@ def test_chained_closed_loop(chained_feedback: Feedback) -> None:
         ({"q": [1e300] * 6, "r": [1e-300] * 2}, "feedback.q"),  # the issue's NaN gains
         ({"r": [1e300, 1.0]}, "feedback.r"),
         ({"q_final": [1e-13] * 6}, "feedback.q_final"),
+        ({"delay_steps": -1}, "feedback.delay_steps"),
+        ({"delay_steps": 11}, "feedback.delay_steps"),
+        ({"delay_steps": 1.0}, "feedback.delay_steps"),
+        ({"delay_steps": True}, "feedback.delay_steps"),
+        ({"hold": -0.1}, "feedback.hold"),
+        ({"hold": float("nan")}, "feedback.hold"),
+        ({"hold": 10.5}, "feedback.hold"),
     ],
 )
 def test_bad_options(options: dict[str, Any], argument: str) -> None:
@@ -308,3 +333,214 @@ def test_a_diverged_run_reports_inf(feedback: Feedback, chained_feedback: Feedba
     final = np.full((1, 6), np.nan)
     assert np.all(np.isinf(final_errors(feedback, final, [Arm()])))
     assert np.all(np.isinf(final_errors(chained_feedback, final, None)))
+
+
+# --- delay, hold, saturation ----------------------------------------------------------------
+
+HEAVY3 = PERTURBED["link3_mass_plus_1pc"][0]
+
+
+def test_without_delay_and_hold_the_design_is_the_one_before_them(feedback: Feedback) -> None:
+    """Gains and the nominal end state of the design before the delay existed (printed by
+    its code at commit c942b1a; the same to the bit on the machine that made them)."""
+    assert feedback.gains.shape == (3000, 2, 6) and feedback.cost_to_go.shape == (3001, 6, 6)
+    gains_0 = [
+        [900.0210058256937, -318.56581162770806, 278.5973802756417],
+        [28.845991148249407, -94.9725249572235, 51.72015726711131],
+        [-135.5674113756728, 329.7702173001273, 850.8721111777203],
+        [-28.243519164921203, -48.42443317001329, 63.54531159269901],
+    ]
+    np.testing.assert_allclose(feedback.gains[0].reshape(4, 3), gains_0, rtol=1e-12)
+    last = [-16.324790144890272, 12.16357910804498, -3.7883702410677604]
+    np.testing.assert_allclose(feedback.gains[2999, 1, :3], last, rtol=1e-12)
+    closed, _ = closed_loop_check(feedback)
+    end = [1.9549770068556824, -2.5101681608489939, 0.55519134475598708]
+    np.testing.assert_allclose(closed.states[-1, :3], end, rtol=1e-13)
+
+
+def _augmented(fb: Feedback, k: int) -> tuple[Any, Any]:
+    """F, G of the delayed system at step k, built from the shift-register picture."""
+    d = fb.delay_steps
+    n = 6 + 2 * d
+    f = np.zeros((n, n))
+    g = np.zeros((n, 2))
+    f[:6, :6] = fb.transition[k]
+    f[:6, 6:8] = fb.input_matrix[k]  # du_k-d acts on this step
+    f[6 : n - 2, 8:n] = np.eye(n - 8)  # du_k-d+1 .. du_k-1 move up one slot
+    g[n - 2 :] = np.eye(2)  # du_k enters last
+    return f, g
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_the_delayed_gains_satisfy_the_augmented_recursion(solution: Any, backend: str) -> None:
+    fb = design_feedback(
+        solution.arm_plan, FeedbackOptions(rate=100.0, delay_steps=2, hold=0.2), backend=backend
+    )
+    n, big_n = 10, fb.steps
+    assert fb.plan_steps == 300 and fb.hold_steps == 20 and big_n == 320
+    assert fb.gains.shape == (big_n, 2, n) and fb.cost_to_go.shape == (big_n + 1, n, n)
+    weights = np.concatenate([fb.q, np.zeros(4)])
+    final = np.zeros((n, n))
+    final[:6, :6] = np.diag(fb.q_final)
+    np.testing.assert_array_equal(fb.cost_to_go[-1], final)
+    worst_k, worst_p = 0.0, 0.0
+    for k in range(big_n):
+        f, g = _augmented(fb, k)
+        p_next = fb.cost_to_go[k + 1]
+        s = np.diag(fb.r * fb.dt[k]) + g.T @ p_next @ g
+        gain = np.linalg.solve(s, g.T @ p_next @ f)
+        p = np.diag(weights * fb.dt[k]) + f.T @ p_next @ (f - g @ gain)
+        if k == fb.plan_steps:  # the end time is weighted too, before the hold
+            p[:6, :6] += np.diag(fb.q_final)
+        # the last d steps' corrections land after the horizon: gain 0
+        scale = max(np.max(np.abs(gain)), 1.0)
+        worst_k = max(worst_k, np.max(np.abs(gain - fb.gains[k])) / scale)
+        worst_p = max(worst_p, np.max(np.abs(p - fb.cost_to_go[k])) / np.max(np.abs(p)))
+    assert worst_k < 1e-9 and worst_p < 1e-9
+    np.testing.assert_array_equal(fb.gains[-2:], 0.0)
+
+
+def test_one_step_of_delay_at_100_hz(solution: Any) -> None:
+    """The issue: at 100 Hz one step of delay (10 ms) diverges with the design that
+    ignores it; the design for it lands."""
+    weights = dataclasses.replace(LEGACY, rate=100.0)  # the issue's: gains up to 2.5e3 here
+    aware = design_feedback(solution.arm_plan, dataclasses.replace(weights, delay_steps=1))
+    closed, _ = closed_loop_check(aware)
+    assert closed.final_pose_error_max < MARGIN_TOLERANCE
+    assert closed.hold_pose_error_max < MARGIN_TOLERANCE
+    naive = design_feedback(solution.arm_plan, weights)
+    delayed, _ = closed_loop_check(naive, delay_steps=1)
+    assert not delayed.final_pose_error_max < 1e-2  # diverged (inf) or far off
+    undelayed, _ = closed_loop_check(naive)
+    assert undelayed.final_pose_error_max < MARGIN_TOLERANCE
+
+
+@pytest.mark.parametrize("extra", [0, 1])
+def test_the_loop_applies_the_documented_law(solution: Any, extra: int) -> None:
+    """The torques of the simulation, recomputed from its states by the module's law:
+    du_k = -K_k (dx_j, du_k-d, .., du_k-1) (j = k - extra), tau_k = tau_ref_k + du_k-d."""
+    fb = design_feedback(solution.arm_plan, FeedbackOptions(rate=100.0, delay_steps=2, hold=0.1))
+    closed, _ = closed_loop_check(
+        fb, state_error=[0.01, -0.01, 0.0, 0.0, 0.02, 0.0], delay_steps=extra
+    )
+    d = 2
+    du = np.zeros((fb.steps + d, 2))  # du[m + d] is du_m; zero before the start
+    for k in range(fb.steps):
+        j = max(k - extra, 0)
+        z = np.concatenate([closed.states[j] - fb.state_ref[j], du[k : k + d].ravel()])
+        du[k + d] = -fb.gains[k] @ z
+        expected = fb.tau_ref[k] + du[k]
+        np.testing.assert_allclose(closed.torques[k], expected, rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(closed.torques[:d], fb.tau_ref[:d])  # feedforward alone
+
+
+def test_backends_agree_with_delay_and_limits(solution: Any) -> None:
+    fb = design_feedback(
+        solution.arm_plan,
+        FeedbackOptions(rate=100.0, delay_steps=3, hold=0.1),
+        input_limits=(None, 11.0),
+        backend="numpy",
+    )
+    run = {"arm": HEAVY3, "noise": 1e-4, "delay_steps": 1, "max_substep": 2.5e-3}
+    fast = closed_loop_check(fb, **run)
+    slow = closed_loop_check(fb, **run, backend="numpy")
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.peak_demanded_torque, b.peak_demanded_torque, rtol=1e-9)
+        assert a.saturated_fraction == b.saturated_fraction
+    assert fast[0].saturated_fraction > 0.0
+
+
+@pytest.mark.parametrize("rate", [250.0, 1000.0])
+def test_the_delay_margin_is_the_threshold(solution: Any, rate: float) -> None:
+    """At the margin the nominal loop lands, one step more it misses; at 1 kHz with one
+    step of design delay it is a few steps."""
+    fb = design_feedback(solution.arm_plan, FeedbackOptions(rate=rate))
+    margin = delay_margin(fb)
+    assert margin.steps is not None and not margin.capped
+    assert margin.seconds == pytest.approx(margin.steps / rate)
+    if rate == 1000.0:
+        assert margin.steps >= 3
+
+    def miss(extra: int) -> float:
+        closed, _ = closed_loop_check(fb, delay_steps=extra)
+        return max(closed.final_pose_error_max, closed.hold_pose_error_max)
+
+    assert miss(margin.steps) <= MARGIN_TOLERANCE < miss(margin.steps + 1)
+    assert margin.runs <= 10
+
+
+def test_the_hold_keeps_the_goal(solution: Any) -> None:
+    fb = design_feedback(solution.arm_plan, FeedbackOptions(hold=0.5))
+    assert fb.steps == 3500 and fb.hold == pytest.approx(0.5)
+    np.testing.assert_array_equal(fb.state_ref[3000:], np.tile(fb.final_state, (500, 1)))
+    np.testing.assert_array_equal(fb.tau_ref[3000:], 0.0)
+    closed, open_loop = closed_loop_check(fb, arm=HEAVY3)
+    assert closed.states.shape == (3501, 6)
+    assert closed.final_pose_error_max < 1e-3 and closed.hold_pose_error_max < 1e-3
+    assert closed.hold_speed_max < 1e-3
+    assert open_loop.hold_speed_max > 0.4  # without the controller it keeps turning
+    np.testing.assert_array_equal(closed.final_speeds, closed.states[3000, 3:])
+    np.testing.assert_array_equal(closed.hold_speeds, closed.states[-1, 3:])
+    no_hold = design_feedback(solution.arm_plan, FeedbackOptions(hold=0.0))
+    short, _ = closed_loop_check(no_hold)
+    assert short.hold_pose_error_max == short.final_pose_error_max
+
+
+@pytest.fixture(scope="module")
+def limited() -> Any:
+    """The torque-limited Section 4 plan of the issue: |tau2| <= 5 N m, 4.549 s."""
+    return solve(
+        ArmProblem(
+            start=TaskPose(0, 0, 0),
+            goal=TaskPose(1, 1, 0),
+            arm=Arm(),
+            holonomy=Holonomy(form="48", sign="upper"),
+            limits=ArmLimits(tau2_max=5.0),
+            feedback=FeedbackOptions(rate=250.0),
+            robustness=RobustnessOptions(samples=2, mass=0.05, seed=1),
+        )
+    )
+
+
+def test_saturation_clips_at_the_limits(limited: Any) -> None:
+    assert limited.plan.duration == pytest.approx(4.549, abs=1e-3)
+    fb = limited.tracking.feedback
+    np.testing.assert_array_equal(fb.input_limits, [np.inf, 5.0])
+    closed, _ = closed_loop_check(fb, arm=HEAVY3)
+    assert np.max(np.abs(closed.torques[:, 1])) <= 5.0
+    assert closed.saturated_fraction > 0.0
+    assert closed.peak_demanded_torque[1] > 5.0 == closed.peak_torques[1]
+    clipped = np.count_nonzero(np.abs(closed.torques[:, 1]) == 5.0)
+    assert closed.saturated_fraction == pytest.approx(clipped / fb.steps)
+    free = design_feedback(limited.arm_plan, FeedbackOptions(rate=250.0))
+    unclipped, _ = closed_loop_check(free, arm=HEAVY3)
+    assert unclipped.saturated_fraction == 0.0
+    np.testing.assert_array_equal(unclipped.peak_demanded_torque, unclipped.peak_torques)
+    assert unclipped.peak_torques[1] > 5.0
+    worst = limited.tracking.worst_closed_loop  # the Monte Carlo's sample, clipped too
+    assert np.max(np.abs(worst.torques[:, 1])) <= 5.0
+    assert limited.tracking.robustness.closed_loop.peak_torque2.max <= 5.0
+
+
+def test_the_estimate_counts_the_hold_the_delay_and_the_margin(solution: Any) -> None:
+    base = ArmProblem(
+        start=TaskPose(0, 0, 0),
+        goal=TaskPose(1, 1, 0),
+        arm=Arm(),
+        duration=3.0,
+        holonomy=Holonomy(form="48", sign="upper"),
+    )
+    costs = {
+        (d, hold): estimate_cost(
+            dataclasses.replace(base, feedback=FeedbackOptions(delay_steps=d, hold=hold))
+        )
+        for d, hold in ((0, 0.0), (1, 0.0), (10, 0.0), (1, 2.0))
+    }
+    assert "delay" not in costs[0, 0.0].factors
+    assert costs[1, 0.0].factors["delay"] < costs[10, 0.0].factors["delay"]
+    assert costs[10, 0.0].memory["delay"] > costs[1, 0.0].memory["delay"]
+    assert costs[1, 2.0].factors["feedback"] == pytest.approx(
+        costs[1, 0.0].factors["feedback"] * 5 / 3
+    )
+    assert costs[0, 0.0].factors["delay_margin"] > costs[0, 0.0].factors["feedback"]
