@@ -390,7 +390,7 @@ def run_robustness(
                 deadline=deadline,
                 what="the robustness analysis",
             )
-            final[rows] = run.states[:, -1]
+            final[rows] = run.states[:, feedback.plan_steps]  # the end time (a hold follows)
             peaks[rows] = np.max(np.abs(run.applied), axis=1)
             del run
     errors = final_errors(feedback, final, None if arms is None else arms + arms)
