@@ -72,7 +72,9 @@ def main(delay_steps: int = 1) -> None:
             fb = design_feedback(solution.arm_plan, options)
             nominal, _ = closed_loop_check(fb)
             margin = delay_margin(fb)
-            misses = [closed_loop_check(fb, arm=arm)[0].final_pose_error_max for arm in arms.values()]
+            misses = [
+                closed_loop_check(fb, arm=arm)[0].final_pose_error_max for arm in arms.values()
+            ]
             steps = "misses" if margin.steps is None else f"{margin.steps}"
             if margin.capped:
                 steps = f">= {steps}"

@@ -95,16 +95,16 @@ class FeedbackSpec(BaseModel):
     )
     q: Weights6 | None = Field(
         None,
-        description="State-error weights, each in [1e-12, 1e12]; default 1e6 on angles, "
-        "1e3 on rates.",
+        description="State-error weights, each in [1e-12, 1e12]; default 3e4 on angles, "
+        "30 on rates for the arm, 1e6 and 1e3 for the chained form.",
     )
     r: Weights2 | None = Field(
         None, description="Input weights, each in [1e-12, 1e12]; default (1, 1)."
     )
     q_final: Weights6 | None = Field(
         None,
-        description="Final-state weights, each in [1e-12, 1e12]; default 1e6 on angles, "
-        "1e4 on rates.",
+        description="Final-state weights, each in [1e-12, 1e12]; default 3e4 on angles, "
+        "300 on rates for the arm, 1e6 and 1e4 for the chained form.",
     )
     delay_steps: Annotated[int, Field(strict=True, ge=0, le=10)] = Field(
         1,
@@ -140,7 +140,9 @@ class RobustnessSpec(BaseModel):
     input_gain: Finite = Field(0.0, description="Relative error of the applied inputs.")
     noise: Finite = Field(0.0, description="Standard deviation of the measured state.")
     delay_steps: Annotated[int, Field(strict=True, ge=0, le=1000)] = Field(
-        0, description="Measurement delay, whole control steps."
+        0,
+        description="Measurement delay beyond the controller's own delay_steps, whole "
+        "control steps.",
     )
 
 
