@@ -42,6 +42,35 @@ def test_feedback_has_reference_gains_and_both_loops(arm_body: dict) -> None:
     # the reference starts at the plan's start and the gains are not zero
     np.testing.assert_allclose(fb["state_ref"][0][:3], arm_body["trajectory"]["q"][0], atol=1e-12)
     assert np.abs(np.array(fb["gains"])).max() > 1.0
+    # the delay margin (18 steps of 1 ms with the defaults, docs/features.md) and the hold
+    assert fb["delay_margin"] == pytest.approx(0.018) and not fb["delay_margin_capped"]
+    assert closed["hold_pose_error_max"] < 1e-5 and closed["hold_speed_max"] < 1e-5
+    assert closed["final_pose_error"] != closed["hold_pose_error"]
+    assert closed["saturated_fraction"] == 0.0  # no limits: nothing clipped
+    assert closed["peak_demanded_torque"] == closed["peak_torques"]
+
+
+def test_limits_clip_the_closed_loop(tmp_path: Path) -> None:
+    """The torque-limited Section 4 plan (|tau2| <= 5 N m): every applied torque within
+    it, closed loop and in the Monte Carlo, the demand above it reported."""
+    body = ARM | {
+        "duration": None,
+        "limits": {"tau2_max": 5.0},
+        "feedback": {"rate": 100, "delay_steps": 2, "hold": 0.2},
+        "robustness": {"samples": 4, "seed": 1, "mass": 0.05},
+    }
+    with make_client(tmp_path / "s") as client:
+        response = client.post("/plan", json=body)
+    assert response.status_code == 200, response.text[:500]
+    plan = response.json()
+    fb = plan["feedback"]
+    assert fb["delay_steps"] == 2 and fb["hold_steps"] == 20
+    assert np.array(fb["gains"]).shape[1:] == (2, 10)
+    closed = fb["closed_loop"]
+    assert np.max(np.abs(np.array(closed["torques"])[:, 1])) <= 5.0
+    assert closed["peak_demanded_torque"][1] >= closed["peak_torques"][1]
+    assert 0.0 <= closed["saturated_fraction"] < 0.1
+    assert plan["robustness"]["closed_loop"]["peak_torque2"]["max"] <= 5.0
 
 
 def test_robustness_reports_both_loops_and_the_worst_sample(arm_body: dict) -> None:
@@ -69,6 +98,10 @@ def test_the_monte_carlo_is_deterministic_for_a_seed(tmp_path: Path) -> None:
         ({"feedback": {"r": [-1, 1]}}, "feedback.r.0"),
         ({"feedback": {"rate": 20_000}}, "feedback.rate"),
         ({"feedback": {"rate": 1.0}}, "feedback.rate"),  # below the plan's resolution
+        ({"feedback": {"delay_steps": 11}}, "feedback.delay_steps"),
+        ({"feedback": {"delay_steps": 1.5}}, "feedback.delay_steps"),
+        ({"feedback": {"hold": -0.5}}, "feedback.hold"),
+        ({"feedback": {"hold": 11}}, "feedback.hold"),
         ({"robustness": {"samples": 10_000}}, "robustness.samples"),
         ({"robustness": {"samples": 4, "mass": -0.1}}, "robustness.mass"),
     ],
