@@ -544,3 +544,26 @@ def test_the_estimate_counts_the_hold_the_delay_and_the_margin(solution: Any) ->
         costs[1, 0.0].factors["feedback"] * 5 / 3
     )
     assert costs[0, 0.0].factors["delay_margin"] > costs[0, 0.0].factors["feedback"]
+
+
+def test_the_estimate_bounds_the_delay_aware_work() -> None:
+    """The estimate is an upper figure of the CPU time: the plan, the design for 10 steps
+    of delay with a 1 s hold, its checks and the delay-margin search."""
+    import time
+
+    from planner import sample_count
+
+    problem = ArmProblem(
+        start=TaskPose(0, 0, 0),
+        goal=TaskPose(1, 1, 0),
+        arm=Arm(),
+        duration=3.0,
+        holonomy=Holonomy(form="48", sign="upper"),
+        feedback=FeedbackOptions(delay_steps=10, hold=1.0),
+    )
+    estimate = estimate_cost(problem, samples=sample_count(3.0, problem.sample_rate))
+    start = time.thread_time()
+    solution = solve(problem)
+    elapsed = time.thread_time() - start
+    assert solution.tracking.feedback.gains.shape == (4000, 2, 26)
+    assert elapsed < estimate.total / 1e6, (elapsed, estimate.factors)
