@@ -1,7 +1,8 @@
-"""Tracking feedback along a plan: the LQR design (:mod:`.design`, on the discretised
-linearisation of :mod:`.discretise`) and its check on the true nonlinear system
-(:mod:`.closed_loop`, also the kernel of the Monte Carlo in
-:mod:`planner.options.robustness`)."""
+"""Tracking feedback along a plan: the LQR design for a measurement-to-torque delay of
+whole steps, through a hold after the end (:mod:`.design`, on the discretised
+linearisation of :mod:`.discretise`), and its check on the true nonlinear system with
+the drive's limits and its delay margin (:mod:`.closed_loop`, also the kernel of the
+Monte Carlo in :mod:`planner.options.robustness`)."""
 
 from planner.options.feedback.closed_loop import DEFAULT_MAX_SUBSTEP as DEFAULT_MAX_SUBSTEP
 from planner.options.feedback.closed_loop import MARGIN_CAP_STEPS as MARGIN_CAP_STEPS

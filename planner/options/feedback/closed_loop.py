@@ -9,6 +9,17 @@ never crosses a discontinuity. It reads only the feedback's gains and references
 the plan's closed-form states. Step halving moves the final state by < 1e-9 on the
 Section 4 motion (test). The kernels are compiled with numba (:func:`warm_up`); a pure
 numpy path (``backend="numpy"``) is the reference in the tests.
+
+The controller in the loop is the design's law (:mod:`planner.options.feedback.design`):
+with ``d = feedback.delay_steps`` the torque of step ``k`` is ``tau_ref_k + du_k-d``, the
+correction computed ``d`` steps earlier from that step's measurement and the corrections
+then pending (``tau_ref_k`` alone on the first ``d`` steps); ``d = 0`` is ``tau_ref_k -
+K_k e_k``, the arithmetic of the design before the delay. An extra, unknown delay (the
+Monte Carlo's, the delay margin's) feeds it older measurements. The drive's limits
+(``feedback.input_limits``) clip the applied input, after its gain error; the runs
+record the largest demand before clipping and the steps clipped. The simulated horizon
+includes the hold after the end time. :func:`delay_margin` searches the extra delay the
+nominal loop survives.
 """
 
 from __future__ import annotations
