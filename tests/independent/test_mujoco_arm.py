@@ -83,12 +83,15 @@ BOTH = _each_link(lambda link: _com_shifted(_heavier(link)))
 
 
 def _options(**changes: Any) -> FeedbackOptions:
-    """FeedbackOptions at :data:`RATE` whose design assumes no delay and holds nothing after
-    the end (``delay_steps`` 0, ``hold`` 0 where those options exist), so that
-    :func:`lqr_law` is its control law and the planner's check ends at the end time."""
+    """FeedbackOptions at :data:`RATE` of the design before issue 22: it assumes no delay
+    and holds nothing after the end (``delay_steps`` 0, ``hold`` 0), with the former
+    weights (1e6 on the angles), so that :func:`lqr_law` is its control law, the planner's
+    check ends at the end time, and the issue's delay findings are reproduced."""
     names = {field.name for field in dataclasses.fields(FeedbackOptions)}
     if "delay_steps" in names:
         changes.setdefault("delay_steps", 0)
+        changes.setdefault("q", (1e6, 1e6, 1e6, 1e3, 1e3, 1e3))
+        changes.setdefault("q_final", (1e6, 1e6, 1e6, 1e4, 1e4, 1e4))
     if "hold" in names:
         changes.setdefault("hold", 0.0)
     changes.setdefault("rate", RATE)
