@@ -26,6 +26,8 @@ from planner.arm.manipulator import Arm as Arm
 from planner.arm.manipulator import Link as Link
 from planner.arm.multibody import ArmSimulationResult as ArmSimulationResult
 from planner.arm.multibody import simulate_arm as simulate_arm
+from planner.core.compiled import KernelCache as KernelCache
+from planner.core.compiled import kernel_cache as kernel_cache
 from planner.core.compiled import warm_up as warm_up
 from planner.core.deadline import Deadline as Deadline
 from planner.core.holonomy import DEFAULT_FORM as DEFAULT_FORM
@@ -169,6 +171,7 @@ __all__ = [
     "InputJump",
     "InvalidInputError",
     "JointPose",
+    "KernelCache",
     "LimitReport",
     "Limits",
     "LimitsUnreachableError",
@@ -212,6 +215,7 @@ __all__ = [
     "control_steps",
     "estimate_cost",
     "grid_with_boundaries",
+    "kernel_cache",
     "outline",
     "plan",
     "plan_arm",

@@ -24,7 +24,7 @@ from service.http.headers import SecurityHeaders, page_csp
 from service.http.health import HealthFastPath
 from service.http.openapi import keep_null_arguments
 from service.http.renders import Renders
-from service.planning import holoplan_version, warm_up
+from service.planning import cache_directory, holoplan_version, kernel_cache, warm_up
 from service.settings import Settings, get_settings
 
 DOCS_STATIC = "/static/docs"
@@ -99,9 +99,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
-        seconds = warm_up()  # before the first request: healthy means compiled
         # uvicorn's own logger: configured (and shown) wherever uvicorn runs the app
-        logging.getLogger("uvicorn.error").info("compiled kernels ready in %.2f s", seconds)
+        log = logging.getLogger("uvicorn.error")
+        log.info(
+            "compiling kernels, or loading them from the cache (%s); a first start with an"
+            " empty cache compiles for about 30 s",
+            cache_directory(),
+        )
+        seconds = warm_up()  # before the first request: healthy means compiled
+        cache = kernel_cache()
+        log.info(
+            "compiled kernels ready in %.2f s: %d compiled, %d loaded from the cache in %s",
+            seconds,
+            cache.compiled,
+            cache.loaded,
+            ", ".join(cache.directories) or cache_directory(),
+        )
         yield
         slot.shutdown()  # running plans stop at their next deadline check
 

@@ -45,6 +45,7 @@ import hashlib
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar, cast
 
@@ -64,11 +65,13 @@ __all__ = [
     "PAUSED",
     "RHS_FAILED",
     "STEP_TOO_SMALL",
+    "KernelCache",
     "clenshaw",
     "dop853_pieces",
     "jit",
     "jit_inline",
     "jitable",
+    "kernel_cache",
     "plan_state_terms",
     "plan_tables",
     "register_warm_up",
@@ -87,6 +90,10 @@ _OPTIONS: dict[str, Any] = {"error_model": "numpy"}
 numpy and scipy paths the kernels must agree with."""
 
 
+_DISPATCHERS: list[Any] = []
+"""Every compiled entry point (:func:`jit`, :func:`jit_inline`), for :func:`kernel_cache`."""
+
+
 def jit(function: _F) -> _F:
     """``numba.njit(cache=True, nogil=True)``, typed for mypy: a compiled entry point.
 
@@ -94,13 +101,52 @@ def jit(function: _F) -> _F:
     lock: plans in other threads run meanwhile (on other cores), and the server's event
     loop answers while a long kernel runs.
     """
-    return cast(_F, numba.njit(cache=True, nogil=True, **_OPTIONS)(function))
+    dispatcher = numba.njit(cache=True, nogil=True, **_OPTIONS)(function)
+    _DISPATCHERS.append(dispatcher)
+    return cast(_F, dispatcher)
 
 
 def jit_inline(function: _F) -> _F:
     """:func:`jit` inlined into its compiled callers (a right-hand side: no call, no
     reference counting of its array arguments per evaluation)."""
-    return cast(_F, numba.njit(cache=True, nogil=True, inline="always", **_OPTIONS)(function))
+    dispatcher = numba.njit(cache=True, nogil=True, inline="always", **_OPTIONS)(function)
+    _DISPATCHERS.append(dispatcher)
+    return cast(_F, dispatcher)
+
+
+@dataclass(frozen=True)
+class KernelCache:
+    """What the compiled kernels of this process cost so far (:func:`kernel_cache`).
+
+    Attributes
+    ----------
+    compiled : int
+        Kernel signatures compiled in this process (not found in the cache: a first start,
+        or the planner's source changed).
+    loaded : int
+        Kernel signatures loaded from the cache.
+    directories : tuple of str
+        The cache directories in use (numba's ``NUMBA_CACHE_DIR``, else each module's
+        ``__pycache__``).
+    """
+
+    compiled: int
+    loaded: int
+    directories: tuple[str, ...]
+
+
+def kernel_cache() -> KernelCache:
+    """How many kernel signatures were compiled and how many loaded from the cache, and
+    where the cache is: read from numba's per-kernel statistics (no I/O)."""
+    compiled = loaded = 0
+    directories: set[str] = set()
+    for dispatcher in _DISPATCHERS:
+        stats = dispatcher.stats
+        compiled += len(stats.cache_misses)
+        loaded += len(stats.cache_hits)
+        if stats.cache_path:
+            directories.add(str(stats.cache_path))
+    return KernelCache(compiled, loaded, tuple(sorted(directories)))
 
 
 _JITABLE: set[Callable[..., Any]] = set()

@@ -9,7 +9,9 @@ from service.planning.identity import holoplan_version as holoplan_version
 from service.planning.identity import plan_id as plan_id
 from service.planning.identity import request_json as request_json
 from service.planning.pipeline import PlanOutcome as PlanOutcome
+from service.planning.pipeline import cache_directory as cache_directory
 from service.planning.pipeline import check_request as check_request
+from service.planning.pipeline import kernel_cache as kernel_cache
 from service.planning.pipeline import plan_figure as plan_figure
 from service.planning.pipeline import plan_log as plan_log
 from service.planning.pipeline import plan_request as plan_request
@@ -21,11 +23,13 @@ from service.planning.problems import problem as problem
 __all__ = [
     "PlanOutcome",
     "bounds",
+    "cache_directory",
     "canonical_json",
     "check_request",
     "check_response_size",
     "encode",
     "holoplan_version",
+    "kernel_cache",
     "plan_figure",
     "plan_id",
     "plan_log",

@@ -8,6 +8,7 @@ mapping and the artefact writers.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -28,7 +29,9 @@ from service.settings import Settings
 __all__ = [
     "RESPONSE_MEMORY_FACTOR",
     "PlanOutcome",
+    "cache_directory",
     "check_request",
+    "kernel_cache",
     "plan_figure",
     "plan_log",
     "plan_request",
@@ -84,6 +87,17 @@ class PlanOutcome:
 RESPONSE_MEMORY_FACTOR = 2
 """Peak bytes of answering, per byte of the estimated body: the body itself, and the log
 or the figure written from the same solution (on their first GET, in the same pool)."""
+
+
+def cache_directory() -> str:
+    """Where the compiled kernels' cache is: ``NUMBA_CACHE_DIR`` (set from
+    ``HOLOPLAN_NUMBA_CACHE_DIR`` before numba is imported), else numba's default."""
+    return os.environ.get("NUMBA_CACHE_DIR") or "the planner's __pycache__ directories"
+
+
+def kernel_cache() -> planner.KernelCache:
+    """Kernel signatures compiled and loaded from the cache so far in this process."""
+    return planner.kernel_cache()
 
 
 def warm_up() -> float:

@@ -153,3 +153,25 @@ def test_keep_alive_request_within_deadlines(deadline_server: str) -> None:
                 data += chunk
             assert data.startswith(b"HTTP/1.1 200 ")
             time.sleep(0.5)  # beyond the header deadline, within keep-alive (5 s)
+
+
+def test_startup_says_it_compiles_and_how_long_it_took(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Before the warm-up the log says kernels are compiled (or loaded) and where the cache
+    is; after it, how long it took and how many were compiled and loaded."""
+    from fastapi.testclient import TestClient
+
+    with caplog.at_level("INFO", logger="uvicorn.error"):
+        with TestClient(create_app(Settings(store_path=tmp_path / "store"))):
+            pass
+    lines = [r.getMessage() for r in caplog.records if r.name == "uvicorn.error"]
+    before = [line for line in lines if line.startswith("compiling kernels")]
+    after = [line for line in lines if line.startswith("compiled kernels ready in ")]
+    assert len(before) == 1 and "cache" in before[0], lines
+    assert len(after) == 1 and lines.index(before[0]) < lines.index(after[0])
+    ready = after[0].removeprefix("compiled kernels ready in ")
+    seconds, counts = ready.split(" s: ", 1)
+    assert float(seconds) >= 0.0
+    compiled, loaded = int(counts.split()[0]), int(counts.split(", ")[1].split()[0])
+    assert compiled + loaded > 0  # the planner's entry points, compiled or loaded

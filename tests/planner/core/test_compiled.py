@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -215,3 +217,37 @@ def test_clenshaw_is_chebval() -> None:
         assert compiled.clenshaw(c.tolist(), 3, x) == pytest.approx(
             float(np.polynomial.chebyshev.chebval(x, c[:3])), abs=1e-14
         )
+
+
+_CACHED_KERNEL = """
+from planner.core.compiled import jit, kernel_cache
+
+@jit
+def twice(x):
+    return 2.0 * x
+
+assert twice(1.5) == 3.0
+cache = kernel_cache()
+print(cache.compiled, cache.loaded, *cache.directories)
+"""
+
+
+def test_kernel_cache_counts_compiled_then_loaded(tmp_path: Path) -> None:
+    """A kernel compiled in one process (a miss) is loaded from the cache in the next (a
+    hit), and the directory reported is the cache's (what the server's startup log says)."""
+    import subprocess
+    import sys
+
+    module = tmp_path / "kernel_user.py"
+    module.write_text(_CACHED_KERNEL)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    runs = [
+        subprocess.run(
+            [sys.executable, str(module)], env=env, capture_output=True, text=True, check=True
+        ).stdout.split()
+        for _ in range(2)
+    ]
+    first, second = runs
+    assert first[:2] == ["1", "0"] and second[:2] == ["0", "1"], runs
+    assert all(part.startswith(str(tmp_path / "cache")) for part in first[2:] + second[2:])
+    assert first[2:] and second[2:] == first[2:]
