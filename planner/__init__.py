@@ -79,6 +79,8 @@ from planner.options.obstacles import ConvexPolygon as ConvexPolygon
 from planner.options.obstacles import Obstacle as Obstacle
 from planner.options.obstacles import outline as outline
 from planner.options.refine import RefinedPlan as RefinedPlan
+from planner.options.robustness import Envelope as Envelope
+from planner.options.robustness import LoopEnvelope as LoopEnvelope
 from planner.options.robustness import Percentiles as Percentiles
 from planner.options.robustness import Perturbation as Perturbation
 from planner.options.robustness import RobustnessOptions as RobustnessOptions
@@ -158,6 +160,7 @@ __all__ = [
     "DeadlineExceededError",
     "DurationError",
     "DurationRequiredError",
+    "Envelope",
     "Feedback",
     "FeedbackOptions",
     "FormChoice",
@@ -171,6 +174,7 @@ __all__ = [
     "LimitsUnreachableError",
     "LimitsViolatedError",
     "Link",
+    "LoopEnvelope",
     "LoopReport",
     "MotionUnreachableError",
     "Obstacle",

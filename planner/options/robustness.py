@@ -20,6 +20,12 @@ confidence bound on the p95 from order statistics, :mod:`planner.options.order_s
 are over samples, of the max-norm of the final pose error (x, y in m and
 theta in rad together, as in :class:`~planner.options.feedback.LoopReport`), of the
 max-norm of the final joint speeds, and of each joint's peak torque.
+
+Envelope (:class:`Envelope`): per sample, closed and open loop, the tracking error over
+time, decimated to at most :data:`ENVELOPE_POINTS` windows of consecutive control times
+(:func:`envelope_windows`): in each window the largest max-norm position error
+``|q - q_ref|`` (rad; chained: ``|xi - xi_ref|``) over its times, so no peak is lost;
+then p50 and p95 over the samples at each window and the curve of the worst sample.
 """
 
 from __future__ import annotations
@@ -48,12 +54,16 @@ __all__ = [
     "BATCH_BYTES",
     "BYTES_PER_SAMPLE_STEP",
     "DEFAULT_MAX_SAMPLES",
+    "ENVELOPE_POINTS",
+    "Envelope",
+    "LoopEnvelope",
     "Percentiles",
     "Perturbation",
     "RobustnessOptions",
     "RobustnessReport",
     "RunStatistics",
     "batch_samples",
+    "envelope_windows",
     "run_robustness",
 ]
 
@@ -69,6 +79,9 @@ batches of :func:`batch_samples` so that memory does not grow with their number.
 BYTES_PER_SAMPLE_STEP = 8 * (6 + 2 + 6)
 """Bytes per control step of one sample's run: its state (6), held input (2) and noise
 (6), float64. One batch holds a closed-loop run (noise included) and an open-loop run."""
+
+ENVELOPE_POINTS = 400
+"""Most time points of the envelope (:func:`envelope_windows`)."""
 
 _ARM_ONLY = ("mass", "inertia", "com", "com_offset", "length")
 _RELATIVE = ("mass", "inertia", "com", "input_gain")
@@ -252,6 +265,45 @@ class Perturbation:
 
 
 @dataclass(frozen=True, eq=False)
+class LoopEnvelope:
+    """The tracking error over time of one loop (closed or open) over the samples.
+
+    Attributes
+    ----------
+    p50, p95 : ndarray, shape (M,)
+        ``numpy.percentile`` (linear) over the samples at each envelope time, of each
+        sample's window maximum of the max-norm position error (rad; chained: of ``xi``;
+        inf where a run diverged).
+    worst : ndarray, shape (M,)
+        The curve of the sample with the largest final pose error of this loop.
+    worst_index : int
+        That sample's number.
+    """
+
+    p50: FloatArray
+    p95: FloatArray
+    worst: FloatArray
+    worst_index: int
+
+
+@dataclass(frozen=True, eq=False)
+class Envelope:
+    """The Monte Carlo's tracking-error envelope over time.
+
+    Attributes
+    ----------
+    t : ndarray, shape (M,), s
+        The last control time of each window (:func:`envelope_windows`); the last is the
+        end time.
+    closed_loop, open_loop : LoopEnvelope
+    """
+
+    t: FloatArray
+    closed_loop: LoopEnvelope
+    open_loop: LoopEnvelope
+
+
+@dataclass(frozen=True, eq=False)
 class RobustnessReport:
     """Outcome of :func:`run_robustness`.
 
@@ -263,6 +315,11 @@ class RobustnessReport:
         The draws of the sample with the largest closed-loop final pose error.
     closed_pose_errors, open_pose_errors : ndarray, shape (S,)
         Per sample max-norm final pose errors.
+    envelope : Envelope
+        The tracking error over time: percentiles and worst samples.
+    closed_tracking_errors, open_tracking_errors : ndarray, shape (S, M)
+        Per sample the window maxima of the max-norm position error (rad; chained: of
+        ``xi``; inf where the run diverged) at ``envelope.t``.
     """
 
     samples: int
@@ -271,12 +328,46 @@ class RobustnessReport:
     worst: Perturbation
     closed_pose_errors: FloatArray
     open_pose_errors: FloatArray
+    envelope: Envelope
+    closed_tracking_errors: FloatArray
+    open_tracking_errors: FloatArray
 
 
 def batch_samples(steps: int) -> int:
     """Samples per batch of the Monte Carlo at ``steps`` control steps (>= 1): as many as
     fit :data:`BATCH_BYTES` with both runs of each."""
     return max(1, BATCH_BYTES // (2 * BYTES_PER_SAMPLE_STEP * (steps + 1)))
+
+
+def envelope_windows(steps: int) -> NDArray[np.int64]:
+    """Start indices (M,) of the envelope's windows over the ``steps + 1`` control times
+    (the step starts and the end): ``M = min(ENVELOPE_POINTS, steps + 1)`` runs of
+    consecutive times, as equal as whole times allow; window ``j`` ends where ``j + 1``
+    starts (the last at the end time)."""
+    points = min(ENVELOPE_POINTS, steps + 1)
+    starts: NDArray[np.int64] = np.floor(np.arange(points) * ((steps + 1) / points)).astype(
+        np.int64
+    )
+    return starts
+
+
+def _tracking_errors(
+    states: FloatArray, reference: FloatArray, starts: NDArray[np.int64]
+) -> FloatArray:
+    """Window maxima (S, M) of the max-norm position error of states (S, N + 1, 6)
+    against the reference positions (N + 1, 3); inf for a non-finite error. One sample at
+    a time, so the temporaries stay one run's (N + 1,)."""
+    out = np.empty((states.shape[0], starts.size))
+    for s in range(states.shape[0]):
+        error = np.max(np.abs(states[s, :, :3] - reference), axis=1)
+        error[~np.isfinite(error)] = np.inf
+        out[s] = np.maximum.reduceat(error, starts)
+    return out
+
+
+def _loop_envelope(errors: FloatArray, worst: int) -> LoopEnvelope:
+    p50, p95 = np.percentile(errors, [50.0, 95.0], axis=0)
+    return LoopEnvelope(p50=p50, p95=p95, worst=errors[worst].copy(), worst_index=worst)
 
 
 def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
@@ -394,6 +485,9 @@ def run_robustness(
     final = np.empty((2 * samples, 6))
     peaks = np.empty((2 * samples, 2))
     batch = batch_samples(feedback.steps)
+    starts = envelope_windows(feedback.steps)
+    positions = np.vstack([feedback.state_ref, feedback.final_state])[:, :3]
+    tracking = np.empty((2 * samples, starts.size))
     for s0 in range(0, samples, batch):
         s1 = min(samples, s0 + batch)
         # Drawn batch by batch, in sample order: the same numbers as one draw of
@@ -416,12 +510,20 @@ def run_robustness(
                 what="the robustness analysis",
             )
             final[rows] = run.states[:, -1]
+            tracking[rows] = _tracking_errors(run.states, positions, starts)
             peaks[rows] = np.max(np.abs(run.applied), axis=1)
             del run
     errors = final_errors(feedback, final, None if arms is None else arms + arms)
     pose = np.max(np.abs(errors), axis=1)
     speed = np.max(np.abs(final[:, 3:]), axis=1)
     worst = int(np.argmax(pose[:samples]))
+    ends = np.append(starts[1:], feedback.steps + 1) - 1
+    times = np.append(feedback.t, feedback.duration)[ends]
+    envelope = Envelope(
+        t=times,
+        closed_loop=_loop_envelope(tracking[:samples], worst),
+        open_loop=_loop_envelope(tracking[samples:], int(np.argmax(pose[samples:]))),
+    )
     return RobustnessReport(
         samples=samples,
         closed_loop=_statistics(pose[:samples], speed[:samples], peaks[:samples]),
@@ -433,4 +535,7 @@ def run_robustness(
         ),
         closed_pose_errors=pose[:samples],
         open_pose_errors=pose[samples:],
+        envelope=envelope,
+        closed_tracking_errors=tracking[:samples],
+        open_tracking_errors=tracking[samples:],
     )

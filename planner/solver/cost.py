@@ -20,12 +20,17 @@ from dataclasses import dataclass, field
 from planner.core.holonomy import SIGNS
 from planner.errors import TooExpensiveError
 from planner.options.feedback import FeedbackOptions
-from planner.options.robustness import BYTES_PER_SAMPLE_STEP, batch_samples
+from planner.options.robustness import (
+    BYTES_PER_SAMPLE_STEP,
+    ENVELOPE_POINTS,
+    batch_samples,
+)
 from planner.options.selection import PHASE_ORDERS
 from planner.solver.problem import Bounds, PlanOptions
 from planner.solver.system import CostFactor, SystemCosts
 
 __all__ = [
+    "BYTES_ENVELOPE_POINT",
     "BYTES_FEEDBACK_STEP",
     "BYTES_ROBUSTNESS_SAMPLE",
     "COST_CANDIDATE_TORQUE",
@@ -53,7 +58,11 @@ BYTES_FEEDBACK_STEP = 4800.0
 """Bytes per control step of the feedback: its discretisation, gains, references and the
 closed- and open-loop checks (3.2 kB measured on the arm and the chained form, x 1.5)."""
 BYTES_ROBUSTNESS_SAMPLE = 2048.0
-"""Bytes per Monte Carlo sample beyond its batch: its draws, true arm and results."""
+"""Bytes per Monte Carlo sample beyond its batch: its draws, true arm and results (its
+tracking-error curves, :data:`BYTES_ENVELOPE_POINT` per envelope point, come on top)."""
+BYTES_ENVELOPE_POINT = 16.0
+"""Bytes per Monte Carlo sample and envelope time: its closed- and open-loop tracking
+errors (float64 each, :data:`planner.options.robustness.ENVELOPE_POINTS` at most)."""
 
 
 @dataclass(frozen=True)
@@ -144,11 +153,14 @@ def estimate_cost(
         if problem.robustness is not None:
             count = problem.robustness.samples
             batch = min(count, batch_samples(steps))
+            per_sample = BYTES_ROBUSTNESS_SAMPLE + BYTES_ENVELOPE_POINT * min(
+                ENVELOPE_POINTS, steps + 1
+            )
             add(
                 "robustness",
                 count * steps * COST_ROBUSTNESS_STEP,
                 "robustness.samples",
-                batch * 2 * BYTES_PER_SAMPLE_STEP * (steps + 1) + count * BYTES_ROBUSTNESS_SAMPLE,
+                batch * 2 * BYTES_PER_SAMPLE_STEP * (steps + 1) + count * per_sample,
             )
     criterion = problem.refine_criterion
     if criterion is not None:

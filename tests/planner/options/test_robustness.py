@@ -73,6 +73,71 @@ def test_worst_sample_reproduces(feedback: Feedback, report: RobustnessReport) -
     np.testing.assert_array_equal(worst.length, 0.0)
 
 
+def _window_maxima(feedback: Feedback, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Brute force: the max-norm position error at each of the N + 1 control times, and
+    its maximum over each run of ceil/floor-equal windows, with the window's last time."""
+    n = feedback.steps
+    reference = np.vstack([feedback.state_ref, feedback.final_state])
+    times = np.append(feedback.t, feedback.duration)
+    error = [max(abs(states[k, i] - reference[k, i]) for i in range(3)) for k in range(n + 1)]
+    m = min(robustness.ENVELOPE_POINTS, n + 1)
+    edges = [int(np.floor(j * (n + 1) / m)) for j in range(m + 1)]
+    maxima = np.array([max(error[edges[j] : edges[j + 1]]) for j in range(m)])
+    return np.array([times[edges[j + 1] - 1] for j in range(m)]), maxima
+
+
+def test_envelope_reproduces_its_worst_samples(
+    feedback: Feedback, report: RobustnessReport
+) -> None:
+    """The envelope's times, percentiles and both worst curves, against the worst samples
+    simulated again and window maxima taken by hand."""
+    envelope = report.envelope
+    assert envelope.t.shape == (robustness.ENVELOPE_POINTS,)
+    assert envelope.t[-1] == feedback.duration and np.all(np.diff(envelope.t) > 0)
+    assert report.closed_tracking_errors.shape == (64, robustness.ENVELOPE_POINTS)
+    assert envelope.closed_loop.worst_index == report.worst.index
+    assert envelope.open_loop.worst_index == int(np.argmax(report.open_pose_errors))
+    for loop, errors in (
+        (envelope.closed_loop, report.closed_tracking_errors),
+        (envelope.open_loop, report.open_tracking_errors),
+    ):
+        p50, p95 = np.percentile(errors, [50, 95], axis=0)
+        np.testing.assert_array_equal(loop.p50, p50)
+        np.testing.assert_array_equal(loop.p95, p95)
+        assert np.all(loop.p50 <= loop.p95)
+    worst = report.worst
+    assert worst.arm is not None
+    closed, _ = closed_loop_check(
+        feedback, arm=worst.arm, state_error=np.concatenate([worst.q0, worst.q_dot0])
+    )
+    times, maxima = _window_maxima(feedback, closed.states)
+    np.testing.assert_array_equal(times, envelope.t)
+    np.testing.assert_allclose(envelope.closed_loop.worst, maxima, rtol=1e-9, atol=1e-15)
+    # the open loop's worst sample from its own draws (drawn in the documented order)
+    s = envelope.open_loop.worst_index
+    rng = np.random.default_rng(SECTION4_MC.seed)
+    widths = {"input_gain": 2}
+    draws = {
+        name: getattr(SECTION4_MC, name) * rng.uniform(-1.0, 1.0, (64, widths.get(name, 3)))
+        for name in ("mass", "inertia", "com", "com_offset", "length", "q0", "q_dot0", "input_gain")
+    }
+    true_arm = robustness._perturbed_arm(feedback.arm, draws, s)  # type: ignore[arg-type]
+    _, open_run = closed_loop_check(
+        feedback, arm=true_arm, state_error=np.concatenate([draws["q0"][s], draws["q_dot0"][s]])
+    )
+    _, maxima = _window_maxima(feedback, open_run.states)
+    np.testing.assert_allclose(envelope.open_loop.worst, maxima, rtol=1e-9, atol=1e-15)
+    assert envelope.open_loop.worst[-1] > 1e3 * envelope.closed_loop.worst[-1]
+
+
+def test_envelope_windows_cover_every_time() -> None:
+    for steps in (1, 5, 399, 400, 3000, 5437):
+        starts = robustness.envelope_windows(steps)
+        assert starts[0] == 0 and starts.size == min(robustness.ENVELOPE_POINTS, steps + 1)
+        sizes = np.diff(np.append(starts, steps + 1))
+        assert sizes.min() >= 1 and sizes.max() - sizes.min() <= 1
+
+
 def test_deterministic_for_a_seed(feedback: Feedback, report: RobustnessReport) -> None:
     again = run_robustness(feedback, SECTION4_MC)
     np.testing.assert_array_equal(again.closed_pose_errors, report.closed_pose_errors)
@@ -126,6 +191,8 @@ def test_batches_change_no_number(
     assert batched.closed_loop == whole.closed_loop
     assert batched.open_loop == whole.open_loop
     assert batched.worst.index == whole.worst.index
+    np.testing.assert_array_equal(batched.closed_tracking_errors, whole.closed_tracking_errors)
+    np.testing.assert_array_equal(batched.open_tracking_errors, whole.open_tracking_errors)
 
 
 def test_a_batch_is_bounded() -> None:
