@@ -9,11 +9,21 @@ and draws, on one page of fixed size:
   closed loop whose holonomy is the change of ``xi3``;
 - arm only: the **Task pose** ``(x, y, theta)``, the **Joint angles** ``q``, the
   **Joint speeds** ``q'``, the **Torques** ``tau1, tau2`` (from the samples), and the
-  **Arm (stroboscopic)** in the task plane: about a dozen poses at evenly spaced times,
-  lighter to darker, the path of the centre of percussion, start, goal, base and the
+  **Arm (stroboscopic)** in the task plane: :data:`STROBE_POSES` poses at evenly spaced
+  times, lighter to darker, the passive joint 3 as a hollow circle and the tool point
+  (centre of percussion) as a diamond on each, its path, start, goal, base and the
   obstacles;
-- with a tracking controller: **Closed loop vs reference**, the first three closed-loop
-  states against the reference.
+- with a tracking controller, beside all of the above (the chained panels kept): the
+  **Tracking error** on a log scale, the max-norm position error ``max_i |q_i - q_ref,i|``
+  (rad; chained: of ``xi``) of the nominal closed loop and of the open loop (the
+  feedforward alone) at every control time, and with ``robustness`` the Monte Carlo's
+  p50-p95 band over the samples (shaded, closed and open loop) and the worst sample of
+  each (:class:`planner.RobustnessReport` ``envelope``: window maxima, so no peak is lost);
+  the **Gain norms** over time, the Frobenius norms of the position and rate blocks of
+  ``K_k`` (``K[:, :3]``, N m/rad, and ``K[:, 3:]``, N m s/rad); and in **Torques** (arm;
+  the chained form: **Inputs**) the nominal closed loop's held inputs and the worst Monte
+  Carlo sample's against the limits' lines, shaded where the closed loop saturates when
+  the loop report says so (``saturated``).
 
 Nothing is computed here but the drawing: the curves are the solution's samples and
 the plan evaluated by the planner on a fine grid, the links the planner's
@@ -43,6 +53,7 @@ if TYPE_CHECKING:
     from matplotlib.typing import RcKeyType
 
 __all__ = [
+    "ERROR_FLOOR",
     "FIGURE_GRID",
     "FIGURE_SIZE",
     "PNG_DPI",
@@ -64,8 +75,12 @@ FIGURE_GRID = 2401
 CIRCLE_OUTLINE_POINTS = 48
 """Vertices of the polygon that draws a circular obstacle."""
 
-STROBE_POSES = 12
+STROBE_POSES = 6
 """Poses of the stroboscopic drawing (fewer when the plan has fewer samples)."""
+
+ERROR_FLOOR = 1e-12
+"""Smallest tracking error drawn on the log scale (rad): an exact zero (the start) is
+not drawn."""
 
 SPARSE_SAMPLES = 60
 """Trajectories with fewer samples are also drawn as markers, so the points show."""
@@ -157,6 +172,8 @@ class _Plan:
     """(t, u, xi, xi_dot) of the plan on :data:`FIGURE_GRID` times and every boundary."""
     feedback: tuple[FloatArray, FloatArray, FloatArray] | None
     """(t_k, state_ref, closed-loop states) of the tracking controller."""
+    tracking: _Tracking | None
+    """What the closed-loop panels draw."""
 
     @classmethod
     def of(cls, solution: planner.Solution, passed: bool) -> _Plan:
@@ -187,7 +204,67 @@ class _Plan:
                 tracking.feedback.state_ref,
                 tracking.closed_loop.states,
             ),
+            tracking=None if tracking is None else _Tracking.of(solution, tracking),
         )
+
+
+@dataclass(frozen=True, eq=False)
+class _Tracking:
+    """The closed loop as the figure draws it."""
+
+    t: FloatArray
+    """(N + 1,), s: the control times and the end."""
+    closed_error: FloatArray
+    open_error: FloatArray
+    """(N + 1,): max-norm position error of the nominal closed and open loop."""
+    gains: FloatArray
+    """(N, 2, 6): K_k."""
+    torques: FloatArray
+    """(N, 2): the nominal closed loop's held inputs."""
+    worst_torques: FloatArray | None
+    """(N, 2): the worst Monte Carlo sample's held inputs, with robustness."""
+    saturated: npt.NDArray[np.bool_] | None
+    """(N,) bool: the nominal closed loop clips at a limit in that step (when reported)."""
+    envelope: planner.Envelope | None
+    samples: int
+    seed: int | None
+
+    @classmethod
+    def of(cls, solution: planner.Solution, tracking: planner.Tracking) -> _Tracking:
+        fb = tracking.feedback
+        reference = np.vstack([fb.state_ref, fb.final_state])[:, :3]
+
+        def error(states: FloatArray) -> FloatArray:
+            value: FloatArray = np.max(np.abs(states[:, :3] - reference), axis=1)
+            return value
+
+        report = tracking.robustness
+        worst = tracking.worst_closed_loop
+        options = solution.problem.robustness
+        return cls(
+            t=np.append(fb.t, fb.duration),
+            closed_error=error(tracking.closed_loop.states),
+            open_error=error(tracking.open_loop.states),
+            gains=fb.gains,
+            torques=tracking.closed_loop.torques,
+            worst_torques=None if worst is None else worst.torques,
+            saturated=_saturated(tracking.closed_loop, fb.steps),
+            envelope=None if report is None else report.envelope,
+            samples=0 if report is None else report.samples,
+            seed=None if options is None else options.seed,
+        )
+
+
+def _saturated(loop: object, steps: int) -> npt.NDArray[np.bool_] | None:
+    """The steps (N,) in which a loop report says its torques were clipped, if it says."""
+    value = getattr(loop, "saturated", None)
+    if value is None:
+        return None
+    array = np.asarray(value)
+    if array.dtype != np.bool_ or array.size == 0 or array.shape[0] != steps:
+        return None
+    flags: npt.NDArray[np.bool_] = np.asarray(array.reshape(steps, -1).any(axis=1))
+    return flags
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,17 +307,19 @@ def _velocity_panel(ax: Axes, plan: _Plan, t: FloatArray, xi_dot: FloatArray, un
 
 
 def _draw_chained_plan(fig: Figure, plan: _Plan) -> None:
-    feedback = plan.feedback
-    grid = fig.add_gridspec(2, 3 if feedback else 2)
+    tracking = plan.tracking
+    grid = fig.add_gridspec(2, 3 if tracking else 2)
     t, u, xi, xi_dot = plan.dense
-    _inputs(fig.add_subplot(grid[0, 0]), plan, t, u, "u (1/s²)")
+    ax = fig.add_subplot(grid[0, 0])
+    if tracking:
+        _closed_loop_inputs(ax, plan, tracking)
+    _inputs(ax, plan, t, u, "u (1/s²)")
     _chained_states(fig.add_subplot(grid[0, 1]), plan, t, xi, "")
     _velocity_panel(fig.add_subplot(grid[1, 0]), plan, t, xi_dot, "ξ' (1/s)")
     _path(fig.add_subplot(grid[1, 1]), plan, xi)
-    if feedback:
-        _closed_loop(
-            fig.add_subplot(grid[:, 2]), plan, feedback, ("$\\xi_1$", "$\\xi_2$", "$\\xi_3$"), "ξ"
-        )
+    if tracking:
+        _tracking_error(fig.add_subplot(grid[0, 2]), plan, tracking, "ξ", wide=False)
+        _gain_norms(fig.add_subplot(grid[1, 2]), plan, tracking, ("1/s²", "1/s"))
     _suptitle(fig, plan)
 
 
@@ -249,68 +328,71 @@ def _draw_arm_plan(
     plan: _Plan,
     arm: _Arm,
 ) -> None:
-    feedback = plan.feedback
-    grid = fig.add_gridspec(3, 4)
+    tracking = plan.tracking
+    grid = fig.add_gridspec(4 if tracking else 3, 4)
     t, u, xi, xi_dot = plan.dense
     ts = plan.t
     _inputs(fig.add_subplot(grid[0, 0]), plan, t, u, "$u_1$ (m/s²), $u_2$ (1/s²)")
     _chained_states(fig.add_subplot(grid[0, 1]), plan, t, xi, "$\\xi_1, \\xi_3$ (m); $\\xi_2$ (1)")
-    chi = arm.chi
     _series(
         fig.add_subplot(grid[1, 0]),
         plan,
         ts,
-        chi,
+        arm.chi,
         ("x", "y", "θ"),
         "Task pose",
         "x, y (m); θ (rad)",
     )
-    q = arm.q
     _series(
         fig.add_subplot(grid[1, 1]),
         plan,
         ts,
-        q,
+        arm.q,
         ("$q_1$", "$q_2$", "$q_3$"),
         "Joint angles",
         "q (rad)",
     )
-    tau = arm.tau
+    ax = fig.add_subplot(grid[2, 0])
+    if tracking:
+        _closed_loop_inputs(ax, plan, tracking)
     _series(
-        fig.add_subplot(grid[2, 0]),
+        ax,
         plan,
         ts,
-        tau,
+        arm.tau,
         ("$\\tau_1$", "$\\tau_2$"),
         "Torques",
         "τ (N m)",
         limits="tau",
+        thin=tracking is not None,
     )
-    q_dot = arm.q_dot
     _series(
         fig.add_subplot(grid[2, 1]),
         plan,
         ts,
-        q_dot,
+        arm.q_dot,
         ("$\\dot q_1$", "$\\dot q_2$", "$\\dot q_3$"),
         "Joint speeds",
         "q' (rad/s)",
         limits="q",
     )
     _strobe(fig.add_subplot(grid[0:2, 2:4]), plan, arm)
-    if feedback:
-        _closed_loop(
-            fig.add_subplot(grid[2, 2:4]), plan, feedback, ("$q_1$", "$q_2$", "$q_3$"), "q (rad)"
-        )
-    else:
-        _velocity_panel(fig.add_subplot(grid[2, 2]), plan, t, xi_dot, "ξ' (m/s; 1/s)")
-        _path(fig.add_subplot(grid[2, 3]), plan, xi)
+    _velocity_panel(fig.add_subplot(grid[2, 2]), plan, t, xi_dot, "ξ' (m/s; 1/s)")
+    _path(fig.add_subplot(grid[2, 3]), plan, xi)
+    if tracking:
+        _tracking_error(fig.add_subplot(grid[3, 0:2]), plan, tracking, "q (rad)")
+        _gain_norms(fig.add_subplot(grid[3, 2:4]), plan, tracking, ("N m/rad", "N m s/rad"))
     _suptitle(fig, plan)
+
+
+def _seconds(duration: float) -> str:
+    """A duration as a title prints it: 2 decimals (3 significant digits below 1 s)."""
+    return f"{duration:.3g}" if abs(duration) < 1.0 else f"{round(duration, 2):g}"
 
 
 def _suptitle(fig: Figure, plan: _Plan) -> None:
     system = "Chained form" if plan.system == "chained_form" else "Manipulator (passive joint 3)"
-    text = f"{system}: {plan.duration:g} s"
+    text = f"{system}: {_seconds(plan.duration)} s"
     if plan.refined_degree is not None:
         text += (
             f", refined (Chebyshev), degree {plan.refined_degree}, from holonomy {plan.holonomy}"
@@ -397,9 +479,10 @@ def _series(
     title: str,
     unit: str,
     limits: str = "",
+    thin: bool = False,
 ) -> None:
     _mark_phases(ax, plan, names=False)
-    style = _sparse(t.size)
+    style: dict[str, Any] = _sparse(t.size) | ({"lw": 0.9, "alpha": 0.9} if thin else {})
     for i, label in enumerate(labels):
         ax.plot(t, values[:, i], color=_STATE_COLOURS[i], label=label, **style)
     if limits:
@@ -449,38 +532,129 @@ def _path(ax: Axes, plan: _Plan, xi: FloatArray) -> None:
     ax.margins(0.1)
 
 
-def _closed_loop(
-    ax: Axes,
-    plan: _Plan,
-    feedback: tuple[FloatArray, FloatArray, FloatArray],
-    labels: tuple[str, str, str],
-    unit: str,
-) -> None:
-    t, ref, x = feedback
-    t_x = np.append(t, plan.duration)
-    from matplotlib.lines import Line2D
+def _steps(t: FloatArray, values: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Held values (N,) on the times (N + 1,) as a staircase's vertices."""
+    return np.repeat(t, 2)[1:-1], np.repeat(values, 2)
 
-    _mark_phases(ax, plan, names=False)
-    handles: list[Any] = []
-    for i, label in enumerate(labels):
+
+def _closed_loop_inputs(ax: Axes, plan: _Plan, tracking: _Tracking) -> None:
+    """The nominal closed loop's held inputs (and the worst sample's, dotted), shaded
+    where the closed loop saturates; drawn under the planned inputs."""
+    t = tracking.t
+    for i in range(2):
         colour = _STATE_COLOURS[i]
-        ax.plot(t_x, x[:, i], color=colour, lw=2.2, alpha=0.55)
-        ax.plot(t, ref[:, i], color=colour, ls="--", lw=1.1)
-        handles.append(Line2D([], [], color=colour, lw=2.2, label=label))
-    handles.append(Line2D([], [], color="0.3", lw=2.2, alpha=0.55, label="closed loop"))
-    handles.append(Line2D([], [], color="0.3", lw=1.1, ls="--", label="reference"))
-    error = float(np.max(np.abs(x[:-1, :3] - ref[:, :3]))) if ref.size else 0.0
+        ax.plot(*_steps(t, tracking.torques[:, i]), color=colour, lw=2.0, alpha=0.45)
+        if tracking.worst_torques is not None:
+            ax.plot(*_steps(t, tracking.worst_torques[:, i]), color=colour, lw=0.9, ls=":")
+    if tracking.saturated is not None and tracking.saturated.any():
+        flags = np.concatenate([[False], tracking.saturated, [False]]).astype(np.int8)
+        edges = np.flatnonzero(np.diff(flags))
+        for k0, k1 in zip(edges[::2], edges[1::2], strict=True):
+            ax.axvspan(t[k0], t[k1], color="tab:red", alpha=0.15, lw=0)
+        share = float(np.mean(tracking.saturated))
+        ax.text(
+            0.99,
+            0.12,
+            f"saturated {100 * share:.3g} % of steps",
+            transform=ax.transAxes,
+            ha="right",
+            va="bottom",
+            fontsize=7,
+            color="tab:red",
+        )
     ax.text(
         0.99,
-        0.98,
-        f"max |error| = {error:.3g}",
+        0.02,
+        "thin: plan\nthick: closed loop"
+        + ("\ndotted: worst MC sample" if tracking.worst_torques is not None else ""),
         transform=ax.transAxes,
         ha="right",
-        va="top",
-        fontsize=8,
+        va="bottom",
+        fontsize=7,
+        color="0.3",
     )
-    _time_axes(ax, plan, "Closed loop vs reference", unit, handles)
-    _headroom(ax)
+
+
+def _positive(values: FloatArray) -> FloatArray:
+    """Values for a log axis: below :data:`ERROR_FLOOR` or not finite, not drawn."""
+    out: FloatArray = np.where(np.isfinite(values) & (values >= ERROR_FLOOR), values, np.nan)
+    return out
+
+
+def _tracking_error(
+    ax: Axes, plan: _Plan, tracking: _Tracking, unit: str, *, wide: bool = True
+) -> None:
+    """The closed loop's position error on a log scale against the open loop's, with the
+    Monte Carlo's p50-p95 bands and worst samples."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    _mark_phases(ax, plan, names=False)
+    ax.set_yscale("log")
+    closed_colour, open_colour = "tab:blue", "tab:red"
+    handles: list[Any] = []
+    envelope = tracking.envelope
+    if envelope is not None:
+        for loop, colour, name in (
+            (envelope.open_loop, open_colour, "open"),
+            (envelope.closed_loop, closed_colour, "closed"),
+        ):
+            ax.fill_between(
+                envelope.t,
+                _positive(loop.p50),
+                _positive(loop.p95),
+                color=colour,
+                alpha=0.22,
+                lw=0,
+                step="pre",
+            )
+            ax.step(envelope.t, _positive(loop.worst), where="pre", color=colour, lw=0.9, ls=":")
+            handles.append(Patch(color=colour, alpha=0.3, label=f"MC {name} p50-p95"))
+        handles.append(Line2D([], [], color="0.3", lw=0.9, ls=":", label="MC worst sample"))
+    ax.plot(tracking.t, _positive(tracking.open_error), color=open_colour, lw=1.2)
+    ax.plot(tracking.t, _positive(tracking.closed_error), color=closed_colour, lw=1.6)
+    handles = [
+        Line2D([], [], color=closed_colour, lw=1.6, label="closed loop (nominal)"),
+        Line2D([], [], color=open_colour, lw=1.2, label="open loop (nominal)"),
+        *handles,
+    ]
+    error = float(np.max(tracking.closed_error))
+    note = f"nominal closed loop: max {error:.3g}"
+    if envelope is not None:
+        seed = "" if tracking.seed is None else f", seed {tracking.seed}"
+        note += (
+            f";{' ' if wide else chr(10)}Monte Carlo: {tracking.samples} samples{seed},"
+            f" p50-p95 of the maxima over {envelope.t.size} windows"
+        )
+    ax.text(0.01, 0.98, note, transform=ax.transAxes, ha="left", va="top", fontsize=7)
+    ax.set_title("Tracking error: max-norm of the position error (log)")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"|error| {unit}" if unit != "ξ" else "|ξ - ξ_ref|")
+    ax.set_xlim(0.0, plan.duration)
+    low, high = ax.get_ylim()
+    ax.set_ylim(low * 1e-4, high * 1e2)  # room for the legend below, the note above
+    ax.legend(
+        handles=handles, loc="lower right", ncols=3 if wide else 2, framealpha=0.8, fontsize=7
+    )
+
+
+def _gain_norms(ax: Axes, plan: _Plan, tracking: _Tracking, units: tuple[str, str]) -> None:
+    """Frobenius norms of K_k's position and rate blocks over time (log scale)."""
+    gains = tracking.gains
+    t = tracking.t
+    _mark_phases(ax, plan, names=False)
+    ax.set_yscale("log")
+    for block, colour, label in (
+        (gains[:, :, :3], "tab:purple", f"$\\|K_q\\|_F$ ({units[0]})"),
+        (gains[:, :, 3:], "tab:brown", f"$\\|K_{{\\dot q}}\\|_F$ ({units[1]})"),
+    ):
+        norm = np.sqrt(np.sum(block**2, axis=(1, 2)))
+        ax.plot(*_steps(t, _positive(norm)), color=colour, label=label)
+    ax.set_title("Gain norms (Frobenius, position and rate blocks of $K_k$)")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("‖K‖")
+    ax.set_xlim(0.0, plan.duration)
+    ax.legend(loc="lower left", ncols=2, framealpha=0.8)
 
 
 # --- the arm in the task plane -----------------------------------------------------------
@@ -517,8 +691,27 @@ def _strobe(
         colour = blues(norm(t[i]))
         ends = i in (indices[0], indices[-1])
         link = points[i, [0, 1, 2, 4]]
-        ax.plot(link[:, 0], link[:, 1], "-", color=colour, lw=2.6 if ends else 1.4, zorder=2)
-        ax.plot(link[1:3, 0], link[1:3, 1], "o", color=colour, ms=4 if ends else 2.5, zorder=2)
+        ax.plot(link[:, 0], link[:, 1], "-", color=colour, lw=2.6 if ends else 1.8, zorder=2)
+        ax.plot(*points[i, 1], "o", color=colour, ms=5, zorder=3)
+        ax.plot(*points[i, 2], "o", mfc="white", mec=colour, mew=1.6, ms=7, zorder=4)
+        ax.plot(*points[i, 3], "D", color=colour, ms=4, zorder=4)
+    from matplotlib.lines import Line2D
+
+    extra = [
+        Line2D([], [], color="tab:blue", marker="o", ls="", ms=5, label="joint 2 (driven)"),
+        Line2D(
+            [],
+            [],
+            marker="o",
+            ls="",
+            mfc="white",
+            mec="tab:blue",
+            mew=1.6,
+            ms=7,
+            label="joint 3 (passive)",
+        ),
+        Line2D([], [], color="tab:blue", marker="D", ls="", ms=4, label="tool point"),
+    ]
     ax.plot(
         path[:, 0],
         path[:, 1],
@@ -536,6 +729,7 @@ def _strobe(
     ax.set_title("Arm (stroboscopic)")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="best", framealpha=0.85)
+    handles, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=[*handles, *extra], loc="best", framealpha=0.85, fontsize=7)
     mappable = ScalarMappable(norm=norm, cmap=blues)
     ax.figure.colorbar(mappable, ax=ax, label="t (s), pose", shrink=0.5, pad=0.01)

@@ -16,7 +16,16 @@ import pytest
 from PIL import Image
 
 import planner
-from service.artefacts.figure import FIGURE_GRID, FIGURE_SIZE, PNG_DPI, _Plan, render_figure
+from service.artefacts.figure import (
+    FIGURE_GRID,
+    FIGURE_SIZE,
+    PNG_DPI,
+    STROBE_POSES,
+    _Plan,
+    _saturated,
+    _seconds,
+    render_figure,
+)
 from service.contract import PlanRequest
 from service.planning import PlanOutcome, plan_id, plan_request
 from service.settings import Settings
@@ -37,7 +46,8 @@ ARM_TITLES = (
     "Joint speeds",
     "Arm (stroboscopic)",
 )
-FEEDBACK_TITLE = "Closed loop vs reference"
+FEEDBACK_TITLE = "Tracking error: max-norm of the position error (log)"
+GAINS_TITLE = "Gain norms (Frobenius"
 OBSTACLE = {"type": "circle", "center": [1.6, 0.1], "radius": 0.08}
 SECTION4 = {k: v for k, v in conftest.SECTION4.items() if k != "sample_rate"} | {
     "holonomy": {"form": "48"}
@@ -67,6 +77,11 @@ def outcomes(tmp_path_factory: pytest.TempPathFactory) -> dict[str, PlanOutcome]
         "refined": _plan(store, CHAINED | {"refine": True}),
         "arm_feedback": _plan(store, SECTION4 | {"feedback": {"rate": 200}}),
         "chained_feedback": _plan(store, CHAINED | {"feedback": {"rate": 200}}),
+        "arm_robustness": _plan(
+            store,
+            SECTION4
+            | {"feedback": {"rate": 200}, "robustness": {"samples": 8, "seed": 3, "q0": 0.01}},
+        ),
     }
 
 
@@ -175,10 +190,10 @@ def test_validation_verdict_is_in_the_title(plans: dict[str, Plan]) -> None:
 def test_feedback_adds_the_closed_loop_panel(plans: dict[str, Plan]) -> None:
     text = _svg_text(_render(plans, "arm_feedback", "svg"))
     assert FEEDBACK_TITLE in text
-    for title in ARM_TITLES[:-2]:  # the chained-form extras make room for it
-        assert title in text
-    assert "Arm (stroboscopic)" in text
-    assert "max |error| = " in text
+    for title in (*ARM_TITLES, "Chained velocities", "Path in (ξ1, ξ2)", GAINS_TITLE):
+        assert title in text  # the chained panels stay
+    assert "nominal closed loop: max " in text
+    assert "Monte Carlo" not in text  # no robustness, no envelope
     png = _render(plans, "arm_feedback", "png")
     assert Image.open(io.BytesIO(png)).size == (WIDTH, HEIGHT)
     assert png != _render(plans, "arm", "png")
@@ -187,7 +202,7 @@ def test_feedback_adds_the_closed_loop_panel(plans: dict[str, Plan]) -> None:
 def test_feedback_on_the_chained_form(plans: dict[str, Plan]) -> None:
     text = _svg_text(_render(plans, "chained_feedback", "svg"))
     assert FEEDBACK_TITLE in text
-    for title in CHAINED_TITLES:
+    for title in (*CHAINED_TITLES, GAINS_TITLE):
         assert title in text
 
 
@@ -240,3 +255,44 @@ def test_the_figure_draws_the_solution_not_a_copy(outcomes: dict[str, PlanOutcom
 def test_importing_the_module_does_not_import_matplotlib() -> None:
     code = "import sys, service.artefacts.figure; assert 'matplotlib' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_robustness_draws_its_envelope(plans: dict[str, Plan]) -> None:
+    """The Monte Carlo's bands and worst samples, its count and seed said; the nominal
+    curve is the loop report's own max position deviation."""
+    text = _svg_text(_render(plans, "arm_robustness", "svg"))
+    assert "Monte Carlo: 8 samples, seed 3" in text
+    for label in ("MC closed p50-p95", "MC open p50-p95", "MC worst sample", "worst MC sample"):
+        assert label in text
+    solution, passed = plans["arm_robustness"]
+    drawn = _Plan.of(solution, passed).tracking
+    assert drawn is not None and drawn.envelope is not None
+    tracking = solution.tracking
+    assert tracking is not None and tracking.robustness is not None
+    assert np.max(drawn.closed_error) == tracking.closed_loop.max_position_deviation
+    assert np.max(drawn.open_error) == tracking.open_loop.max_position_deviation
+    assert drawn.envelope.closed_loop.worst_index == tracking.robustness.worst.index
+    png = _render(plans, "arm_robustness", "png")
+    assert Image.open(io.BytesIO(png)).size == (WIDTH, HEIGHT)
+
+
+def test_strobe_marks_the_passive_joint_and_the_tool_point(plans: dict[str, Plan]) -> None:
+    text = _svg_text(_render(plans, "arm_obstacle", "svg"))
+    assert "joint 3 (passive)" in text and "tool point" in text
+    assert 5 <= STROBE_POSES <= 7
+
+
+def test_durations_are_rounded_in_titles() -> None:
+    assert _seconds(5.43728) == "5.44"
+    assert _seconds(3.0) == "3"
+    assert _seconds(4.549) == "4.55"
+    assert _seconds(0.4567) == "0.457"
+
+
+def test_saturation_is_read_only_when_reported() -> None:
+    class Loop:
+        saturated = np.array([[False, False], [True, False], [False, True], [False, False]])
+
+    np.testing.assert_array_equal(_saturated(Loop(), 4), [False, True, True, False])
+    assert _saturated(Loop(), 5) is None  # not one flag per step: not drawn
+    assert _saturated(object(), 4) is None
