@@ -312,7 +312,7 @@ def _draw_chained_plan(fig: Figure, plan: _Plan) -> None:
     t, u, xi, xi_dot = plan.dense
     ax = fig.add_subplot(grid[0, 0])
     if tracking:
-        _closed_loop_inputs(ax, plan, tracking)
+        _closed_loop_inputs(ax, plan, tracking, top=False)
     _inputs(ax, plan, t, u, "u (1/s²)")
     _chained_states(fig.add_subplot(grid[0, 1]), plan, t, xi, "")
     _velocity_panel(fig.add_subplot(grid[1, 0]), plan, t, xi_dot, "ξ' (1/s)")
@@ -354,7 +354,7 @@ def _draw_arm_plan(
     )
     ax = fig.add_subplot(grid[2, 0])
     if tracking:
-        _closed_loop_inputs(ax, plan, tracking)
+        _closed_loop_inputs(ax, plan, tracking, top=True)
     _series(
         ax,
         plan,
@@ -537,9 +537,10 @@ def _steps(t: FloatArray, values: FloatArray) -> tuple[FloatArray, FloatArray]:
     return np.repeat(t, 2)[1:-1], np.repeat(values, 2)
 
 
-def _closed_loop_inputs(ax: Axes, plan: _Plan, tracking: _Tracking) -> None:
+def _closed_loop_inputs(ax: Axes, plan: _Plan, tracking: _Tracking, *, top: bool) -> None:
     """The nominal closed loop's held inputs (and the worst sample's, dotted), shaded
-    where the closed loop saturates; drawn under the planned inputs."""
+    where the closed loop saturates; drawn under the planned inputs. The key goes at the
+    top right (``top``) or the bottom right."""
     t = tracking.t
     for i in range(2):
         colour = _STATE_COLOURS[i]
@@ -554,24 +555,25 @@ def _closed_loop_inputs(ax: Axes, plan: _Plan, tracking: _Tracking) -> None:
         share = float(np.mean(tracking.saturated))
         ax.text(
             0.99,
-            0.12,
+            0.90 if not top else 0.80,
             f"saturated {100 * share:.3g} % of steps",
             transform=ax.transAxes,
             ha="right",
-            va="bottom",
+            va="top",
             fontsize=7,
             color="tab:red",
         )
     ax.text(
         0.99,
-        0.02,
-        "thin: plan\nthick: closed loop"
+        0.98 if top else 0.02,
+        "thin: plan, thick: closed loop"
         + ("\ndotted: worst MC sample" if tracking.worst_torques is not None else ""),
         transform=ax.transAxes,
         ha="right",
-        va="bottom",
+        va="top" if top else "bottom",
         fontsize=7,
         color="0.3",
+        bbox={"fc": "white", "alpha": 0.75, "lw": 0, "pad": 1.0},
     )
 
 
