@@ -2,12 +2,15 @@
 
 Topics: ``/inputs`` (u1, u2), ``/chained_state`` (xi, xi'); the arm's ``/task_state``,
 ``/joints``, ``/torques`` and ``/scene`` (links and obstacles); with feedback,
-``/feedback`` (reference, feedforward, gains per control step) and ``/closed_loop``
-(the nominal closed loop and the worst Monte Carlo sample). See docs/mcap.md.
+``/feedback`` (reference, feedforward, gains per control step), ``/closed_loop``
+(the nominal closed loop, its tracking error and the open loop's, and the worst Monte
+Carlo sample) and with robustness ``/feedback/envelope`` (the Monte Carlo's tracking-error
+envelope). See docs/mcap.md and README.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -71,13 +74,44 @@ def _held(torques: FloatArray) -> FloatArray:
     return np.vstack([torques, torques[-1:]])
 
 
+def _finite(values: FloatArray) -> FloatArray:
+    """An error curve for JSON: a diverged run's inf (or its percentiles' NaN) is sent as
+    the largest float, as the response sends inf."""
+    out: FloatArray = np.where(np.isfinite(values), values, sys.float_info.max)
+    return out
+
+
+def _position_error(states: FloatArray, fb: planner.Feedback) -> FloatArray:
+    """Max-norm position error (N + 1,) of a run's states against x_ref and the goal."""
+    reference = np.vstack([fb.state_ref, fb.final_state])[:, :3]
+    return _finite(np.max(np.abs(states[:, :3] - reference), axis=1))
+
+
+def _envelope_topics(report: planner.RobustnessReport | None) -> TimedSeries:
+    """``/feedback/envelope`` at the envelope's times: p50, p95 and the worst sample of
+    the Monte Carlo's tracking error, closed and open loop."""
+    if report is None:
+        return []
+    env = report.envelope
+    fields: dict[str, FloatArray] = {}
+    for name, loop in (("closed", env.closed_loop), ("open", env.open_loop)):
+        fields |= {
+            f"{name}_p50": _finite(loop.p50),
+            f"{name}_p95": _finite(loop.p95),
+            f"{name}_worst": _finite(loop.worst),
+        }
+    return [(env.t, {"/feedback/envelope": fields})]
+
+
 def _feedback_topics(
     tracking: planner.Tracking | None, names: tuple[str, ...], inputs: tuple[str, str]
 ) -> TimedSeries:
     """The controller's topics, on its own time base: ``/feedback`` at every step start
     (reference x_ref, feedforward, gains K[i][j]) and ``/closed_loop`` at every step start
-    and t_f (the nominal closed-loop state and held torques, and the worst Monte Carlo
-    sample's), so Foxglove plots reference against closed loop."""
+    and t_f (the nominal closed-loop state and held torques, its max-norm position error
+    ``error`` and the open loop's ``open_error``, and the worst Monte Carlo sample's
+    state and torques), so Foxglove plots reference against closed loop; with robustness,
+    ``/feedback/envelope`` (:func:`_envelope_topics`)."""
     if tracking is None:
         return []
     fb = tracking.feedback
@@ -88,13 +122,19 @@ def _feedback_topics(
     loop: dict[str, FloatArray] = {n: closed.states[:, i] for i, n in enumerate(names)}
     held = _held(closed.torques)
     loop |= {n: held[:, i] for i, n in enumerate(inputs)}
+    loop["error"] = _position_error(closed.states, fb)
+    loop["open_error"] = _position_error(tracking.open_loop.states, fb)
     worst = tracking.worst_closed_loop
     if worst is not None:
         loop |= {f"worst_{n}": worst.states[:, i] for i, n in enumerate(names)}
         worst_held = _held(worst.torques)
         loop |= {f"worst_{n}": worst_held[:, i] for i, n in enumerate(inputs)}
     ends = np.append(fb.t, fb.duration)
-    return [(fb.t, {"/feedback": reference}), (ends, {"/closed_loop": loop})]
+    return [
+        (fb.t, {"/feedback": reference}),
+        (ends, {"/closed_loop": loop}),
+        *_envelope_topics(tracking.robustness),
+    ]
 
 
 def _chained_series(traj: planner.Trajectory | planner.ArmTrajectory) -> Series:

@@ -163,3 +163,22 @@ def test_the_log_plots_reference_against_closed_loop(tmp_path: Path) -> None:
     assert last["q3"] == fb["closed_loop"]["states"][-1][2]
     assert "worst_q1" in last and "worst_tau2" in last
     assert times["/closed_loop"][-1] == round(plan["duration"] * 1e9)
+    # the tracking errors, against the response's states and reference
+    ref = np.asarray(fb["state_ref"])[:, :3]
+    for field, run in (("error", "closed_loop"), ("open_error", "open_loop")):
+        states = np.asarray(fb[run]["states"])[:n, :3]
+        logged = [m[field] for m in messages["/closed_loop"][:n]]
+        np.testing.assert_array_equal(logged, np.max(np.abs(states - ref), axis=1))
+    # the Monte Carlo's envelope: 400 windows of the 1501 control times, to t_f; the
+    # worst closed-loop curve is the window maxima of the worst sample's logged states
+    envelope = messages["/feedback/envelope"]
+    assert len(envelope) == 400 and times["/feedback/envelope"][-1] == times["/closed_loop"][-1]
+    for m in envelope:
+        for loop in ("closed", "open"):
+            assert 0.0 <= m[f"{loop}_p50"] <= m[f"{loop}_p95"]
+        assert m["closed_p95"] < m["open_p95"]
+    worst = np.array([[m[f"worst_q{i}"] for i in (1, 2, 3)] for m in messages["/closed_loop"]])
+    error = np.max(np.abs(worst[:n] - ref), axis=1)
+    starts = np.floor(np.arange(400) * ((n + 1) / 400)).astype(int)
+    maxima = np.maximum.reduceat(error, starts)  # the last window also holds t_f: left out
+    np.testing.assert_allclose([m["closed_worst"] for m in envelope[:-1]], maxima[:-1], rtol=1e-12)
