@@ -360,3 +360,31 @@ def test_fewer_than_59_samples_have_no_upper_bound(feedback: Feedback) -> None:
     result = run_robustness(feedback, RobustnessOptions(samples=8, seed=3, q0=0.005))
     assert result.closed_loop.final_pose_error.n == 8
     assert result.closed_loop.final_pose_error.p95_upper is None
+
+
+def test_documented_envelope_figures(feedback: Feedback, report: RobustnessReport) -> None:
+    """docs/features.md, 'The closed loop in the figure and the log' (seed 1, 64 samples)."""
+    envelope = report.envelope
+    closed, open_loop = envelope.closed_loop, envelope.open_loop
+    assert closed.p95[0] == pytest.approx(9.7e-3, rel=0.01)
+    assert closed.p50[-1] == pytest.approx(7.9e-5, rel=0.01)
+    assert closed.p95[-1] == pytest.approx(1.94e-4, rel=0.01)
+    assert open_loop.p50[-1] == pytest.approx(8.36, rel=0.01)
+    assert open_loop.p95[-1] == pytest.approx(17.8, rel=0.01)
+    assert open_loop.worst_index == 22 and open_loop.worst[-1] == pytest.approx(3.22, rel=0.01)
+    nominal, open_run = closed_loop_check(feedback)
+    reference = np.vstack([feedback.state_ref, feedback.final_state])[:, :3]
+    error = np.max(np.abs(nominal.states[:, :3] - reference), axis=1)
+    assert np.max(error) == pytest.approx(1.02e-6, rel=0.01)
+    assert error[-1] == pytest.approx(9.7e-8, rel=0.01)
+    assert np.max(np.abs(open_run.states[-1, :3] - reference[-1])) == pytest.approx(
+        1.9e-4, rel=0.01
+    )
+    position = np.sqrt(np.sum(feedback.gains[:, :, :3] ** 2, axis=(1, 2)))
+    rate = np.sqrt(np.sum(feedback.gains[:, :, 3:] ** 2, axis=(1, 2)))
+    assert position[-1] == pytest.approx(46.0, rel=0.01) and position.max() == pytest.approx(
+        9.22e3, rel=0.01
+    )
+    assert rate.min() == pytest.approx(68.5, rel=0.01) and rate.max() == pytest.approx(
+        2.89e3, rel=0.01
+    )
