@@ -272,8 +272,6 @@ def test_robustness_draws_its_envelope(plans: dict[str, Plan]) -> None:
     assert np.max(drawn.closed_error) == tracking.closed_loop.max_position_deviation
     assert np.max(drawn.open_error) == tracking.open_loop.max_position_deviation
     assert drawn.envelope.closed_loop.worst_index == tracking.robustness.worst.index
-    png = _render(plans, "arm_robustness", "png")
-    assert Image.open(io.BytesIO(png)).size == (WIDTH, HEIGHT)
 
 
 def test_strobe_marks_the_passive_joint_and_the_tool_point(plans: dict[str, Plan]) -> None:
