@@ -162,9 +162,11 @@ def test_startup_says_it_compiles_and_how_long_it_took(
     is; after it, how long it took and how many were compiled and loaded."""
     from fastapi.testclient import TestClient
 
-    with caplog.at_level("INFO", logger="uvicorn.error"):
-        with TestClient(create_app(Settings(store_path=tmp_path / "store"))):
-            pass
+    with (
+        caplog.at_level("INFO", logger="uvicorn.error"),
+        TestClient(create_app(Settings(store_path=tmp_path / "store"))),
+    ):
+        pass
     lines = [r.getMessage() for r in caplog.records if r.name == "uvicorn.error"]
     before = [line for line in lines if line.startswith("compiling kernels")]
     after = [line for line in lines if line.startswith("compiled kernels ready in ")]

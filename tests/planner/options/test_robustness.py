@@ -73,6 +73,71 @@ def test_worst_sample_reproduces(feedback: Feedback, report: RobustnessReport) -
     np.testing.assert_array_equal(worst.length, 0.0)
 
 
+def _window_maxima(feedback: Feedback, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Brute force: the max-norm position error at each of the N + 1 control times, and
+    its maximum over each run of ceil/floor-equal windows, with the window's last time."""
+    n = feedback.steps
+    reference = np.vstack([feedback.state_ref, feedback.final_state])
+    times = np.append(feedback.t, feedback.horizon)  # the end of the hold
+    error = [max(abs(states[k, i] - reference[k, i]) for i in range(3)) for k in range(n + 1)]
+    m = min(robustness.ENVELOPE_POINTS, n + 1)
+    edges = [int(np.floor(j * (n + 1) / m)) for j in range(m + 1)]
+    maxima = np.array([max(error[edges[j] : edges[j + 1]]) for j in range(m)])
+    return np.array([times[edges[j + 1] - 1] for j in range(m)]), maxima
+
+
+def test_envelope_reproduces_its_worst_samples(
+    feedback: Feedback, report: RobustnessReport
+) -> None:
+    """The envelope's times, percentiles and both worst curves, against the worst samples
+    simulated again and window maxima taken by hand."""
+    envelope = report.envelope
+    assert envelope.t.shape == (robustness.ENVELOPE_POINTS,)
+    assert envelope.t[-1] == feedback.horizon and np.all(np.diff(envelope.t) > 0)
+    assert report.closed_tracking_errors.shape == (64, robustness.ENVELOPE_POINTS)
+    assert envelope.closed_loop.worst_index == report.worst.index
+    assert envelope.open_loop.worst_index == int(np.argmax(report.open_pose_errors))
+    for loop, errors in (
+        (envelope.closed_loop, report.closed_tracking_errors),
+        (envelope.open_loop, report.open_tracking_errors),
+    ):
+        p50, p95 = np.percentile(errors, [50, 95], axis=0)
+        np.testing.assert_array_equal(loop.p50, p50)
+        np.testing.assert_array_equal(loop.p95, p95)
+        assert np.all(loop.p50 <= loop.p95)
+    worst = report.worst
+    assert worst.arm is not None
+    closed, _ = closed_loop_check(
+        feedback, arm=worst.arm, state_error=np.concatenate([worst.q0, worst.q_dot0])
+    )
+    times, maxima = _window_maxima(feedback, closed.states)
+    np.testing.assert_array_equal(times, envelope.t)
+    np.testing.assert_allclose(envelope.closed_loop.worst, maxima, rtol=1e-9, atol=1e-15)
+    # the open loop's worst sample from its own draws (drawn in the documented order)
+    s = envelope.open_loop.worst_index
+    rng = np.random.default_rng(SECTION4_MC.seed)
+    widths = {"input_gain": 2}
+    draws = {
+        name: getattr(SECTION4_MC, name) * rng.uniform(-1.0, 1.0, (64, widths.get(name, 3)))
+        for name in ("mass", "inertia", "com", "com_offset", "length", "q0", "q_dot0", "input_gain")
+    }
+    true_arm = robustness._perturbed_arm(feedback.arm, draws, s)  # type: ignore[arg-type]
+    _, open_run = closed_loop_check(
+        feedback, arm=true_arm, state_error=np.concatenate([draws["q0"][s], draws["q_dot0"][s]])
+    )
+    _, maxima = _window_maxima(feedback, open_run.states)
+    np.testing.assert_allclose(envelope.open_loop.worst, maxima, rtol=1e-9, atol=1e-15)
+    assert envelope.open_loop.worst[-1] > 1e3 * envelope.closed_loop.worst[-1]
+
+
+def test_envelope_windows_cover_every_time() -> None:
+    for steps in (1, 5, 399, 400, 3000, 5437):
+        starts = robustness.envelope_windows(steps)
+        assert starts[0] == 0 and starts.size == min(robustness.ENVELOPE_POINTS, steps + 1)
+        sizes = np.diff(np.append(starts, steps + 1))
+        assert sizes.min() >= 1 and sizes.max() - sizes.min() <= 1
+
+
 def test_deterministic_for_a_seed(feedback: Feedback, report: RobustnessReport) -> None:
     again = run_robustness(feedback, SECTION4_MC)
     np.testing.assert_array_equal(again.closed_pose_errors, report.closed_pose_errors)
@@ -126,6 +191,8 @@ def test_batches_change_no_number(
     assert batched.closed_loop == whole.closed_loop
     assert batched.open_loop == whole.open_loop
     assert batched.worst.index == whole.worst.index
+    np.testing.assert_array_equal(batched.closed_tracking_errors, whole.closed_tracking_errors)
+    np.testing.assert_array_equal(batched.open_tracking_errors, whole.open_tracking_errors)
 
 
 def test_a_batch_is_bounded() -> None:
@@ -293,3 +360,37 @@ def test_fewer_than_59_samples_have_no_upper_bound(feedback: Feedback) -> None:
     result = run_robustness(feedback, RobustnessOptions(samples=8, seed=3, q0=0.005))
     assert result.closed_loop.final_pose_error.n == 8
     assert result.closed_loop.final_pose_error.p95_upper is None
+
+
+def test_documented_envelope_figures(feedback: Feedback, report: RobustnessReport) -> None:
+    """docs/features.md, 'The closed loop in the figure and the log' (seed 1, 64 samples):
+    at the end time t_f (its window) and at the end of the 0.5 s hold."""
+    envelope = report.envelope
+    closed, open_loop = envelope.closed_loop, envelope.open_loop
+    at_end = int(np.searchsorted(envelope.t, feedback.duration))  # the window holding t_f
+    assert closed.p95[0] == pytest.approx(9.7e-3, rel=0.01)
+    assert closed.p50[at_end] == pytest.approx(7.9e-5, rel=0.01)
+    assert closed.p95[at_end] == pytest.approx(1.88e-4, rel=0.01)
+    assert closed.p50[-1] == pytest.approx(2.8e-4, rel=0.01)
+    assert closed.p95[-1] == pytest.approx(6.1e-4, rel=0.01)
+    assert open_loop.p50[at_end] == pytest.approx(8.36, rel=0.01)
+    assert open_loop.p95[at_end] == pytest.approx(17.8, rel=0.01)
+    assert open_loop.worst_index == 22
+    assert open_loop.worst[at_end] == pytest.approx(3.22, rel=0.01)
+    nominal, open_run = closed_loop_check(feedback)
+    reference = np.vstack([feedback.state_ref, feedback.final_state])[:, :3]
+    error = np.max(np.abs(nominal.states[:, :3] - reference), axis=1)
+    assert np.max(error) == pytest.approx(1.88e-6, rel=0.01)
+    assert error[feedback.plan_steps] == pytest.approx(2.18e-7, rel=0.01)
+    assert error[-1] == pytest.approx(8.1e-8, rel=0.01)
+    k = feedback.plan_steps
+    assert np.max(np.abs(open_run.states[k, :3] - reference[k])) == pytest.approx(
+        1.9e-4, rel=0.01
+    )
+    position = np.sqrt(np.sum(feedback.gains[:, :, :3] ** 2, axis=(1, 2)))
+    rate = np.sqrt(np.sum(feedback.gains[:, :, 3:6] ** 2, axis=(1, 2)))
+    pending = np.sqrt(np.sum(feedback.gains[:, :, 6:] ** 2, axis=(1, 2)))
+    assert position.max() == pytest.approx(1.19e3, rel=0.01)
+    assert rate.max() == pytest.approx(595.0, rel=0.01)
+    assert pending.max() == pytest.approx(0.993, rel=0.01)
+    assert position[-1] == 0.0  # the last d = 1 gains: nothing applied after the hold
