@@ -1,6 +1,18 @@
 """The arm's dynamics (66), ``M(q) q'' + c(q, q') = (tau1, tau2, 0)``: Appendix A's
 inertia matrix and bias forces (the ``c2`` erratum fixed, docs/errata.md), inverse and
 forward dynamics. Conventions and the kernel rule: :mod:`planner.arm.manipulator`.
+
+With gravity in the plane or friction at the joints (:attr:`Arm.gravity`,
+:attr:`Link.damping`, :attr:`Link.friction`) the dynamics read
+
+    M(q) q'' + c(q, q') + g(q) + D q' + F(q') = (tau1, tau2, 0),
+
+with ``g = dV/dq`` of the potential ``V = -sum_i m_i (gx, gy) . p_ci`` (``p_ci`` the
+centre of mass of link ``i``), ``D = diag(b1, b2, b3)`` and ``F_i = f_i tanh(q_i' /
+v_s)`` (:data:`~planner.arm.manipulator.STICTION_RATE`), all on the joints' relative
+rates: :func:`load_terms`. Inverse and forward dynamics include them; without gravity
+and friction nothing is added (:func:`~planner.arm.manipulator.has_load` guards the
+sum), so the results are the frictionless ones bit for bit.
 """
 
 from __future__ import annotations
@@ -11,12 +23,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planner.arm.manipulator import (
+    STICTION_RATE,
     Arm,
     ArmConstants,
     MassTerms,
     Triple,
     Value,
     components,
+    has_load,
     matching_stack,
     state_stack,
 )
@@ -28,6 +42,8 @@ __all__ = [
     "forward_dynamics_terms",
     "inverse_dynamics",
     "inverse_dynamics_terms",
+    "joint_loads",
+    "load_terms",
     "mass_bias_terms",
     "mass_matrix",
     "mass_matrix_terms",
@@ -104,8 +120,35 @@ def bias_forces(arm: Arm, q: ArrayLike, q_dot: ArrayLike) -> FloatArray:
     return np.stack(c, axis=-1)
 
 
+def joint_loads(arm: Arm, q: ArrayLike, q_dot: ArrayLike) -> FloatArray:
+    """Gravity and friction torques ``g(q) + D q' + F(q')`` (module docstring), N m.
+
+    Parameters
+    ----------
+    arm : Arm
+    q : array_like, shape (3,) or (N, 3), rad
+    q_dot : array_like, same shape as ``q``, rad/s
+
+    Returns
+    -------
+    ndarray, same shape as ``q``, N m
+        Zero for an arm without gravity and friction.
+
+    Raises
+    ------
+    InvalidInputError
+        If ``q`` or ``q_dot`` is malformed or their shapes differ.
+    """
+    q = state_stack(q, "q")
+    q_dot = matching_stack(q_dot, "q_dot", q)
+    load = load_terms(np, arm.constants, components(q), components(q_dot))
+    out: FloatArray = np.stack(load, axis=-1)
+    return out
+
+
 def inverse_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, q_ddot: ArrayLike) -> FloatArray:
-    """Joint torques of a motion, ``tau = M(q) q'' + c(q, q')``.
+    """Joint torques of a motion, ``tau = M(q) q'' + c(q, q')`` (plus ``g + D q' + F``
+    with gravity or friction).
 
     Parameters
     ----------
@@ -137,7 +180,8 @@ def inverse_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, q_ddot: ArrayLike
 
 
 def forward_dynamics(arm: Arm, q: ArrayLike, q_dot: ArrayLike, tau: ArrayLike) -> FloatArray:
-    """Joint accelerations under given torques, ``q'' = M(q)^-1 (tau - c(q, q'))``.
+    """Joint accelerations under given torques, ``q'' = M(q)^-1 (tau - c(q, q'))`` (``c``
+    plus ``g + D q' + F`` with gravity or friction).
 
     Parameters
     ----------
@@ -219,14 +263,42 @@ def bias_terms(arm: ArmConstants, sines: Triple[Value], q_dot: Triple[Value]) ->
     return c1, c2, c3
 
 
+def load_terms(
+    xp: ModuleType, arm: ArmConstants, q: Triple[Value], q_dot: Triple[Value]
+) -> Triple[Value]:
+    """``g(q) + D q' + F(q')``, N m (module docstring), at joint angles ``q`` (rad) and
+    relative rates ``q_dot`` (rad/s). Callers add it only where :func:`has_load` holds."""
+    w1, w2, w3 = q_dot
+    q12 = q[0] + q[1]
+    theta = q12 + q[2]
+    gx, gy = arm.gx, arm.gy
+    # first moments of the links about their joints, kg m
+    a1 = arm.m1 * arm.d1 + (arm.m2 + arm.m3) * arm.l1
+    a2 = arm.m2 * arm.d2 + arm.m3 * arm.l2
+    a3 = arm.m3 * arm.d3
+    # dV/d(absolute angle) of each link: -a (gy cos - gx sin)
+    v3 = -a3 * (gy * xp.cos(theta) - gx * xp.sin(theta))
+    v2 = -a2 * (gy * xp.cos(q12) - gx * xp.sin(q12)) + v3
+    v1 = -a1 * (gy * xp.cos(q[0]) - gx * xp.sin(q[0])) + v2
+    return (
+        v1 + arm.b1 * w1 + arm.f1 * xp.tanh(w1 / STICTION_RATE),
+        v2 + arm.b2 * w2 + arm.f2 * xp.tanh(w2 / STICTION_RATE),
+        v3 + arm.b3 * w3 + arm.f3 * xp.tanh(w3 / STICTION_RATE),
+    )
+
+
 def mass_bias_terms(
     xp: ModuleType, arm: ArmConstants, q: Triple[Value], q_dot: Triple[Value]
 ) -> tuple[MassTerms[Value], Triple[Value]]:
-    """:func:`mass_matrix_terms` and :func:`bias_terms` at a state ``(q, q')`` (rad, rad/s)."""
+    """:func:`mass_matrix_terms` and :func:`bias_terms` at a state ``(q, q')`` (rad, rad/s),
+    the bias with :func:`load_terms` added when the arm has gravity or friction."""
     q2, q3 = q[1], q[2]
     q23 = q2 + q3
     inertia = mass_matrix_terms(arm, xp.cos(q2), xp.cos(q3), xp.cos(q23))
     bias = bias_terms(arm, (xp.sin(q2), xp.sin(q3), xp.sin(q23)), q_dot)
+    if has_load(arm):
+        load = load_terms(xp, arm, q, q_dot)
+        bias = (bias[0] + load[0], bias[1] + load[1], bias[2] + load[2])
     return inertia, bias
 
 

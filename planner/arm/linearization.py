@@ -15,7 +15,11 @@ vectorised over ``N`` states. They are derived by hand from the closed forms of
 * ``c(q, q')`` is ``P_2(q') sin q2 + P_3(q') sin q3 + P_23(q') sin(q2 + q3)`` with
   quadratic polynomials ``P`` of the rates, differentiated term by term;
 * ``d q''/dq_j = -M^-1 (dM/dq_j q'' + dc/dq_j)``, ``d q''/dq' = -M^-1 dc/dq'`` and
-  ``d q''/dtau = M^-1[:, :2]``.
+  ``d q''/dtau = M^-1[:, :2]``;
+* with gravity or friction (:func:`planner.arm.dynamics.load_terms`) ``c`` gains ``g(q) +
+  D q' + F(q')``: ``dg_i/dq_j = sum_{k >= max(i, j)} a_k (gy sin phi_k + gx cos phi_k)``
+  (``a_k`` the first moment of link ``k`` about its joint, ``phi_k`` its absolute angle)
+  and ``d(D q' + F)/dq' = diag(b_i + f_i / v_s (1 - tanh^2(q_i' / v_s)))``.
 
 The tests compare them with central finite differences of
 :func:`planner.arm.dynamics.forward_dynamics` and with Pinocchio's
@@ -27,8 +31,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from planner.arm.dynamics import bias_terms, mass_matrix_terms
-from planner.arm.manipulator import Arm, ArmConstants
+from planner.arm.dynamics import bias_terms, load_terms, mass_matrix_terms
+from planner.arm.manipulator import STICTION_RATE, Arm, ArmConstants, has_load
 from planner.core.arguments import finite_stack
 from planner.errors import InvalidInputError
 
@@ -95,6 +99,9 @@ def jacobians_terms(
     bias = np.stack(bias_terms(arm, (s2, s3, s23), (w1, w2, w3)), axis=-1)
     inverse = _symmetric_inverse(inertia)
     force = -bias
+    loaded = has_load(arm)
+    if loaded:
+        force -= np.stack(load_terms(np, arm, (q[:, 0], q2, q3), (w1, w2, w3)), axis=-1)
     force[:, :2] += tau
     q_ddot = np.einsum("nij,nj->ni", inverse, force)
 
@@ -140,9 +147,34 @@ def jacobians_terms(
     a[:, 3:, 1] = -np.einsum("nij,nj->ni", inverse, r2)
     a[:, 3:, 2] = -np.einsum("nij,nj->ni", inverse, r3)
     a[:, 3:, 3:] = -inverse @ dc_dw
+    if loaded:
+        _add_load_jacobians(arm, q, q_dot, inverse, a)
     b = np.zeros((n, 6, 2))
     b[:, 3:, :] = inverse[:, :, :2]
     return a, b
+
+
+def _add_load_jacobians(
+    arm: ArmConstants, q: FloatArray, q_dot: FloatArray, inverse: FloatArray, a: FloatArray
+) -> None:
+    """Subtract ``M^-1 dg/dq`` and ``M^-1 d(D q' + F)/dq'`` from ``a`` (N, 6, 6) in place."""
+    phi = np.cumsum(q, axis=1)  # absolute link angles, (N, 3)
+    moments = np.array(
+        [
+            arm.m1 * arm.d1 + (arm.m2 + arm.m3) * arm.l1,
+            arm.m2 * arm.d2 + arm.m3 * arm.l2,
+            arm.m3 * arm.d3,
+        ]
+    )
+    e = moments * (arm.gy * np.sin(phi) + arm.gx * np.cos(phi))  # d^2 V / d phi_k^2
+    tail = np.cumsum(e[:, ::-1], axis=1)[:, ::-1]  # sum_{k >= i} e_k
+    index = np.maximum.outer(np.arange(3), np.arange(3))
+    gravity = tail[:, index]  # (N, 3, 3): dg_i/dq_j
+    damping = np.array([arm.b1, arm.b2, arm.b3])
+    friction = np.array([arm.f1, arm.f2, arm.f3])
+    slope = damping + friction / STICTION_RATE * (1.0 - np.tanh(q_dot / STICTION_RATE) ** 2)
+    a[:, 3:, :3] -= inverse @ gravity
+    a[:, 3:, 3:] -= inverse * slope[:, None, :]
 
 
 def dynamics_jacobians(

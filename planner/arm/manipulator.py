@@ -2,13 +2,18 @@
 model (links, their constants, the conventions) and what its kernels share. Its
 kinematics are :mod:`planner.arm.kinematics`, its dynamics :mod:`planner.arm.dynamics`.
 
-The arm moves in a horizontal plane, so gravity does no work. Joints 1 and 2 are
-actuated, joint 3 is passive: the dynamics (66) read ``M(q) q'' + c(q, q') = [tau1,
-tau2, 0]``. The task coordinates are ``chi = (x, y, theta)``: ``(x, y)`` is the centre
-of percussion of link 3 in the task frame O-XY and ``theta = q1 + q2 + q3`` is the
-absolute orientation of link 3. With ``tau3 = 0`` the centre of percussion can only
-accelerate along link 3, which is what makes the transform of Section 4 to the
-second-order chained form exact (see :mod:`planner.arm.transform`).
+By default the arm moves in a horizontal plane without friction, as in the paper.
+Joints 1 and 2 are actuated, joint 3 is passive: the dynamics (66) read ``M(q) q'' +
+c(q, q') = [tau1, tau2, 0]``. An arm may add gravity in its plane (:attr:`Arm.gravity`)
+and friction at its joints (:attr:`Link.damping`, :attr:`Link.friction`); the dynamics
+then read ``M(q) q'' + c(q, q') + g(q) + D q' + F(q') = [tau1, tau2, 0]`` (see
+:func:`planner.arm.dynamics.load_terms`), and the chained form no longer holds exactly:
+plans are then corrected (:mod:`planner.arm.correction`). The task coordinates are
+``chi = (x, y, theta)``: ``(x, y)`` is the centre of percussion of link 3 in the task
+frame O-XY and ``theta = q1 + q2 + q3`` is the absolute orientation of link 3. With
+``tau3 = 0`` (and no load on joint 3) the centre of percussion can only accelerate along
+link 3, which is what makes the transform of Section 4 to the second-order chained form
+exact (see :mod:`planner.arm.transform`).
 
 Conventions
 -----------
@@ -64,8 +69,10 @@ __all__ = [
     "JOINT2_POINT",
     "JOINT3_POINT",
     "PAPER_LINK3",
+    "PARAMETER_COUNT",
     "PERCUSSION_POINT",
     "SINGULAR_MARGIN",
+    "STICTION_RATE",
     "TIP_POINT",
     "AngleTerms",
     "Arm",
@@ -81,6 +88,7 @@ __all__ = [
     "components",
     "elbow_of",
     "elbow_sign",
+    "has_load",
     "matching_stack",
     "state_stack",
 ]
@@ -150,6 +158,13 @@ class Link:
     inertia : float, kg m^2
         Moment of inertia about the centre of mass, about the plane's normal. Must be
         non-negative.
+    damping : float, N m s/rad, default 0
+        Viscous friction at the link's joint: the torque ``damping * q_i'`` opposes the
+        joint's relative rate. Must be non-negative.
+    friction : float, N m, default 0
+        Coulomb friction at the link's joint, smoothed: the torque ``friction *
+        tanh(q_i' / STICTION_RATE)`` opposes the joint's relative rate (see
+        :data:`STICTION_RATE`). Must be non-negative.
 
     Raises
     ------
@@ -162,9 +177,11 @@ class Link:
     mass: float
     com: float
     inertia: float
+    damping: float = 0.0
+    friction: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("length", "mass", "com", "inertia"):
+        for name in ("length", "mass", "com", "inertia", "damping", "friction"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, Real):
                 raise InvalidInputError(
@@ -179,10 +196,11 @@ class Link:
                 raise InvalidInputError(
                     f"{name} must be positive, got {getattr(self, name)!r}", argument=name
                 )
-        if self.inertia < 0.0:
-            raise InvalidInputError(
-                f"inertia must be non-negative, got {self.inertia!r}", argument="inertia"
-            )
+        for name in ("inertia", "damping", "friction"):
+            if getattr(self, name) < 0.0:
+                raise InvalidInputError(
+                    f"{name} must be non-negative, got {getattr(self, name)!r}", argument=name
+                )
 
 
 class ArmConstants(NamedTuple):
@@ -190,7 +208,9 @@ class ArmConstants(NamedTuple):
 
     Lengths ``l1, l2`` (m), percussion distance ``k`` (m), base ``base_x, base_y`` (m),
     and per link ``i``: mass ``m_i`` (kg), centre-of-mass distance ``d_i`` (m) and
-    inertia ``I_i`` (kg m^2). Get it from :attr:`Arm.constants`.
+    inertia ``I_i`` (kg m^2); then per joint viscous friction ``b_i`` (N m s/rad) and
+    Coulomb friction ``f_i`` (N m), and the in-plane gravity ``gx, gy`` (m/s^2). Get it
+    from :attr:`Arm.constants`.
     """
 
     l1: float
@@ -207,6 +227,38 @@ class ArmConstants(NamedTuple):
     m3: float
     d3: float
     i3: float
+    b1: float
+    b2: float
+    b3: float
+    f1: float
+    f2: float
+    f3: float
+    gx: float
+    gy: float
+
+
+PARAMETER_COUNT = len(ArmConstants._fields)
+"""Length of :class:`ArmConstants` as an array (the kernels' params vector): 22."""
+
+
+STICTION_RATE = 1e-2
+"""v_s, rad/s: Coulomb friction is ``f tanh(q'/v_s)``, smooth (for the integrators and the
+linearisation) and within 1 - tanh(5) = 1.8e-4 of ``f sign(q')`` above 0.05 rad/s."""
+
+
+def has_load(arm: ArmConstants) -> bool:
+    """Whether the arm has gravity or friction (the terms ``g + D q' + F`` are not all
+    zero); without, the kernels add nothing, so results stay bit for bit."""
+    return (
+        arm.b1 != 0.0
+        or arm.b2 != 0.0
+        or arm.b3 != 0.0
+        or arm.f1 != 0.0
+        or arm.f2 != 0.0
+        or arm.f3 != 0.0
+        or arm.gx != 0.0
+        or arm.gy != 0.0
+    )
 
 
 PAPER_LINK3 = Link(length=0.6, mass=0.6, com=0.3, inertia=4.5e-3)
@@ -232,15 +284,21 @@ class Arm:
         :data:`DEFAULT_LINK` and the paper's :data:`PAPER_LINK3`.
     base : tuple of two float, m
         Position of joint 1 in the task frame O-XY. Defaults to :data:`DEFAULT_BASE`.
+    gravity : tuple of two float, m/s^2, default (0, 0)
+        ``(gx, gy)``: the acceleration of gravity projected on the arm's plane, in the
+        task frame. A plane tilted by ``alpha`` from horizontal has ``|g| = 9.81 sin
+        alpha``, pointing down the slope.
 
     Raises
     ------
     InvalidInputError
-        If ``links`` is not three :class:`Link` or ``base`` not two finite numbers.
+        If ``links`` is not three :class:`Link`, or ``base`` or ``gravity`` not two finite
+        numbers.
     """
 
     links: tuple[Link, Link, Link] = (DEFAULT_LINK, DEFAULT_LINK, PAPER_LINK3)
     base: tuple[float, float] = DEFAULT_BASE
+    gravity: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         links = self.links
@@ -250,17 +308,18 @@ class Arm:
             or not all(isinstance(link, Link) for link in links)
         ):
             raise InvalidInputError("links must be a tuple of three Link", argument="links")
-        base = self.base
-        if (
-            not isinstance(base, tuple | list)
-            or len(base) != 2
-            or not all(isinstance(v, Real) and not isinstance(v, bool) for v in base)
-            or not all(math.isfinite(float(v)) for v in base)
-        ):
-            raise InvalidInputError(
-                f"base must be two finite numbers (m), got {base!r}", argument="base"
-            )
-        object.__setattr__(self, "base", (float(base[0]), float(base[1])))
+        for name, unit in (("base", "m"), ("gravity", "m/s^2")):
+            pair = getattr(self, name)
+            if (
+                not isinstance(pair, tuple | list)
+                or len(pair) != 2
+                or not all(isinstance(v, Real) and not isinstance(v, bool) for v in pair)
+                or not all(math.isfinite(float(v)) for v in pair)
+            ):
+                raise InvalidInputError(
+                    f"{name} must be two finite numbers ({unit}), got {pair!r}", argument=name
+                )
+            object.__setattr__(self, name, (float(pair[0]), float(pair[1])))
         with np.errstate(over="ignore", under="ignore", divide="ignore", invalid="ignore"):
             try:
                 k = self.percussion
@@ -301,6 +360,14 @@ class Arm:
             m3=link3.mass,
             d3=link3.com,
             i3=link3.inertia,
+            b1=link1.damping,
+            b2=link2.damping,
+            b3=link3.damping,
+            f1=link1.friction,
+            f2=link2.friction,
+            f3=link3.friction,
+            gx=self.gravity[0],
+            gy=self.gravity[1],
         )
 
 

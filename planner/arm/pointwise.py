@@ -35,6 +35,7 @@ from planner.arm.dynamics import (
     bias_terms,
     forward_dynamics_terms,
     inverse_dynamics_terms,
+    load_terms,
     mass_bias_terms,
     mass_matrix_terms,
 )
@@ -47,7 +48,14 @@ from planner.arm.kinematics import (
     unreachable,
     wrist_terms,
 )
-from planner.arm.manipulator import SINGULAR_MARGIN, ArmConstants, Triple, angle_terms, elbow_sign
+from planner.arm.manipulator import (
+    SINGULAR_MARGIN,
+    ArmConstants,
+    Triple,
+    angle_terms,
+    elbow_sign,
+    has_load,
+)
 from planner.arm.transform import _cos_squared, task_acceleration_terms, task_state_terms
 from planner.core.compiled import jitable
 from planner.core.motion import PointState
@@ -307,6 +315,8 @@ for _kernel in (
     joint_acceleration_terms,
     mass_matrix_terms,
     bias_terms,
+    has_load,
+    load_terms,
     mass_bias_terms,
     inverse_dynamics_terms,
     forward_dynamics_terms,

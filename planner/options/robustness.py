@@ -29,7 +29,7 @@ from numbers import Integral
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.arm.manipulator import Arm, Link
+from planner.arm.manipulator import PARAMETER_COUNT, Arm, Link
 from planner.core.deadline import Deadline, check
 from planner.errors import InvalidInputError
 from planner.options.feedback import (
@@ -360,7 +360,7 @@ def run_robustness(
         unit = rng.uniform(-1.0, 1.0, (samples, width))
         draws[name] = float(getattr(options, name)) * unit + 0.0  # + 0.0: no -0.0
     arms: list[Arm] | None = None
-    params = np.zeros((samples, 14))
+    params = np.zeros((samples, PARAMETER_COUNT))
     if feedback.arm is not None:
         arms = [_perturbed_arm(feedback.arm, draws, s) for s in range(samples)]
         params[:] = np.array([arm_parameters(arm) for arm in arms])

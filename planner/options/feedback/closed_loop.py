@@ -23,11 +23,11 @@ from planner.arm.charts import wrap_angle
 from planner.arm.dynamics import (
     bias_terms,
     forward_dynamics_terms,
-    mass_bias_terms,
+    load_terms,
     mass_matrix_terms,
 )
 from planner.arm.kinematics import task_pose
-from planner.arm.manipulator import Arm, ArmConstants, Link
+from planner.arm.manipulator import PARAMETER_COUNT, Arm, ArmConstants, Link, has_load
 from planner.core.chained import dynamics_terms
 from planner.core.compiled import jit, jitable, register_warm_up
 from planner.core.deadline import Deadline, check
@@ -54,6 +54,8 @@ DEFAULT_MAX_SUBSTEP = 5e-4
 """Longest RK4 substep of the closed-loop simulation, s."""
 
 jitable(dynamics_terms)  # the compiled right-hand side calls the chained form's own kernel
+jitable(has_load)
+jitable(load_terms)
 _mass_matrix = jit(mass_matrix_terms)
 _bias = jit(bias_terms)
 _forward = jit(forward_dynamics_terms)
@@ -68,12 +70,16 @@ def _rhs(
     out[2] = x[5]
     if system == 0:
         c = ArmConstants(
-            p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12], p[13]
-        )
+            p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10], p[11], p[12],
+            p[13], p[14], p[15], p[16], p[17], p[18], p[19], p[20], p[21],
+        )  # fmt: skip
         q2 = x[1]
         q3 = x[2]
         inertia = _mass_matrix(c, np.cos(q2), np.cos(q3), np.cos(q2 + q3))
         bias = _bias(c, (np.sin(q2), np.sin(q3), np.sin(q2 + q3)), (x[3], x[4], x[5]))
+        if has_load(c):  # gravity and friction (none: nothing added, bit for bit)
+            load = load_terms(np, c, (x[0], q2, q3), (x[3], x[4], x[5]))
+            bias = (bias[0] + load[0], bias[1] + load[1], bias[2] + load[2])
         a1, a2, a3 = _forward(inertia, bias, (u0, u1, 0.0))
         out[3] = a1
         out[4] = a2
@@ -149,14 +155,20 @@ def _simulate_numba(
 
 
 def _rhs_numpy(system: int, params: FloatArray, x: FloatArray, u: FloatArray) -> FloatArray:
-    """``f(x, u)`` for a stack of systems: x (S, 6), u (S, 2), params (S, 14)."""
+    """``f(x, u)`` for a stack of systems: x (S, 6), u (S, 2), params (S, 22)."""
     out = np.empty_like(x)
     out[:, :3] = x[:, 3:]
     if system == 0:
-        constants = ArmConstants(*(params[:, i] for i in range(14)))  # type: ignore[arg-type]
+        columns = (params[:, i] for i in range(PARAMETER_COUNT))
+        constants = ArmConstants(*columns)  # type: ignore[arg-type]
         q = (x[:, 0], x[:, 1], x[:, 2])
         w = (x[:, 3], x[:, 4], x[:, 5])
-        inertia, bias = mass_bias_terms(np, constants, q, w)
+        q2, q3 = x[:, 1], x[:, 2]
+        inertia = mass_matrix_terms(constants, np.cos(q2), np.cos(q3), np.cos(q2 + q3))
+        bias = bias_terms(constants, (np.sin(q2), np.sin(q3), np.sin(q2 + q3)), w)
+        if np.any(params[:, 14:] != 0.0):  # gravity and friction, as has_load
+            load = load_terms(np, constants, q, w)
+            bias = (bias[0] + load[0], bias[1] + load[1], bias[2] + load[2])
         acc = forward_dynamics_terms(inertia, bias, (u[:, 0], u[:, 1], np.zeros(x.shape[0])))
         out[:, 3:] = np.stack(acc, axis=-1)
     else:
@@ -239,7 +251,7 @@ def simulate_batch(
     Parameters
     ----------
     feedback : Feedback
-    params : ndarray, shape (S, 14)
+    params : ndarray, shape (S, 22)
         :class:`~planner.arm.manipulator.ArmConstants` of each true arm (ignored for the
         chained form).
     start : ndarray, shape (S, 6)
@@ -390,7 +402,7 @@ def loop_report(
 
 
 def arm_parameters(arm: Arm) -> FloatArray:
-    """:attr:`Arm.constants` as an array, shape (14,)."""
+    """:attr:`Arm.constants` as an array, shape (22,)."""
     return np.array(arm.constants, dtype=np.float64)
 
 
@@ -437,7 +449,7 @@ def closed_loop_check(
     if arm is not None and feedback.kind != "arm":
         raise InvalidInputError("the chained form has no arm", argument="arm")
     true_arm = arm if arm is not None else feedback.arm
-    params = np.zeros((2, 14))
+    params = np.zeros((2, PARAMETER_COUNT))
     if true_arm is not None:
         params[:] = arm_parameters(true_arm)
     start = feedback.start_state + (
