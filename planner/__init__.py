@@ -18,6 +18,8 @@ from planner.arm.arm_plan import JointPose as JointPose
 from planner.arm.arm_plan import Pose as Pose
 from planner.arm.arm_plan import TaskPose as TaskPose
 from planner.arm.arm_plan import plan_arm as plan_arm
+from planner.arm.correction import ModelCorrection as ModelCorrection
+from planner.arm.correction import correct_plan as correct_plan
 from planner.arm.kinematics import arm_points as arm_points
 from planner.arm.manipulator import DEFAULT_BASE as DEFAULT_BASE
 from planner.arm.manipulator import DEFAULT_LINK as DEFAULT_LINK
@@ -48,6 +50,7 @@ from planner.errors import ArmSingularityError as ArmSingularityError
 from planner.errors import CancelledError as CancelledError
 from planner.errors import CollisionError as CollisionError
 from planner.errors import ConflictingOptionsError as ConflictingOptionsError
+from planner.errors import CorrectionFailedError as CorrectionFailedError
 from planner.errors import DeadlineExceededError as DeadlineExceededError
 from planner.errors import DurationError as DurationError
 from planner.errors import DurationRequiredError as DurationRequiredError
@@ -153,6 +156,7 @@ __all__ = [
     "CollisionError",
     "ConflictingOptionsError",
     "ConvexPolygon",
+    "CorrectionFailedError",
     "Cost",
     "Deadline",
     "DeadlineExceededError",
@@ -172,6 +176,7 @@ __all__ = [
     "LimitsViolatedError",
     "Link",
     "LoopReport",
+    "ModelCorrection",
     "MotionUnreachableError",
     "Obstacle",
     "OrientationCheck",
@@ -206,6 +211,7 @@ __all__ = [
     "arm_points",
     "check_memory",
     "check_problem",
+    "correct_plan",
     "estimate_cost",
     "grid_with_boundaries",
     "outline",

@@ -80,6 +80,10 @@ class RefinementError(PlannerError):
     """The effort-optimal refinement found no polynomial inputs that land on the goal."""
 
 
+class CorrectionFailedError(PlannerError):
+    """The model correction found no plan that lands on the arm with gravity or friction."""
+
+
 class CollisionError(PlannerError):
     """No candidate plan keeps the arm's links clear of the obstacles."""
 

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
 from planner.arm.charts import from_chart, rate_from_chart, to_chart, wrap_angle
-from planner.arm.dynamics import inverse_dynamics
+from planner.arm.dynamics import inverse_dynamics, lateral_terms
 from planner.arm.follow import SINGULAR, UNREACHABLE, follow_failure, track_angles
 from planner.arm.kinematics import (
     joint_accelerations,
@@ -43,6 +43,7 @@ from planner.arm.manipulator import (
     ArmConstants,
     Elbow,
     check_elbow,
+    components,
     elbow_of,
     elbow_sign,
 )
@@ -226,6 +227,12 @@ class ArmPlan:
     """shape (3,): multiples of 2 pi added to the IK angles so the motion starts at start_q."""
     chart_rotation: float = 0.0
     """phi, rad: the chained coordinates are those of the task frame rotated by phi."""
+    passive_load: bool = False
+    """The motion keeps the passive joint's equation with its load (gravity on link 3,
+    joint 3's friction): the centre of percussion's acceleration gains the lateral term
+    of :func:`planner.arm.pointwise.lateral_terms`. Set on the plans of
+    :func:`planner.arm.correction.correct_plan`, whose ``chained`` is not a chained-form
+    motion but the corrected one."""
 
     @property
     def duration(self) -> float:
@@ -392,6 +399,13 @@ class ArmPlan:
         if np.any(margin < SINGULAR_MARGIN):
             raise motion_singularity_error(float(traj.t[int(np.argmin(margin))]))
         q_dot = joint_velocities(self.arm, q, chi_dot)
+        if self.passive_load:
+            lateral = lateral_terms(
+                np, self.arm.constants, traj.xi[:, 1], components(q), components(q_dot)
+            )
+            phi = self.chart_rotation
+            chi_ddot[:, 0] -= math.sin(phi) * lateral
+            chi_ddot[:, 1] += math.cos(phi) * lateral
         q_ddot = joint_accelerations(self.arm, q, q_dot, chi_ddot)
         tau = inverse_dynamics(self.arm, q, q_dot, q_ddot)
         return ArmTrajectory(

@@ -43,6 +43,7 @@ __all__ = [
     "inverse_dynamics",
     "inverse_dynamics_terms",
     "joint_loads",
+    "lateral_terms",
     "load_terms",
     "mass_bias_terms",
     "mass_matrix",
@@ -285,6 +286,23 @@ def load_terms(
         v2 + arm.b2 * w2 + arm.f2 * xp.tanh(w2 / STICTION_RATE),
         v3 + arm.b3 * w3 + arm.f3 * xp.tanh(w3 / STICTION_RATE),
     )
+
+
+def lateral_terms(
+    xp: ModuleType, arm: ArmConstants, xi2: Value, q: Triple[Value], q_dot: Triple[Value]
+) -> Value:
+    """The chart's ``y''`` beyond ``xi2 u1`` that the passive joint's load imposes, m/s^2.
+
+    Link 3's moment equation about joint 3 with ``tau3 = 0`` reads ``m3 d3 n . a_P =
+    -r3``: the centre of percussion ``P`` accelerates across link 3 (``n`` its normal) by
+    ``a_n = -r3 / (m3 d3)``, with ``r3`` the passive joint's load (gravity on link 3 and
+    its joint's friction, :func:`load_terms`). In the chart
+    ``y'' cos theta - x'' sin theta = a_n``, so ``y'' = xi2 u1 + a_n sqrt(1 + xi2^2)``
+    (``|theta| < pi/2`` in the chart). Zero without load on joint 3.
+    """
+    r3 = load_terms(xp, arm, q, q_dot)[2]
+    lateral: Value = -r3 / (arm.m3 * arm.d3) * xp.sqrt(1.0 + xi2 * xi2)
+    return lateral
 
 
 def mass_bias_terms(

@@ -192,7 +192,9 @@ def _arm_rhs(
     tt = min(max(t, 0.0), duration)
     xi, xi_dot, u = plan_state_terms(starts, coefficients, states, omega, duration, tt)
     q1_reference = np.interp(tt, track_t, track_q1)
-    point = arm_point_terms(arm, sign, rotation, start_q, offset, q1_reference, tt, xi, xi_dot, u)
+    point = arm_point_terms(
+        arm, sign, rotation, start_q, offset, q1_reference, tt, xi, xi_dot, u, False
+    )
     if point[0] != OK:
         return point[0]
     tau = point[8]

@@ -35,6 +35,7 @@ from planner.arm.dynamics import (
     bias_terms,
     forward_dynamics_terms,
     inverse_dynamics_terms,
+    lateral_terms,
     load_terms,
     mass_bias_terms,
     mass_matrix_terms,
@@ -178,6 +179,7 @@ class PointwiseArmPlan:
             xi,
             xi_dot,
             u,
+            self.plan.passive_load,
         )
         if status == UNREACHABLE:
             raise motion_unreachable_error(t, detail, self.constants)
@@ -230,13 +232,17 @@ def arm_point_terms(
     xi: Vector,
     xi_dot: Vector,
     u: tuple[float, float],
+    passive_load: bool = False,
 ) -> PointTerms:
     """The arm at one time from the chained state: the pipeline of :class:`PointwiseArmPlan`.
 
     Inverse of (68), task acceleration, chart rotation, inverse kinematics on the branch
     ``sign`` with ``q1`` unwrapped towards ``q1_reference`` (the plan's q1 track at
     ``t``) and the plan's 2 pi ``offset``, joint rates and accelerations, inverse
-    dynamics; ``start_q`` at ``t = 0``. Plain float arithmetic over the kernels of
+    dynamics; ``start_q`` at ``t = 0``. With ``passive_load`` (a corrected plan,
+    :mod:`planner.arm.correction`) the task acceleration gains the lateral acceleration of
+    the centre of percussion that the passive joint's load imposes
+    (:func:`~planner.arm.dynamics.lateral_terms`). Plain float arithmetic over the kernels of
     :mod:`planner.arm.transform` and :mod:`planner.arm.manipulator`: Python runs it for
     :class:`PointwiseArmPlan`, numba compiles it into the full-dynamics check.
 
@@ -270,6 +276,9 @@ def arm_point_terms(
     if abs(angles[6]) < SINGULAR_MARGIN:
         return (SINGULAR, angles[6], _ZERO, _ZERO, _ZERO, _ZERO, _ZERO, _ZERO, _ZERO)
     q_dot = joint_rate_terms(arm, angles, chi_dot)
+    if passive_load:
+        lateral = lateral_terms(math, arm, xi[1], q, q_dot)
+        chi_ddot = (x_ddot - s * lateral, y_ddot + c * lateral, theta_ddot)
     q_ddot = joint_acceleration_terms(arm, angles, q_dot, chi_ddot)
     inertia, bias = mass_bias_terms(math, arm, q, q_dot)
     tau = inverse_dynamics_terms(inertia, bias, q_ddot)
@@ -316,6 +325,7 @@ for _kernel in (
     mass_matrix_terms,
     bias_terms,
     has_load,
+    lateral_terms,
     load_terms,
     mass_bias_terms,
     inverse_dynamics_terms,

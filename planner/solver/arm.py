@@ -19,6 +19,8 @@ from planner.arm.arm_plan import (
     chained_endpoints,
     resolve_chart,
 )
+from planner.arm.correction import correct_plan
+from planner.arm.manipulator import has_load
 from planner.core.deadline import Deadline, check
 from planner.core.holonomy import HOLONOMY_FORMS, SIGNS, SMOOTH_FORMS
 from planner.core.plan import ChainedPlan
@@ -63,6 +65,10 @@ COST_POSE_EDGE = 0.1
 """us per (sample, obstacle edge): the link-obstacle distances (a circle counts 1)."""
 COST_POSE = 1.5
 """us per arm pose evaluated for a clearance grid."""
+COST_MODEL_CORRECTION = 4e6
+"""us: the correction for gravity and friction (0.06-0.2 s measured on Section 4, its
+continuation in the loads included) and the longer full-dynamics validation of the
+corrected plan (scipy's DOP853 on Python floats, 1-1.6 s measured), x 2."""
 
 
 def _follows(
@@ -208,9 +214,12 @@ class ArmPlanner:
         refinement = refined(p, seed, self._refiners(phi), deadline)
         final = refinement or seed
         arm_plan = assemble(ends, phi, final)
+        correction = None
+        if has_load(p.arm.constants):  # gravity or friction: the plan exact for them
+            arm_plan, correction = correct_plan(arm_plan, deadline=deadline)
         limits = p.limits
         report = None if limits is None else arm_limits(arm_plan, limits.torques, limits.speeds)
-        return Built(seed, final, refinement, form, choice, arm_plan, report)
+        return Built(seed, final, refinement, form, choice, arm_plan, report, correction)
 
     def _avoid(
         self,
@@ -305,6 +314,7 @@ class ArmPlanner:
             clearance=clearance,
             trajectory=trajectory,
             tracking=track(arm_plan),
+            model_correction=built.model_correction,
             **built.solution_fields(times, duration_from_limits),
         )
 
@@ -349,6 +359,8 @@ class ArmSystem:
             yield "form_choice", count * self.costs.per_candidate, "holonomy"
         if not isinstance(problem.chart_rotation, float | int):  # 'auto', or maybe needed
             yield "chart_rotation", COST_CHART_SEARCH, "chart_rotation"
+        if has_load(problem.arm.constants):
+            yield "model_correction", builds * COST_MODEL_CORRECTION, "arm"
         if problem.obstacles:
             edges = _edges(problem.obstacles)
             forms = len(problem.selectable) * len(PHASE_ORDERS) if problem.select else 1

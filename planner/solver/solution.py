@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planner.arm.arm_plan import ArmPlan, ArmTrajectory
+from planner.arm.correction import ModelCorrection
 from planner.arm.multibody import ArmSimulationResult, simulate_arm
 from planner.core.deadline import Deadline
 from planner.core.motion import ChainedMotion
@@ -259,12 +260,17 @@ class ArmSolution(SolutionBase):
         The exact plan at ``times``.
     clearance : Clearance or None
         With obstacles.
+    model_correction : ModelCorrection or None
+        With gravity or friction: how the holonomy plan was corrected to be exact for
+        them (:func:`planner.arm.correction.correct_plan`); ``arm_plan`` is the
+        corrected plan, ``plan`` and ``seed`` the chained plans it started from.
     """
 
     problem: ArmProblem
     arm_plan: ArmPlan
     trajectory: ArmTrajectory
     clearance: Clearance | None
+    model_correction: ModelCorrection | None = None
 
     @property
     def torque_effort(self) -> float:

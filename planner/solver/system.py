@@ -17,6 +17,7 @@ from typing import Any, Generic, Protocol, TypedDict, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.arm.correction import ModelCorrection
 from planner.core.deadline import Deadline
 from planner.core.motion import ChainedMotion
 from planner.core.plan import ChainedPlan
@@ -49,6 +50,8 @@ class Built(Generic[Target]):
     selection: Choice | None
     target: Target
     limits: LimitReport | None
+    model_correction: ModelCorrection | None = None
+    """The arm's correction for gravity and friction (None without loads)."""
 
     def solution_fields(self, times: FloatArray, duration_from_limits: bool) -> _Shared:
         """The fields every solution takes from its build (see
