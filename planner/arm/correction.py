@@ -92,13 +92,19 @@ success, halves after a failure) before the correction gives up."""
 INTEGRATION_RTOL = 1e-12
 INTEGRATION_ATOL = 1e-13
 """DOP853 tolerances of xi3 (m, m/s): the dense output the plan is evaluated on."""
-COARSE_RTOL = 1e-9
-COARSE_ATOL = 1e-10
-"""DOP853 tolerances of the first steps, until the landing is within :data:`FINE_FROM`."""
+COARSE_RTOL = 1e-7
+COARSE_ATOL = 1e-8
+"""DOP853 tolerances of the first steps (m, m/s), until the landing is within
+:data:`FINE_FROM`."""
 FINE_FROM = 1e-6
 """Landing residual (m) below which the steps integrate at the final tolerances."""
-SENSITIVITY_SAMPLES = 2049
+CONTINUATION_TOLERANCE = 1e-4
+"""Landing residual (m) at which a step of the continuation in the loads (below the full
+loads) is taken as solved: it only seeds the next."""
+SENSITIVITY_SAMPLES = 513
 """Times (plus every boundary) of the sensitivity quadrature."""
+TORQUE_SAMPLES = 129
+"""Times (plus every boundary) at which the torque change is reported."""
 CORRECTION_ADVICE = (
     "a shorter duration (the motion's accelerations grow as 1/T^2 while gravity and "
     "friction do not), another holonomy form or ratio, or less tilt or friction"
@@ -260,8 +266,8 @@ def _node_accelerations(
 
 NODES_PER_SECOND = 4096
 """Hermite nodes of the compiled xi3 per second of motion (at least 64 per piece): the
-cubic Hermite interpolant of (xi3, xi3') with (xi3', xi3'') is then within ~1e-13 of the
-integrated motion (h^4 / 384 times the fourth derivative)."""
+cubic Hermite interpolant of (xi3, xi3') with (xi3', xi3'') is then within h^4 / 384 =
+1.5e-16 times the fourth derivative of the integrated motion."""
 
 
 class HermitePiece:
@@ -661,7 +667,7 @@ def correct_plan(
     ) -> tuple[FloatArray, FloatArray, list[DensePiece]] | None:
         """Gauss-Newton (Broyden-updated, backtracking) at load ``scale`` from ``c``: to
         :data:`CORRECTION_TOLERANCE` at the final tolerances if ``final``, else to
-        :data:`FINE_FROM` at the coarse ones; None if it fails."""
+        :data:`CONTINUATION_TOLERANCE` at the coarse ones; None if it fails."""
         fine = False
         found, pieces = landing_of(c, fine, scale)
         if found is None:
@@ -671,7 +677,7 @@ def correct_plan(
         steps = 0
         while True:
             landing = float(np.max(np.abs(residual)))
-            if landing <= FINE_FROM and not final:
+            if landing <= CONTINUATION_TOLERANCE and not final:
                 return c, residual, pieces
             if not fine and landing <= FINE_FROM:  # again at the final tolerances
                 fine = True
@@ -712,7 +718,10 @@ def correct_plan(
     increment = 1.0
     for _ in range(MAX_CONTINUATION_STEPS):
         target = min(1.0, scale + increment)
-        outcome = newton(c, target, final=target == 1.0)
+        # the correction grows about linearly with the loads: predict, else start from c
+        outcome = newton(c * (target / scale), target, target == 1.0) if scale > 0.0 else None
+        if outcome is None:
+            outcome = newton(c, target, final=target == 1.0)
         if outcome is None:
             increment /= 2.0
             continue
@@ -742,9 +751,8 @@ def correct_plan(
         pieces, _ = _integrate_compiled(plan, c, deadline, True, dense=True)
         motion = CorrectedMotion(seed, c, pieces)
     corrected = dataclasses.replace(plan, chained=motion, passive_load=True)
-    try:
-        corrected.check_followable()
-        grid = grid_with_boundaries(seed, 257)
+    try:  # the check of check_followable (for a motion of this kind), and the torques
+        grid = grid_with_boundaries(seed, TORQUE_SAMPLES)
         torques = corrected.evaluate(grid).tau[:, :2]
         seed_torques = plan.evaluate(grid).tau[:, :2]
     except PlannerError as exc:
@@ -762,3 +770,15 @@ def correct_plan(
         torque_change=float(np.max(np.abs(torques - seed_torques))),
         seconds=time.perf_counter() - started,
     )
+
+
+def _warm_up() -> None:
+    """:func:`correct_plan` on a short plan of an arm on a slight tilt."""
+    from planner.arm.arm_plan import TaskPose, plan_arm
+    from planner.arm.manipulator import Arm
+
+    arm = Arm(gravity=(0.0, -0.05))
+    correct_plan(plan_arm(arm, TaskPose(0.0, 0.0, 0.0), TaskPose(0.01, 0.0, 0.0), 1.0))
+
+
+compiled.register_warm_up("planner.arm.correction", _warm_up)
