@@ -58,6 +58,7 @@ PLANNER_CODES: tuple[tuple[type[planner.PlannerError], str], ...] = (
     (planner.SingularOrientationError, "singular_orientation"),
     (planner.CollisionError, "collision"),
     (planner.RefinementError, "refinement_failed"),
+    (planner.CorrectionFailedError, "correction_failed"),
     (planner.MotionUnreachableError, "motion_unreachable"),
     (planner.ArmSingularityError, "arm_singular"),
     (planner.UnreachablePoseError, "unreachable_pose"),

@@ -247,6 +247,10 @@ LINK_MASS_RANGE = (1e-6, 1e6)
 """Accepted link masses, kg."""
 LINK_INERTIA_MAX = 1e9
 """Largest accepted link inertia, kg m^2."""
+JOINT_FRICTION_MAX = 1e6
+"""Largest accepted viscous (N m s/rad) and Coulomb (N m) friction at a joint."""
+GRAVITY_MAX = 100.0
+"""Largest accepted in-plane gravity component, m/s^2 (ten times the Earth's)."""
 
 
 def _bounded(low: float, high: float, description: str) -> Any:
@@ -261,6 +265,20 @@ class LinkSpec(BaseModel):
     mass: Finite = _bounded(*LINK_MASS_RANGE, "kg")
     com: Finite = _bounded(*LINK_LENGTH_RANGE, "Joint-to-centre-of-mass distance, m")
     inertia: Finite = _bounded(0.0, LINK_INERTIA_MAX, "About the centre of mass, kg m^2")
+    damping: Finite = Field(
+        0.0,
+        ge=0.0,
+        le=JOINT_FRICTION_MAX,
+        description="Viscous friction at the link's joint, N m s/rad: the torque damping * "
+        "q_i' opposes the joint's relative rate; within [0, 1e+06].",
+    )
+    friction: Finite = Field(
+        0.0,
+        ge=0.0,
+        le=JOINT_FRICTION_MAX,
+        description="Coulomb friction at the link's joint, N m, smoothed: friction * "
+        "tanh(q_i' / 0.01 rad/s) opposes the joint's relative rate; within [0, 1e+06].",
+    )
 
 
 def _default_links() -> list[LinkSpec]:
@@ -281,6 +299,20 @@ class ArmSpec(BaseModel):
         list[Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e4, le=1e4)]],
         Field(min_length=2, max_length=2),
     ] = Field(default_factory=lambda: list(DEFAULT_BASE), description="m, each within 1e4.")
+    gravity: Annotated[
+        list[
+            Annotated[
+                float, Field(strict=True, allow_inf_nan=False, ge=-GRAVITY_MAX, le=GRAVITY_MAX)
+            ]
+        ],
+        Field(min_length=2, max_length=2),
+    ] = Field(
+        default_factory=lambda: [0.0, 0.0],
+        description="[gx, gy], m/s^2: gravity's component in the arm's plane, in the task "
+        "frame (a plane tilted by alpha has |g| = 9.81 sin alpha, pointing downhill); each "
+        "within 100. With gravity or friction the plan is corrected to be exact for them "
+        "('model_correction').",
+    )
 
 
 Point = Annotated[

@@ -421,6 +421,23 @@ class ClearanceReport(BaseModel):
     obstacle: int = Field(description="Index in the request's 'obstacles'.")
 
 
+class ModelCorrectionReport(BaseModel):
+    """How the holonomy plan was corrected to be exact for the arm's gravity and friction
+    (docs/features.md, "Friction and gravity")."""
+
+    model_config = _FROM
+
+    iterations: int = Field(description="Gauss-Newton steps, over the continuation in the loads.")
+    landing_before: float | None = Field(
+        description="m: how far the holonomy plan's xi3 (and xi3', m/s) would land from the "
+        "goal under the loads; null where that motion leaves the workspace."
+    )
+    landing_after: float = Field(description="m: the same for the corrected plan (<= 1e-11).")
+    correction: float = Field(description="Largest change of xi1 (m) or xi2 along the motion.")
+    torque_change: float = Field(description="N m: largest change of tau1, tau2 it brings.")
+    seconds: float = Field(description="Wall time of the correction, s.")
+
+
 class ManipulatorPlanResponse(_PlanResponse):
     """A validated arm plan."""
 
@@ -437,6 +454,9 @@ class ManipulatorPlanResponse(_PlanResponse):
     final_state: ManipulatorFinalState
     validation: ManipulatorValidation
     singularity: ManipulatorSingularity
+    model_correction: ModelCorrectionReport | None = Field(
+        None, description="Set when the arm has gravity or friction."
+    )
 
 
 PlanResponse = Annotated[

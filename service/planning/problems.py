@@ -36,9 +36,21 @@ def _pose(value: rq.TaskPose | rq.JointPose) -> planner.TaskPose | planner.Joint
 def arm(spec: rq.ArmSpec) -> planner.Arm:
     """The planner's arm of an arm spec."""
     links = tuple(
-        planner.Link(length=k.length, mass=k.mass, com=k.com, inertia=k.inertia) for k in spec.links
+        planner.Link(
+            length=k.length,
+            mass=k.mass,
+            com=k.com,
+            inertia=k.inertia,
+            damping=k.damping,
+            friction=k.friction,
+        )
+        for k in spec.links
     )
-    return planner.Arm(links=(links[0], links[1], links[2]), base=(spec.base[0], spec.base[1]))
+    return planner.Arm(
+        links=(links[0], links[1], links[2]),
+        base=(spec.base[0], spec.base[1]),
+        gravity=(spec.gravity[0], spec.gravity[1]),
+    )
 
 
 def _obstacle(spec: rq.CircleObstacle | rq.PolygonObstacle) -> planner.Obstacle:

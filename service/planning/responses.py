@@ -272,5 +272,10 @@ def arm_response(
             peak_tau=list(check.peak_tau),
             input_jumps=_jumps(solution.input_jumps),
         ),
+        model_correction=(
+            None
+            if solution.model_correction is None
+            else rs.ModelCorrectionReport.model_validate(solution.model_correction)
+        ),
         **_common(pid, solution, solution.problem, solution.torque_effort),
     )
