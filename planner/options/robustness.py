@@ -264,6 +264,8 @@ def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
                     mass=link.mass * (1.0 + draws["mass"][s, i]),
                     com=link.com * (1.0 + draws["com"][s, i]) + draws["com_offset"][s, i],
                     inertia=link.inertia * (1.0 + draws["inertia"][s, i]),
+                    damping=link.damping,
+                    friction=link.friction,
                 )
             )
         except InvalidInputError as exc:
@@ -272,7 +274,7 @@ def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
                 f"a drawn link is not physical ({exc}): reduce robustness.{name}",
                 argument=f"robustness.{name}",
             ) from None
-    return Arm(links=(links[0], links[1], links[2]), base=nominal.base)
+    return Arm(links=(links[0], links[1], links[2]), base=nominal.base, gravity=nominal.gravity)
 
 
 def _statistics(pose: FloatArray, speed: FloatArray, peaks: FloatArray) -> RunStatistics:
