@@ -69,6 +69,10 @@ COST_MODEL_CORRECTION = 4e6
 """us: the correction for gravity and friction (0.06-0.2 s measured on Section 4, its
 continuation in the loads included) and the longer full-dynamics validation of the
 corrected plan (scipy's DOP853 on Python floats, 1-1.6 s measured), x 2."""
+COST_MODEL_CORRECTION_REFINED = 1.2e7
+"""us: the same for a refined seed, whose xi3 is integrated by scipy on Python floats
+(3.6 s measured on Section 4 with damping 0.01 and a 5 degree tilt, its validation
+1.5 s), x 2."""
 
 
 def _follows(
@@ -360,7 +364,10 @@ class ArmSystem:
         if not isinstance(problem.chart_rotation, float | int):  # 'auto', or maybe needed
             yield "chart_rotation", COST_CHART_SEARCH, "chart_rotation"
         if has_load(problem.arm.constants):
-            yield "model_correction", builds * COST_MODEL_CORRECTION, "arm"
+            each = COST_MODEL_CORRECTION
+            if problem.refine_criterion is not None:  # a refined seed: xi3 in Python floats
+                each = COST_MODEL_CORRECTION_REFINED
+            yield "model_correction", builds * each, "arm"
         if problem.obstacles:
             edges = _edges(problem.obstacles)
             forms = len(problem.selectable) * len(PHASE_ORDERS) if problem.select else 1

@@ -11,7 +11,15 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from planner import Arm, ArmProblem, CorrectionFailedError, Holonomy, TaskPose, solve
+from planner import (
+    Arm,
+    ArmProblem,
+    CorrectionFailedError,
+    Holonomy,
+    TaskPose,
+    estimate_cost,
+    solve,
+)
 from planner.arm.arm_plan import ArmPlan
 from planner.arm.correction import CorrectedMotion, correct_plan
 from planner.arm.dynamics import forward_dynamics
@@ -118,3 +126,11 @@ def test_impossible_tilt_is_refused_with_advice() -> None:
         solve(section4(tilted(80.0, -90.0)))
     assert "shorter duration" in str(info.value) and "less tilt" in str(info.value)
     assert info.value.argument == "arm"
+
+
+def test_the_correction_is_in_the_cost_known_before_the_work() -> None:
+    plain = estimate_cost(section4(Arm()))
+    loaded = estimate_cost(section4(tilted(5.0, 0.0)))
+    assert "model_correction" not in plain.factors
+    assert loaded.factors["model_correction"] >= 1e6 and loaded.fields["model_correction"] == "arm"
+    assert loaded.total - plain.total == loaded.factors["model_correction"]
