@@ -25,6 +25,7 @@ from planner.arm.correction import CorrectedMotion, correct_plan
 from planner.arm.dynamics import forward_dynamics
 from planner.arm.kinematics import jacobian, task_pose
 from planner.arm.multibody import simulate_arm
+from planner.arm.pointwise import PointwiseArmPlan
 
 LANDING = 1e-8
 """The issue's target: open-loop landing error of the corrected plan (m, rad, m/s)."""
@@ -134,3 +135,18 @@ def test_the_correction_is_in_the_cost_known_before_the_work() -> None:
     assert "model_correction" not in plain.factors
     assert loaded.factors["model_correction"] >= 1e6 and loaded.fields["model_correction"] == "arm"
     assert loaded.total - plain.total == loaded.factors["model_correction"]
+
+
+def test_pointwise_and_vectorised_corrected_plans_agree() -> None:
+    corrected = solve(section4(tilted(5.0, 0.0))).arm_plan
+    times = np.union1d(corrected.chained.sample_times(20), corrected.chained.boundaries)
+    vector = corrected.evaluate(times)
+    fast = PointwiseArmPlan(corrected)
+    for k, t in enumerate(times.tolist()):
+        point = fast.evaluate(t)
+        for name in ("xi", "xi_dot", "u", "chi", "chi_dot", "chi_ddot", "q", "q_dot", "tau"):
+            expected = getattr(vector, name)
+            scale = max(float(np.max(np.abs(expected))), 1.0)
+            np.testing.assert_allclose(
+                getattr(point, name), expected[k], rtol=0, atol=1e-11 * scale, err_msg=name
+            )
