@@ -63,8 +63,11 @@ __all__ = [
     "CORRECTION_TOLERANCE",
     "MAX_CORRECTION_ITERATIONS",
     "CorrectedMotion",
+    "HermitePiece",
     "ModelCorrection",
     "correct_plan",
+    "corrected_state_terms",
+    "hermite_terms",
     "shape_functions",
 ]
 
@@ -194,16 +197,18 @@ def _shape_terms(coefficients: FloatArray, duration: float, t: float) -> tuple[f
 
 
 @jitable
-def _xi3_acceleration(piece: int, t: float, y0: float, y1: float, args: Any) -> float:
-    """``xi3''`` (m/s^2) under the load at ``t`` in segment ``piece`` (its own closed form,
-    so a segment's end gets its own limit), ``(xi3, xi3') = (y0, y1)``."""
-    arm, sign, rotation, tables, coefficients, scale = args
+def corrected_state_terms(
+    tables: Any, coefficients: FloatArray, piece: int, t: float
+) -> tuple[float, float, float, float, float, float]:
+    """``(xi1, xi2, xi1', xi2', u1, u2)`` of the corrected motion at ``t`` in segment
+    ``piece`` of the seed (:func:`~planner.core.compiled.plan_tables`): the segment's own
+    closed form, so a segment's end gets its own limit, plus the correction."""
     starts, table, states, omega, duration = tables
     tau = t - starts[piece]
     wt = omega * tau
     z = states[piece]
     a = table[piece]
-    x1, x2, _, v1, v2, _, u1, _ = response(
+    x1, x2, _, v1, v2, _, u1, u2 = response(
         (z[0], z[1], z[2], z[3], z[4], z[5]),
         (a[0], a[1], a[2], a[3]),
         omega,
@@ -211,10 +216,37 @@ def _xi3_acceleration(piece: int, t: float, y0: float, y1: float, args: Any) -> 
         math.sin(wt),
         math.cos(wt),
     )
-    d1, d2, e1, e2, f1, _ = _shape_terms(coefficients, duration, t)
-    x2 += d2
-    u1 += f1
-    lateral = _lateral_at(arm, sign, rotation, (x1 + d1, x2, y0), (v1 + e1, v2 + e2, y1))
+    d1, d2, e1, e2, f1, f2 = _shape_terms(coefficients, duration, t)
+    return x1 + d1, x2 + d2, v1 + e1, v2 + e2, u1 + f1, u2 + f2
+
+
+@jitable
+def hermite_terms(
+    nodes: FloatArray, values: FloatArray, slopes: FloatArray, start: int, stop: int, t: float
+) -> tuple[float, float]:
+    """:class:`HermitePiece` of the nodes ``start:stop`` of the stacked tables at ``t``."""
+    k = start + int(np.searchsorted(nodes[start:stop], t, side="right")) - 1
+    k = min(max(k, start), stop - 2)
+    h = nodes[k + 1] - nodes[k]
+    s = (t - nodes[k]) / h
+    h00 = (1.0 + 2.0 * s) * (1.0 - s) ** 2
+    h10 = s * (1.0 - s) ** 2
+    h01 = s * s * (3.0 - 2.0 * s)
+    h11 = s * s * (s - 1.0)
+    y0 = h00 * values[k, 0] + h10 * h * slopes[k, 0] + h01 * values[k + 1, 0]
+    y0 += h11 * h * slopes[k + 1, 0]
+    y1 = h00 * values[k, 1] + h10 * h * slopes[k, 1] + h01 * values[k + 1, 1]
+    y1 += h11 * h * slopes[k + 1, 1]
+    return y0, y1
+
+
+@jitable
+def _xi3_acceleration(piece: int, t: float, y0: float, y1: float, args: Any) -> float:
+    """``xi3''`` (m/s^2) under the load at ``t`` in segment ``piece``, ``(xi3, xi3') = (y0,
+    y1)``."""
+    arm, sign, rotation, tables, coefficients, scale = args
+    x1, x2, v1, v2, u1, _ = corrected_state_terms(tables, coefficients, piece, t)
+    lateral = _lateral_at(arm, sign, rotation, (x1, x2, y0), (v1, v2, y1))
     acceleration: float = x2 * u1 + scale * lateral
     return acceleration
 
@@ -271,8 +303,9 @@ cubic Hermite interpolant of (xi3, xi3') with (xi3', xi3'') is then within h^4 /
 
 
 class HermitePiece:
-    """Cubic Hermite interpolant of ``(xi3, xi3')`` on one piece's nodes, called like
-    scipy's ``OdeSolution``: ``piece(t) -> (2,)`` or ``(2, N)``."""
+    """Cubic Hermite interpolant of ``(xi3, xi3')`` on one piece's nodes (``t`` (N,),
+    values ``y`` (N, 2) and slopes ``dy`` (N, 2)), called like scipy's ``OdeSolution``:
+    ``piece(t) -> (2,)`` or ``(2, N)``; :func:`hermite_terms` in compiled code."""
 
     def __init__(self, t: FloatArray, y: FloatArray, dy: FloatArray) -> None:
         self.t, self.y, self.dy = t, y, dy  # (N,), (N, 2), (N, 2)
@@ -320,6 +353,10 @@ class CorrectedMotion:
         self.coefficients = np.array(coefficients, dtype=np.float64)
         self._modes = self.coefficients.shape[1]
         self._pieces = list(pieces)
+        self.nodes = _stacked(self._pieces)
+        """``(t, values, slopes, offsets)`` of the Hermite pieces stacked (offsets (P + 1,):
+        piece ``p`` is ``offsets[p]:offsets[p + 1]``), for compiled code; None unless
+        every piece is a :class:`HermitePiece` of a ChainedPlan seed."""
         self._starts = np.array([p[0] for p in self._pieces])
         self._coefficient_lists = self.coefficients.tolist()
 
@@ -441,6 +478,23 @@ class CorrectedMotion:
                 )
             )
         return out
+
+
+def _stacked(
+    pieces: Sequence[DensePiece],
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.int64]] | None:
+    """The Hermite pieces' tables stacked (see :attr:`CorrectedMotion.nodes`)."""
+    dense = [p[2] for p in pieces]
+    if not dense or not all(isinstance(d, HermitePiece) for d in dense):
+        return None
+    hermite = [d for d in dense if isinstance(d, HermitePiece)]
+    offsets = np.cumsum([0] + [d.t.size for d in hermite]).astype(np.int64)
+    return (
+        np.concatenate([d.t for d in hermite]),
+        np.ascontiguousarray(np.vstack([d.y for d in hermite])),
+        np.ascontiguousarray(np.vstack([d.dy for d in hermite])),
+        offsets,
+    )
 
 
 @dataclass(frozen=True)

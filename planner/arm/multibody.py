@@ -22,6 +22,10 @@ Two backends run the same method, tolerances and restarts (the chained motion's
   right-hand side: the torques from :class:`planner.arm.pointwise.PointwiseArmPlan` on
   the chained motion's own ``state_at``, the same kernels.
 
+A corrected plan (:mod:`planner.arm.correction`, ``passive_load``) on a ChainedPlan seed
+runs compiled too (:func:`_corrected_rhs`: the seed's segment, the correction, the
+Hermite xi3 and the arm with the passive joint's load).
+
 A time at which the compiled torques fail (out of reach, singular) is re-evaluated by
 ``plan.evaluate`` so the caller sees the plan's own error; should rounding have tipped
 the check instead, the run is repeated by the scipy backend.
@@ -29,6 +33,7 @@ the check instead, the run is repeated by the scipy backend.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,6 +44,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from planner.arm.arm_plan import ArmPlan, TaskPose, plan_arm
 from planner.arm.charts import wrap_angle
+from planner.arm.correction import (
+    CorrectedMotion,
+    correct_plan,
+    corrected_state_terms,
+    hermite_terms,
+)
 from planner.arm.kinematics import jacobian, task_pose
 from planner.arm.manipulator import Arm
 from planner.arm.pointwise import (
@@ -214,6 +225,71 @@ _integrate_arm = compiled.dop853_pieces(_arm_rhs)
 
 
 @jit
+def _corrected_rhs(
+    piece: int, t: float, y: FloatArray, out: FloatArray, args: Any
+) -> int:  # pragma: no cover - compiled
+    """(66) with the loads under a corrected plan's torques (:mod:`planner.arm.correction`):
+    its chained state from the seed's segment ``piece``, the correction and the Hermite
+    xi3, then the arm with the passive joint's load (``passive_load``)."""
+    arm, sign, rotation, start_q, offset, track_t, track_q1, tables, correction, nodes = args
+    duration = tables[4]
+    tt = min(max(t, 0.0), duration)
+    x1, x2, v1, v2, u1, u2 = corrected_state_terms(tables, correction, piece, tt)
+    node_t, values, slopes, offsets = nodes
+    xi3, xi3_dot = hermite_terms(node_t, values, slopes, offsets[piece], offsets[piece + 1], tt)
+    q1_reference = np.interp(tt, track_t, track_q1)
+    point = arm_point_terms(
+        arm,
+        sign,
+        rotation,
+        start_q,
+        offset,
+        q1_reference,
+        tt,
+        (x1, x2, xi3),
+        (v1, v2, xi3_dot),
+        (u1, u2),
+        True,
+    )
+    if point[0] != OK:
+        return point[0]
+    tau = point[8]
+    a1, a2, a3 = pointwise_forward_dynamics(
+        arm, (y[0], y[1], y[2]), (y[3], y[4], y[5]), (tau[0], tau[1], 0.0)
+    )
+    out[0] = y[3]
+    out[1] = y[4]
+    out[2] = y[5]
+    out[3] = a1
+    out[4] = a2
+    out[5] = a3
+    return 0
+
+
+_integrate_corrected = compiled.dop853_pieces(_corrected_rhs)
+
+
+@jit
+def _run_corrected(
+    bounds: FloatArray,
+    t_out: FloatArray,
+    states: FloatArray,
+    y: FloatArray,
+    f: FloatArray,
+    work: FloatArray,
+    counters: IntArray,
+    rtol: float,
+    atol: float,
+    max_evals: int,
+    chunk: int,
+    args: Any,
+) -> int:  # pragma: no cover - compiled
+    return _integrate_corrected(
+        args, bounds, t_out, states, y, f, work, counters, rtol, atol, max_evals, chunk
+    )
+
+
+@jit
 def _run_arm(
     bounds: FloatArray,
     t_out: FloatArray,
@@ -252,8 +328,29 @@ def _run_arm(
 
 
 def _compiled_args(plan: ArmPlan) -> tuple[Any, ...] | None:
-    """The arguments of :func:`_run_arm` after ``chunk``, or None for the scipy backend."""
+    """The arguments of :func:`_run_arm` after ``chunk`` (of :func:`_run_corrected`, as one
+    tuple, for a corrected plan on compiled tables), or None for the scipy backend."""
     chained = plan.chained
+    if isinstance(chained, CorrectedMotion) and plan.passive_load:
+        seed = chained.seed
+        if not isinstance(seed, ChainedPlan) or not seed.segments or chained.nodes is None:
+            return None
+        pointwise = PointwiseArmPlan(plan)
+        sign, start_q, offset, track_t, track_q1 = pointwise.joint_tables
+        return (
+            (
+                pointwise.constants,
+                sign,
+                pointwise.rotation,
+                start_q,
+                offset,
+                track_t,
+                track_q1,
+                plan_tables(seed),
+                np.ascontiguousarray(chained.coefficients),
+                chained.nodes,
+            ),
+        )
     if not isinstance(chained, ChainedPlan) or not chained.segments:
         return None
     pointwise = PointwiseArmPlan(plan)
@@ -284,7 +381,7 @@ def _run_compiled(
     """The compiled run and its evaluation count, or None to run scipy instead."""
     pieces = [(p.name, p.t_start, p.t_end) for p in plan.chained.input_pieces()]
     run, code, failed_at = integrate_compiled(
-        _run_arm,
+        _run_corrected if plan.passive_load else _run_arm,
         args,
         pieces,
         y0,
@@ -306,9 +403,12 @@ def _run_compiled(
 
 
 def _warm_up() -> None:
-    """:func:`_run_arm` on a short holonomy plan of the default arm."""
+    """:func:`_run_arm` on a short holonomy plan of the default arm, and
+    :func:`_run_corrected` on its correction for a slight tilt."""
     plan = plan_arm(Arm(), TaskPose(0.0, 0.0, 0.0), TaskPose(0.01, 0.0, 0.0), 1.0)
     simulate_arm(plan, max_nfev=64)
+    tilted = dataclasses.replace(plan, arm=Arm(gravity=(0.0, -0.05)))
+    simulate_arm(correct_plan(tilted)[0], max_nfev=64)
 
 
 compiled.register_warm_up("planner.arm.multibody", _warm_up)

@@ -65,10 +65,9 @@ COST_POSE_EDGE = 0.1
 """us per (sample, obstacle edge): the link-obstacle distances (a circle counts 1)."""
 COST_POSE = 1.5
 """us per arm pose evaluated for a clearance grid."""
-COST_MODEL_CORRECTION = 4e6
-"""us: the correction for gravity and friction (0.06-0.2 s measured on Section 4, its
-continuation in the loads included) and the longer full-dynamics validation of the
-corrected plan (scipy's DOP853 on Python floats, 1-1.6 s measured), x 2."""
+COST_MODEL_CORRECTION = 1e6
+"""us: the correction for gravity and friction (0.04-0.2 s measured on Section 4, its
+continuation in the loads included; its compiled validation 5-10 ms), x 4."""
 COST_MODEL_CORRECTION_REFINED = 1.2e7
 """us: the same for a refined seed, whose xi3 is integrated by scipy on Python floats
 (3.6 s measured on Section 4 with damping 0.01 and a 5 degree tilt, its validation

@@ -150,3 +150,13 @@ def test_pointwise_and_vectorised_corrected_plans_agree() -> None:
             np.testing.assert_allclose(
                 getattr(point, name), expected[k], rtol=0, atol=1e-11 * scale, err_msg=name
             )
+
+
+def test_compiled_and_scipy_checks_of_a_corrected_plan_agree() -> None:
+    corrected = solve(section4(damped(0.01))).arm_plan
+    times = corrected.chained.sample_times(10)
+    compiled = simulate_arm(corrected, times, backend="compiled")
+    reference = simulate_arm(corrected, times, backend="scipy")
+    assert compiled.success and reference.success
+    np.testing.assert_allclose(compiled.q, reference.q, rtol=0, atol=1e-8)
+    assert max(compiled.final_error_chi, reference.final_error_chi) <= LANDING
