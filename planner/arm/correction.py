@@ -18,13 +18,18 @@ holonomy plan is the seed; the correction adds to ``xi1`` and ``xi2``
 (``j = 1..``:data:`CORRECTION_MODES`), which vanish with their first two derivatives at
 both ends: ``xi1`` and ``xi2`` still start and end at rest where the seed does, and the
 inputs keep their values at 0 and T. ``xi3`` is integrated (DOP853, restarted at the
-seed's boundaries, dense output kept) and the coefficients are found by Gauss-Newton on
-its landing ``(xi3(T) - goal, xi3'(T))``, the minimum-norm step of the sensitivities
-``d xi3(T) / dc = int (T - t) d(xi2 u1)/dc dt`` (and ``d xi3'(T) / dc`` likewise), a
-quadrature along the current motion that leaves out the small dependence of ``a_n`` on
-``c``. The corrected arm plan (:class:`CorrectedMotion`, ``passive_load``) has torques
-from inverse dynamics with the loads, ``tau3 = 0`` along it to the integrator's
-accuracy, so the full-dynamics check judges it as any other plan.
+seed's boundaries; compiled for a :class:`~planner.core.plan.ChainedPlan` seed, scipy on
+Python floats for a refined one) and the coefficients are found by Gauss-Newton on its
+landing ``(xi3(T) - goal, xi3'(T))``: minimum-norm steps, the sensitivities ``d xi3(T) /
+dc = int (T - t) d(xi2 u1)/dc dt`` (and ``d xi3'(T) / dc`` likewise) by quadrature along
+the current motion (they leave out the dependence of ``a_n`` on ``c``), then Broyden
+updates; a step that leaves the workspace or more than doubles the miss is halved.
+Where the uncorrected motion leaves the workspace the loads are scaled from 0 to 1
+(continuation, each stage predicted linearly from the last). The final ``xi3`` is kept
+as cubic Hermite pieces on :data:`NODES_PER_SECOND` nodes. The corrected arm plan
+(:class:`CorrectedMotion`, ``passive_load``) has torques from inverse dynamics with the
+loads, ``tau3 = 0`` along it to the integrator's accuracy, so the full-dynamics check
+(compiled, :mod:`planner.arm.multibody`) judges it as any other plan.
 """
 
 from __future__ import annotations
