@@ -180,25 +180,33 @@ def _lateral_at(
 
 @jitable
 def _shape_terms(coefficients: FloatArray, duration: float, t: float) -> tuple[float, ...]:
-    """``(d xi1, d xi2, d xi1', d xi2', d u1, d u2)`` of the correction at one time."""
-    s = t / duration
-    a = math.sin(math.pi * s) ** 2
-    a1 = math.pi * math.sin(2.0 * math.pi * s)
-    a2 = 2.0 * math.pi**2 * math.cos(2.0 * math.pi * s)
-    out = np.zeros(6)
+    """``(d xi1, d xi2, d xi1', d xi2', d u1, d u2)`` of the correction at one time (one
+    sine and cosine: ``sin(j pi s)`` by the angle-addition recurrence)."""
+    x = math.pi * t / duration
+    sx, cx = math.sin(x), math.cos(x)
+    w0 = math.pi / duration  # d x / d t
+    a = sx * sx
+    a1 = 2.0 * w0 * sx * cx
+    a2 = 2.0 * w0 * w0 * (cx * cx - sx * sx)
+    p1 = p2 = v1 = v2 = f1 = f2 = 0.0
+    sk, ck = sx, cx  # sin(k x), cos(k x) for k = 1
     for k in range(coefficients.shape[1]):
-        w = (k + 1) * math.pi
-        b = math.sin(w * s)
-        b1 = w * math.cos(w * s)
-        b2 = -w * w * b
+        w = (k + 1) * w0
+        b = sk
+        b1 = w * ck
+        b2 = -w * w * sk
         psi = a * b
-        psi1 = (a1 * b + a * b1) / duration
-        psi2 = (a2 * b + 2.0 * a1 * b1 + a * b2) / (duration * duration)
-        for i in range(2):
-            out[i] += coefficients[i, k] * psi
-            out[2 + i] += coefficients[i, k] * psi1
-            out[4 + i] += coefficients[i, k] * psi2
-    return out[0], out[1], out[2], out[3], out[4], out[5]
+        psi1 = a1 * b + a * b1
+        psi2 = a2 * b + 2.0 * a1 * b1 + a * b2
+        c1, c2 = coefficients[0, k], coefficients[1, k]
+        p1 += c1 * psi
+        p2 += c2 * psi
+        v1 += c1 * psi1
+        v2 += c2 * psi1
+        f1 += c1 * psi2
+        f2 += c2 * psi2
+        sk, ck = sk * cx + ck * sx, ck * cx - sk * sx
+    return p1, p2, v1, v2, f1, f2
 
 
 @jitable
@@ -707,10 +715,20 @@ def correct_plan(
     fast = isinstance(seed, ChainedPlan) and bool(seed.segments)
     counts = [0]
 
+    memo: dict[tuple[bytes, bool, float], tuple[FloatArray | None, list[DensePiece]]] = {}
+
     def landing_of(
         c: FloatArray, fine: bool, scale: float
     ) -> tuple[FloatArray | None, list[DensePiece]]:
         """The landing residual of coefficients ``c`` (None where the motion fails)."""
+        key = (c.tobytes(), fine, scale)
+        if key not in memo:
+            memo[key] = _landing(c, fine, scale)
+        return memo[key]
+
+    def _landing(
+        c: FloatArray, fine: bool, scale: float
+    ) -> tuple[FloatArray | None, list[DensePiece]]:
         check(deadline, "the model correction")
         try:
             if fast:

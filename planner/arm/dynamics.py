@@ -300,8 +300,13 @@ def lateral_terms(
     ``y'' cos theta - x'' sin theta = a_n``, so ``y'' = xi2 u1 + a_n sqrt(1 + xi2^2)``
     (``|theta| < pi/2`` in the chart). Zero without load on joint 3.
     """
-    r3 = load_terms(xp, arm, q, q_dot)[2]
-    lateral: Value = -r3 / (arm.m3 * arm.d3) * xp.sqrt(1.0 + xi2 * xi2)
+    theta = q[0] + q[1] + q[2]
+    w3 = q_dot[2]
+    a3 = arm.m3 * arm.d3
+    # load_terms' third row alone: gravity on link 3, joint 3's friction
+    r3 = -a3 * (arm.gy * xp.cos(theta) - arm.gx * xp.sin(theta))
+    r3 = r3 + arm.b3 * w3 + arm.f3 * xp.tanh(w3 / STICTION_RATE)
+    lateral: Value = -r3 / a3 * xp.sqrt(1.0 + xi2 * xi2)
     return lateral
 
 
