@@ -66,6 +66,7 @@ __all__ = [
     "DEFAULT_BASE",
     "DEFAULT_LINK",
     "ELBOWS",
+    "FIRST_LOAD_PARAMETER",
     "JOINT2_POINT",
     "JOINT3_POINT",
     "PAPER_LINK3",
@@ -239,6 +240,8 @@ class ArmConstants(NamedTuple):
 
 PARAMETER_COUNT = len(ArmConstants._fields)
 """Length of :class:`ArmConstants` as an array (the kernels' params vector): 22."""
+FIRST_LOAD_PARAMETER = ArmConstants._fields.index("b1")
+"""Index of ``b1`` in :class:`ArmConstants` (14): the loads (friction, gravity) follow."""
 
 
 STICTION_RATE = 1e-2

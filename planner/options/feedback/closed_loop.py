@@ -27,7 +27,14 @@ from planner.arm.dynamics import (
     mass_matrix_terms,
 )
 from planner.arm.kinematics import task_pose
-from planner.arm.manipulator import PARAMETER_COUNT, Arm, ArmConstants, Link, has_load
+from planner.arm.manipulator import (
+    FIRST_LOAD_PARAMETER,
+    PARAMETER_COUNT,
+    Arm,
+    ArmConstants,
+    Link,
+    has_load,
+)
 from planner.core.chained import dynamics_terms
 from planner.core.compiled import jit, jitable, register_warm_up
 from planner.core.deadline import Deadline, check
@@ -166,7 +173,7 @@ def _rhs_numpy(system: int, params: FloatArray, x: FloatArray, u: FloatArray) ->
         q2, q3 = x[:, 1], x[:, 2]
         inertia = mass_matrix_terms(constants, np.cos(q2), np.cos(q3), np.cos(q2 + q3))
         bias = bias_terms(constants, (np.sin(q2), np.sin(q3), np.sin(q2 + q3)), w)
-        if np.any(params[:, 14:] != 0.0):  # gravity and friction, as has_load
+        if np.any(params[:, FIRST_LOAD_PARAMETER:] != 0.0):  # gravity, friction: has_load
             load = load_terms(np, constants, q, w)
             bias = (bias[0] + load[0], bias[1] + load[1], bias[2] + load[2])
         acc = forward_dynamics_terms(inertia, bias, (u[:, 0], u[:, 1], np.zeros(x.shape[0])))
