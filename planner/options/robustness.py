@@ -37,7 +37,7 @@ from numbers import Integral
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.arm.manipulator import Arm, Link
+from planner.arm.manipulator import PARAMETER_COUNT, Arm, Link
 from planner.core.deadline import Deadline, check
 from planner.errors import InvalidInputError
 from planner.options.feedback import (
@@ -380,6 +380,8 @@ def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
                     mass=link.mass * (1.0 + draws["mass"][s, i]),
                     com=link.com * (1.0 + draws["com"][s, i]) + draws["com_offset"][s, i],
                     inertia=link.inertia * (1.0 + draws["inertia"][s, i]),
+                    damping=link.damping,
+                    friction=link.friction,
                 )
             )
         except InvalidInputError as exc:
@@ -388,7 +390,7 @@ def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
                 f"a drawn link is not physical ({exc}): reduce robustness.{name}",
                 argument=f"robustness.{name}",
             ) from None
-    return Arm(links=(links[0], links[1], links[2]), base=nominal.base)
+    return Arm(links=(links[0], links[1], links[2]), base=nominal.base, gravity=nominal.gravity)
 
 
 def _statistics(pose: FloatArray, speed: FloatArray, peaks: FloatArray) -> RunStatistics:
@@ -476,7 +478,7 @@ def run_robustness(
         unit = rng.uniform(-1.0, 1.0, (samples, width))
         draws[name] = float(getattr(options, name)) * unit + 0.0  # + 0.0: no -0.0
     arms: list[Arm] | None = None
-    params = np.zeros((samples, 14))
+    params = np.zeros((samples, PARAMETER_COUNT))
     if feedback.arm is not None:
         arms = [_perturbed_arm(feedback.arm, draws, s) for s in range(samples)]
         params[:] = np.array([arm_parameters(arm) for arm in arms])

@@ -19,6 +19,8 @@ from planner.arm.arm_plan import (
     chained_endpoints,
     resolve_chart,
 )
+from planner.arm.correction import correct_plan
+from planner.arm.manipulator import has_load
 from planner.core.deadline import Deadline, check
 from planner.core.holonomy import HOLONOMY_FORMS, SIGNS, SMOOTH_FORMS
 from planner.core.plan import ChainedPlan
@@ -63,6 +65,13 @@ COST_POSE_EDGE = 0.1
 """us per (sample, obstacle edge): the link-obstacle distances (a circle counts 1)."""
 COST_POSE = 1.5
 """us per arm pose evaluated for a clearance grid."""
+COST_MODEL_CORRECTION = 1e6
+"""us: the correction for gravity and friction (0.04-0.2 s measured on Section 4, its
+continuation in the loads included; its compiled validation 5-10 ms), x 4."""
+COST_MODEL_CORRECTION_REFINED = 1.2e7
+"""us: the same for a refined seed, whose xi3 is integrated by scipy on Python floats
+(3.6 s measured on Section 4 with damping 0.01 and a 5 degree tilt, its validation
+1.5 s), x 2."""
 
 
 def _follows(
@@ -208,13 +217,16 @@ class ArmPlanner:
         refinement = refined(p, seed, self._refiners(phi), deadline)
         final = refinement or seed
         arm_plan = assemble(ends, phi, final)
+        correction = None
+        if has_load(p.arm.constants):  # gravity or friction: the plan exact for them
+            arm_plan, correction = correct_plan(arm_plan, deadline=deadline)
         limits = p.limits
         report = (
             None
             if limits is None
             else arm_limits(arm_plan, limits.torques, limits.speeds, headroom=limits.headroom)
         )
-        return Built(seed, final, refinement, form, choice, arm_plan, report)
+        return Built(seed, final, refinement, form, choice, arm_plan, report, correction)
 
     def _avoid(
         self,
@@ -309,6 +321,7 @@ class ArmPlanner:
             clearance=clearance,
             trajectory=trajectory,
             tracking=track(arm_plan),
+            model_correction=built.model_correction,
             **built.solution_fields(times, duration_from_limits),
         )
 
@@ -353,6 +366,11 @@ class ArmSystem:
             yield "form_choice", count * self.costs.per_candidate, "holonomy"
         if not isinstance(problem.chart_rotation, float | int):  # 'auto', or maybe needed
             yield "chart_rotation", COST_CHART_SEARCH, "chart_rotation"
+        if has_load(problem.arm.constants):
+            each = COST_MODEL_CORRECTION
+            if problem.refine_criterion is not None:  # a refined seed: xi3 in Python floats
+                each = COST_MODEL_CORRECTION_REFINED
+            yield "model_correction", builds * each, "arm"
         if problem.obstacles:
             edges = _edges(problem.obstacles)
             forms = len(problem.selectable) * len(PHASE_ORDERS) if problem.select else 1

@@ -559,4 +559,7 @@ def test_a_model_with_known_damping_and_tilt_lands_in_mujoco() -> None:
     np.testing.assert_allclose(
         open_.pose_error, tracking.open_loop.final_pose_error, rtol=0, atol=1e-6
     )
-    assert closed.miss < 1e-4 and open_.miss < 1e-3
+    # The open loop here is the step-averaged torque held for each 1 ms step: the hold's
+    # own error lands it 4e-3 off (1.6e-4 without the loads); the corrected plan's
+    # continuous torques land within 1e-8 (tests/planner/arm/test_correction.py).
+    assert closed.miss < 1e-4 and open_.miss < 1e-2

@@ -567,3 +567,28 @@ def test_the_estimate_bounds_the_delay_aware_work() -> None:
     elapsed = time.thread_time() - start
     assert solution.tracking.feedback.gains.shape == (4000, 2, 26)
     assert elapsed < estimate.total / 1e6, (elapsed, estimate.factors)
+
+
+def test_under_gravity_the_margin_is_judged_at_the_end_time() -> None:
+    """With a 5 degree tilt the goal is no equilibrium of the passive link: the hold lets
+    it fall (reported), and the delay margin is found at the end time alone."""
+    import math
+
+    from planner import ArmProblem, Holonomy, TaskPose, solve
+
+    g = 9.81 * math.sin(math.radians(5.0))
+    solution = solve(
+        ArmProblem(
+            start=TaskPose(0, 0, 0),
+            goal=TaskPose(1, 1, 0),
+            duration=3.0,
+            holonomy=Holonomy(form="48", sign="upper"),
+            arm=Arm(gravity=(0.0, -g)),
+            feedback=FeedbackOptions(),
+        )
+    )
+    tracking = solution.tracking
+    assert tracking is not None
+    assert tracking.closed_loop.final_pose_error_max < 1e-6
+    assert tracking.closed_loop.hold_pose_error_max > 1e-2  # it falls during the hold
+    assert tracking.delay_margin.steps is not None and tracking.delay_margin.steps >= 3
