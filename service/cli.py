@@ -608,17 +608,64 @@ def plan_remote(
 
 
 def summary(result: Result) -> str:
-    """The one-line report of a plan: id, duration, validation, files."""
+    """The one-line report of a plan: id, duration, validation, what the request asked
+    beyond the plan (model correction, closed loop, Monte Carlo), files."""
     data = result.response
     validation = data.get("validation")
     passed = isinstance(validation, dict) and bool(validation.get("passed"))
     duration = data.get("duration")
     shown = f"{duration:.6g}" if isinstance(duration, int | float) else "?"
     files = " ".join(str(p) for p in result.files)
+    extra = "".join(f", {part}" for part in _summary_parts(data))
     return (
         f"{result.plan_id} duration {shown} s, "
-        f"validation {'passed' if passed else 'FAILED'}, wrote {files}"
+        f"validation {'passed' if passed else 'FAILED'}{extra}, wrote {files}"
     )
+
+
+def _number(value: object) -> str:
+    return f"{value:.3g}" if isinstance(value, int | float) else "?"
+
+
+def _summary_parts(data: dict[str, Any]) -> list[str]:
+    """The summary's parts for what the request asked beyond the plan: the model
+    correction, the closed loop (landing at the end time and after the hold, delay margin,
+    saturation) and the Monte Carlo (closed-loop final pose error p50/p95/max over n)."""
+    parts: list[str] = []
+    correction = data.get("model_correction")
+    if isinstance(correction, dict):
+        parts.append(
+            f"model correction {correction.get('iterations', '?')} iterations"
+            f" (landing {_number(correction.get('landing_after'))})"
+        )
+    feedback = data.get("feedback")
+    if isinstance(feedback, dict):
+        closed = feedback.get("closed_loop")
+        closed = closed if isinstance(closed, dict) else {}
+        margin = feedback.get("delay_margin")
+        shown = "none" if margin is None else f"{_number(margin)} s"
+        if feedback.get("delay_margin_capped"):
+            shown = f">= {shown}"
+        part = (
+            f"closed loop lands {_number(closed.get('final_pose_error_max'))}"
+            f" (after the hold {_number(closed.get('hold_pose_error_max'))}),"
+            f" delay margin {shown}"
+        )
+        saturated = closed.get("saturated_fraction")
+        if isinstance(saturated, int | float) and saturated > 0:
+            part += f", saturated {100 * saturated:.3g} % of steps"
+        parts.append(part)
+    robustness = data.get("robustness")
+    if isinstance(robustness, dict):
+        loop = robustness.get("closed_loop")
+        error = loop.get("final_pose_error") if isinstance(loop, dict) else None
+        if isinstance(error, dict):
+            parts.append(
+                f"Monte Carlo ({error.get('n', robustness.get('samples', '?'))} samples)"
+                f" closed-loop miss p50 {_number(error.get('p50'))},"
+                f" p95 {_number(error.get('p95'))}, max {_number(error.get('max'))}"
+            )
+    return parts
 
 
 def _plan(args: argparse.Namespace) -> int:

@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -611,3 +612,23 @@ def test_a_truncated_answer_through_the_console_script(env: dict[str, str], tmp_
     error = json.loads(done.stderr)
     assert error["code"] == "response_incomplete"
     assert "after 10 bytes of the 1000 it announced" in error["detail"]
+
+
+def test_the_summary_reports_the_closed_loop_and_the_monte_carlo() -> None:
+    """With feedback and robustness the summary line says how the closed loop lands, its
+    delay margin and the Monte Carlo's figures; without them, nothing more."""
+    with TestClient(create_app(Settings(store_path=Path(tempfile.mkdtemp()) / "s"))) as client:
+        body = {
+            **CHAINED,
+            "feedback": {},
+            "robustness": {"samples": 4, "seed": 1, "q0": 0.01},
+        }
+        data = client.post("/plan", json=body).json()
+    line = cli.summary(cli.Result(data["id"], data, []))
+    fb = data["feedback"]
+    error = data["robustness"]["closed_loop"]["final_pose_error"]
+    assert f"closed loop lands {fb['closed_loop']['final_pose_error_max']:.3g}" in line
+    assert f"delay margin {fb['delay_margin']:.3g} s" in line or "delay margin >=" in line
+    assert f"Monte Carlo (4 samples) closed-loop miss p50 {error['p50']:.3g}" in line
+    plain = cli.summary(cli.Result("x", {"duration": 1.0, "validation": {"passed": True}}, []))
+    assert plain == "x duration 1 s, validation passed, wrote "
