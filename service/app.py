@@ -22,7 +22,7 @@ from service.http.cors import PathCors
 from service.http.errors import register_error_handlers
 from service.http.headers import SecurityHeaders, page_csp
 from service.http.health import HealthFastPath
-from service.http.openapi import keep_null_arguments
+from service.http.openapi import PROTOCOL_ERRORS, TAGS, keep_null_arguments
 from service.http.renders import Renders
 from service.planning import holoplan_version, warm_up
 from service.settings import Settings, get_settings
@@ -36,7 +36,8 @@ Rest-to-rest motion planning for the second-order nonholonomic chained form
 1337), and for the planar 3-joint arm with a passive third joint that maps to it.
 
 Every plan is validated by an independent DOP853 simulation (and, for the arm, by the
-full multibody dynamics under the planned torques). Errors carry a stable `code`.
+full multibody dynamics under the planned torques). Errors carry a stable `code`
+(the `ErrorCode` schema); each operation lists the ones it returns.
 """
 
 
@@ -66,7 +67,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(
         title="holoplan",
         version=holoplan_version(),
-        description=DESCRIPTION,
+        description=f"{DESCRIPTION}\n{PROTOCOL_ERRORS}\n",
+        openapi_tags=TAGS,
         docs_url=None,
         redoc_url=None,
         # No redirect of /path/ to /path: Starlette builds its Location from the Host

@@ -3,6 +3,7 @@ stable codes (add, never rename)."""
 
 from typing import TypeAlias
 
+from service.contract.errors import ErrorCode as ErrorCode
 from service.contract.errors import ErrorResponse as ErrorResponse
 from service.contract.errors import ServiceError as ServiceError
 from service.contract.errors import error_body as error_body
@@ -22,6 +23,7 @@ PlanResponseModel: TypeAlias = ChainedPlanResponse | ManipulatorPlanResponse
 __all__ = [
     "ChainedFormRequest",
     "ChainedPlanResponse",
+    "ErrorCode",
     "ErrorResponse",
     "Health",
     "ManipulatorPlanResponse",

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any, Literal, get_args, get_origin
 
 from fastapi.encoders import jsonable_encoder
@@ -20,13 +21,66 @@ import planner
 from service.contract.requests import PlanRequest
 
 
+class ErrorCode(StrEnum):
+    """Every ``code`` an error body can carry: the one list the service emits from
+    (each raise names a member) and the OpenAPI schema's ``ErrorCode`` enum."""
+
+    # 422: the request is refused by the schema or cannot be planned
+    request_invalid = "request_invalid"
+    json_invalid = "json_invalid"
+    body_missing = "body_missing"
+    too_expensive = "too_expensive"
+    duration_out_of_range = "duration_out_of_range"
+    conflicting_options = "conflicting_options"
+    duration_required = "duration_required"
+    sample_rate_out_of_range = "sample_rate_out_of_range"
+    too_many_samples = "too_many_samples"
+    limits_unreachable = "limits_unreachable"
+    limits_violated = "limits_violated"
+    unknown_form = "unknown_form"
+    invalid_phase_order = "invalid_phase_order"
+    time_out_of_range = "time_out_of_range"
+    invalid_input = "invalid_input"
+    input_overflow = "input_overflow"
+    singular_orientation = "singular_orientation"
+    collision = "collision"
+    refinement_failed = "refinement_failed"
+    motion_unreachable = "motion_unreachable"
+    arm_singular = "arm_singular"
+    unreachable_pose = "unreachable_pose"
+    planning_failed = "planning_failed"
+    response_too_large = "response_too_large"
+    invalid_plan_id = "invalid_plan_id"
+    # 404, 405, 413, 416: the resource, the method, the body, the range
+    plan_not_found = "plan_not_found"
+    plan_corrupt = "plan_corrupt"
+    not_found = "not_found"
+    method_not_allowed = "method_not_allowed"
+    body_too_large = "body_too_large"
+    range_not_satisfiable = "range_not_satisfiable"
+    # 503: out of time, workers, store or memory
+    plan_timeout = "plan_timeout"
+    plan_cancelled = "plan_cancelled"
+    busy = "busy"
+    store_unavailable = "store_unavailable"
+    out_of_memory = "out_of_memory"
+    # answered by the HTTP protocol layer before the app (service.runtime.protocol)
+    over_capacity = "over_capacity"
+    bad_request = "bad_request"
+    request_timeout = "request_timeout"
+    headers_too_large = "headers_too_large"
+    http_version_not_supported = "http_version_not_supported"
+    # 500
+    internal_error = "internal_error"
+
+
 class ServiceError(Exception):
     """A failure the service reports with its own code and status."""
 
     def __init__(
         self,
         status: int,
-        code: str,
+        code: ErrorCode,
         detail: str,
         *,
         argument: str | None = None,
@@ -40,80 +94,114 @@ class ServiceError(Exception):
         self.headers = headers or {}
 
 
-PLANNER_CODES: tuple[tuple[type[planner.PlannerError], str], ...] = (
+PLANNER_CODES: tuple[tuple[type[planner.PlannerError], ErrorCode], ...] = (
     # Most specific first: the first match wins.
-    (planner.TooExpensiveError, "too_expensive"),
-    (planner.DurationError, "duration_out_of_range"),
-    (planner.ConflictingOptionsError, "conflicting_options"),
-    (planner.DurationRequiredError, "duration_required"),
-    (planner.SampleRateError, "sample_rate_out_of_range"),
-    (planner.TooManySamplesError, "too_many_samples"),
-    (planner.LimitsUnreachableError, "limits_unreachable"),
-    (planner.LimitsViolatedError, "limits_violated"),
-    (planner.UnknownFormError, "unknown_form"),
-    (planner.PhaseOrderError, "invalid_phase_order"),
-    (planner.TimeOutOfRangeError, "time_out_of_range"),
-    (planner.InvalidInputError, "invalid_input"),
-    (planner.AmplitudeOverflowError, "input_overflow"),
-    (planner.SingularOrientationError, "singular_orientation"),
-    (planner.CollisionError, "collision"),
-    (planner.RefinementError, "refinement_failed"),
-    (planner.MotionUnreachableError, "motion_unreachable"),
-    (planner.ArmSingularityError, "arm_singular"),
-    (planner.UnreachablePoseError, "unreachable_pose"),
-    (planner.PlannerError, "planning_failed"),
+    (planner.TooExpensiveError, ErrorCode.too_expensive),
+    (planner.DurationError, ErrorCode.duration_out_of_range),
+    (planner.ConflictingOptionsError, ErrorCode.conflicting_options),
+    (planner.DurationRequiredError, ErrorCode.duration_required),
+    (planner.SampleRateError, ErrorCode.sample_rate_out_of_range),
+    (planner.TooManySamplesError, ErrorCode.too_many_samples),
+    (planner.LimitsUnreachableError, ErrorCode.limits_unreachable),
+    (planner.LimitsViolatedError, ErrorCode.limits_violated),
+    (planner.UnknownFormError, ErrorCode.unknown_form),
+    (planner.PhaseOrderError, ErrorCode.invalid_phase_order),
+    (planner.TimeOutOfRangeError, ErrorCode.time_out_of_range),
+    (planner.InvalidInputError, ErrorCode.invalid_input),
+    (planner.AmplitudeOverflowError, ErrorCode.input_overflow),
+    (planner.SingularOrientationError, ErrorCode.singular_orientation),
+    (planner.CollisionError, ErrorCode.collision),
+    (planner.RefinementError, ErrorCode.refinement_failed),
+    (planner.MotionUnreachableError, ErrorCode.motion_unreachable),
+    (planner.ArmSingularityError, ErrorCode.arm_singular),
+    (planner.UnreachablePoseError, ErrorCode.unreachable_pose),
+    (planner.PlannerError, ErrorCode.planning_failed),
 )
 """Planner exception class -> code; 422 (the request cannot be planned) but for the
 deadline's, 503 (a deadline passed)."""
 
+ERROR_STATUS: dict[ErrorCode, int] = {
+    **{code: 422 for _, code in PLANNER_CODES},
+    ErrorCode.request_invalid: 422,
+    ErrorCode.json_invalid: 422,
+    ErrorCode.body_missing: 422,
+    ErrorCode.response_too_large: 422,
+    ErrorCode.invalid_plan_id: 422,
+    ErrorCode.plan_not_found: 404,
+    ErrorCode.plan_corrupt: 404,
+    ErrorCode.not_found: 404,
+    ErrorCode.method_not_allowed: 405,
+    ErrorCode.body_too_large: 413,
+    ErrorCode.range_not_satisfiable: 416,
+    ErrorCode.plan_timeout: 503,
+    ErrorCode.plan_cancelled: 503,
+    ErrorCode.busy: 503,
+    ErrorCode.store_unavailable: 503,
+    ErrorCode.out_of_memory: 503,
+    ErrorCode.over_capacity: 503,
+    ErrorCode.bad_request: 400,
+    ErrorCode.request_timeout: 408,
+    ErrorCode.headers_too_large: 431,
+    ErrorCode.http_version_not_supported: 505,
+    ErrorCode.internal_error: 500,
+}
+"""The HTTP status of each code (docs/api.md's table; the OpenAPI page groups by it)."""
+
 RETRY_AFTER_S = 5
 """Retry-After of the 503s, s."""
 
-HTTP_CODES: dict[int, str] = {
-    404: "not_found",
-    405: "method_not_allowed",
-    413: "body_too_large",
-    415: "unsupported_media_type",
+HTTP_CODES: dict[int, ErrorCode] = {
+    404: ErrorCode.not_found,
+    405: ErrorCode.method_not_allowed,
+    413: ErrorCode.body_too_large,
 }
+"""Starlette's own HTTP errors (routing, static files) -> code; any other status
+Starlette might raise is reported as ``bad_request`` (4xx) or ``internal_error``."""
 
 
-def planner_error_code(exc: planner.PlannerError) -> str:
+def http_error_code(status: int) -> ErrorCode:
+    """The code of a Starlette HTTP error of ``status``."""
+    default = ErrorCode.bad_request if status < 500 else ErrorCode.internal_error
+    return HTTP_CODES.get(status, default)
+
+
+def planner_error_code(exc: planner.PlannerError) -> ErrorCode:
     """The stable code of a planner exception."""
     for cls, code in PLANNER_CODES:
         if isinstance(exc, cls):
             return code
-    return "planning_failed"  # pragma: no cover - PlannerError is the last entry
+    return ErrorCode.planning_failed  # pragma: no cover - PlannerError is the last entry
 
 
-def error_body(code: str, detail: Any, argument: str | None = None) -> dict[str, Any]:
+def error_body(code: ErrorCode, detail: Any, argument: str | None = None) -> dict[str, Any]:
     """The JSON body of every error response."""
-    return {"code": code, "detail": detail, "argument": argument}
+    return {"code": code.value, "detail": detail, "argument": argument}
 
 
-def deadline_error(exc: planner.DeadlineExceededError) -> tuple[str, str]:
+def deadline_error(exc: planner.DeadlineExceededError) -> tuple[ErrorCode, str]:
     """(code, detail) of work that ran out of its deadline or was cancelled."""
     cancelled = isinstance(exc, planner.CancelledError)
     return (
-        "plan_cancelled" if cancelled else "plan_timeout",
+        ErrorCode.plan_cancelled if cancelled else ErrorCode.plan_timeout,
         f"{exc}; nothing was stored. Retry later, or make the request cheaper "
         "(fewer samples, obstacles or candidates)",
     )
 
 
-def schema_error_code(errors: Sequence[Mapping[str, Any]]) -> str:
+def schema_error_code(errors: Sequence[Mapping[str, Any]]) -> ErrorCode:
     """The code of a request that failed the schema, from its :func:`schema_errors`."""
     kinds = {e.get("type") for e in errors}
     if "json_invalid" in kinds:
-        return "json_invalid"
+        return ErrorCode.json_invalid
     if any(e.get("loc") == ["body"] and e.get("type") == "missing" for e in errors):
-        return "body_missing"
-    return "request_invalid"
+        return ErrorCode.body_missing
+    return ErrorCode.request_invalid
 
 
 class ErrorResponse(BaseModel):
     """Every error: a stable machine-readable code and a human detail."""
 
-    code: str = Field(description="Stable identifier, e.g. 'singular_orientation'.")
+    code: ErrorCode = Field(description="Stable identifier, e.g. 'singular_orientation'.")
     detail: Any = Field(description="Human-readable text, or the list of schema errors.")
     argument: str | None = Field(None, description="The request field at fault, if one.")
 

@@ -45,7 +45,7 @@ from starlette.requests import Request
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from planner import CancelledError, Deadline, DeadlineExceededError
-from service.contract.errors import ServiceError, error_body
+from service.contract.errors import ErrorCode, ServiceError, error_body
 from service.settings import Settings, available_cpus
 
 __all__ = [
@@ -206,7 +206,7 @@ class Admission:
         )
         return ServiceError(
             503,
-            "busy",
+            ErrorCode.busy,
             f"all {self.workers} planning workers are busy and {reason}; retry in {retry} s "
             f"(when the work queued now, {retry} s at the measured rate, is done)",
             headers={"Retry-After": str(retry), "Cache-Control": "no-store"},
@@ -230,7 +230,7 @@ class Admission:
         if until is not None:
             raise ServiceError(
                 503,
-                "plan_timeout",
+                ErrorCode.plan_timeout,
                 f"this request ran out of its {self.timeout:g} s deadline "
                 f"{self.timeout_memory - (until - now):.0f} s ago and is refused for "
                 f"{until - now:.0f} s more; make it cheaper (fewer samples, obstacles or "
@@ -286,7 +286,7 @@ class Admission:
             del self._jobs[job]
             self._release(None, cost)
             raise ServiceError(
-                503, "busy", "the server is shutting down", headers={"Retry-After": "1"}
+                503, ErrorCode.busy, "the server is shutting down", headers={"Retry-After": "1"}
             ) from None
 
         def finished(_: object) -> None:

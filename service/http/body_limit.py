@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.contract.errors import error_body
+from service.contract.errors import ErrorCode, error_body
 from service.planning import canonical_json
 from service.settings import Settings
 
@@ -57,7 +57,7 @@ class BodySizeLimit:
 
     async def _refuse(self, send: Send) -> None:
         body = canonical_json(
-            error_body("body_too_large", f"request body over {self.max_bytes} bytes")
+            error_body(ErrorCode.body_too_large, f"request body over {self.max_bytes} bytes")
         )
         await send(
             {

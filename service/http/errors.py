@@ -15,11 +15,12 @@ from starlette.types import ExceptionHandler
 
 import planner
 from service.contract.errors import (
-    HTTP_CODES,
     RETRY_AFTER_S,
+    ErrorCode,
     ServiceError,
     deadline_error,
     error_body,
+    http_error_code,
     planner_error_code,
     schema_error_code,
     schema_errors,
@@ -60,12 +61,13 @@ async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
         # FastAPI's only 400 here: a body it could not decode at all (e.g. not UTF-8).
         # JSONDecodeError already arrives as json_invalid; the rest is the same failure.
         return JSONResponse(
-            error_body("json_invalid", "the request body is not valid JSON text (UTF-8)"),
+            error_body(ErrorCode.json_invalid, "the request body is not valid JSON text (UTF-8)"),
             status_code=422,
         )
-    code = HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
     return JSONResponse(
-        error_body(code, exc.detail), status_code=exc.status_code, headers=exc.headers
+        error_body(http_error_code(exc.status_code), exc.detail),
+        status_code=exc.status_code,
+        headers=exc.headers,
     )
 
 
@@ -73,7 +75,7 @@ async def _out_of_memory(_: Request, exc: MemoryError) -> JSONResponse:
     logger.error("a request ran out of memory (the process limit, RLIMIT_DATA): %r", exc)
     return JSONResponse(
         error_body(
-            "out_of_memory",
+            ErrorCode.out_of_memory,
             "the request's work ran out of the memory this server process may use; nothing "
             "was stored. Retry later, or make it cheaper (lower sample_rate, duration, "
             "feedback.rate or robustness.samples)",
@@ -86,7 +88,8 @@ async def _out_of_memory(_: Request, exc: MemoryError) -> JSONResponse:
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     logger.exception("unhandled error", exc_info=exc)
     return JSONResponse(
-        error_body("internal_error", "internal error; the incident was logged"), status_code=500
+        error_body(ErrorCode.internal_error, "internal error; the incident was logged"),
+        status_code=500,
     )
 
 

@@ -4,7 +4,7 @@ request from the plan's own request, solved again through the planner, then stor
 from __future__ import annotations
 
 import logging
-from typing import Literal
+from enum import StrEnum
 
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
@@ -15,18 +15,33 @@ from planner import Deadline
 from service.contract import PlanRequest, PlanRequestModel
 from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
 from service.http.lookup import checked_id, corrupt, read, store_errors
-from service.http.openapi import ERRORS, TIMEOUT_EXAMPLES, response
+from service.http.openapi import (
+    NOT_FOUND_EXAMPLES,
+    PLAN_ID_EXAMPLES,
+    TIMEOUT_EXAMPLES,
+    binary,
+    error_responses,
+)
 from service.http.renders import Renders, refuse_if_busy
 from service.http.streaming import MemoryBody, StoredBody
 from service.planning import check_request, plan_figure
 from service.store import ArtefactReader, CorruptPlanError, Store, StoreFullError
 
-__all__ = ["FIGURE_MEDIA_TYPES", "router", "stored_request"]
+__all__ = ["FIGURE_MEDIA_TYPES", "FigureFormat", "router", "stored_request"]
 
 logger = logging.getLogger("holoplan")
 router = APIRouter()
 
-FIGURE_MEDIA_TYPES = {"png": "image/png", "svg": "image/svg+xml"}
+
+
+class FigureFormat(StrEnum):
+    """The figure's file format (the path's extension)."""
+
+    png = "png"
+    svg = "svg"
+
+
+FIGURE_MEDIA_TYPES = {FigureFormat.png: "image/png", FigureFormat.svg: "image/svg+xml"}
 _REQUESTS: TypeAdapter[PlanRequestModel] = TypeAdapter(PlanRequest)
 
 
@@ -44,22 +59,22 @@ def stored_request(store: Store, pid: str) -> PlanRequestModel:
     "/plans/{plan_id}/figure.{fmt}",
     responses={
         200: {
-            "content": {media: {} for media in FIGURE_MEDIA_TYPES.values()},
+            "content": binary(*FIGURE_MEDIA_TYPES.values()),
             "description": "The plan drawn as the paper's Figs. 5-11 (PNG or SVG).",
         },
-        **ERRORS,
-        503: response(
-            "Every planning worker is busy (busy; a first render shares them), or the "
-            "render ran out of time (plan_timeout).",
-            TIMEOUT_EXAMPLES,
+        **error_responses(
+            "get_plan_figure",
+            {404: NOT_FOUND_EXAMPLES, 422: PLAN_ID_EXAMPLES, 503: TIMEOUT_EXAMPLES},
         ),
     },
     response_class=Response,
     summary="The plan as a figure (rendered on first request, then stored with the plan)",
+    operation_id="get_plan_figure",
+    tags=["artefacts"],
 )
 async def get_figure(
     plan_id: str,
-    fmt: Literal["png", "svg"],
+    fmt: FigureFormat,
     client: Request,
     settings: SettingsDep,
     store: StoreDep,
@@ -100,7 +115,9 @@ async def get_figure(
     request = await run_in_threadpool(stored_request, store, pid)
 
     def draw(deadline: Deadline) -> bytes:
-        image = plan_figure(request, settings, fmt, deadline)
+        image = plan_figure(
+            request, settings, "png" if fmt is FigureFormat.png else "svg", deadline
+        )
         try:
             store.put_artefact(pid, name, image)
         except StoreFullError:  # served all the same, rendered again next time

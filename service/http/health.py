@@ -42,8 +42,14 @@ def health_body(settings: Settings, admission: AdmissionSlot) -> bytes:
     return orjson.dumps(health.model_dump(), option=orjson.OPT_SORT_KEYS)
 
 
-@router.get("/healthz", response_model=Health, summary="Liveness")
-async def healthz(settings: SettingsDep, request: Request) -> Response:
+@router.get(
+    "/healthz",
+    response_model=Health,
+    summary="Liveness",
+    operation_id="get_health",
+    tags=["health"],
+)
+async def get_health(settings: SettingsDep, request: Request) -> Response:
     """Cheap liveness check: the planner is not touched; the store's state is its cached
     health; ``planning`` is this process's pool (running, queued, refusals)."""
     body = health_body(settings, request.app.state.admission)

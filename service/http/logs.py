@@ -12,12 +12,18 @@ from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
 from planner import Deadline
-from service.contract.errors import ErrorResponse
+from service.contract.errors import ErrorCode, error_body
 from service.http.admission import Admission
 from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
 from service.http.figures import stored_request
 from service.http.lookup import checked_id, not_found, store_errors
-from service.http.openapi import ERRORS, TIMEOUT_EXAMPLES, response
+from service.http.openapi import (
+    NOT_FOUND_EXAMPLES,
+    PLAN_ID_EXAMPLES,
+    TIMEOUT_EXAMPLES,
+    binary,
+    error_responses,
+)
 from service.http.renders import Renders, refuse_if_busy
 from service.http.streaming import MemoryBody, StoredBody, head_response
 from service.planning import canonical_json, check_request, plan_log
@@ -64,18 +70,17 @@ def byte_range(header: str, size: int) -> tuple[int, int] | None:
 @router.get(
     "/plans/{plan_id}/log.mcap",
     responses={
-        200: {"content": {MCAP_MEDIA_TYPE: {}}, "description": "The MCAP log."},
-        206: {"content": {MCAP_MEDIA_TYPE: {}}, "description": "A byte range of the log."},
-        416: {"model": ErrorResponse, "description": "Unsatisfiable range."},
-        **ERRORS,
-        503: response(
-            "Every planning worker is busy (busy; a first write shares them), or the write "
-            "ran out of time (plan_timeout).",
-            TIMEOUT_EXAMPLES,
+        200: {"content": binary(MCAP_MEDIA_TYPE), "description": "The MCAP log."},
+        206: {"content": binary(MCAP_MEDIA_TYPE), "description": "A byte range of the log."},
+        **error_responses(
+            "get_plan_log",
+            {404: NOT_FOUND_EXAMPLES, 422: PLAN_ID_EXAMPLES, 503: TIMEOUT_EXAMPLES},
         ),
     },
     response_class=Response,
     summary="The plan's MCAP trajectory log (opens in Foxglove; written on first request)",
+    operation_id="get_plan_log",
+    tags=["artefacts"],
 )
 async def get_log(
     plan_id: str,
@@ -202,9 +207,7 @@ def _close(log: ArtefactReader | bytes) -> None:
 
 
 def _unsatisfiable(size: int) -> Response:
-    body = canonical_json(
-        {"code": "range_not_satisfiable", "detail": "bad Range", "argument": "range"}
-    )
+    body = canonical_json(error_body(ErrorCode.range_not_satisfiable, "bad Range", "range"))
     return Response(
         content=body,
         status_code=416,

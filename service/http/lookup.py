@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator
 
-from service.contract.errors import RETRY_AFTER_S, ServiceError
+from service.contract.errors import RETRY_AFTER_S, ErrorCode, ServiceError
 from service.store import CorruptPlanError, InvalidPlanIdError, StoreUnavailableError, is_plan_id
 
 __all__ = ["checked_id", "corrupt", "not_found", "read", "store_errors"]
@@ -15,7 +15,7 @@ def checked_id(plan_id: str) -> str:
     if not is_plan_id(plan_id):
         raise ServiceError(
             422,
-            "invalid_plan_id",
+            ErrorCode.invalid_plan_id,
             "plan ids are 64 lowercase hexadecimal characters",
             argument="plan_id",
         )
@@ -29,14 +29,14 @@ def store_errors(pid: str) -> Iterator[None]:
         yield
     except InvalidPlanIdError:
         raise ServiceError(
-            422, "invalid_plan_id", "malformed plan id", argument="plan_id"
+            422, ErrorCode.invalid_plan_id, "malformed plan id", argument="plan_id"
         ) from None
     except CorruptPlanError:
         raise corrupt(pid) from None
     except StoreUnavailableError:
         raise ServiceError(
             503,
-            "store_unavailable",
+            ErrorCode.store_unavailable,
             "the plan store cannot be reached; retry later",
             headers={"Retry-After": str(RETRY_AFTER_S), "Cache-Control": "no-store"},
         ) from None
@@ -46,14 +46,14 @@ def corrupt(pid: str) -> ServiceError:
     """404 ``plan_corrupt``: the stored plan cannot be served as it is."""
     return ServiceError(
         404,
-        "plan_corrupt",
+        ErrorCode.plan_corrupt,
         "the stored plan failed its checksum and is not served; POST the request again",
         argument="plan_id",
     )
 
 
 def not_found(pid: str) -> ServiceError:
-    return ServiceError(404, "plan_not_found", f"no stored plan {pid}", argument="plan_id")
+    return ServiceError(404, ErrorCode.plan_not_found, f"no stored plan {pid}", argument="plan_id")
 
 
 def read(reader: Callable[[str], bytes | None], pid: str) -> bytes:

@@ -1,5 +1,6 @@
 """What the OpenAPI page shows beyond the models: real example requests and responses,
-and each route's error responses with example bodies."""
+each route's error responses (the codes it can return, grouped by status, with example
+bodies), binary media types, and the operation ids and tags generated clients are named by."""
 
 from __future__ import annotations
 
@@ -9,18 +10,45 @@ from typing import Any
 
 from fastapi.openapi.models import Example
 
-from service.contract.errors import ErrorResponse, error_body
+from service.contract.errors import (
+    ERROR_STATUS,
+    PLANNER_CODES,
+    ErrorCode,
+    ErrorResponse,
+    error_body,
+)
 
 __all__ = [
-    "ERRORS",
+    "BINARY",
     "ERROR_EXAMPLES",
+    "NOT_FOUND_EXAMPLES",
     "PLAN_EXAMPLES",
+    "PLAN_ID_EXAMPLES",
+    "PROTOCOL_ERRORS",
     "REQUEST_EXAMPLES",
+    "ROUTE_CODES",
+    "TAGS",
     "TIMEOUT_EXAMPLES",
+    "TOO_LARGE_EXAMPLES",
+    "binary",
     "error_responses",
     "keep_null_arguments",
-    "response",
 ]
+
+TAGS: list[dict[str, str]] = [
+    {"name": "plans", "description": "Plan a motion; read a stored plan."},
+    {"name": "artefacts", "description": "Files made from a stored plan: its log and figure."},
+    {"name": "health", "description": "Liveness and the planning pool's load."},
+]
+"""The OpenAPI tags, in the page's order (generated clients group their calls by them)."""
+
+BINARY: dict[str, object] = {"schema": {"type": "string", "format": "binary"}}
+"""The content schema of a non-JSON body: bytes (a file in generated clients)."""
+
+
+def binary(*media_types: str) -> dict[str, object]:
+    """The ``content`` of a response of one of ``media_types``, each bytes."""
+    return {media: BINARY for media in media_types}
 
 
 def _example(name: str) -> object:
@@ -83,12 +111,35 @@ REQUEST_EXAMPLES: dict[str, Example] = {
         "summary": "Chained form: shortest duration with |u1|, |u2| <= 2 per s^2",
         "value": CHAINED_33 | {"limits": {"u1_max": 2, "u2_max": 2}},
     },
+    "arm_feedback_robustness": {
+        "summary": "Arm, Section 4 with a 500 Hz LQR and a 64-sample Monte Carlo",
+        "description": "The time-varying LQR along the plan (one step of delay, the default), "
+        "tested on 64 arms with +-5 % mass and inertia, +-0.01 rad initial angles and 1e-4 "
+        "measurement noise: `feedback.closed_loop` and `robustness.closed_loop` report how "
+        "well they land.",
+        "value": {
+            "system": "manipulator",
+            "start": SECTION4_START,
+            "goal": SECTION4_GOAL,
+            "duration": 3.0,
+            "holonomy": {"form": "48", "sign": "upper"},
+            "feedback": {"rate": 500},
+            "robustness": {
+                "samples": 64,
+                "seed": 1,
+                "mass": 0.05,
+                "inertia": 0.05,
+                "q0": 0.01,
+                "noise": 1e-4,
+            },
+        },
+    },
 }
 """Requests /docs offers to try (tests/service/test_openapi.py plans each)."""
 
 
 def _error(summary: str, code: str, detail: object, argument: str | None = None) -> Example:
-    return {"summary": summary, "value": error_body(code, detail, argument)}
+    return {"summary": summary, "value": error_body(ErrorCode(code), detail, argument)}
 
 
 ERROR_EXAMPLES: dict[str, Example] = {
@@ -215,24 +266,89 @@ TIMEOUT_EXAMPLES: dict[str, Example] = {
 }
 
 
-def response(description: str, examples: dict[str, Example]) -> dict[str, object]:
-    return {
-        "model": ErrorResponse,
-        "description": description,
-        "content": {"application/json": {"examples": examples}},
+PROTOCOL_ERRORS = (
+    "Every route may also be answered by the HTTP layer before the app: 400 bad_request, "
+    "408 request_timeout, 431 headers_too_large, 503 over_capacity, 505 "
+    "http_version_not_supported (docs/api.md); and 500 internal_error on a bug."
+)
+
+_BY_ID: frozenset[ErrorCode] = frozenset(
+    {
+        ErrorCode.invalid_plan_id,
+        ErrorCode.plan_not_found,
+        ErrorCode.plan_corrupt,
+        ErrorCode.store_unavailable,
     }
-
-
-def error_responses(invalid: dict[str, Example]) -> dict[int | str, dict[str, object]]:
-    return {
-        404: response("Unknown plan (code plan_not_found).", NOT_FOUND_EXAMPLES),
-        413: response("Body too large (code body_too_large).", TOO_LARGE_EXAMPLES),
-        422: response("Invalid request or plan impossible; see code.", invalid),
+)
+"""A stored plan looked up by its path's id (:mod:`service.http.lookup`)."""
+_IN_POOL: frozenset[ErrorCode] = frozenset(
+    {ErrorCode.busy, ErrorCode.plan_timeout, ErrorCode.plan_cancelled, ErrorCode.out_of_memory}
+)
+"""Work run in the planning pool (:mod:`service.http.admission` and the 503 handlers)."""
+_BODY: frozenset[ErrorCode] = frozenset(
+    {
+        ErrorCode.request_invalid,
+        ErrorCode.json_invalid,
+        ErrorCode.body_missing,
+        ErrorCode.body_too_large,
     }
+)
+"""A JSON body read and validated (strict JSON, the body limit, the schema)."""
+_PLANNING: frozenset[ErrorCode] = frozenset(code for _, code in PLANNER_CODES) | {
+    ErrorCode.response_too_large
+}
+"""A request planned: every planner refusal, and the response's size bound."""
+
+ROUTE_CODES: dict[str, frozenset[ErrorCode]] = {
+    "create_plan": _BODY | _PLANNING | _IN_POOL,
+    "get_plan": _BY_ID,
+    "get_plan_log": _BY_ID | _IN_POOL | {ErrorCode.range_not_satisfiable},
+    "get_plan_figure": _BY_ID | _IN_POOL | {ErrorCode.request_invalid},
+    "get_health": frozenset(),
+}
+"""The error codes each operation (by operation id) can return: what its inputs, lookups
+and work can fail with; its error responses are these, grouped by status. A GET of a log
+or figure plans the stored request again, which planned once already, so no planner
+refusal is listed (unless the server's limits were lowered since)."""
+
+_WHAT = {
+    400: "Bad request",
+    404: "Unknown or damaged plan",
+    413: "Body too large",
+    416: "Unsatisfiable range",
+    422: "Invalid request, or a plan that cannot be made",
+    503: "Unavailable for now (Retry-After is set)",
+}
 
 
-ERRORS = error_responses(PLAN_ID_EXAMPLES)
-"""The error responses of the GET routes."""
+def error_responses(
+    operation: str, examples: dict[int, dict[str, Example]] | None = None
+) -> dict[int | str, dict[str, object]]:
+    """The error responses of ``operation``: one per status of its :data:`ROUTE_CODES`,
+    each listing its codes, with ``examples`` (by status; each example's code must be one
+    of the operation's codes of that status)."""
+    by_status: dict[int, list[ErrorCode]] = {}
+    for code in ErrorCode:  # the enum's order
+        if code in ROUTE_CODES[operation]:
+            by_status.setdefault(ERROR_STATUS[code], []).append(code)
+    given = examples or {}
+    for status, named in given.items():
+        for name, example in named.items():
+            value = example.get("value")
+            said = value.get("code") if isinstance(value, dict) else None
+            if said not in by_status.get(status, []):
+                raise ValueError(f"{operation}: example {name!r} is no {status} it returns")
+    answers: dict[int | str, dict[str, object]] = {}
+    for status in sorted(by_status):
+        codes = ", ".join(f"`{code.value}`" for code in by_status[status])
+        answer: dict[str, object] = {
+            "model": ErrorResponse,
+            "description": f"{_WHAT.get(status, 'Error')}: code {codes}.",
+        }
+        if status in given:
+            answer["content"] = {"application/json": {"examples": given[status]}}
+        answers[status] = answer
+    return answers
 
 
 def keep_null_arguments(schema: dict[str, Any]) -> None:

@@ -17,12 +17,13 @@ from service.http.dependencies import AdmissionDep, SettingsDep, StoreDep
 from service.http.lookup import checked_id, not_found, store_errors
 from service.http.openapi import (
     ERROR_EXAMPLES,
-    ERRORS,
+    NOT_FOUND_EXAMPLES,
     PLAN_EXAMPLES,
+    PLAN_ID_EXAMPLES,
     REQUEST_EXAMPLES,
     TIMEOUT_EXAMPLES,
+    TOO_LARGE_EXAMPLES,
     error_responses,
-    response,
 )
 from service.http.streaming import MemoryBody, StoredBody, head_response
 from service.http.strict_json import StrictJsonRoute
@@ -84,15 +85,13 @@ def _cached(store: Store, pid: str) -> ArtefactReader | None:
     status_code=200,
     responses={
         200: {"content": {"application/json": {"examples": PLAN_EXAMPLES}}},
-        **error_responses(ERROR_EXAMPLES),
-        503: response(
-            "The plan's work ran out of time (plan_timeout; also for a repeat of one that did),"
-            " every planning worker is busy (busy), or the client went away (plan_cancelled);"
-            " Retry-After is set.",
-            TIMEOUT_EXAMPLES,
+        **error_responses(
+            "create_plan", {413: TOO_LARGE_EXAMPLES, 422: ERROR_EXAMPLES, 503: TIMEOUT_EXAMPLES}
         ),
     },
     summary="Plan a validated rest-to-rest motion",
+    operation_id="create_plan",
+    tags=["plans"],
 )
 async def create_plan(
     request: Annotated[PlanRequest, Body(openapi_examples=REQUEST_EXAMPLES)],
@@ -142,8 +141,10 @@ async def create_plan(
 @router.get(
     "/plans/{plan_id}",
     response_model=PlanResponse,
-    responses=ERRORS,
+    responses=error_responses("get_plan", {404: NOT_FOUND_EXAMPLES, 422: PLAN_ID_EXAMPLES}),
     summary="A stored plan",
+    operation_id="get_plan",
+    tags=["plans"],
 )
 async def get_plan(plan_id: str, store: StoreDep) -> Response:
     """The response body that POST /plan returned for this id."""

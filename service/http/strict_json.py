@@ -17,7 +17,7 @@ from fastapi import HTTPException, Request, Response
 from fastapi.routing import APIRoute
 from starlette.requests import ClientDisconnect
 
-from service.contract.errors import ServiceError
+from service.contract.errors import ErrorCode, ServiceError
 
 __all__ = ["DuplicateKeyError", "StrictJsonRoute", "loads_strict"]
 
@@ -64,7 +64,7 @@ class StrictJsonRoute(APIRoute):
                 except DuplicateKeyError as exc:
                     raise ServiceError(
                         422,
-                        "json_invalid",
+                        ErrorCode.json_invalid,
                         f"the request body is ambiguous: {exc}; send each key once",
                         argument=exc.key,
                     ) from None

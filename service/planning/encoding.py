@@ -9,7 +9,7 @@ import orjson
 from pydantic import BaseModel
 
 from service.contract import PlanResponseModel
-from service.contract.errors import ServiceError
+from service.contract.errors import ErrorCode, ServiceError
 from service.settings import Settings
 
 __all__ = [
@@ -73,7 +73,7 @@ def check_response_size(
         ]
         raise ServiceError(
             422,
-            "response_too_large",
+            ErrorCode.response_too_large,
             f"{samples} samples and {steps} feedback steps make a response of about "
             f"{size / 2**20:.0f} MiB, over the "
             f"{settings.max_response_bytes / 2**20:.0f} MiB limit: at most {fits} samples "

@@ -6,19 +6,24 @@ answers to a request that fails that way (same status, code and argument).
 
 from __future__ import annotations
 
+import ast
 import math
+import re
 from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 
-from service.contract import ErrorResponse
+from service.contract import ErrorCode, ErrorResponse
+from service.contract.errors import ERROR_STATUS, HTTP_CODES, PLANNER_CODES
+from service.http.logs import MCAP_MEDIA_TYPE
 from service.http.openapi import (
     ERROR_EXAMPLES,
     NOT_FOUND_EXAMPLES,
     PLAN_ID_EXAMPLES,
     REQUEST_EXAMPLES,
+    ROUTE_CODES,
     TIMEOUT_EXAMPLES,
     TOO_LARGE_EXAMPLES,
 )
@@ -89,6 +94,7 @@ def test_request_examples_are_in_the_schema(client: TestClient) -> None:
         "chained_select_effort",
         "chained_refine",
         "chained_limits_open_duration",
+        "arm_feedback_robustness",
     ]
     systems = {e["value"]["system"] for e in body["examples"].values()}
     assert systems == {"chained_form", "manipulator"}
@@ -114,6 +120,12 @@ def test_request_examples_plan(client: TestClient, name: str) -> None:
         assert body["selection"]["criterion"] == request["select"]
     if request.get("obstacles"):
         assert body["clearance"]["lower_bound"] > 0
+    if request.get("feedback") is not None:
+        assert body["feedback"]["rate"] == request["feedback"]["rate"]
+        assert body["feedback"]["closed_loop"]["final_pose_error_max"] < 1e-4
+    if request.get("robustness") is not None:
+        assert body["robustness"]["samples"] == request["robustness"]["samples"]
+        assert body["robustness"]["closed_loop"]["final_pose_error"]["p95"] < 1e-2
 
 
 def test_error_examples_are_in_the_schema(client: TestClient) -> None:
@@ -168,3 +180,179 @@ def test_other_error_examples_are_what_the_app_answers(tmp_path: Path) -> None:
 
     slow = make_client(tmp_path / "slow", request_timeout=1e-6)
     _same_error(slow.post("/plan", json=SECTION4), 503, TIMEOUT_EXAMPLES["plan_timeout"])
+
+
+# -- names, media types, error codes -------------------------------------------------------
+
+OPERATIONS = {
+    ("post", "/plan"): ("create_plan", "plans"),
+    ("get", "/plans/{plan_id}"): ("get_plan", "plans"),
+    ("get", "/plans/{plan_id}/log.mcap"): ("get_plan_log", "artefacts"),
+    ("get", "/plans/{plan_id}/figure.{fmt}"): ("get_plan_figure", "artefacts"),
+    ("get", "/healthz"): ("get_health", "health"),
+}
+"""Every operation of the schema: its id and its one tag."""
+
+
+def _operations(spec: dict[str, Any]) -> dict[tuple[str, str], dict[str, Any]]:
+    return {
+        (method, path): operation
+        for path, item in spec["paths"].items()
+        for method, operation in item.items()
+    }
+
+
+def test_operations_have_hand_written_ids_and_tags(client: TestClient) -> None:
+    spec = _spec(client)
+    operations = _operations(spec)
+    assert set(operations) == set(OPERATIONS)
+    for key, operation in operations.items():
+        assert (operation["operationId"], operation["tags"]) == (
+            OPERATIONS[key][0],
+            [OPERATIONS[key][1]],
+        )
+    assert [tag["name"] for tag in spec["tags"]] == ["plans", "artefacts", "health"]
+    assert set(ROUTE_CODES) == {op for op, _ in OPERATIONS.values()}
+    figure = operations[("get", "/plans/{plan_id}/figure.{fmt}")]
+    (fmt,) = (p for p in figure["parameters"] if p["name"] == "fmt")
+    assert fmt["schema"] == {"$ref": "#/components/schemas/FigureFormat"}
+    assert spec["components"]["schemas"]["FigureFormat"]["enum"] == ["png", "svg"]
+    names = set(spec["components"]["schemas"])
+    assert not [n for n in names if "Plans" in n or "Get" in n or "Post" in n], names
+
+
+def test_every_non_json_body_is_binary(client: TestClient) -> None:
+    media: set[str] = set()
+    for operation in _operations(_spec(client)).values():
+        for answer in operation["responses"].values():
+            for kind, content in answer.get("content", {}).items():
+                if kind == "application/json":
+                    assert "schema" in content
+                    continue
+                media.add(kind)
+                assert content == {"schema": {"type": "string", "format": "binary"}}, kind
+    assert media == {"image/png", "image/svg+xml", MCAP_MEDIA_TYPE}
+
+
+def test_the_error_code_is_the_enum_of_stable_codes(client: TestClient) -> None:
+    schemas = _spec(client)["components"]["schemas"]
+    code = schemas["ErrorResponse"]["properties"]["code"]
+    assert code["$ref"] == "#/components/schemas/ErrorCode"
+    assert schemas["ErrorCode"]["enum"] == [c.value for c in ErrorCode]
+    assert set(ERROR_STATUS) == set(ErrorCode)
+    assert all(isinstance(c, ErrorCode) for _, c in PLANNER_CODES)
+    assert all(isinstance(c, ErrorCode) for c in HTTP_CODES.values())
+
+
+_CODE_CALLS = {
+    "ServiceError": 1,
+    "error_body": 0,
+    "error_response": 1,
+    "_error_app": 1,
+    "_Rejection": 1,
+    "_error": 1,
+}
+"""Functions that take an error code, and the position of their code argument."""
+
+
+def _emitted_literals() -> dict[str, str]:
+    """Every error code written as a string literal in the service: code arguments of
+    :data:`_CODE_CALLS`, ``"code": "..."`` in dict literals, ``code="..."`` keywords."""
+    found: dict[str, str] = {}
+    for path in sorted((Path(__file__).parents[2] / "service").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            values: list[ast.expr] = []
+            if isinstance(node, ast.Call):
+                func = node.func
+                name = func.id if isinstance(func, ast.Name) else getattr(func, "attr", "")
+                if name in _CODE_CALLS and len(node.args) > _CODE_CALLS[name]:
+                    values.append(node.args[_CODE_CALLS[name]])
+                values += [k.value for k in node.keywords if k.arg == "code"]
+            elif isinstance(node, ast.Dict):
+                values += [
+                    v
+                    for k, v in zip(node.keys, node.values, strict=True)
+                    if isinstance(k, ast.Constant) and k.value == "code"
+                ]
+            for value in values:
+                if isinstance(value, ast.Constant) and isinstance(value.value, str):
+                    found[value.value] = f"{path.name}:{value.lineno}"
+    return found
+
+
+def test_every_code_the_service_can_emit_is_in_the_enum() -> None:
+    literals = _emitted_literals()
+    assert {"over_capacity", "bad_request", "request_timeout", "headers_too_large"} <= set(
+        literals
+    ), literals  # the protocol layer's, which answers before the app
+    unknown = {code: where for code, where in literals.items() if code not in set(ErrorCode)}
+    assert not unknown, unknown
+
+
+def test_the_docs_error_table_is_the_enum() -> None:
+    text = (Path(__file__).parents[2] / "docs" / "api.md").read_text()
+    table = text[text.index("## Error codes") :]
+    rows: dict[str, int] = {}
+    for line in table.splitlines():
+        match = re.match(r"\| (\d{3}) \| (.+?) \|", line)
+        if match:
+            for code in re.findall(r"`(\w+)`", match.group(2)):
+                rows[code] = int(match.group(1))
+    assert rows == {code.value: status for code, status in ERROR_STATUS.items()}
+
+
+# -- each route documents exactly the errors it returns --------------------------------------
+
+
+def _documented(spec: dict[str, Any], method: str, path: str, response: Any) -> None:
+    operation = spec["paths"][path][method]
+    status = str(response.status_code)
+    assert status in operation["responses"], (path, status, response.text)
+    if response.status_code >= 400:
+        code = response.json()["code"]
+        assert ErrorCode(code) in ROUTE_CODES[operation["operationId"]], (path, code)
+        assert f"`{code}`" in operation["responses"][status]["description"], (path, code)
+
+
+def test_each_error_a_route_returns_is_documented_for_it(tmp_path: Path) -> None:
+    client = make_client(tmp_path / "store", max_body_bytes=65536)
+    spec = _spec(client)
+    post = [
+        client.post("/plan", json=ERROR_REQUESTS["request_invalid"]),
+        client.post("/plan", json=ERROR_REQUESTS["unreachable_pose"]),
+        client.post("/plan", json=ERROR_REQUESTS["duration_required"]),
+        client.post("/plan", content=b"{", headers={"Content-Type": "application/json"}),
+        client.post("/plan"),
+        client.post("/plan", content=b" " * 70_000, headers={"Content-Type": "application/json"}),
+        client.post("/plan", json=CHAINED | {"sample_rate": 1e9}),
+        make_client(tmp_path / "slow", request_timeout=1e-6).post("/plan", json=SECTION4),
+    ]
+    plan = client.post("/plan", json=CHAINED).json()["id"]
+    missing = "0" * 64
+    gets = {
+        "/plans/{plan_id}": [client.get(f"/plans/{pid}") for pid in ("abc", missing, plan)],
+        "/plans/{plan_id}/log.mcap": [
+            *(client.get(f"/plans/{pid}/log.mcap") for pid in ("abc", missing, plan)),
+            client.get(f"/plans/{plan}/log.mcap", headers={"Range": "bytes=0-9"}),
+            client.get(f"/plans/{plan}/log.mcap", headers={"Range": "bytes=999999999-"}),
+        ],
+        "/plans/{plan_id}/figure.{fmt}": [
+            client.get(f"/plans/{plan}/figure.gif"),
+            client.get("/plans/abc/figure.png"),
+            client.get(f"/plans/{missing}/figure.svg"),
+        ],
+        "/healthz": [client.get("/healthz")],
+    }
+    statuses = {r.status_code for r in post}
+    assert statuses == {413, 422, 503}, [r.text for r in post]
+    for response in post:
+        _documented(spec, "post", "/plan", response)
+    for path, responses in gets.items():
+        for response in responses:
+            _documented(spec, "get", path, response)
+    assert {r.status_code for r in gets["/plans/{plan_id}/log.mcap"]} == {200, 206, 404, 416, 422}
+    # nothing documented that the route cannot return
+    assert "404" not in spec["paths"]["/plan"]["post"]["responses"]
+    for path in gets:
+        assert "413" not in spec["paths"][path]["get"]["responses"], path
+    assert set(spec["paths"]["/healthz"]["get"]["responses"]) == {"200"}
