@@ -33,7 +33,6 @@ logger = logging.getLogger("holoplan")
 router = APIRouter()
 
 
-
 class FigureFormat(StrEnum):
     """The figure's file format (the path's extension)."""
 
