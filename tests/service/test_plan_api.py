@@ -154,7 +154,7 @@ def test_healthz_and_openapi(client) -> None:
     spec = client.get("/openapi.json").json()
     assert "/plan" in spec["paths"] and "/plans/{plan_id}/log.mcap" in spec["paths"]
     post = spec["paths"]["/plan"]["post"]
-    assert {"200", "404", "413", "422"} <= set(post["responses"])
+    assert set(post["responses"]) == {"200", "413", "422", "503"}  # no 404: the route exists
     text = json.dumps(spec)
     assert "examples" in text
     page = client.get("/docs")
