@@ -22,7 +22,7 @@ from service.http.cors import PathCors
 from service.http.errors import register_error_handlers
 from service.http.headers import SecurityHeaders, page_csp
 from service.http.health import HealthFastPath
-from service.http.openapi import PROTOCOL_ERRORS, TAGS, keep_null_arguments
+from service.http.openapi import PROTOCOL_ERRORS, TAGS, keep_null_arguments, name_enums
 from service.http.renders import Renders
 from service.planning import holoplan_version, warm_up
 from service.settings import Settings, get_settings
@@ -87,7 +87,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            keep_null_arguments(FastAPI.openapi(app))
+            generated = FastAPI.openapi(app)
+            keep_null_arguments(generated)
+            name_enums(generated)
         schema: dict[str, Any] = app.openapi_schema or {}
         return schema
 

@@ -33,6 +33,7 @@ __all__ = [
     "binary",
     "error_responses",
     "keep_null_arguments",
+    "name_enums",
 ]
 
 TAGS: list[dict[str, str]] = [
@@ -367,3 +368,55 @@ def keep_null_arguments(schema: dict[str, Any]) -> None:
                         value = example.get("value")
                         if isinstance(value, dict) and {"code", "detail"} <= set(value):
                             value.setdefault("argument", None)
+
+
+NAMED_ENUMS: dict[tuple[str, ...], tuple[str, str]] = {
+    ("42", "43", "44", "45", "47", "48", "49", "50", "rectangle"): (
+        "HolonomyForm",
+        "The paper's equation number of the xi3 form, or the smooth four-period loop.",
+    ),
+    ("upper", "lower"): ("HolonomySign", "Which of the paper's +-."),
+    ("xi1", "xi2", "xi3"): ("PhaseName", "The chained coordinate a phase moves."),
+    ("effort", "peak", "torque"): ("SelectCriterion", "What 'select' minimises."),
+    ("effort", "torque"): ("RefineCriterion", "What the refinement minimises."),
+    ("effort", "peak", "torque", "clearance"): (
+        "SelectionCriterion",
+        "What chose the plan among the candidates.",
+    ),
+    ("given", "default", "first_feasible", "select", "clearance"): (
+        "FormChoiceRule",
+        "How the holonomy form was chosen.",
+    ),
+    ("ok", "unavailable", "full"): ("StoreState", "The plan store's state."),
+    ("up", "down"): ("Elbow", "The elbow branch: up, q2 < 0; down, q2 > 0."),
+}
+"""Names of the string enums the models declare inline (``Literal``), by their values:
+generated clients name a named schema after it (``HolonomyForm``), an inline one after
+its place (``ChainedFormRequestSelectType0``)."""
+
+
+def name_enums(schema: dict[str, Any]) -> None:
+    """Move every inline string enum of :data:`NAMED_ENUMS` into a named component schema
+    and refer to it; the values, and so what is valid, are unchanged."""
+    components: dict[str, Any] = schema.setdefault("components", {}).setdefault("schemas", {})
+
+    def visit(node: object, top: bool) -> object:
+        if isinstance(node, list):
+            return [visit(item, False) for item in node]
+        if not isinstance(node, dict):
+            return node
+        values = node.get("enum")
+        named = NAMED_ENUMS.get(tuple(values)) if isinstance(values, list) and not top else None
+        if named is not None and node.get("type") == "string":
+            name, description = named
+            components.setdefault(
+                name,
+                {"type": "string", "enum": node["enum"], "title": name, "description": description},
+            )
+            kept = {k: v for k, v in node.items() if k in ("description", "default")}
+            return {"$ref": f"#/components/schemas/{name}", **kept}
+        return {key: visit(value, False) for key, value in node.items()}
+
+    for name in list(components):
+        components[name] = visit(components[name], True)
+    schema["paths"] = visit(schema.get("paths", {}), False)

@@ -108,6 +108,10 @@ def test_python_client_names(python_client: Path) -> None:
     assert sorted(c.value for c in models.ErrorCode) == sorted(c.value for c in ErrorCode)
     assert [f.value for f in models.FigureFormat] == ["png", "svg"]
     assert not [n for n in dir(models) if "PlansPlanId" in n or n.endswith(("Get", "Post"))]
+    placed = [p.name for p in (python_client / "models").glob("*.py") if "type_" in p.name]
+    assert not placed, placed  # an enum named after its place, e.g. holonomy_sign_type_0.py
+    assert [s.value for s in models.HolonomySign] == ["upper", "lower"]
+    assert models.Holonomy.__annotations__["form"] == "HolonomyForm | None | Unset"
 
 
 def test_python_client_drives_the_server(python_client: Path, live_server: str) -> None:

@@ -23,6 +23,7 @@ from service.http.openapi import (
     NOT_FOUND_EXAMPLES,
     PLAN_ID_EXAMPLES,
     REQUEST_EXAMPLES,
+    NAMED_ENUMS,
     ROUTE_CODES,
     TIMEOUT_EXAMPLES,
     TOO_LARGE_EXAMPLES,
@@ -219,6 +220,26 @@ def test_operations_have_hand_written_ids_and_tags(client: TestClient) -> None:
     assert spec["components"]["schemas"]["FigureFormat"]["enum"] == ["png", "svg"]
     names = set(spec["components"]["schemas"])
     assert not [n for n in names if "Plans" in n or "Get" in n or "Post" in n], names
+    assert {name for name, _ in NAMED_ENUMS.values()} <= names
+
+
+def _inline_enums(node: object, path: str) -> list[str]:
+    if isinstance(node, list):
+        return [p for i, item in enumerate(node) for p in _inline_enums(item, f"{path}/{i}")]
+    if not isinstance(node, dict):
+        return []
+    found = [path] if "enum" in node and path.count("/") > 3 else []  # not a named one
+    return found + [p for k, v in node.items() for p in _inline_enums(v, f"{path}/{k}")]
+
+
+def test_every_enum_is_a_named_schema(client: TestClient) -> None:
+    """Generated clients name an inline enum after its place (``HolonomySignType0``)."""
+    spec = _spec(client)
+    assert not _inline_enums(spec["components"]["schemas"], "#/components/schemas")
+    assert not _inline_enums(spec["paths"], "#/paths/x")
+    form = spec["components"]["schemas"]["Holonomy"]["properties"]["form"]
+    assert form["anyOf"] == [{"$ref": "#/components/schemas/HolonomyForm"}, {"type": "null"}]
+    assert form["description"].startswith("Paper equation number")
 
 
 def test_every_non_json_body_is_binary(client: TestClient) -> None:
