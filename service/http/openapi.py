@@ -21,6 +21,7 @@ from service.contract.errors import (
 __all__ = [
     "BINARY",
     "ERROR_EXAMPLES",
+    "NAMED_ENUMS",
     "NOT_FOUND_EXAMPLES",
     "PLAN_EXAMPLES",
     "PLAN_ID_EXAMPLES",

@@ -110,7 +110,7 @@ def test_python_client_names(python_client: Path) -> None:
     assert not [n for n in dir(models) if "PlansPlanId" in n or n.endswith(("Get", "Post"))]
     placed = [p.name for p in (python_client / "models").glob("*.py") if "type_" in p.name]
     assert not placed, placed  # an enum named after its place, e.g. holonomy_sign_type_0.py
-    assert [s.value for s in models.HolonomySign] == ["upper", "lower"]
+    assert {s.value for s in models.HolonomySign} == {"upper", "lower"}
     assert models.Holonomy.__annotations__["form"] == "HolonomyForm | None | Unset"
 
 

@@ -20,10 +20,10 @@ from service.contract.errors import ERROR_STATUS, HTTP_CODES, PLANNER_CODES
 from service.http.logs import MCAP_MEDIA_TYPE
 from service.http.openapi import (
     ERROR_EXAMPLES,
+    NAMED_ENUMS,
     NOT_FOUND_EXAMPLES,
     PLAN_ID_EXAMPLES,
     REQUEST_EXAMPLES,
-    NAMED_ENUMS,
     ROUTE_CODES,
     TIMEOUT_EXAMPLES,
     TOO_LARGE_EXAMPLES,
