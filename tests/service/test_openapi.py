@@ -273,7 +273,9 @@ _CODE_CALLS = {
     "_Rejection": 1,
     "_error": 1,
 }
-"""Functions that take an error code, and the position of their code argument."""
+"""Functions that take an error code, and the position of their code argument (the CLI's
+``CliError`` is not among them: its own codes, e.g. ``server_unreachable``, are the
+client's and never in an HTTP answer)."""
 
 
 def _emitted_literals() -> dict[str, str]:
@@ -303,9 +305,14 @@ def _emitted_literals() -> dict[str, str]:
 
 def test_every_code_the_service_can_emit_is_in_the_enum() -> None:
     literals = _emitted_literals()
-    assert {"over_capacity", "bad_request", "request_timeout", "headers_too_large"} <= set(
-        literals
-    ), literals  # the protocol layer's, which answers before the app
+    protocol = {
+        "over_capacity",
+        "bad_request",
+        "request_timeout",
+        "headers_too_large",
+        "http_version_not_supported",
+    }
+    assert protocol <= set(literals), literals  # the HTTP layer's, which answers before the app
     unknown = {code: where for code, where in literals.items() if code not in set(ErrorCode)}
     assert not unknown, unknown
 
