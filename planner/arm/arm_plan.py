@@ -156,9 +156,10 @@ class TaskPose:
 
 @dataclass(frozen=True)
 class JointPose:
-    """Joint angles (q1, q2, q3), rad, relative."""
+    """Joint angles, relative (each from the previous link), rad."""
 
     q: tuple[float, float, float]
+    """(q1, q2, q3), rad."""
 
 
 Pose = TaskPose | JointPose

@@ -38,8 +38,11 @@ class InputJump:
     """A discontinuity ``u(t+) - u(t-)`` of the inputs, per s^2."""
 
     t: float
+    """When, s."""
     du1: float
+    """Jump of u1, per s^2."""
     du2: float
+    """Jump of u2, per s^2."""
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,9 @@ class Holonomy:
     """Form and sign of the holonomy phase; None: not given (see :func:`planner.solve`)."""
 
     form: str | None = None
+    """A form of the paper's Table 1 (``"41"`` .. ``"48"``, ``"rectangle"``, ...)."""
     sign: str | None = None
+    """``"upper"`` or ``"lower"``: the sign branch of the form's amplitudes."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,8 +58,11 @@ class ValidationOptions:
     """DOP853 tolerances and the pass threshold (relative to the move's size)."""
 
     rtol: float = DEFAULT_RTOL
+    """DOP853 relative tolerance."""
     atol: float = DEFAULT_ATOL
+    """DOP853 absolute tolerance."""
     tolerance: float = 1e-6
+    """Largest final error and deviation passed, relative to the move's size."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -67,14 +72,23 @@ class Bounds:
     (bytes), the feedback rate (Hz) and the Monte Carlo's samples."""
 
     min_duration: float = 1e-3
+    """Shortest accepted duration, s."""
     max_duration: float = 3600.0
+    """Longest accepted duration, s."""
     max_sample_rate: float = 1e4
+    """Highest accepted sample rate of the returned samples, Hz."""
     max_samples: int = 100_001
+    """Most returned samples."""
     max_input: float = 1e12
+    """Largest accepted |u| of a plan, per s^2."""
     max_cost: float = math.inf
+    """Largest accepted estimated cost, CPU us."""
     max_memory: float = math.inf
+    """Largest accepted estimated peak memory, bytes."""
     max_feedback_rate: float = 1e4
+    """Highest accepted control rate of ``feedback``, Hz."""
     max_robustness_samples: int = 1024
+    """Most Monte Carlo samples of ``robustness``."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -113,7 +127,9 @@ class ChainedLimits(Limits):
     """Bounds on the chained inputs u1, u2, per s^2 (None: unbounded)."""
 
     u1_max: float | None = None
+    """Bound on |u1|, per s^2."""
     u2_max: float | None = None
+    """Bound on |u2|, per s^2."""
 
     @property
     def bounds(self) -> tuple[float | None, ...]:
@@ -127,10 +143,15 @@ class ArmLimits(Limits):
     unbounded."""
 
     tau1_max: float | None = None
+    """Bound on |tau1|, N m."""
     tau2_max: float | None = None
+    """Bound on |tau2|, N m."""
     q1_dot_max: float | None = None
+    """Bound on |q1'|, rad/s."""
     q2_dot_max: float | None = None
+    """Bound on |q2'|, rad/s."""
     q3_dot_max: float | None = None
+    """Bound on |q3'| (the passive joint), rad/s."""
 
     @property
     def bounds(self) -> tuple[float | None, ...]:

@@ -77,7 +77,9 @@ class Choice:
     """
 
     criterion: str
+    """What chose: ``effort``, ``peak``, ``torque`` or ``clearance``."""
     chosen: int
+    """Index of the winner in ``candidates``."""
     candidates: tuple[Candidate, ...]
     clearances: tuple[float, ...] | None = None
 
@@ -135,8 +137,11 @@ class Validation:
     """
 
     chained: SimulationResult
+    """The chained form integrated under the plan's inputs (DOP853)."""
     tolerance: float
+    """The pass threshold, relative to the move's size."""
     passed: bool
+    """The verdict."""
 
 
 @dataclass(frozen=True, eq=False)
