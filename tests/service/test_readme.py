@@ -31,7 +31,7 @@ def test_the_python_client_plans_and_retries(live_server: str) -> None:
 @pytest.mark.skipif(shutil.which("curl") is None, reason="curl is not installed")
 def test_the_curl_examples_answer_plans(live_server: str) -> None:
     commands = [b for b in _blocks("sh") if b.startswith("curl -s --retry 5")]
-    assert len(commands) == 3
+    assert len(commands) == 4
     for command in commands:
         done = subprocess.run(
             command.replace("http://127.0.0.1:8000", live_server),
@@ -42,6 +42,10 @@ def test_the_curl_examples_answer_plans(live_server: str) -> None:
         )
         answer = json.loads(done.stdout)
         assert answer["validation"]["passed"] is True, answer
+        if "gravity" in command:  # the real-arm example: corrected, and its closed loop lands
+            assert answer["model_correction"]["landing_after"] < 1e-9
+            assert answer["feedback"]["closed_loop"]["final_pose_error_max"] < 1e-3
+            assert answer["feedback"]["delay_margin"] is not None
 
 
 def test_every_setting_is_in_the_readmes_table() -> None:
