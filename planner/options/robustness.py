@@ -12,8 +12,14 @@ order and always all of them, so that changing one magnitude changes no other dr
 per link ``mass``, ``inertia``, ``com`` (relative, uniform in ``[-e, e]``), ``com_offset``
 (m, uniform), ``length`` (m, uniform); the start errors ``q0`` (rad) and ``q_dot0``
 (rad/s) per joint (for the chained form: ``xi(0)`` and ``xi'(0)``); ``input_gain`` per
-input (relative); then, only when ``noise > 0``, the Gaussian measurement errors (standard
-deviation ``noise`` per state component and step).
+input (relative); then, each only when its magnitude is > 0 (so that every result without
+them stays bit for bit), the unknown loads of the arm: ``damping`` (N m s/rad) and
+``friction`` (N m) per joint, uniform in ``[0, e_i]`` (one draw of 3 per sample, scaled
+per joint) and added to the nominal arm's own, and ``gravity`` (m/s^2): an unknown
+in-plane gravity uniform in the disc of radius ``e`` (radius ``e sqrt(u)``, direction
+``2 pi v``, ``u`` then ``v`` per sample), added to ``Arm.gravity``; then, only when
+``noise > 0``, the Gaussian measurement errors (standard deviation ``noise`` per state
+component and step).
 
 Statistics (:class:`Percentiles`: p50, p95, max, the number of samples and a 95 % upper
 confidence bound on the p95 from order statistics, :mod:`planner.options.order_statistics`)
@@ -63,6 +69,7 @@ __all__ = [
     "RobustnessReport",
     "RunStatistics",
     "batch_samples",
+    "draw_perturbations",
     "envelope_windows",
     "run_robustness",
 ]
@@ -83,7 +90,8 @@ BYTES_PER_SAMPLE_STEP = 8 * (6 + 2 + 6)
 ENVELOPE_POINTS = 400
 """Most time points of the envelope (:func:`envelope_windows`)."""
 
-_ARM_ONLY = ("mass", "inertia", "com", "com_offset", "length")
+_ARM_ONLY = ("mass", "inertia", "com", "com_offset", "length", "damping", "friction", "gravity")
+_LOADS = ("damping", "friction")
 _RELATIVE = ("mass", "inertia", "com", "input_gain")
 
 
@@ -114,6 +122,14 @@ class RobustnessOptions:
         step (rad, rad/s; Gaussian).
     delay_steps : int
         Whole control steps of measurement delay.
+    damping : float or sequence of 3 float, N m s/rad
+        Unknown viscous friction per joint, uniform in ``[0, e_i]``, added to the
+        nominal's (one float: every joint; arm only).
+    friction : float or sequence of 3 float, N m
+        Unknown Coulomb friction per joint, likewise (arm only).
+    gravity : float, m/s^2
+        Unknown in-plane gravity, uniform in the disc of radius ``e``, added to
+        ``Arm.gravity`` (arm only).
 
     Raises
     ------
@@ -134,8 +150,13 @@ class RobustnessOptions:
     input_gain: float = 0.0
     noise: float = 0.0
     delay_steps: int = 0
+    damping: float | tuple[float, float, float] = 0.0
+    friction: float | tuple[float, float, float] = 0.0
+    gravity: float = 0.0
 
     def __post_init__(self) -> None:
+        for name in _LOADS:
+            object.__setattr__(self, name, _per_joint(getattr(self, name), name))
         for name in ("samples", "seed", "delay_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, Integral) or value < 0:
@@ -154,6 +175,7 @@ class RobustnessOptions:
             "q_dot0",
             "input_gain",
             "noise",
+            "gravity",
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
@@ -172,6 +194,24 @@ class RobustnessOptions:
                     argument=f"robustness.{name}",
                 )
             object.__setattr__(self, name, number)
+
+
+def _per_joint(value: object, name: str) -> tuple[float, float, float]:
+    """Three non-negative finite magnitudes from one number (every joint) or three."""
+    numbers = (value, value, value) if isinstance(value, int | float) else value
+    try:
+        out = tuple(float(v) for v in numbers)  # type: ignore[attr-defined]
+        bad = (
+            len(out) != 3 or isinstance(value, bool) or any(isinstance(v, bool) for v in numbers)  # type: ignore[attr-defined]
+        )
+    except (TypeError, ValueError):
+        out, bad = (), True
+    if bad or not all(math.isfinite(v) and v >= 0.0 for v in out):
+        raise InvalidInputError(
+            f"{name} must be a non-negative finite number or 3 of them (per joint), got {value!r}",
+            argument=f"robustness.{name}",
+        )
+    return out[0], out[1], out[2]
 
 
 @dataclass(frozen=True)
@@ -248,6 +288,12 @@ class Perturbation:
         Start-rate error, rad/s (chained: ``xi'(0)``).
     input_gain : ndarray, shape (2,)
         Relative input errors.
+    damping : ndarray, shape (3,), N m s/rad
+        Unknown viscous friction added per joint (0 when not drawn).
+    friction : ndarray, shape (3,), N m
+        Unknown Coulomb friction added per joint (0 when not drawn).
+    gravity : ndarray, shape (2,), m/s^2
+        Unknown in-plane gravity added (0 when not drawn).
     arm : Arm or None
         The true arm of the sample (None: chained form).
     """
@@ -261,6 +307,9 @@ class Perturbation:
     q0: FloatArray
     q_dot0: FloatArray
     input_gain: FloatArray
+    damping: FloatArray
+    friction: FloatArray
+    gravity: FloatArray
     arm: Arm | None
 
 
@@ -380,8 +429,8 @@ def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
                     mass=link.mass * (1.0 + draws["mass"][s, i]),
                     com=link.com * (1.0 + draws["com"][s, i]) + draws["com_offset"][s, i],
                     inertia=link.inertia * (1.0 + draws["inertia"][s, i]),
-                    damping=link.damping,
-                    friction=link.friction,
+                    damping=link.damping + draws["damping"][s, i],
+                    friction=link.friction + draws["friction"][s, i],
                 )
             )
         except InvalidInputError as exc:
@@ -390,7 +439,11 @@ def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
                 f"a drawn link is not physical ({exc}): reduce robustness.{name}",
                 argument=f"robustness.{name}",
             ) from None
-    return Arm(links=(links[0], links[1], links[2]), base=nominal.base, gravity=nominal.gravity)
+    gravity = draws["gravity"][s]
+    tilt = nominal.gravity
+    if np.any(gravity != 0.0):
+        tilt = (nominal.gravity[0] + float(gravity[0]), nominal.gravity[1] + float(gravity[1]))
+    return Arm(links=(links[0], links[1], links[2]), base=nominal.base, gravity=tilt)
 
 
 def _statistics(pose: FloatArray, speed: FloatArray, peaks: FloatArray) -> RunStatistics:
@@ -400,6 +453,39 @@ def _statistics(pose: FloatArray, speed: FloatArray, peaks: FloatArray) -> RunSt
         peak_torque1=Percentiles.of(peaks[:, 0]),
         peak_torque2=Percentiles.of(peaks[:, 1]),
     )
+
+
+def draw_perturbations(
+    options: RobustnessOptions, samples: int, rng: np.random.Generator
+) -> dict[str, FloatArray]:
+    """The draws of every sample but the noise, in the documented order (module
+    docstring): ``mass`` .. ``input_gain`` (S, 3 or 2), then ``damping``, ``friction``
+    (S, 3) and ``gravity`` (S, 2), each 0 without a draw when its magnitude is 0."""
+    draws: dict[str, FloatArray] = {}
+    for name, width in (
+        ("mass", 3),
+        ("inertia", 3),
+        ("com", 3),
+        ("com_offset", 3),
+        ("length", 3),
+        ("q0", 3),
+        ("q_dot0", 3),
+        ("input_gain", 2),
+    ):
+        unit = rng.uniform(-1.0, 1.0, (samples, width))
+        draws[name] = float(getattr(options, name)) * unit + 0.0  # + 0.0: no -0.0
+    for name in _LOADS:  # drawn only when asked for: the stream above and below unchanged
+        scale = np.array(getattr(options, name))
+        draws[name] = np.zeros((samples, 3))
+        if np.any(scale > 0.0):
+            draws[name] = scale * rng.uniform(0.0, 1.0, (samples, 3))
+    draws["gravity"] = np.zeros((samples, 2))
+    if options.gravity > 0.0:
+        radius_angle = rng.uniform(0.0, 1.0, (samples, 2))
+        radius = options.gravity * np.sqrt(radius_angle[:, 0])
+        angle = 2.0 * np.pi * radius_angle[:, 1]
+        draws["gravity"] = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+    return draws
 
 
 def run_robustness(
@@ -444,7 +530,7 @@ def run_robustness(
         )
     if feedback.kind == "chained":
         for name in _ARM_ONLY:
-            if getattr(options, name) != 0.0:
+            if np.any(np.asarray(getattr(options, name)) != 0.0):
                 raise InvalidInputError(
                     f"{name} is an arm parameter; the chained form has none",
                     argument=f"robustness.{name}",
@@ -464,19 +550,7 @@ def run_robustness(
             )
     check(deadline, "the robustness analysis")
     rng = np.random.default_rng(options.seed)
-    draws: dict[str, FloatArray] = {}
-    for name, width in (
-        ("mass", 3),
-        ("inertia", 3),
-        ("com", 3),
-        ("com_offset", 3),
-        ("length", 3),
-        ("q0", 3),
-        ("q_dot0", 3),
-        ("input_gain", 2),
-    ):
-        unit = rng.uniform(-1.0, 1.0, (samples, width))
-        draws[name] = float(getattr(options, name)) * unit + 0.0  # + 0.0: no -0.0
+    draws = draw_perturbations(options, samples, rng)
     arms: list[Arm] | None = None
     params = np.zeros((samples, PARAMETER_COUNT))
     if feedback.arm is not None:

@@ -394,3 +394,69 @@ def test_documented_envelope_figures(feedback: Feedback, report: RobustnessRepor
     assert rate.max() == pytest.approx(595.0, rel=0.01)
     assert pending.max() == pytest.approx(0.993, rel=0.01)
     assert position[-1] == 0.0  # the last d = 1 gains: nothing applied after the hold
+
+
+_OLD_DRAWS = ("mass", "inertia", "com", "com_offset", "length", "q0", "q_dot0", "input_gain")
+
+
+def test_unknown_loads_are_drawn_after_the_others() -> None:
+    """The loads' draws follow every earlier one: with them the earlier draws are the same
+    to the bit, and without them (magnitude 0) the generator is where it was before they
+    existed (the noise that follows is unchanged)."""
+    base = RobustnessOptions(samples=16, seed=3, mass=0.02, q0=0.01, input_gain=0.01)
+    loaded = dataclasses.replace(base, damping=(0.0, 0.0, 0.005), friction=0.01, gravity=0.5)
+    plain_rng, loaded_rng = np.random.default_rng(3), np.random.default_rng(3)
+    plain = robustness.draw_perturbations(base, 16, plain_rng)
+    drawn = robustness.draw_perturbations(loaded, 16, loaded_rng)
+    for name in _OLD_DRAWS:
+        np.testing.assert_array_equal(drawn[name], plain[name])
+    reference = np.random.default_rng(3)
+    for width in (3, 3, 3, 3, 3, 3, 3, 2):
+        reference.uniform(-1.0, 1.0, (16, width))
+    np.testing.assert_array_equal(plain_rng.standard_normal(8), reference.standard_normal(8))
+    for name in ("damping", "friction", "gravity"):
+        np.testing.assert_array_equal(plain[name], 0.0)
+    np.testing.assert_array_equal(drawn["damping"][:, :2], 0.0)
+    assert np.all((drawn["damping"][:, 2] >= 0.0) & (drawn["damping"][:, 2] <= 0.005))
+    assert np.all((drawn["friction"] >= 0.0) & (drawn["friction"] <= 0.01))
+    assert np.all(np.hypot(*drawn["gravity"].T) <= 0.5)
+    assert np.max(np.hypot(*drawn["gravity"].T)) > 0.3
+
+
+def test_unknown_friction_and_tilt_act_on_the_true_arms(feedback: Feedback) -> None:
+    """The worst sample's drawn loads are on its true arm (added to the nominal's), and
+    its closed loop reproduces; unknown friction on joint 3 costs accuracy."""
+    options = RobustnessOptions(samples=4, seed=2, damping=(0.0, 0.0, 0.005), gravity=0.02)
+    report = run_robustness(feedback, options)
+    worst = report.worst
+    assert worst.arm is not None
+    assert [link.damping for link in worst.arm.links] == [0.0, 0.0, worst.damping[2]]
+    assert 0.0 < worst.damping[2] <= 0.005
+    assert worst.arm.gravity == (worst.gravity[0], worst.gravity[1])
+    np.testing.assert_array_equal(worst.friction, 0.0)
+    closed, _ = closed_loop_check(feedback, arm=worst.arm)
+    assert closed.final_pose_error_max == pytest.approx(report.closed_loop.final_pose_error.max)
+    assert report.closed_loop.final_pose_error.max > 1e-4  # the nominal lands within 1e-7
+
+
+@pytest.mark.parametrize(
+    ("options", "argument"),
+    [
+        ({"damping": -0.01}, "robustness.damping"),
+        ({"damping": (0.0, 0.01)}, "robustness.damping"),
+        ({"friction": (0.0, 0.0, float("nan"))}, "robustness.friction"),
+        ({"friction": True}, "robustness.friction"),
+        ({"gravity": -1.0}, "robustness.gravity"),
+    ],
+)
+def test_bad_load_magnitudes(options: dict[str, Any], argument: str) -> None:
+    with pytest.raises(InvalidInputError) as info:
+        RobustnessOptions(**options)
+    assert info.value.argument == argument
+
+
+def test_the_chained_form_has_no_loads(solution: Any) -> None:
+    fb = design_feedback(solution.plan)
+    with pytest.raises(InvalidInputError) as info:
+        run_robustness(fb, RobustnessOptions(samples=1, damping=(0.0, 0.0, 0.01)))
+    assert info.value.argument == "robustness.damping"
