@@ -85,8 +85,9 @@ class FeedbackSpec(BaseModel):
     measures x_k, computes du_k = -K_k (x_k - x_ref_k, du_k-d, ..., du_k-1) from the
     measurement and the corrections it computed in the d steps before (0 before the
     start), and applies tau_ref_k + du_k-d on [t_k, t_k+1) (tau_ref_k alone on the first
-    d steps); d = 0: tau_k = tau_ref_k - K_k (x_k - x_ref_k). Weights are diagonal, in
-    the state's and input's units; each > 0.
+    d steps); d = 0: tau_k = tau_ref_k - K_k (x_k - x_ref_k). With integral, z_k gains
+    the running sums s_k of the position errors (last). Weights are diagonal, in the
+    state's and input's units; each > 0.
     """
 
     model_config = _CLOSED
@@ -116,13 +117,20 @@ class FeedbackSpec(BaseModel):
         description="Time the controller keeps the goal at rest after the end, s (0 to "
         "10; whole control steps, rounded up).",
     )
+    integral: StrictBool = Field(
+        False,
+        description="Integral action: the drive also keeps s_k, the running sums of the "
+        "position errors (s_k+1 = s_k + dt_k (q_k - q_ref_k)), and du_k gains the term "
+        "-K_k[:, 6+2d:] s_k; the gains have 3 more columns (features §9).",
+    )
 
 
 class RobustnessSpec(BaseModel):
     """A seeded Monte Carlo of the plan under model error, closed loop and open loop.
 
     Each magnitude e >= 0 is drawn uniformly in [-e, e] per link or component (noise:
-    Gaussian standard deviation); 0 leaves that error out.
+    Gaussian standard deviation; damping, friction: in [0, e]; gravity: in the disc of
+    radius e); 0 leaves that error out.
     """
 
     model_config = _CLOSED
@@ -143,6 +151,21 @@ class RobustnessSpec(BaseModel):
         0,
         description="Measurement delay beyond the controller's own delay_steps, whole "
         "control steps.",
+    )
+    damping: Finite | Annotated[list[Finite], Field(min_length=3, max_length=3)] = Field(
+        0.0,
+        description="Unknown viscous friction, N m s/rad: e per joint (one number: every "
+        "joint), drawn in [0, e] and added to the arm's own (arm only).",
+    )
+    friction: Finite | Annotated[list[Finite], Field(min_length=3, max_length=3)] = Field(
+        0.0,
+        description="Unknown Coulomb friction, N m: e per joint, drawn in [0, e] and added "
+        "to the arm's own (arm only).",
+    )
+    gravity: Finite = Field(
+        0.0,
+        description="Unknown in-plane gravity, m/s^2: drawn uniform in the disc of radius "
+        "e and added to arm.gravity (arm only).",
     )
 
 

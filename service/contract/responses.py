@@ -345,6 +345,9 @@ class FeedbackReport(BaseModel):
     delay_steps: int = Field(description="d, the design's delay in control steps.")
     hold: float = Field(description="Length of the hold after t_f, s (whole steps).")
     hold_steps: int = Field(description="Steps of the hold, the last of the N.")
+    integral: bool = Field(
+        False, description="Integral action: the gains' last 3 columns act on the sums s_k."
+    )
     delay_margin: float | None = Field(
         description="Largest extra delay beyond the design's at which the nominal closed "
         "loop still lands within 1e-3 (pose error max-norm, at t_f and at the end of the "
@@ -362,7 +365,8 @@ class FeedbackReport(BaseModel):
         description="Feedforward (step average; 0 on the hold), (N, 2)."
     )
     gains: list[list[list[float]]] = Field(
-        description="K_k on (x_k - x_ref_k, du_k-d, ..., du_k-1), (N, 2, 6 + 2 d)."
+        description="K_k on (x_k - x_ref_k, du_k-d, ..., du_k-1), (N, 2, 6 + 2 d); with "
+        "integral, on (.., s_k), (N, 2, 9 + 2 d)."
     )
     closed_loop: LoopReport
     open_loop: LoopReport
@@ -409,6 +413,9 @@ class WorstSample(BaseModel):
     q0: list[float]
     q_dot0: list[float]
     input_gain: list[float]
+    damping: list[float] = Field(description="Unknown viscous friction drawn, per joint.")
+    friction: list[float] = Field(description="Unknown Coulomb friction drawn, per joint.")
+    gravity: list[float] = Field(description="Unknown in-plane gravity drawn, m/s^2.")
 
 
 class RobustnessReport(BaseModel):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal, TypedDict
+from typing import Any, Literal, TypedDict
 
 import planner
 from service.contract import PlanRequestModel
@@ -96,11 +96,21 @@ def _options(request: PlanRequestModel) -> _Options:
             q_final=fb.q_final,
             delay_steps=fb.delay_steps,
             hold=fb.hold,
+            integral=fb.integral,
         ),
         "robustness": None
         if request.robustness is None
-        else planner.RobustnessOptions(**request.robustness.model_dump()),
+        else planner.RobustnessOptions(**_robustness(request.robustness)),
     }
+
+
+def _robustness(spec: rq.RobustnessSpec) -> dict[str, Any]:
+    """The Monte Carlo's options (per-joint magnitudes as tuples)."""
+    values = spec.model_dump()
+    for name in ("damping", "friction"):
+        if isinstance(values[name], list):
+            values[name] = tuple(values[name])
+    return values
 
 
 def chained_problem(request: rq.ChainedFormRequest) -> planner.ChainedProblem:

@@ -163,6 +163,7 @@ def _tracking(
         delay_steps=fb.delay_steps,
         hold=fb.hold,
         hold_steps=fb.hold_steps,
+        integral=fb.integral,
         delay_margin=tracking.delay_margin.seconds,
         delay_margin_capped=tracking.delay_margin.capped,
         t=fb.t,

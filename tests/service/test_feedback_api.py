@@ -56,8 +56,15 @@ def test_limits_clip_the_closed_loop(tmp_path: Path) -> None:
     body = ARM | {
         "duration": None,
         "limits": {"tau2_max": 5.0},
-        "feedback": {"rate": 100, "delay_steps": 2, "hold": 0.2},
-        "robustness": {"samples": 4, "seed": 1, "mass": 0.05},
+        "feedback": {"rate": 100, "delay_steps": 2, "hold": 0.2, "integral": True},
+        "robustness": {
+            "samples": 4,
+            "seed": 1,
+            "mass": 0.05,
+            "damping": [0.0, 0.0, 0.005],
+            "friction": 0.001,
+            "gravity": 0.01,
+        },
     }
     with make_client(tmp_path / "s") as client:
         response = client.post("/plan", json=body)
@@ -65,12 +72,16 @@ def test_limits_clip_the_closed_loop(tmp_path: Path) -> None:
     plan = response.json()
     fb = plan["feedback"]
     assert fb["delay_steps"] == 2 and fb["hold_steps"] == 20
-    assert np.array(fb["gains"]).shape[1:] == (2, 10)
+    assert fb["integral"] and np.array(fb["gains"]).shape[1:] == (2, 13)  # 6 + 4 + 3 sums
     closed = fb["closed_loop"]
     assert np.max(np.abs(np.array(closed["torques"])[:, 1])) <= 5.0
     assert closed["peak_demanded_torque"][1] >= closed["peak_torques"][1]
     assert 0.0 <= closed["saturated_fraction"] < 0.1
     assert plan["robustness"]["closed_loop"]["peak_torque2"]["max"] <= 5.0
+    worst = plan["robustness"]["worst"]  # the unknown loads it drew
+    assert worst["damping"][:2] == [0.0, 0.0] and 0.0 < worst["damping"][2] <= 0.005
+    assert all(0.0 < f <= 0.001 for f in worst["friction"])
+    assert 0.0 < np.hypot(*worst["gravity"]) <= 0.01
 
 
 def test_robustness_reports_both_loops_and_the_worst_sample(arm_body: dict) -> None:
@@ -86,6 +97,8 @@ def test_robustness_reports_both_loops_and_the_worst_sample(arm_body: dict) -> N
     assert closed["final_pose_error"]["max"] < 1e-2 < open_["final_pose_error"]["p50"]
     worst = mc["worst"]
     assert 0 <= worst["index"] < 8 and max(abs(m) for m in worst["mass"]) <= 0.02
+    assert worst["damping"] == worst["friction"] == [0.0] * 3 and worst["gravity"] == [0.0] * 2
+    assert arm_body["feedback"]["integral"] is False
 
 
 def test_64_samples_bound_the_p95_by_their_maximum(tmp_path: Path) -> None:
@@ -123,6 +136,10 @@ def test_the_monte_carlo_is_deterministic_for_a_seed(tmp_path: Path) -> None:
         ({"feedback": {"hold": 11}}, "feedback.hold"),
         ({"robustness": {"samples": 10_000}}, "robustness.samples"),
         ({"robustness": {"samples": 4, "mass": -0.1}}, "robustness.mass"),
+        ({"robustness": {"samples": 4, "damping": -0.1}}, "robustness.damping"),
+        ({"robustness": {"samples": 4, "friction": [0.1, 0.1]}}, "robustness.friction"),
+        ({"robustness": {"samples": 4, "gravity": -1.0}}, "robustness.gravity"),
+        ({"feedback": {"integral": 1}}, "feedback.integral"),
     ],
 )
 def test_bad_feedback_input_is_a_422_naming_the_field(

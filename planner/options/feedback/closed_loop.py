@@ -14,7 +14,10 @@ The controller in the loop is the design's law (:mod:`planner.options.feedback.d
 with ``d = feedback.delay_steps`` the torque of step ``k`` is ``tau_ref_k + du_k-d``, the
 correction computed ``d`` steps earlier from that step's measurement and the corrections
 then pending (``tau_ref_k`` alone on the first ``d`` steps); ``d = 0`` is ``tau_ref_k -
-K_k e_k``, the arithmetic of the design before the delay. An extra, unknown delay (the
+K_k e_k``, the arithmetic of the design before the delay. With the disturbance observer
+(``feedback.integral``) the drive also keeps the last measured error, the estimated
+torque ``w`` and the correction it applied, and updates ``w`` from the prediction error
+before computing ``du_k`` (the design's law, steps 2-4). An extra, unknown delay (the
 Monte Carlo's, the delay margin's) feeds it older measurements. The drive's limits
 (``feedback.input_limits``) clip the applied input, after its gain error; the runs
 record the largest demand before clipping and the steps clipped. The simulated horizon
@@ -133,6 +136,11 @@ def _simulate_numba(
     delay: int,
     design_delay: int,
     pending: FloatArray,
+    phi: FloatArray,
+    gamma: FloatArray,
+    disturbance: FloatArray,
+    observer_gain: FloatArray,
+    observer: FloatArray,
     limits: FloatArray,
     demanded: FloatArray,
     saturated: NDArray[np.int64],
@@ -144,6 +152,9 @@ def _simulate_numba(
     k4 = np.empty(6)
     tmp = np.empty(6)
     x = np.empty(6)
+    err = np.empty(6)
+    observed = disturbance.shape[0] > 0
+    top = 6 + 2 * design_delay  # the estimated torque's column of the gains
     noisy = noise.shape[1] > 1
     limited = np.isfinite(limits[0]) or np.isfinite(limits[1])
     d = design_delay
@@ -152,7 +163,58 @@ def _simulate_numba(
         for k in range(k_start, k_stop):
             u0 = u_ref[k, 0]
             u1 = u_ref[k, 1]
-            if closed[s]:
+            if closed[s] and observed:  # observer[s]: dx_k-1, w_k-1, a_k-1
+                j = k - delay if k >= delay else 0
+                for i in range(6):
+                    err[i] = states[s, j, i] - state_ref[j, i]
+                    if noisy:
+                        err[i] += noise[s, j, i]
+                last = observer[s, 6]
+                w = last
+                if k > 0:  # w_k from the last step's prediction error
+                    m = k - 1
+                    for i in range(6):
+                        predicted = (
+                            gamma[m, i, 0] * observer[s, 7]
+                            + gamma[m, i, 1] * observer[s, 8]
+                            + disturbance[m, i] * last
+                        )
+                        for c in range(6):
+                            predicted += phi[m, i, c] * observer[s, c]
+                        w += observer_gain[m, i] * (err[i] - predicted)
+                c0 = -gains[k, 0, top] * w
+                c1 = -gains[k, 1, top] * w
+                for i in range(6):
+                    c0 -= gains[k, 0, i] * err[i]
+                    c1 -= gains[k, 1, i] * err[i]
+                for m in range(d):
+                    slot = (k + m) % d
+                    w0 = pending[s, slot, 0]
+                    w1 = pending[s, slot, 1]
+                    c0 -= gains[k, 0, 6 + 2 * m] * w0 + gains[k, 0, 7 + 2 * m] * w1
+                    c1 -= gains[k, 1, 6 + 2 * m] * w0 + gains[k, 1, 7 + 2 * m] * w1
+                if d > 0:  # apply du_k-d, keep du_k
+                    slot = k % d
+                    a0 = pending[s, slot, 0]
+                    a1 = pending[s, slot, 1]
+                    pending[s, slot, 0] = c0
+                    pending[s, slot, 1] = c1
+                else:
+                    a0 = c0
+                    a1 = c1
+                u0 += a0
+                u1 += a1
+                if limited:  # the drive knows its own clipping: the correction it applied
+                    if u0 > limits[0] or u0 < -limits[0]:
+                        a0 = (limits[0] if u0 > 0.0 else -limits[0]) - u_ref[k, 0]
+                    if u1 > limits[1] or u1 < -limits[1]:
+                        a1 = (limits[1] if u1 > 0.0 else -limits[1]) - u_ref[k, 1]
+                for i in range(6):
+                    observer[s, i] = err[i]
+                observer[s, 6] = w
+                observer[s, 7] = a0
+                observer[s, 8] = a1
+            elif closed[s]:
                 j = k - delay if k >= delay else 0
                 if d == 0:
                     for i in range(6):
@@ -260,6 +322,11 @@ def _simulate_numpy(
     delay: int,
     design_delay: int,
     pending: FloatArray,
+    phi: FloatArray,
+    gamma: FloatArray,
+    disturbance: FloatArray,
+    observer_gain: FloatArray,
+    observer: FloatArray,
     limits: FloatArray,
     demanded: FloatArray,
     saturated: NDArray[np.int64],
@@ -274,7 +341,32 @@ def _simulate_numpy(
         if noisy:
             error = error + noise[:, j]
         u = np.broadcast_to(u_ref[k], (states.shape[0], 2)).copy()
-        if d == 0:
+        if disturbance.shape[0] > 0:  # observer: dx_k-1, w_k-1, a_k-1
+            w = observer[:, 6].copy()
+            if k > 0:
+                m = k - 1
+                predicted = (observer[:, :6] @ phi[m].T + observer[:, 7:9] @ gamma[m].T) + w[
+                    :, None
+                ] * disturbance[m]
+                w = w + (error - predicted) @ observer_gain[m]
+            slots = (k + np.arange(d)) % d
+            flight = pending[:, slots].reshape(error.shape[0], 2 * d)
+            z = np.concatenate([error, flight, w[:, None]], axis=1)
+            correction = -(z @ gains[k].T)
+            if d > 0:
+                applied_now = pending[:, k % d].copy()
+                pending[closed, k % d] = correction[closed]
+            else:
+                applied_now = correction
+            u[closed] += applied_now[closed]
+            if limited:  # the drive knows its own clipping: the correction it applied
+                outside = np.abs(u) > limits
+                clipped = np.clip(u, -limits, limits) - u_ref[k]
+                applied_now = np.where(outside, clipped, applied_now)
+            observer[closed, :6] = error[closed]
+            observer[closed, 6] = w[closed]
+            observer[closed, 7:9] = applied_now[closed]
+        elif d == 0:
             u[closed] -= error[closed] @ gains[k].T
         else:
             slots = (k + np.arange(d)) % d
@@ -383,6 +475,7 @@ def simulate_batch(
     gain = np.zeros((samples, 2)) if input_gain is None else np.ascontiguousarray(input_gain)
     noise_array = np.zeros((samples, 1, 6)) if noise is None else np.ascontiguousarray(noise)
     pending = np.zeros((samples, max(1, feedback.delay_steps), 2))
+    observer = np.zeros((samples, 9))  # dx_k-1, w_k-1, the correction applied on k-1
     demanded = np.zeros((samples, 2))
     saturated = np.zeros(samples, dtype=np.int64)
     limits = np.ascontiguousarray(feedback.input_limits, dtype=np.float64)
@@ -408,6 +501,11 @@ def simulate_batch(
             int(delay_steps),
             feedback.delay_steps,
             pending,
+            feedback.transition,
+            feedback.input_matrix,
+            feedback.disturbance_input,
+            feedback.observer_gain,
+            observer,
             limits,
             demanded,
             saturated,
@@ -755,7 +853,7 @@ def warm_up() -> None:
     params = np.array([arm_parameters(Arm())])
     states = np.zeros((1, 2, 6))
     states[0, 0, 1] = 1.0
-    for system in (0, 1):
+    for system, observed in ((0, False), (1, False), (0, True)):
         _simulate_numba(
             system,
             params,
@@ -774,6 +872,11 @@ def warm_up() -> None:
             0,
             0,
             np.zeros((1, 1, 2)),
+            np.zeros((1, 6, 6)),
+            np.zeros((1, 6, 2)),
+            np.zeros((1, 6)) if observed else np.zeros((0, 6)),
+            np.zeros((1, 6)) if observed else np.zeros((0, 6)),
+            np.zeros((1, 9)),
             np.array([np.inf, np.inf]),
             np.zeros((1, 2)),
             np.zeros(1, dtype=np.int64),

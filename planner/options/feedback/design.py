@@ -60,6 +60,44 @@ Step 3 happens at ``t_k`` and step 2 may take up to ``d`` whole steps: the measu
 acted on exactly ``d T`` after it was taken (``T = 1 / rate``). ``d = 0`` is the law
 above, and the same arithmetic (the kernel is the 6 x 6 one with ``n = 6``).
 
+Disturbance observer (``integral``, default off)
+------------------------------------------------
+A torque the model does not have on the passive joint (unknown friction, an unknown
+tilt) cannot be fought by joints 1-2 directly, and a proportional law leaves its effect
+in place. With ``integral`` the model gains an unknown torque ``w`` on joint 3, constant
+in the design, and the drive estimates it from the measurements (integral action on
+the one-step prediction error):
+
+* ``E_k`` (6,): the discretised response to a unit torque on joint 3 over step ``k``,
+  ``E_k = (dt_k^2 / 2 b_k, dt_k b_k)``, ``b_k = M^-1 e3`` averaged over the reference at
+  ``t_k`` and ``t_k+1`` (chained form: ``b = e3``, a unit acceleration of ``xi3``);
+* the design is the same recursion on ``z_k = (dx_k, du_k-d, ..., du_k-1, w_k)``
+  (dimension ``7 + 2 d``) with ``dx_k+1 = Phi_k dx_k + Gamma_k du_k-d + E_k w_k``,
+  ``w_k+1 = w_k``, ``w`` not weighted: ``K_k`` of shape ``(2, 7 + 2 d)``, its last
+  column the compensation of ``w``;
+* the observer gain ``L_k = a_k E_k,v / |E_k,v|^2`` on the rates' prediction error
+  (``E_k,v`` the rate rows of ``E_k``; position rows 0), ``a_k = min(1, dt_k /``
+  :data:`OBSERVER_TIME_CONSTANT` ``)``: each step moves ``w`` the fraction ``a_k`` of the
+  way to the torque that explains the last step's rates.
+
+The law a drive implements, at every step ``k`` (``w_0 = 0``):
+
+1. measure ``x_k``; ``dx_k = x_k - state_ref_k``;
+2. for ``k >= 1``: ``w_k = w_k-1 + L_k-1 . (dx_k - Phi_k-1 dx_k-1 - Gamma_k-1 a_k-1 -
+   E_k-1 w_k-1)``, ``a_k-1`` the correction applied on step ``k - 1`` (``du_k-1-d``, 0
+   on the first ``d`` steps; where the drive clipped ``tau_k-1`` at its limit, the
+   limit minus ``tau_ref_k-1``: without this the estimate winds up and the loop
+   diverges under saturation);
+3. ``du_k = -K_k (dx_k, du_k-d, ..., du_k-1, w_k)``;
+4. apply ``tau_k = tau_ref_k + du_k-d`` (``d = 0``: ``+ du_k``); keep ``dx_k``, ``w_k``,
+   the applied correction and ``du_k``.
+
+The drive's own gain error is not in ``a_k-1``: the observer reads it as disturbance.
+Off, nothing of this exists (the law and arithmetic above, bit for bit). On the hold
+``w`` is still modelled constant: a torque the passive link meets at rest cannot be
+held, and the design that knows this lands better at the end of the hold
+(docs/features.md, section 9).
+
 Hold (``hold`` s, default 0.5)
 ------------------------------
 After the end time the controller keeps the goal: ``H = ceil(hold rate)`` more steps of
@@ -78,7 +116,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from numbers import Integral
 from typing import Literal
 
@@ -86,6 +124,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.arm.arm_plan import ArmPlan
+from planner.arm.dynamics import mass_matrix_terms
 from planner.arm.manipulator import Arm
 from planner.core.compiled import jit, register_warm_up
 from planner.core.deadline import Deadline, check
@@ -108,6 +147,7 @@ __all__ = [
     "MAX_DELAY_STEPS",
     "MAX_HOLD",
     "MIN_STEPS_PER_SEGMENT",
+    "OBSERVER_TIME_CONSTANT",
     "Feedback",
     "FeedbackOptions",
     "augmented_dimension",
@@ -152,6 +192,11 @@ ARM_R = (1.0, 1.0)
 ARM_Q_FINAL = (3e4, 3e4, 3e4, 300.0, 300.0, 300.0)
 """Default final-state weights of the arm (angles, rates), not per second: the state
 weights' proportions (those of the former 1e6, 1e4)."""
+OBSERVER_TIME_CONSTANT = 0.02
+"""Time constant of the disturbance observer (``feedback.integral``), s: at 1 kHz each
+step moves the estimate 5 % of the way (at 50 Hz and below, all of it). Of 5, 20 and
+50 ms on Section 4 with unknown damping 0.005 on joint 3, 20 ms gave the smallest miss
+over the end time and the end of the hold (3.3e-3, 2.5e-3, 2.9e-3) (docs/features.md, section 9)."""
 CHAINED_Q = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
 """Default state weights of the chained form on ``(xi, xi')``."""
 CHAINED_R = (1.0, 1.0)
@@ -216,6 +261,10 @@ class FeedbackOptions:
         is applied, 0 to :data:`MAX_DELAY_STEPS` (the law in the module docstring).
     hold : float, default 0.5, s
         Time the controller keeps the goal after the end, 0 to :data:`MAX_HOLD`.
+    integral : bool, default False
+        Reject an unknown torque on the passive joint: the design on the model with a
+        constant torque ``w`` on joint 3, estimated by the drive from its measurements
+        (the disturbance observer of the module docstring).
 
     Raises
     ------
@@ -223,7 +272,7 @@ class FeedbackOptions:
         A non-positive or non-finite rate or weight (``argument`` ``"feedback.rate"``,
         ``"feedback.q"``, ``"feedback.r"``, ``"feedback.q_final"``); ``delay_steps`` not
         an integer in [0, 10] (``"feedback.delay_steps"``); ``hold`` not in [0, 10] s
-        (``"feedback.hold"``).
+        (``"feedback.hold"``); ``integral`` not a bool (``"feedback.integral"``).
     """
 
     rate: float = DEFAULT_RATE
@@ -233,8 +282,15 @@ class FeedbackOptions:
     feedforward: Literal["average", "sample"] = "average"
     delay_steps: int = DEFAULT_DELAY_STEPS
     hold: float = DEFAULT_HOLD
+    integral: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.integral, bool | np.bool_):
+            raise InvalidInputError(
+                f"integral must be true or false, got {self.integral!r}",
+                argument="feedback.integral",
+            )
+        object.__setattr__(self, "integral", bool(self.integral))
         delay = self.delay_steps
         if (
             isinstance(delay, bool)
@@ -298,12 +354,12 @@ class Feedback:
     tau_ref : ndarray, shape (N, 2)
         Feedforward held on each step: torques (N m) or chained inputs, step averages
         (0 on the hold).
-    gains : ndarray, shape (N, 2, 6 + 2 d)
-        ``K_k`` on ``z_k = (dx_k, du_k-d, ..., du_k-1)`` (module docstring); ``d = 0``:
-        ``tau_k = tau_ref_k - K_k (x_k - state_ref_k)``.
+    gains : ndarray, shape (N, 2, 6 + 2 d (+ 1))
+        ``K_k`` on ``z_k = (dx_k, du_k-d, ..., du_k-1 (, w_k))`` (module docstring);
+        ``d = 0`` without observer: ``tau_k = tau_ref_k - K_k (x_k - state_ref_k)``.
     transition, input_matrix : ndarray, shapes (N, 6, 6) and (N, 6, 2)
         ``Phi_k`` and ``Gamma_k`` of the discretised linearisation.
-    cost_to_go : ndarray, shape (N + 1, 6 + 2 d, 6 + 2 d)
+    cost_to_go : ndarray, shape (N + 1, n, n), ``n = 6 + 2 d (+ 1)``
         Riccati matrices ``P_k``, ``P_N = diag(q_final, 0)``.
     q, r, q_final : ndarray, shapes (6,), (2,), (6,)
         The weights used.
@@ -320,6 +376,13 @@ class Feedback:
     input_limits : ndarray, shape (2,)
         The drive's limits on ``|tau1|``, ``|tau2|`` (N m) or ``|u1|``, ``|u2|`` (inf:
         none): the closed-loop simulations clip the applied inputs there.
+    integral : bool
+        With the disturbance observer: the last column of ``gains`` acts on ``w_k``.
+    disturbance_input : ndarray, shape (N, 6) or (0, 6)
+        ``E_k``, the response to a unit torque on joint 3 over each step (empty without
+        the observer).
+    observer_gain : ndarray, shape (N, 6) or (0, 6)
+        ``L_k`` of the observer (empty without it).
     """
 
     kind: Literal["arm", "chained"]
@@ -344,6 +407,14 @@ class Feedback:
     plan_steps: int
     hold_steps: int
     input_limits: FloatArray
+    integral: bool = False
+    disturbance_input: FloatArray = field(default_factory=lambda: np.zeros((0, 6)))
+    observer_gain: FloatArray = field(default_factory=lambda: np.zeros((0, 6)))
+
+    @property
+    def disturbance_states(self) -> int:
+        """Estimated torques in the augmented state: 1 with the observer, else 0."""
+        return 1 if self.integral else 0
 
     @property
     def steps(self) -> int:
@@ -370,24 +441,35 @@ class Feedback:
 # --- Riccati recursion ----------------------------------------------------------------------
 
 
-def augmented_dimension(delay_steps: int) -> int:
-    """Dimension ``6 + 2 d`` of the augmented state ``z_k`` (see the module docstring)."""
-    return 6 + 2 * delay_steps
+def augmented_dimension(delay_steps: int, integral: bool = False) -> int:
+    """Dimension ``6 + 2 d`` (``+ 1`` with the disturbance observer) of the augmented
+    state ``z_k`` (see the module docstring)."""
+    return 6 + 2 * delay_steps + (1 if integral else 0)
 
 
-def _augmented(phi: FloatArray, gamma: FloatArray, delay: int) -> tuple[FloatArray, FloatArray]:
-    """``(F, G)`` of ``z_k+1 = F z_k + G du_k`` for one step: ``Phi``, ``Gamma`` themselves
-    without delay."""
-    if delay == 0:
+def _augmented(
+    phi: FloatArray, gamma: FloatArray, delay: int, disturbance: FloatArray | None = None
+) -> tuple[FloatArray, FloatArray]:
+    """``(F, G)`` of ``z_k+1 = F z_k + G du_k`` for one step (``disturbance``: ``E_k``,
+    the constant torque's column): ``Phi``, ``Gamma`` themselves without delay and
+    observer."""
+    if delay == 0 and disturbance is None:
         return phi, gamma
-    n = augmented_dimension(delay)
+    top = 6 + 2 * delay
+    n = top + (0 if disturbance is None else 1)
     f = np.zeros((n, n))
     g = np.zeros((n, 2))
     f[:6, :6] = phi
-    f[:6, 6:8] = gamma
-    for i in range(delay - 1):
-        f[6 + 2 * i : 8 + 2 * i, 8 + 2 * i : 10 + 2 * i] = np.eye(2)
-    g[n - 2 :, :] = np.eye(2)
+    if delay == 0:
+        g[:6] = gamma
+    else:
+        f[:6, 6:8] = gamma
+        for i in range(delay - 1):
+            f[6 + 2 * i : 8 + 2 * i, 8 + 2 * i : 10 + 2 * i] = np.eye(2)
+        g[top - 2 : top, :] = np.eye(2)
+    if disturbance is not None:
+        f[:6, top] = disturbance
+        f[top, top] = 1.0
     return f, g
 
 
@@ -398,18 +480,20 @@ def _riccati_numpy(
     r: FloatArray,
     dt: FloatArray,
     delay: int,
+    disturbance: FloatArray,
     gains: FloatArray,
     cost: FloatArray,
     k_start: int,
     k_stop: int,
 ) -> None:
     """Riccati steps ``k = k_stop - 1 .. k_start`` (reference; fills ``gains``, ``cost``)."""
-    n = augmented_dimension(delay)
+    observed = disturbance.shape[0] > 0
+    n = augmented_dimension(delay, observed)
     weights = np.zeros(n)
     weights[:6] = q
     for k in range(k_stop - 1, k_start - 1, -1):
         p_next = cost[k + 1]
-        f, g = _augmented(phi[k], gamma[k], delay)
+        f, g = _augmented(phi[k], gamma[k], delay, disturbance[k] if observed else None)
         pf = p_next @ f
         pg = p_next @ g
         s = np.diag(r * dt[k]) + g.T @ pg
@@ -427,22 +511,27 @@ def _riccati_numba(
     r: FloatArray,
     dt: FloatArray,
     delay: int,
+    disturbance: FloatArray,
     gains: FloatArray,
     cost: FloatArray,
     k_start: int,
     k_stop: int,
 ) -> None:  # pragma: no cover - compiled; the numpy twin is the tested reference
-    # Dense in n = 6 + 2 d with the loops of the 6 x 6 case: without delay (F = Phi,
-    # G = Gamma) every operation is the one of the design before the delay existed.
-    n = 6 + 2 * delay
+    # Dense in n = 6 + 2 d (+ 1) with the loops of the 6 x 6 case: without delay and
+    # observer (F = Phi, G = Gamma) every operation is the one of the design before them.
+    observed = disturbance.shape[0] > 0
+    top = 6 + 2 * delay  # the estimated torque's slot
+    n = top + 1 if observed else top
     f = np.zeros((n, n))
     g = np.zeros((n, 2))
     for i in range(delay - 1):  # the pending corrections shift by one slot per step
         f[6 + 2 * i, 8 + 2 * i] = 1.0
         f[7 + 2 * i, 9 + 2 * i] = 1.0
     if delay > 0:  # the new correction enters the last slot
-        g[n - 2, 0] = 1.0
-        g[n - 1, 1] = 1.0
+        g[top - 2, 0] = 1.0
+        g[top - 1, 1] = 1.0
+    if observed:  # w_k+1 = w_k
+        f[top, top] = 1.0
     pf = np.empty((n, n))
     pg = np.empty((n, 2))
     for k in range(k_stop - 1, k_start - 1, -1):
@@ -456,6 +545,8 @@ def _riccati_numba(
             else:
                 g[i, 0] = gamma[k, i, 0]
                 g[i, 1] = gamma[k, i, 1]
+            if observed:
+                f[i, top] = disturbance[k, i]
         for i in range(n):
             for j in range(n):
                 acc = 0.0
@@ -508,6 +599,7 @@ def riccati(
     dt: FloatArray,
     *,
     delay_steps: int = 0,
+    disturbance: FloatArray | None = None,
     end_step: int | None = None,
     backend: Backend = "numba",
     deadline: Deadline | None = None,
@@ -524,6 +616,9 @@ def riccati(
     dt : ndarray, shape (N,), s
     delay_steps : int, default 0
         ``d``: the correction computed at step ``k`` is applied on step ``k + d``.
+    disturbance : ndarray, shape (N, 6), optional
+        ``E_k``: the state is augmented with a constant unknown torque entering by it
+        (the disturbance observer's design; not weighted). None: none.
     end_step : int, optional
         The plan's last step + 1 when steps of hold follow it: ``diag(q_final)`` is added
         to ``P`` there as well as at ``N`` (default ``N``: once, at the end).
@@ -533,11 +628,12 @@ def riccati(
 
     Returns
     -------
-    gains : ndarray, shape (N, 2, 6 + 2 d)
-    cost_to_go : ndarray, shape (N + 1, 6 + 2 d, 6 + 2 d)
+    gains : ndarray, shape (N, 2, n), ``n = 6 + 2 d (+ 1)``
+    cost_to_go : ndarray, shape (N + 1, n, n)
     """
     n = dt.size
-    dim = augmented_dimension(delay_steps)
+    columns = np.zeros((0, 6)) if disturbance is None else np.ascontiguousarray(disturbance)
+    dim = augmented_dimension(delay_steps, disturbance is not None)
     end = n if end_step is None else end_step
     gains = np.empty((n, 2, dim))
     cost = np.zeros((n + 1, dim, dim))
@@ -549,7 +645,7 @@ def riccati(
     while stop > 0:
         check(deadline, "the feedback design")
         start = max(0, stop - DEADLINE_STRIDE * 8, end if stop > end else 0)
-        kernel(phi, gamma, q, r, dt, int(delay_steps), gains, cost, start, stop)
+        kernel(phi, gamma, q, r, dt, int(delay_steps), columns, gains, cost, start, stop)
         if start == end and end < n:  # the plan's end after its hold: weighted too
             cost[end, :6, :6] += np.diag(q_final)
         stop = start
@@ -662,6 +758,9 @@ def design_feedback(
         if options.q_final is not None
         else (ARM_Q_FINAL if is_arm else CHAINED_Q_FINAL)
     )
+    disturbance = None
+    if options.integral:
+        disturbance = _disturbance_input(plan, state_ref, final_state, dt)
     gains, cost = riccati(
         phi,
         gamma,
@@ -670,6 +769,7 @@ def design_feedback(
         q_final,
         dt,
         delay_steps=options.delay_steps,
+        disturbance=disturbance,
         end_step=plan_steps,
         backend=backend,
         deadline=deadline,
@@ -711,7 +811,49 @@ def design_feedback(
         plan_steps=plan_steps,
         hold_steps=hold,
         input_limits=limits,
+        integral=options.integral,
+        disturbance_input=np.zeros((0, 6)) if disturbance is None else disturbance,
+        observer_gain=np.zeros((0, 6)) if disturbance is None else _observer_gain(disturbance, dt),
     )
+
+
+def _disturbance_input(
+    plan: ArmPlan | ChainedMotion, state_ref: FloatArray, final_state: FloatArray, dt: FloatArray
+) -> FloatArray:
+    """``E_k`` (N, 6): the response to a unit torque on joint 3 (chained: a unit
+    acceleration of ``xi3``) over each step, ``(dt^2 / 2 b, dt b)``, ``b = M^-1 e3``
+    averaged over the step's ends on the reference."""
+    ends = np.vstack([state_ref, final_state])
+    if isinstance(plan, ArmPlan):
+        q2, q3 = ends[:, 1], ends[:, 2]
+        m11, m12, m13, m22, m23, m33 = mass_matrix_terms(
+            plan.arm.constants, np.cos(q2), np.cos(q3), np.cos(q2 + q3)
+        )
+        mass = np.empty((ends.shape[0], 3, 3))
+        for (r, c), value in zip(
+            ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)),
+            (m11, m12, m13, m22, m23, m33),
+            strict=True,
+        ):
+            mass[:, r, c] = value
+            mass[:, c, r] = value
+        b = np.linalg.solve(mass, np.broadcast_to([0.0, 0.0, 1.0], (ends.shape[0], 3))[..., None])
+        b = b[..., 0]
+    else:
+        b = np.broadcast_to([0.0, 0.0, 1.0], (ends.shape[0], 3))
+    mean = 0.5 * (b[:-1] + b[1:])
+    return np.concatenate([0.5 * dt[:, None] ** 2 * mean, dt[:, None] * mean], axis=1)
+
+
+def _observer_gain(disturbance: FloatArray, dt: FloatArray) -> FloatArray:
+    """``L_k`` (N, 6): the fraction ``min(1, dt / tau)`` of the least-squares torque of
+    the rates' prediction error (module docstring)."""
+    rates = disturbance[:, 3:]
+    norm = np.sum(rates**2, axis=1)
+    fraction = np.minimum(1.0, dt / OBSERVER_TIME_CONSTANT)
+    gain = np.zeros_like(disturbance)
+    gain[:, 3:] = (fraction / norm)[:, None] * rates
+    return gain
 
 
 def warm_up() -> None:
@@ -722,6 +864,7 @@ def warm_up() -> None:
     ones = np.ones(6)
     for delay in (0, 1):
         riccati(eye, gamma, ones, np.ones(2), ones, np.ones(1), delay_steps=delay)
+    riccati(eye, gamma, ones, np.ones(2), ones, np.ones(1), disturbance=np.ones((1, 6)))
 
 
 register_warm_up("feedback.design", warm_up)

@@ -592,3 +592,141 @@ def test_under_gravity_the_margin_is_judged_at_the_end_time() -> None:
     assert tracking.closed_loop.final_pose_error_max < 1e-6
     assert tracking.closed_loop.hold_pose_error_max > 1e-2  # it falls during the hold
     assert tracking.delay_margin.steps is not None and tracking.delay_margin.steps >= 3
+
+
+# --- the disturbance observer (feedback.integral) -------------------------------------------
+
+
+def _friction3(damping: float) -> Arm:
+    return Arm(links=(L1, L2, _link(L3, damping=damping)))
+
+
+def _observer_torques(fb: Feedback, states: Any, torques: Any, extra: int = 0) -> Any:
+    """The documented law (design module, "Disturbance observer"), in plain numpy from
+    the run's states: w from the last step's prediction error, du_k = -K_k (dx, pending,
+    w), tau_k = tau_ref_k + du_k-d. The correction applied on step k - 1 is read from the
+    run's torques (what the drive applied): recomputed from this function's own, any
+    rounding would grow through the observer's loop, which the plant closes in the run
+    (a change of a_k-1 moves x_k by the same Gamma a_k-1)."""
+    d = fb.delay_steps
+    du = np.zeros((fb.steps + d, 2))  # du[m + d] is du_m
+    run_torques = torques
+    torques = np.empty((fb.steps, 2))
+    w, last_dx, last_applied = 0.0, np.zeros(6), np.zeros(2)
+    for k in range(fb.steps):
+        j = max(k - extra, 0)
+        dx = states[j] - fb.state_ref[j]
+        if k > 0:
+            predicted = (
+                fb.transition[k - 1] @ last_dx
+                + fb.input_matrix[k - 1] @ last_applied
+                + fb.disturbance_input[k - 1] * w
+            )
+            w += fb.observer_gain[k - 1] @ (dx - predicted)
+        z = np.concatenate([dx, du[k : k + d].ravel(), [w]])
+        du[k + d] = -fb.gains[k] @ z
+        applied = du[k]  # du_k-d (d = 0: du_k)
+        torques[k] = fb.tau_ref[k] + applied
+        last_dx, last_applied = dx, run_torques[k] - fb.tau_ref[k]
+    return torques
+
+
+@pytest.mark.parametrize(("delay", "extra"), [(0, 0), (2, 0), (1, 1)])
+def test_the_observer_loop_applies_the_documented_law(
+    solution: Any, delay: int, extra: int
+) -> None:
+    fb = design_feedback(
+        solution.arm_plan, FeedbackOptions(rate=100.0, delay_steps=delay, hold=0.1, integral=True)
+    )
+    assert fb.integral and fb.gains.shape == (fb.steps, 2, 7 + 2 * delay)
+    assert fb.disturbance_input.shape == fb.observer_gain.shape == (fb.steps, 6)
+    closed, _ = closed_loop_check(
+        fb,
+        arm=_friction3(0.005),
+        state_error=[0.01, -0.01, 0.0, 0.0, 0.02, 0.0],
+        delay_steps=extra,
+    )
+    expected = _observer_torques(fb, closed.states, closed.torques, extra)
+    np.testing.assert_allclose(closed.torques, expected, rtol=1e-12, atol=1e-9)
+    assert np.max(np.abs(fb.gains[:, :, -1])) > 1.0  # the estimate is used
+
+
+def test_the_observer_gains_satisfy_the_augmented_recursion(solution: Any) -> None:
+    """K_k of the design on z = (dx, du_k-1, w) with w constant, entering by E_k."""
+    fb = design_feedback(
+        solution.arm_plan, FeedbackOptions(rate=100.0, hold=0.1, integral=True), backend="numpy"
+    )
+    n = 9
+    worst = 0.0
+    for k in range(fb.steps):
+        f = np.zeros((n, n))
+        g = np.zeros((n, 2))
+        f[:6, :6] = fb.transition[k]
+        f[:6, 6:8] = fb.input_matrix[k]
+        f[:6, 8] = fb.disturbance_input[k]
+        f[8, 8] = 1.0
+        g[6:8] = np.eye(2)
+        p_next = fb.cost_to_go[k + 1]
+        s = np.diag(fb.r * fb.dt[k]) + g.T @ p_next @ g
+        gain = np.linalg.solve(s, g.T @ p_next @ f)
+        worst = max(worst, np.max(np.abs(gain - fb.gains[k])) / max(np.max(np.abs(gain)), 1.0))
+    assert worst < 1e-9
+    compiled = design_feedback(
+        solution.arm_plan, FeedbackOptions(rate=100.0, hold=0.1, integral=True)
+    )
+    np.testing.assert_allclose(compiled.gains, fb.gains, rtol=1e-9, atol=1e-9)
+
+
+def test_the_disturbance_input_is_a_torque_on_joint_3(solution: Any) -> None:
+    """E_k against the discretised input matrix: the same construction on joints 1-2
+    (dt^2 / 2 M^-1 e_i, dt M^-1 e_i) matches Gamma_k to 0.3 %."""
+    from planner.arm.dynamics import mass_matrix_terms
+
+    fb = design_feedback(solution.arm_plan, FeedbackOptions(integral=True, hold=0.0))
+    for k in (10, 1500, 2500):
+        q = 0.5 * (fb.state_ref[k, :3] + fb.state_ref[k + 1, :3])
+        m11, m12, m13, m22, m23, m33 = mass_matrix_terms(
+            NOMINAL.constants, np.cos(q[1]), np.cos(q[2]), np.cos(q[1] + q[2])
+        )
+        inverse = np.linalg.inv(np.array([[m11, m12, m13], [m12, m22, m23], [m13, m23, m33]]))
+        dt = fb.dt[k]
+        shape = np.vstack([0.5 * dt**2 * inverse, dt * inverse])
+        scale = np.max(np.abs(fb.input_matrix[k]))
+        assert np.max(np.abs(shape[:, :2] - fb.input_matrix[k])) < 3e-3 * scale
+        np.testing.assert_allclose(fb.disturbance_input[k], shape[:, 2], rtol=2e-3, atol=1e-9)
+
+
+def test_backends_agree_with_the_observer(solution: Any) -> None:
+    fb = design_feedback(
+        solution.arm_plan,
+        FeedbackOptions(rate=100.0, delay_steps=2, hold=0.1, integral=True),
+        input_limits=(None, 11.0),
+    )
+    run = {"arm": _friction3(0.005), "noise": 1e-4, "max_substep": 2.5e-3}
+    fast = closed_loop_check(fb, **run)
+    slow = closed_loop_check(fb, **run, backend="numpy")
+    assert fast[0].final_pose_error_max < 0.1  # clipped, yet no wind-up
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(a.states, b.states, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(a.torques, b.torques, rtol=1e-9, atol=1e-8)
+    assert fast[0].saturated_fraction == slow[0].saturated_fraction
+
+
+def test_the_observer_rejects_unknown_friction_on_the_passive_joint(solution: Any) -> None:
+    """Section 4 at 1 kHz, default design, unknown damping 0.005 N m s/rad on joint 3
+    (docs/features.md section 9): the miss over the end time and the end of the hold is
+    1.4e-2 without the observer, 2.5e-3 with it; the nominal arm still lands."""
+    misses = {}
+    for integral in (False, True):
+        fb = design_feedback(solution.arm_plan, FeedbackOptions(integral=integral))
+        closed, _ = closed_loop_check(fb, arm=_friction3(0.005))
+        misses[integral] = max(closed.final_pose_error_max, closed.hold_pose_error_max)
+        nominal, _ = closed_loop_check(fb)
+        assert nominal.final_pose_error_max < 1e-6 and nominal.hold_pose_error_max < 1e-6
+    assert misses[False] > 1e-2 and misses[True] < 3e-3
+
+
+def test_integral_must_be_a_bool() -> None:
+    with pytest.raises(InvalidInputError) as info:
+        FeedbackOptions(integral=1)  # type: ignore[arg-type]
+    assert info.value.argument == "feedback.integral"

@@ -384,9 +384,7 @@ def test_documented_envelope_figures(feedback: Feedback, report: RobustnessRepor
     assert error[feedback.plan_steps] == pytest.approx(2.18e-7, rel=0.01)
     assert error[-1] == pytest.approx(8.1e-8, rel=0.01)
     k = feedback.plan_steps
-    assert np.max(np.abs(open_run.states[k, :3] - reference[k])) == pytest.approx(
-        1.9e-4, rel=0.01
-    )
+    assert np.max(np.abs(open_run.states[k, :3] - reference[k])) == pytest.approx(1.9e-4, rel=0.01)
     position = np.sqrt(np.sum(feedback.gains[:, :, :3] ** 2, axis=(1, 2)))
     rate = np.sqrt(np.sum(feedback.gains[:, :, 3:6] ** 2, axis=(1, 2)))
     pending = np.sqrt(np.sum(feedback.gains[:, :, 6:] ** 2, axis=(1, 2)))
