@@ -37,12 +37,15 @@ __all__ = [
     "BYTES_ENVELOPE_POINT",
     "BYTES_FEEDBACK_STEP",
     "BYTES_MARGIN_STEP",
+    "BYTES_OBSERVER_STEP",
     "BYTES_ROBUSTNESS_SAMPLE",
     "COST_CANDIDATE_TORQUE",
     "COST_DELAY_CUBE",
     "COST_DELAY_STEP",
     "COST_FEEDBACK_STEP",
     "COST_MARGIN_STEP",
+    "COST_OBSERVER_SAMPLE_STEP",
+    "COST_OBSERVER_STEP",
     "COST_REFINE",
     "COST_REFINE_TORQUE",
     "COST_ROBUSTNESS_STEP",
@@ -67,6 +70,16 @@ COST_DELAY_STEP = 10.0
 larger matrices: 8.6 us per step at d = 1, 83 us at d = 10 measured, 1 kHz)."""
 COST_DELAY_CUBE = 0.006
 """us per control step and unit of ``(6 + 2 d)^3 - 6^3`` (its dense products)."""
+COST_OBSERVER_STEP = 5.0
+"""us per control step of the disturbance observer (``feedback.integral``): ``E_k``, the
+Riccati recursion on one more state and the observer in the checks (3.6 us measured at
+1 kHz on Section 4, 12.3 -> 15.9 us per step for the design)."""
+COST_OBSERVER_SAMPLE_STEP = 1.0
+"""us per control step and Monte Carlo sample of the observer in the closed loop (0.5 us
+measured: 2.3 -> 2.8 us)."""
+BYTES_OBSERVER_STEP = 400.0
+"""Bytes per control step of the observer: ``E_k``, ``L_k``, one more gain column and
+the larger ``P_k`` (248 B, x 1.5)."""
 COST_MARGIN_STEP = 6.0
 """us per control step of one delay-margin simulation (one nominal run; 4.2 us measured
 at 1 kHz, 1.6 us at 10 kHz), times :data:`MARGIN_RUNS`."""
@@ -176,6 +189,14 @@ def estimate_cost(
                 steps * (COST_DELAY_STEP * delay + COST_DELAY_CUBE * (width**3 - 6**3)),
                 "feedback.delay_steps",
                 steps * 1.5 * 8 * (width**2 - 36 + 2 * (width - 6)),  # P_k and K_k
+            )
+        if options.integral:
+            samples_run = 0 if problem.robustness is None else problem.robustness.samples
+            add(
+                "integral",
+                steps * (COST_OBSERVER_STEP + samples_run * COST_OBSERVER_SAMPLE_STEP),
+                "feedback.integral",
+                steps * BYTES_OBSERVER_STEP,
             )
         add(
             "delay_margin",

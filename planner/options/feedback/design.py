@@ -830,10 +830,9 @@ def _disturbance_input(
             plan.arm.constants, np.cos(q2), np.cos(q3), np.cos(q2 + q3)
         )
         mass = np.empty((ends.shape[0], 3, 3))
+        entries: tuple[FloatArray | float, ...] = (m11, m12, m13, m22, m23, m33)
         for (r, c), value in zip(
-            ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)),
-            (m11, m12, m13, m22, m23, m33),
-            strict=True,
+            ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)), entries, strict=True
         ):
             mass[:, r, c] = value
             mass[:, c, r] = value

@@ -730,3 +730,27 @@ def test_integral_must_be_a_bool() -> None:
     with pytest.raises(InvalidInputError) as info:
         FeedbackOptions(integral=1)  # type: ignore[arg-type]
     assert info.value.argument == "feedback.integral"
+
+
+def test_the_observer_has_its_cost_and_memory(solution: Any) -> None:
+    base = ArmProblem(
+        start=TaskPose(0, 0, 0),
+        goal=TaskPose(1, 1, 0),
+        arm=Arm(),
+        duration=3.0,
+        holonomy=Holonomy(form="48", sign="upper"),
+    )
+    off = estimate_cost(dataclasses.replace(base, feedback=FeedbackOptions()))
+    on = estimate_cost(dataclasses.replace(base, feedback=FeedbackOptions(integral=True)))
+    sampled = estimate_cost(
+        dataclasses.replace(
+            base,
+            feedback=FeedbackOptions(integral=True),
+            robustness=RobustnessOptions(samples=64),
+        )
+    )
+    assert "integral" not in off.factors and "integral" not in off.memory
+    assert on.fields["integral"] == "feedback.integral"
+    assert on.factors["integral"] == pytest.approx(3500 * 5.0)  # 3.6 us per step measured
+    assert on.memory["integral"] == pytest.approx(3500 * 400.0)
+    assert sampled.factors["integral"] == pytest.approx(3500 * (5.0 + 64 * 1.0))
