@@ -190,6 +190,19 @@ def judge(results: dict[str, Any]) -> list[dict[str, Any]]:
                 unit="s",
             )
         )
+        friction = fb["summary"].get("robustness_friction_saturation")
+        if friction:
+            out.append(
+                _judged(
+                    "robustness_friction_saturation",
+                    f"{fb['robustness_options']['samples']}-sample robustness run with "
+                    "unknown friction (damping 0.005, every joint) and saturation "
+                    f"(tau2_max 5) <= {ROBUSTNESS_SECONDS:g} s",
+                    {"arm": friction["median"]},
+                    ROBUSTNESS_SECONDS,
+                    unit="s",
+                )
+            )
     search = results.get("search")
     if search:
         out.append(

@@ -3,12 +3,16 @@
 Per round: ``design_feedback(solution.arm_plan, FeedbackOptions(rate=1000.0))`` (the
 time-varying LQR gains at 1 kHz for the 3 s plan), one IPOPT solve of the arm case (the
 same NLP and guess as the 'arm (Sec. 4)' row of the in-process table), and one
-``run_robustness`` of 64 samples. ``warm_up()`` runs first, so numba's compilation (or
+``run_robustness`` of 64 samples; and the issue-22 case, a 64-sample run with unknown
+friction and saturation (:data:`FRICTION_SATURATION`: the torque-limited Section 4 plan,
+``|tau2| <= 5`` N m, 4.549 s, ``robustness.damping`` 0.005 on every joint, torques
+clipped at the limit in every sample). ``warm_up()`` runs first, so numba's compilation (or
 cache load) is not in any timed call; it is reported on its own.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from benchmarks.cases import Case
@@ -26,6 +30,11 @@ ROBUSTNESS = {
     "q0": 0.01,
 }
 """The Monte Carlo timed: RobustnessOptions(**ROBUSTNESS)."""
+TAU2_LIMIT = 5.0
+"""N m: the torque-limited Section 4 plan (limits.tau2_max) of the friction run."""
+FRICTION_SATURATION = ROBUSTNESS | {"damping": 0.005}
+"""The friction-and-saturation Monte Carlo timed: unknown viscous friction up to 0.005 N m
+s/rad on every joint on top of ROBUSTNESS, on the plan with |tau2| <= TAU2_LIMIT."""
 
 
 def section4_problem(case: Case) -> Any:
@@ -63,10 +72,25 @@ def measure(case: Case, shooting: MultipleShooting, rounds: int) -> dict[str, An
     def solve() -> Any:
         return shooting.solve(start, goal, case.duration, guess)
 
+    limited = planner.solve(
+        dataclasses.replace(
+            section4_problem(case), duration=None, limits=planner.ArmLimits(tau2_max=TAU2_LIMIT)
+        )
+    )
+    assert limited.arm_plan is not None
+    limited_feedback = design_feedback(limited.arm_plan, options, input_limits=(None, TAU2_LIMIT))
+    friction = RobustnessOptions(**FRICTION_SATURATION)  # type: ignore[arg-type]
+
     feedback = design()  # warm: caches, first calls
     report = run_robustness(feedback, mc)
+    friction_report = run_robustness(limited_feedback, friction)
     solve()
-    samples: dict[str, list[float]] = {"feedback": [], "robustness": [], "ipopt_solve": []}
+    samples: dict[str, list[float]] = {
+        "feedback": [],
+        "robustness": [],
+        "ipopt_solve": [],
+        "robustness_friction_saturation": [],
+    }
     for _ in range(rounds):
         seconds, feedback = time_once(design)
         samples["feedback"].append(seconds)
@@ -74,6 +98,8 @@ def measure(case: Case, shooting: MultipleShooting, rounds: int) -> dict[str, An
         samples["ipopt_solve"].append(seconds)
         seconds, report = time_once(lambda fb=feedback: run_robustness(fb, mc))
         samples["robustness"].append(seconds)
+        seconds, friction_report = time_once(lambda: run_robustness(limited_feedback, friction))
+        samples["robustness_friction_saturation"].append(seconds)
     paired = [f / i for f, i in zip(samples["feedback"], samples["ipopt_solve"], strict=True)]
     return {
         "case": case.name,
@@ -86,6 +112,14 @@ def measure(case: Case, shooting: MultipleShooting, rounds: int) -> dict[str, An
         "summary": {k: summarize(v).as_dict() for k, v in samples.items()},
         "feedback_over_ipopt": summarize(paired).as_dict(),
         "monte_carlo": _report(report),
+        "friction_saturation": {
+            "options": dict(FRICTION_SATURATION),
+            "tau2_max": TAU2_LIMIT,
+            "duration": float(limited.arm_plan.duration),
+            "steps": int(limited_feedback.steps),
+            "monte_carlo": _report(friction_report),
+            "peak_torque2_max": float(friction_report.closed_loop.peak_torque2.max),
+        },
     }
 
 

@@ -420,6 +420,9 @@ def _loop_envelope(errors: FloatArray, worst: int) -> LoopEnvelope:
 
 
 def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
+    """Sample ``s``'s true arm (the loads' draws, when absent, are none)."""
+    none = np.zeros((s + 1, 3))
+    damping, friction = draws.get("damping", none), draws.get("friction", none)
     links = []
     for i, link in enumerate(nominal.links):
         try:
@@ -429,8 +432,8 @@ def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
                     mass=link.mass * (1.0 + draws["mass"][s, i]),
                     com=link.com * (1.0 + draws["com"][s, i]) + draws["com_offset"][s, i],
                     inertia=link.inertia * (1.0 + draws["inertia"][s, i]),
-                    damping=link.damping + draws["damping"][s, i],
-                    friction=link.friction + draws["friction"][s, i],
+                    damping=link.damping + damping[s, i],
+                    friction=link.friction + friction[s, i],
                 )
             )
         except InvalidInputError as exc:
@@ -439,7 +442,7 @@ def _perturbed_arm(nominal: Arm, draws: dict[str, FloatArray], s: int) -> Arm:
                 f"a drawn link is not physical ({exc}): reduce robustness.{name}",
                 argument=f"robustness.{name}",
             ) from None
-    gravity = draws["gravity"][s]
+    gravity = draws.get("gravity", none)[s, :2]
     tilt = nominal.gravity
     if np.any(gravity != 0.0):
         tilt = (nominal.gravity[0] + float(gravity[0]), nominal.gravity[1] + float(gravity[1]))

@@ -104,8 +104,13 @@ def _rhs(
         inertia = _mass_matrix(c, np.cos(q2), np.cos(q3), np.cos(q2 + q3))
         bias = _bias(c, (np.sin(q2), np.sin(q3), np.sin(q2 + q3)), (x[3], x[4], x[5]))
         if has_load(c):  # gravity and friction (none: nothing added, bit for bit)
-            load = load_terms(np, c, (x[0], q2, q3), (x[3], x[4], x[5]))
-            bias = (bias[0] + load[0], bias[1] + load[1], bias[2] + load[2])
+            if c.gx == 0.0 and c.gy == 0.0 and c.f1 == 0.0 and c.f2 == 0.0 and c.f3 == 0.0:
+                # viscous friction alone: load_terms' value without its zero terms (their
+                # trigonometry and tanh cost a third of the step)
+                bias = (bias[0] + c.b1 * x[3], bias[1] + c.b2 * x[4], bias[2] + c.b3 * x[5])
+            else:
+                load = load_terms(np, c, (x[0], q2, q3), (x[3], x[4], x[5]))
+                bias = (bias[0] + load[0], bias[1] + load[1], bias[2] + load[2])
         a1, a2, a3 = _forward(inertia, bias, (u0, u1, 0.0))
         out[3] = a1
         out[4] = a2
