@@ -563,3 +563,97 @@ def test_a_model_with_known_damping_and_tilt_lands_in_mujoco() -> None:
     # own error lands it 4e-3 off (1.6e-4 without the loads); the corrected plan's
     # continuous torques land within 1e-8 (tests/planner/arm/test_correction.py).
     assert closed.miss < 1e-4 and open_.miss < 1e-2
+
+
+def observer_law(feedback: Feedback) -> Law:
+    """The documented law of the disturbance observer (``feedback.integral``;
+    planner/options/feedback/design.py, "Disturbance observer"), written here from the
+    docstring alone: ``w_k = w_k-1 + L_k-1 . (dx_k - Phi_k-1 dx_k-1 - Gamma_k-1 a_k-1 -
+    E_k-1 w_k-1)``, ``du_k = -K_k (dx_k, du_k-d, ..., du_k-1, w_k)``, applied at step
+    ``k + d`` as ``tau_ref_k+d + du_k``; ``a_k-1`` the correction applied on step ``k - 1``
+    (no limits here, so nothing is clipped)."""
+    d = int(feedback.delay_steps)
+    if feedback.gains.shape[2] != 7 + 2 * d:
+        raise ValueError(f"gains {feedback.gains.shape} are not an observer design for d = {d}")
+    in_flight: deque[FloatArray] = deque(np.zeros(2) for _ in range(d))
+    memory = {"w": 0.0, "dx": np.zeros(6), "applied": np.zeros(2)}
+
+    def law(k: int, x: FloatArray) -> FloatArray:
+        dx = x - feedback.state_ref[k]
+        w = float(memory["w"])  # type: ignore[arg-type]
+        if k > 0:
+            m = k - 1
+            predicted = (
+                feedback.transition[m] @ memory["dx"]
+                + feedback.input_matrix[m] @ memory["applied"]
+                + feedback.disturbance_input[m] * w
+            )
+            w += float(feedback.observer_gain[m] @ (dx - predicted))
+        du = -(feedback.gains[k] @ np.concatenate([dx, *in_flight, [w]]))
+        applied = in_flight[0] if d > 0 else du  # du_k-d, on this step
+        in_flight.append(du)
+        in_flight.popleft()
+        memory.update(w=w, dx=dx, applied=applied)
+        return np.asarray(feedback.tau_ref[k + d] + du, dtype=np.float64)
+
+    return law
+
+
+def test_unknown_damping_with_the_disturbance_observer_in_mujoco() -> None:
+    """Viscous friction 0.005 N m s/rad on joint 3 in MuJoCo only (the model and design
+    know none), the default design (1 kHz, one step of delay, 0.5 s hold) with and
+    without ``feedback.integral``, run by this file's own laws: MuJoCo lands where the
+    planner's closed-loop check says, and the observer cuts the miss (the larger of the
+    end time's and the end of the hold's) from 1.4e-2 to 2.5e-3 (docs/features.md,
+    section 9: not yet the issue's 1e-3)."""
+    if "integral" not in {field.name for field in dataclasses.fields(FeedbackOptions)}:
+        pytest.skip("FeedbackOptions.integral is not in this tree yet")
+    friction = _arm_with_damping3(5e-3)
+    misses = {}
+    for integral in (False, True):
+        options = FeedbackOptions(integral=integral)
+        solution = solve(dataclasses.replace(tracking_problem(), feedback=options))
+        assert solution.tracking is not None
+        fb = solution.tracking.feedback
+        d = int(fb.delay_steps)
+        law = observer_law(fb) if integral else augmented_law(fb, d)
+        closed = run(fb, NOMINAL, law, delay_steps=d, damping=(0.0, 0.0, 5e-3))
+        check, _ = closed_loop_check(fb, arm=friction)
+        name = "observer" if integral else "no observer"
+        _report(f"damping_j3_0.005 {name}", closed, None, check.hold_pose_error_max)
+        np.testing.assert_allclose(closed.plan_end_error, check.final_pose_error, atol=1e-7)
+        np.testing.assert_allclose(closed.pose_error, check.hold_pose_error, atol=1e-7)
+        misses[integral] = max(closed.miss, closed.plan_end_miss)
+    assert misses[False] > 1e-2 and misses[True] < 3e-3
+
+
+def _arm_with_damping3(damping: float) -> Arm:
+    l1, l2, l3 = NOMINAL.links
+    return Arm(links=(l1, l2, dataclasses.replace(l3, damping=damping)))
+
+
+def test_the_observers_disturbance_input_is_mujocos_inverse_inertia() -> None:
+    """``E_k``'s rate rows are ``dt M^-1 e3`` on the reference, ``M^-1`` averaged over the
+    step's two ends: here ``M`` from MuJoCo's own ``mj_fullM``."""
+    if "integral" not in {field.name for field in dataclasses.fields(FeedbackOptions)}:
+        pytest.skip("FeedbackOptions.integral is not in this tree yet")
+    plan = solve(tracking_problem()).arm_plan
+    assert plan is not None
+    fb = design_feedback(plan, FeedbackOptions(integral=True, hold=0.0))
+    model = arm_model(NOMINAL, timestep=1e-3)
+    data = mujoco.MjData(model)
+
+    def inverse_column(q: FloatArray) -> FloatArray:
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        full = np.zeros((3, 3))
+        mujoco.mj_fullM(model, data, full)
+        return np.asarray(np.linalg.solve(full, [0.0, 0.0, 1.0]))
+
+    ends = np.vstack([fb.state_ref, fb.final_state])
+    for k in (0, 1200, 2999):
+        column = 0.5 * (inverse_column(ends[k, :3]) + inverse_column(ends[k + 1, :3]))
+        np.testing.assert_allclose(fb.disturbance_input[k, 3:], fb.dt[k] * column, rtol=1e-9)
+        np.testing.assert_allclose(
+            fb.disturbance_input[k, :3], 0.5 * fb.dt[k] ** 2 * column, rtol=1e-9
+        )
