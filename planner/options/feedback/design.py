@@ -192,11 +192,13 @@ ARM_R = (1.0, 1.0)
 ARM_Q_FINAL = (3e4, 3e4, 3e4, 300.0, 300.0, 300.0)
 """Default final-state weights of the arm (angles, rates), not per second: the state
 weights' proportions (those of the former 1e6, 1e4)."""
-OBSERVER_TIME_CONSTANT = 0.02
+OBSERVER_TIME_CONSTANT = 0.1
 """Time constant of the disturbance observer (``feedback.integral``), s: at 1 kHz each
-step moves the estimate 5 % of the way (at 50 Hz and below, all of it). Of 5, 20 and
-50 ms on Section 4 with unknown damping 0.005 on joint 3, 20 ms gave the smallest miss
-over the end time and the end of the hold (3.3e-3, 2.5e-3, 2.9e-3) (docs/features.md, section 9)."""
+step moves the estimate 1 % of the way (at 10 Hz and below, all of it). On Section 4
+with unknown damping 0.005 on joint 3 (docs/features.md, section 9), 20 ms lands the
+single case better (miss 2.5e-3 against 4.6e-3 over the end time and the end of the hold)
+but one of 64 samples of a Monte Carlo with 2 % mass and inertia errors diverges with
+it; 100 ms keeps all 64 (max 5.2e-3); 500 ms is too slow (1.9e-2)."""
 CHAINED_Q = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
 """Default state weights of the chained form on ``(xi, xi')``."""
 CHAINED_R = (1.0, 1.0)
