@@ -338,6 +338,18 @@ class LoopReport(BaseModel):
     )
 
 
+class ObserverReport(BaseModel):
+    """What a drive needs beyond the gains to run the disturbance observer
+    (``feedback.integral``): the law under ``feedback`` in docs/api.md."""
+
+    transition: list[list[list[float]]] = Field(description="Phi_k, (N, 6, 6).")
+    input_matrix: list[list[list[float]]] = Field(description="Gamma_k, (N, 6, 2).")
+    disturbance_input: list[list[float]] = Field(
+        description="E_k, the response to a unit torque on joint 3 over step k, (N, 6)."
+    )
+    observer_gain: list[list[float]] = Field(description="L_k, (N, 6).")
+
+
 class FeedbackReport(BaseModel):
     """The tracking controller: reference and gains per control step, and its checks."""
 
@@ -367,6 +379,9 @@ class FeedbackReport(BaseModel):
     gains: list[list[list[float]]] = Field(
         description="K_k on (x_k - x_ref_k, du_k-d, ..., du_k-1), (N, 2, 6 + 2 d); with "
         "integral, on (.., s_k), (N, 2, 9 + 2 d)."
+    )
+    observer: ObserverReport | None = Field(
+        None, description="With integral: Phi_k, Gamma_k, E_k, L_k of the observer."
     )
     closed_loop: LoopReport
     open_loop: LoopReport

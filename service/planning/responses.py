@@ -170,6 +170,15 @@ def _tracking(
         state_ref=fb.state_ref,
         tau_ref=fb.tau_ref,
         gains=fb.gains,
+        observer=None
+        if not fb.integral
+        else _sampled(
+            rs.ObserverReport,
+            transition=fb.transition,
+            input_matrix=fb.input_matrix,
+            disturbance_input=fb.disturbance_input,
+            observer_gain=fb.observer_gain,
+        ),
         closed_loop=_loop(tracking.closed_loop),
         open_loop=_loop(tracking.open_loop),
     )

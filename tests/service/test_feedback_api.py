@@ -72,7 +72,12 @@ def test_limits_clip_the_closed_loop(tmp_path: Path) -> None:
     plan = response.json()
     fb = plan["feedback"]
     assert fb["delay_steps"] == 2 and fb["hold_steps"] == 20
-    assert fb["integral"] and np.array(fb["gains"]).shape[1:] == (2, 13)  # 6 + 4 + 3 sums
+    assert fb["integral"] and np.array(fb["gains"]).shape[1:] == (2, 11)  # 6 + 2 d + w
+    observer, n = fb["observer"], len(fb["t"])
+    assert np.array(observer["transition"]).shape == (n, 6, 6)
+    assert np.array(observer["input_matrix"]).shape == (n, 6, 2)
+    assert np.array(observer["disturbance_input"]).shape == (n, 6)
+    assert np.array(observer["observer_gain"]).shape == (n, 6)
     closed = fb["closed_loop"]
     assert np.max(np.abs(np.array(closed["torques"])[:, 1])) <= 5.0
     assert closed["peak_demanded_torque"][1] >= closed["peak_torques"][1]
@@ -98,7 +103,7 @@ def test_robustness_reports_both_loops_and_the_worst_sample(arm_body: dict) -> N
     worst = mc["worst"]
     assert 0 <= worst["index"] < 8 and max(abs(m) for m in worst["mass"]) <= 0.02
     assert worst["damping"] == worst["friction"] == [0.0] * 3 and worst["gravity"] == [0.0] * 2
-    assert arm_body["feedback"]["integral"] is False
+    assert arm_body["feedback"]["integral"] is False and arm_body["feedback"]["observer"] is None
 
 
 def test_64_samples_bound_the_p95_by_their_maximum(tmp_path: Path) -> None:
