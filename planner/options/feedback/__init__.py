@@ -33,6 +33,7 @@ from planner.options.feedback.design import DEFAULT_RATE as DEFAULT_RATE
 from planner.options.feedback.design import MAX_DELAY_STEPS as MAX_DELAY_STEPS
 from planner.options.feedback.design import MAX_HOLD as MAX_HOLD
 from planner.options.feedback.design import MIN_STEPS_PER_SEGMENT as MIN_STEPS_PER_SEGMENT
+from planner.options.feedback.design import OBSERVER_TIME_CONSTANT as OBSERVER_TIME_CONSTANT
 from planner.options.feedback.design import WEIGHT_RANGE as WEIGHT_RANGE
 from planner.options.feedback.design import Feedback as Feedback
 from planner.options.feedback.design import FeedbackOptions as FeedbackOptions
@@ -65,6 +66,7 @@ __all__ = [
     "MAX_DELAY_STEPS",
     "MAX_HOLD",
     "MIN_STEPS_PER_SEGMENT",
+    "OBSERVER_TIME_CONSTANT",
     "WEIGHT_RANGE",
     "Backend",
     "DelayMargin",
