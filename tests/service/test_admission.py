@@ -107,7 +107,9 @@ def test_a_job_that_cannot_finish_in_time_is_refused_with_an_honest_retry_after(
         release, ran = threading.Event(), []
         running = asyncio.create_task(admission.run("a", _blocking(release, ran, "a"), cost=0.5))
         await _until(lambda: ran == ["a"])
-        waiting = [asyncio.create_task(admission.run(n, _quick(ran, n), cost=0.5)) for n in "bc"]
+        waiting = [
+            asyncio.create_task(admission.run(n, _quick(ran, n), cost=0.5)) for n in "bc"
+        ]
         await _until(lambda: admission.load().queued == 2)
         with pytest.raises(ServiceError) as refused:  # 0.5 + 2 x 0.5 s ahead + 1 s > 2 s
             await admission.run("d", _quick(ran, "d"), cost=1.0)
