@@ -163,12 +163,22 @@ def _tracking(
         delay_steps=fb.delay_steps,
         hold=fb.hold,
         hold_steps=fb.hold_steps,
+        integral=fb.integral,
         delay_margin=tracking.delay_margin.seconds,
         delay_margin_capped=tracking.delay_margin.capped,
         t=fb.t,
         state_ref=fb.state_ref,
         tau_ref=fb.tau_ref,
         gains=fb.gains,
+        observer=None
+        if not fb.integral
+        else _sampled(
+            rs.ObserverReport,
+            transition=fb.transition,
+            input_matrix=fb.input_matrix,
+            disturbance_input=fb.disturbance_input,
+            observer_gain=fb.observer_gain,
+        ),
         closed_loop=_loop(tracking.closed_loop),
         open_loop=_loop(tracking.open_loop),
     )
