@@ -218,7 +218,9 @@ class _Tracking:
     open_error: FloatArray
     """(N + 1,): max-norm position error of the nominal closed and open loop."""
     gains: FloatArray
-    """(N, 2, 6): K_k."""
+    """(N, 2, 6 + 2 d (+ 1 with the observer)): K_k."""
+    delay_steps: int
+    """d of the design."""
     torques: FloatArray
     """(N, 2): the nominal closed loop's held inputs."""
     worst_torques: FloatArray | None
@@ -246,6 +248,7 @@ class _Tracking:
             closed_error=error(tracking.closed_loop.states),
             open_error=error(tracking.open_loop.states),
             gains=fb.gains,
+            delay_steps=fb.delay_steps,
             torques=tracking.closed_loop.torques,
             worst_torques=None if worst is None else worst.torques,
             saturated=_saturated(tracking.closed_loop.torques, fb.input_limits),
@@ -648,8 +651,11 @@ def _gain_norms(ax: Axes, plan: _Plan, tracking: _Tracking, units: tuple[str, st
         (gains[:, :, :3], "tab:purple", f"$\\|K_q\\|_F$ ({units[0]})"),
         (gains[:, :, 3:6], "tab:brown", f"$\\|K_{{\\dot q}}\\|_F$ ({units[1]})"),
     ]
-    if gains.shape[2] > 6:  # a delay-aware design: the gains on the corrections in flight
-        blocks.append((gains[:, :, 6:], "tab:olive", "$\\|K_{\\delta u}\\|_F$ (1)"))
+    pending = 6 + 2 * tracking.delay_steps
+    if pending > 6:  # a delay-aware design: the gains on the corrections in flight
+        blocks.append((gains[:, :, 6:pending], "tab:olive", "$\\|K_{\\delta u}\\|_F$ (1)"))
+    if gains.shape[2] > pending:  # the disturbance observer's estimate (feedback.integral)
+        blocks.append((gains[:, :, pending:], "tab:cyan", "$\\|K_w\\|_F$ (1)"))
     for block, colour, label in blocks:
         norm = np.sqrt(np.sum(block**2, axis=(1, 2)))
         ax.plot(*_steps(t, _positive(norm)), color=colour, label=label)
