@@ -52,6 +52,7 @@ class ErrorCode(StrEnum):
     planning_failed = "planning_failed"
     response_too_large = "response_too_large"
     invalid_plan_id = "invalid_plan_id"
+    urdf_invalid = "urdf_invalid"
     # 404, 405, 413, 416: the resource, the method, the body, the range
     plan_not_found = "plan_not_found"
     plan_corrupt = "plan_corrupt"
@@ -129,6 +130,7 @@ ERROR_STATUS: dict[ErrorCode, int] = {
     ErrorCode.body_missing: 422,
     ErrorCode.response_too_large: 422,
     ErrorCode.invalid_plan_id: 422,
+    ErrorCode.urdf_invalid: 422,
     ErrorCode.plan_not_found: 404,
     ErrorCode.plan_corrupt: 404,
     ErrorCode.not_found: 404,

@@ -342,6 +342,34 @@ class ArmSpec(BaseModel):
     )
 
 
+URDF_MAX_CHARS = 60_000
+"""Longest accepted ``arm.urdf`` text, characters (the body limit applies as well)."""
+
+
+class UrdfArmSpec(BaseModel):
+    """The arm as a URDF: a planar chain of three revolute or continuous joints about z, the
+    last passive (``<limit effort="0"/>``), then a fixed tip joint; docs/api.md says what
+    is read and what is refused (422 ``urdf_invalid``, ``argument`` ``arm.urdf``)."""
+
+    model_config = _CLOSED
+    urdf: str = Field(
+        min_length=1,
+        max_length=URDF_MAX_CHARS,
+        description="The URDF XML text (no DTD or entities); at most 60000 characters.",
+    )
+    gravity: Annotated[
+        list[
+            Annotated[
+                float, Field(strict=True, allow_inf_nan=False, ge=-GRAVITY_MAX, le=GRAVITY_MAX)
+            ]
+        ],
+        Field(min_length=2, max_length=2),
+    ] = Field(
+        default_factory=lambda: [0.0, 0.0],
+        description="[gx, gy], m/s^2, in the URDF root frame's x-y plane (as arm.gravity).",
+    )
+
+
 Point = Annotated[
     list[Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1e4, le=1e4)]],
     Field(min_length=2, max_length=2),
@@ -403,7 +431,10 @@ class ManipulatorRequest(_PlanOptions):
         },
     )
     system: Literal["manipulator"]
-    arm: ArmSpec = Field(default_factory=ArmSpec)
+    arm: ArmSpec | UrdfArmSpec = Field(
+        default_factory=ArmSpec,
+        description="The arm: links, base and gravity, or a URDF ({'urdf': '...'}).",
+    )
     start: TaskPose | JointPose
     goal: TaskPose | JointPose
     elbow: Literal["up", "down"] | None = Field(

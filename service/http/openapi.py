@@ -297,9 +297,10 @@ _BODY: frozenset[ErrorCode] = frozenset(
 )
 """A JSON body read and validated (strict JSON, the body limit, the schema)."""
 _PLANNING: frozenset[ErrorCode] = frozenset(code for _, code in PLANNER_CODES) | {
-    ErrorCode.response_too_large
+    ErrorCode.response_too_large,
+    ErrorCode.urdf_invalid,
 }
-"""A request planned: every planner refusal, and the response's size bound."""
+"""A request planned: every planner refusal, an arm's URDF, and the response's size bound."""
 
 ROUTE_CODES: dict[str, frozenset[ErrorCode]] = {
     "create_plan": _BODY | _PLANNING | _IN_POOL,

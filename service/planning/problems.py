@@ -9,7 +9,7 @@ from service.contract import PlanRequestModel
 from service.contract import requests as rq
 from service.settings import Settings
 
-__all__ = ["bounds", "problem"]
+__all__ = ["arm", "arm_spec", "bounds", "problem"]
 
 
 def bounds(settings: Settings) -> planner.Bounds:
@@ -33,8 +33,19 @@ def _pose(value: rq.TaskPose | rq.JointPose) -> planner.TaskPose | planner.Joint
     return planner.JointPose((value.q[0], value.q[1], value.q[2]))
 
 
-def arm(spec: rq.ArmSpec) -> planner.Arm:
-    """The planner's arm of an arm spec."""
+def arm_spec(spec: rq.ArmSpec | rq.UrdfArmSpec) -> rq.ArmSpec:
+    """The link-list spec of an arm spec: itself, or its URDF read
+    (:func:`service.planning.urdf.arm_spec_from_urdf`; 422 ``urdf_invalid``)."""
+    if isinstance(spec, rq.ArmSpec):
+        return spec
+    from service.planning.urdf import arm_spec_from_urdf  # the parser only when used
+
+    return arm_spec_from_urdf(spec.urdf, (spec.gravity[0], spec.gravity[1]))
+
+
+def arm(spec: rq.ArmSpec | rq.UrdfArmSpec) -> planner.Arm:
+    """The planner's arm of an arm spec (a URDF read by :func:`arm_spec`)."""
+    spec = arm_spec(spec)
     links = tuple(
         planner.Link(
             length=k.length,
