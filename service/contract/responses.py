@@ -488,7 +488,10 @@ class ManipulatorPlanResponse(_PlanResponse):
     """A validated arm plan."""
 
     system: Literal["manipulator"]
-    arm: ArmSpec = Field(description="The arm planned for (the request's, defaults filled).")
+    arm: ArmSpec = Field(
+        description="The arm planned for (the request's, defaults filled; an arm given as "
+        "'urdf' as the links, base and gravity read from it)."
+    )
     obstacles: list[Obstacle] = Field(description="The request's obstacles.")
     elbow: Literal["up", "down"]
     chart_rotation: float = Field(

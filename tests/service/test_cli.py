@@ -234,6 +234,7 @@ INVALID_BODIES = {
     "too_many_samples": json.dumps(CHAINED | {"duration": 3000, "sample_rate": 1000}).encode(),
     "duration_required": json.dumps({k: v for k, v in CHAINED.items() if k != "duration"}).encode(),
     "unreachable_pose": json.dumps(SECTION4 | {"goal": {"x": 5, "y": 5, "theta": 0}}).encode(),
+    "urdf_invalid": json.dumps(SECTION4 | {"arm": {"urdf": '<robot name="r"/>'}}).encode(),
 }
 
 

@@ -274,6 +274,14 @@ def test_the_urdf_text_is_bounded(client: TestClient, tmp_path: Path) -> None:
     assert client.post("/plan", json=mixed).json()["code"] == "request_invalid"
 
 
+def test_a_bad_link_list_still_names_its_field(client: TestClient) -> None:
+    links = [{"length": 1, "mass": 1, "com": 0.5, "inertia": 0.1}] * 2 + [
+        {"length": -1, "mass": 1, "com": 0.5, "inertia": 0.1}
+    ]
+    body = client.post("/plan", json=SECTION4 | {"arm": {"links": links}}).json()
+    assert body["code"] == "request_invalid" and body["argument"] == "arm.links.2.length", body
+
+
 def _mutations(seed: int, count: int) -> Iterator[str]:
     """Small random edits of the Section 4 URDF: a character cut, doubled or swapped, a
     number replaced, a tag dropped."""
