@@ -23,7 +23,7 @@ pytestmark = pytest.mark.filterwarnings("error")  # a NaN read would warn
 
 _ROD = 'ixx="0" ixy="0" ixz="0" iyy="0" iyz="0"'
 
-SECTION4_URDF = f"""<?xml version="1.0"?>
+SECTION4_URDF = f"""<?xml version="1.0" encoding="UTF-8"?>
 <robot name="section4">
   <link name="base"/>
   <link name="link1">
