@@ -55,6 +55,7 @@ class ErrorCode(StrEnum):
     # 404, 405, 413, 416: the resource, the method, the body, the range
     plan_not_found = "plan_not_found"
     plan_corrupt = "plan_corrupt"
+    not_an_arm_plan = "not_an_arm_plan"
     not_found = "not_found"
     method_not_allowed = "method_not_allowed"
     body_too_large = "body_too_large"
@@ -131,6 +132,7 @@ ERROR_STATUS: dict[ErrorCode, int] = {
     ErrorCode.invalid_plan_id: 422,
     ErrorCode.plan_not_found: 404,
     ErrorCode.plan_corrupt: 404,
+    ErrorCode.not_an_arm_plan: 404,
     ErrorCode.not_found: 404,
     ErrorCode.method_not_allowed: 405,
     ErrorCode.body_too_large: 413,

@@ -22,6 +22,7 @@ __all__ = [
     "BINARY",
     "ERROR_EXAMPLES",
     "NAMED_ENUMS",
+    "NOT_AN_ARM_EXAMPLES",
     "NOT_FOUND_EXAMPLES",
     "PLAN_EXAMPLES",
     "PLAN_ID_EXAMPLES",
@@ -40,6 +41,11 @@ __all__ = [
 TAGS: list[dict[str, str]] = [
     {"name": "plans", "description": "Plan a motion; read a stored plan."},
     {"name": "artefacts", "description": "Files made from a stored plan: its log and figure."},
+    {
+        "name": "exports",
+        "description": "A stored plan for a robot stack: the arm as URDF and MJCF, the "
+        "trajectory as CSV.",
+    },
     {"name": "health", "description": "Liveness and the planning pool's load."},
 ]
 """The OpenAPI tags, in the page's order (generated clients group their calls by them)."""
@@ -247,6 +253,15 @@ NOT_FOUND_EXAMPLES: dict[str, Example] = {
         "plan_id",
     ),
 }
+NOT_AN_ARM_EXAMPLES: dict[str, Example] = {
+    "not_an_arm_plan": _error(
+        "A chained-form plan has no arm",
+        "not_an_arm_plan",
+        "plan is of the chained form: it has no arm to describe (URDF and MJCF exist for "
+        "arm plans only; trajectory.csv exists for both)",
+        "plan_id",
+    ),
+}
 TOO_LARGE_EXAMPLES: dict[str, Example] = {
     "body_too_large": _error(
         "Body over max_body_bytes", "body_too_large", "request body over 65536 bytes"
@@ -306,6 +321,9 @@ ROUTE_CODES: dict[str, frozenset[ErrorCode]] = {
     "get_plan": _BY_ID,
     "get_plan_log": _BY_ID | _IN_POOL | {ErrorCode.range_not_satisfiable},
     "get_plan_figure": _BY_ID | _IN_POOL | {ErrorCode.request_invalid},
+    "get_plan_urdf": _BY_ID | {ErrorCode.not_an_arm_plan},
+    "get_plan_mjcf": _BY_ID | {ErrorCode.not_an_arm_plan},
+    "get_plan_trajectory": _BY_ID,
     "get_health": frozenset(),
 }
 """The error codes each operation (by operation id) can return: what its inputs, lookups

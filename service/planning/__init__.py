@@ -17,11 +17,13 @@ from service.planning.pipeline import plan_log as plan_log
 from service.planning.pipeline import plan_request as plan_request
 from service.planning.pipeline import solve_request as solve_request
 from service.planning.pipeline import warm_up as warm_up
+from service.planning.problems import arm as arm_of
 from service.planning.problems import bounds as bounds
 from service.planning.problems import problem as problem
 
 __all__ = [
     "PlanOutcome",
+    "arm_of",
     "bounds",
     "cache_directory",
     "canonical_json",

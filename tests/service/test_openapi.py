@@ -21,6 +21,7 @@ from service.http.logs import MCAP_MEDIA_TYPE
 from service.http.openapi import (
     ERROR_EXAMPLES,
     NAMED_ENUMS,
+    NOT_AN_ARM_EXAMPLES,
     NOT_FOUND_EXAMPLES,
     PLAN_ID_EXAMPLES,
     REQUEST_EXAMPLES,
@@ -146,8 +147,11 @@ def test_error_examples_are_in_the_schema(client: TestClient) -> None:
         responses = paths[route]["get"]["responses"]
         assert _examples(responses, 404) == NOT_FOUND_EXAMPLES
         assert _examples(responses, 422) == PLAN_ID_EXAMPLES
+    for route in ("/plans/{plan_id}/arm.urdf", "/plans/{plan_id}/arm.mjcf"):
+        responses = paths[route]["get"]["responses"]
+        assert _examples(responses, 404) == NOT_FOUND_EXAMPLES | NOT_AN_ARM_EXAMPLES
     every = (ERROR_EXAMPLES, TIMEOUT_EXAMPLES, TOO_LARGE_EXAMPLES, NOT_FOUND_EXAMPLES)
-    for examples in (*every, PLAN_ID_EXAMPLES):
+    for examples in (*every, PLAN_ID_EXAMPLES, NOT_AN_ARM_EXAMPLES):
         for name, example in examples.items():
             value = example["value"]
             assert set(value) == {"code", "detail", "argument"}
@@ -173,6 +177,8 @@ def test_other_error_examples_are_what_the_app_answers(tmp_path: Path) -> None:
     assert big.json() == TOO_LARGE_EXAMPLES["body_too_large"]["value"]
 
     plan = client.post("/plan", json=CHAINED).json()
+    chained = client.get(f"/plans/{plan['id']}/arm.urdf")
+    assert chained.json() == NOT_AN_ARM_EXAMPLES["not_an_arm_plan"]["value"]
     (stored,) = (tmp_path / "store").rglob(f"{plan['id']}.plan")
     data = bytearray(stored.read_bytes())
     data[-len(data) // 4] ^= 0xFF  # in the response, the file's last part
@@ -190,6 +196,9 @@ OPERATIONS = {
     ("get", "/plans/{plan_id}"): ("get_plan", "plans"),
     ("get", "/plans/{plan_id}/log.mcap"): ("get_plan_log", "artefacts"),
     ("get", "/plans/{plan_id}/figure.{fmt}"): ("get_plan_figure", "artefacts"),
+    ("get", "/plans/{plan_id}/arm.urdf"): ("get_plan_urdf", "exports"),
+    ("get", "/plans/{plan_id}/arm.mjcf"): ("get_plan_mjcf", "exports"),
+    ("get", "/plans/{plan_id}/trajectory.csv"): ("get_plan_trajectory", "exports"),
     ("get", "/healthz"): ("get_health", "health"),
 }
 """Every operation of the schema: its id and its one tag."""
@@ -212,7 +221,7 @@ def test_operations_have_hand_written_ids_and_tags(client: TestClient) -> None:
             OPERATIONS[key][0],
             [OPERATIONS[key][1]],
         )
-    assert [tag["name"] for tag in spec["tags"]] == ["plans", "artefacts", "health"]
+    assert [tag["name"] for tag in spec["tags"]] == ["plans", "artefacts", "exports", "health"]
     assert set(ROUTE_CODES) == {op for op, _ in OPERATIONS.values()}
     figure = operations[("get", "/plans/{plan_id}/figure.{fmt}")]
     (fmt,) = (p for p in figure["parameters"] if p["name"] == "fmt")
@@ -252,7 +261,7 @@ def test_every_non_json_body_is_binary(client: TestClient) -> None:
                     continue
                 media.add(kind)
                 assert content == {"schema": {"type": "string", "format": "binary"}}, kind
-    assert media == {"image/png", "image/svg+xml", MCAP_MEDIA_TYPE}
+    assert media == {"image/png", "image/svg+xml", MCAP_MEDIA_TYPE, "application/xml", "text/csv"}
 
 
 def test_the_error_code_is_the_enum_of_stable_codes(client: TestClient) -> None:
@@ -368,6 +377,21 @@ def test_each_error_a_route_returns_is_documented_for_it(tmp_path: Path) -> None
             client.get(f"/plans/{plan}/figure.gif"),
             client.get("/plans/abc/figure.png"),
             client.get(f"/plans/{missing}/figure.svg"),
+        ],
+        "/plans/{plan_id}/arm.urdf": [
+            client.get(f"/plans/{plan}/arm.urdf"),  # a chained plan: not_an_arm_plan
+            client.get("/plans/abc/arm.urdf"),
+            client.get(f"/plans/{missing}/arm.urdf"),
+        ],
+        "/plans/{plan_id}/arm.mjcf": [
+            client.get(f"/plans/{plan}/arm.mjcf"),
+            client.get("/plans/abc/arm.mjcf"),
+            client.get(f"/plans/{missing}/arm.mjcf"),
+        ],
+        "/plans/{plan_id}/trajectory.csv": [
+            client.get(f"/plans/{plan}/trajectory.csv"),
+            client.get("/plans/abc/trajectory.csv"),
+            client.get(f"/plans/{missing}/trajectory.csv"),
         ],
         "/healthz": [client.get("/healthz")],
     }
