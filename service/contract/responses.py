@@ -484,11 +484,37 @@ class ModelCorrectionReport(BaseModel):
     seconds: float = Field(description="Wall time of the correction, s.")
 
 
+ARM_CONVENTIONS = (
+    "Relative joint angles, rad, counter-clockwise positive: q1 is link 1 from the task "
+    "frame's X axis, q2 link 2 from link 1, q3 link 3 from link 2; joints 1 and 2 are "
+    "actuated (tau1, tau2, N m), joint 3 is passive (tau3 = 0). Each link: length and com "
+    "(distance of its centre of mass from its joint, along the link), m; mass, kg; "
+    "inertia about its centre of mass, about the plane's normal, kg m^2. The tool point "
+    "(x, y) is link 3's centre of percussion, 'percussion' = K = (I3 + m3 d3^2) / (m3 d3) "
+    "m from joint 3 along link 3; theta = q1 + q2 + q3."
+)
+"""The arm echo's ``conventions``: what a user needs to build the arm elsewhere."""
+
+
+class ArmEcho(ArmSpec):
+    """The arm planned for (the request's, defaults filled), with its centre of
+    percussion and the conventions of its numbers."""
+
+    percussion: float = Field(
+        description="K = (I3 + m3 d3^2) / (m3 d3), m: the tool point's distance from joint 3 "
+        "along link 3 (d3 = links[2].com, I3 = links[2].inertia)."
+    )
+    conventions: str = Field(description="The angles' and the links' conventions, in words.")
+
+
 class ManipulatorPlanResponse(_PlanResponse):
     """A validated arm plan."""
 
     system: Literal["manipulator"]
-    arm: ArmSpec = Field(description="The arm planned for (the request's, defaults filled).")
+    arm: ArmEcho = Field(
+        description="The arm planned for (the request's, defaults filled), with K and the "
+        "conventions."
+    )
     obstacles: list[Obstacle] = Field(description="The request's obstacles.")
     elbow: Literal["up", "down"]
     chart_rotation: float = Field(

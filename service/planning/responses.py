@@ -15,6 +15,7 @@ from pydantic import BaseModel
 import planner
 from service.contract import requests as rq
 from service.contract import responses as rs
+from service.planning.problems import arm as planner_arm
 
 __all__ = ["arm_response", "chained_response", "figure_url", "log_url"]
 
@@ -245,7 +246,11 @@ def arm_response(
     end = len(traj.t) - 1
     return rs.ManipulatorPlanResponse(
         system="manipulator",
-        arm=request.arm,
+        arm=rs.ArmEcho(
+            **request.arm.model_dump(),
+            percussion=planner_arm(request.arm).percussion,
+            conventions=rs.ARM_CONVENTIONS,
+        ),
         obstacles=request.obstacles,
         elbow=arm_plan.elbow,
         chart_rotation=arm_plan.chart_rotation,
