@@ -3,7 +3,8 @@
 ::
 
     holoplan plan REQUEST.json --out DIR          # plan here: DIR/response.json, log.mcap,
-                                                  #   figure.png, figure.svg
+                                                  #   figure.png, figure.svg, trajectory.csv,
+                                                  #   arm.urdf, arm.mjcf (arm plans)
     holoplan plan - --out DIR < REQUEST.json      # the request on standard input
     holoplan plan REQUEST.json --server URL [--out DIR]   # POST URL/plan instead
     holoplan serve                                # python -m service
@@ -350,10 +351,11 @@ def _figures(outcome: PlanOutcome, progress: Progress) -> dict[str, bytes]:
 
 
 def plan_local(body: bytes, out: Path, progress: Progress) -> Result:
-    """Plan in this process and write response.json, log.mcap and the figures to ``out``."""
+    """Plan in this process and write response.json, log.mcap, the figures and the exports
+    (trajectory.csv; arm.urdf, arm.mjcf for an arm) to ``out``."""
     import planner
     from service.contract import ServiceError
-    from service.planning import check_request, plan_id, plan_request
+    from service.planning import check_request, plan_exports, plan_id, plan_request
     from service.settings import get_settings
 
     settings = get_settings()
@@ -373,6 +375,8 @@ def plan_local(body: bytes, out: Path, progress: Progress) -> Result:
     data = outcome.data()
     outputs = {"response.json": outcome.body, "log.mcap": log}
     outputs |= _figures(outcome, progress)
+    progress.step("writing the exports")
+    outputs |= plan_exports(request, outcome.body)
     progress.step("writing files")
     written = []
     for name, content in outputs.items():
@@ -596,12 +600,40 @@ def plan_remote(
             if status != 200:
                 raise _http_failure(status, figure)
             outputs[f"figure.{fmt}"] = figure
+        outputs |= _download_exports(base, pid, data, progress, timeout, retries)
     progress.step("writing files")
     written = []
     for name, content in outputs.items():
         write_atomic(directory / name, content)
         written.append(directory / name)
     return Result(pid, data, written)
+
+
+def _download_exports(
+    base: str, pid: str, data: dict[str, Any], progress: Progress, timeout: float, retries: int
+) -> dict[str, bytes]:
+    """trajectory.csv, and for an arm plan arm.urdf and arm.mjcf, from the server; none
+    past a 404 (a server older than the exports), with a note on stderr."""
+    names = ["trajectory.csv"]
+    if data.get("system") == "manipulator":
+        names += ["arm.urdf", "arm.mjcf"]
+    files: dict[str, bytes] = {}
+    for name in names:
+        progress.step(f"downloading {name}")
+        url = f"{base}/plans/{pid}/{name}"
+        status, content = _exchange(
+            "GET", url, timeout=timeout, server=base, progress=progress, retries=retries
+        )
+        if status == 404:
+            progress.warn(
+                f"GET {url} answered 404 {_error_code(content)}(a server older than this "
+                "holoplan?): no export written"
+            )
+            break
+        if status != 200:
+            raise _http_failure(status, content)
+        files[name] = content
+    return files
 
 
 # ---------------------------------------------------------------------------- commands
@@ -710,7 +742,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="plan a request (a POST /plan body)",
         description="Plan a request as POST /plan does, in this process with the same "
         "HOLOPLAN_* settings (or on --server), and write response.json, log.mcap, "
-        "figure.png and figure.svg to --out.",
+        "figure.png, figure.svg, trajectory.csv and (arm plans) arm.urdf, arm.mjcf to --out.",
     )
     plan.add_argument("request", metavar="REQUEST.json", help="the request; '-' reads stdin")
     plan.add_argument(

@@ -11,14 +11,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 from fastapi.responses import Response
-from pydantic import TypeAdapter, ValidationError
+from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from service.artefacts.robot import arm_mjcf, arm_urdf
-from service.artefacts.trajectory import trajectory_csv
-from service.contract import ManipulatorRequest, PlanResponse
+from service.contract import ManipulatorRequest
 from service.contract.errors import ErrorCode, ServiceError
-from service.contract.responses import ChainedPlanResponse, ManipulatorPlanResponse
 from service.http.dependencies import StoreDep
 from service.http.figures import stored_request
 from service.http.lookup import checked_id, corrupt, read
@@ -29,7 +26,7 @@ from service.http.openapi import (
     binary,
     error_responses,
 )
-from service.planning import arm_of
+from service.planning import arm_export, trajectory_export
 from service.store import Store
 
 __all__ = ["CSV_MEDIA_TYPE", "MJCF_MEDIA_TYPE", "URDF_MEDIA_TYPE", "router"]
@@ -40,7 +37,6 @@ URDF_MEDIA_TYPE = "application/xml"
 """No media type is registered for URDF or MJCF: both are XML."""
 MJCF_MEDIA_TYPE = "application/xml"
 CSV_MEDIA_TYPE = "text/csv; charset=utf-8"
-_RESPONSES: TypeAdapter[ChainedPlanResponse | ManipulatorPlanResponse] = TypeAdapter(PlanResponse)
 
 
 def _headers(pid: str, filename: str) -> dict[str, str]:
@@ -65,9 +61,8 @@ def _arm_request(store: Store, pid: str) -> ManipulatorRequest:
     return request
 
 
-def _arm_description(pid: str, store: Store, kind: str) -> bytes:
-    arm = arm_of(_arm_request(store, pid).arm)
-    return (arm_urdf(arm) if kind == "urdf" else arm_mjcf(arm)).encode()
+def _arm_description(pid: str, store: Store, name: str) -> bytes:
+    return arm_export(_arm_request(store, pid), name)
 
 
 _ARM_ERRORS = {404: NOT_FOUND_EXAMPLES | NOT_AN_ARM_EXAMPLES, 422: PLAN_ID_EXAMPLES}
@@ -94,7 +89,7 @@ async def get_urdf(plan_id: str, store: StoreDep) -> Response:
     cannot carry the plane's gravity: it is said in a comment. 404 ``not_an_arm_plan``
     for a chained-form plan."""
     pid = checked_id(plan_id)
-    body = await run_in_threadpool(_arm_description, pid, store, "urdf")
+    body = await run_in_threadpool(_arm_description, pid, store, "arm.urdf")
     return Response(body, media_type=URDF_MEDIA_TYPE, headers=_headers(pid, "arm.urdf"))
 
 
@@ -117,17 +112,16 @@ async def get_mjcf(plan_id: str, store: StoreDep) -> Response:
     and 2 only (``ctrl`` = torque, N m), the plane's gravity ``gx gy 0``, RK4, contacts
     off, a ``tool`` site at K. 404 ``not_an_arm_plan`` for a chained-form plan."""
     pid = checked_id(plan_id)
-    body = await run_in_threadpool(_arm_description, pid, store, "mjcf")
+    body = await run_in_threadpool(_arm_description, pid, store, "arm.mjcf")
     return Response(body, media_type=MJCF_MEDIA_TYPE, headers=_headers(pid, "arm.mjcf"))
 
 
 def _csv(pid: str, store: Store) -> bytes:
     data = read(store.get_response, pid)
     try:
-        response = _RESPONSES.validate_json(data)
+        return trajectory_export(data)
     except ValidationError:
         raise corrupt(pid) from None
-    return trajectory_csv(response).encode()
 
 
 @router.get(

@@ -4,6 +4,11 @@ planner's problem, the solution as the response and its body, and the whole pipe
 
 from service.planning.encoding import check_response_size as check_response_size
 from service.planning.encoding import encode as encode
+from service.planning.exports import ARM_EXPORTS as ARM_EXPORTS
+from service.planning.exports import TRAJECTORY_EXPORT as TRAJECTORY_EXPORT
+from service.planning.exports import arm_export as arm_export
+from service.planning.exports import plan_exports as plan_exports
+from service.planning.exports import trajectory_export as trajectory_export
 from service.planning.identity import canonical_json as canonical_json
 from service.planning.identity import holoplan_version as holoplan_version
 from service.planning.identity import plan_id as plan_id
@@ -17,13 +22,14 @@ from service.planning.pipeline import plan_log as plan_log
 from service.planning.pipeline import plan_request as plan_request
 from service.planning.pipeline import solve_request as solve_request
 from service.planning.pipeline import warm_up as warm_up
-from service.planning.problems import arm as arm_of
 from service.planning.problems import bounds as bounds
 from service.planning.problems import problem as problem
 
 __all__ = [
+    "ARM_EXPORTS",
+    "TRAJECTORY_EXPORT",
     "PlanOutcome",
-    "arm_of",
+    "arm_export",
     "bounds",
     "cache_directory",
     "canonical_json",
@@ -32,6 +38,7 @@ __all__ = [
     "encode",
     "holoplan_version",
     "kernel_cache",
+    "plan_exports",
     "plan_figure",
     "plan_id",
     "plan_log",
@@ -39,5 +46,6 @@ __all__ = [
     "problem",
     "request_json",
     "solve_request",
+    "trajectory_export",
     "warm_up",
 ]

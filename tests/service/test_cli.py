@@ -129,13 +129,15 @@ def test_plan_writes_the_services_bytes(
     for fmt, data in (("png", png), ("svg", svg)):
         route = figure_route(api, pid, fmt)
         assert route is None or route == data
+    # The exports are the routes' bytes (the arm's descriptions for an arm plan only).
+    arm = request_body["system"] == "manipulator"
+    exports = ["trajectory.csv", *(["arm.urdf", "arm.mjcf"] if arm else [])]
+    for name in exports:
+        assert (out / name).read_bytes() == api.get(f"/plans/{pid}/{name}").content, name
     # Atomic writes leave no temporary file behind.
-    assert sorted(p.name for p in out.iterdir()) == [
-        "figure.png",
-        "figure.svg",
-        "log.mcap",
-        "response.json",
-    ]
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["figure.png", "figure.svg", "log.mcap", "response.json", *exports]
+    )
 
     (line,) = stdout.splitlines()
     assert line.startswith(f"{pid} duration ")
@@ -330,8 +332,13 @@ def test_server_mode_writes_what_local_mode_writes(
                 ["plan", str(path), "--server", server.url + "/", "--out", str(remote)], capsys
             )
             assert status == 0, stderr
-            for name in ("response.json", "log.mcap"):
+            names = ["response.json", "log.mcap", "trajectory.csv"]
+            names += ["arm.urdf", "arm.mjcf"] if path is arm else []
+            for name in names:
                 assert (remote / name).read_bytes() == (local / name).read_bytes(), name
+            assert sorted(p.name for p in remote.iterdir()) == sorted(
+                p.name for p in local.iterdir()
+            )
             pid = json.loads((local / "response.json").read_bytes())["id"]
             assert stdout.startswith(f"{pid} duration ")
             if (remote / "figure.png").exists():  # a server with figures: the same ones
