@@ -119,6 +119,9 @@ def test_python_client_names(python_client: Path) -> None:
     assert modules == [
         "api/artefacts/get_plan_figure.py",
         "api/artefacts/get_plan_log.py",
+        "api/exports/get_plan_mjcf.py",
+        "api/exports/get_plan_trajectory.py",
+        "api/exports/get_plan_urdf.py",
         "api/health/get_health.py",
         "api/plans/create_plan.py",
         "api/plans/get_plan.py",
@@ -142,6 +145,8 @@ def test_python_client_drives_the_server(python_client: Path, live_server: str) 
     get_plan_log = importlib.import_module(f"{PACKAGE}.api.artefacts.get_plan_log")
     get_plan_figure = importlib.import_module(f"{PACKAGE}.api.artefacts.get_plan_figure")
     get_health = importlib.import_module(f"{PACKAGE}.api.health.get_health")
+    get_plan_trajectory = importlib.import_module(f"{PACKAGE}.api.exports.get_plan_trajectory")
+    get_plan_urdf = importlib.import_module(f"{PACKAGE}.api.exports.get_plan_urdf")
 
     with package.Client(base_url=live_server, timeout=60.0) as client:
         plan = create_plan.sync(client=client, body=models.ChainedFormRequest.from_dict(CHAINED))
@@ -162,6 +167,13 @@ def test_python_client_drives_the_server(python_client: Path, live_server: str) 
         png = get_plan_figure.sync(plan_id=plan.id, fmt=models.FigureFormat.PNG, client=client)
         assert isinstance(png, types.File)
         assert png.payload.read().startswith(PNG_MAGIC)
+
+        table = get_plan_trajectory.sync(plan_id=plan.id, client=client)
+        assert isinstance(table, types.File)
+        assert table.payload.read().startswith(b"t_s,xi1,xi2,xi3,")
+        no_arm = get_plan_urdf.sync(plan_id=plan.id, client=client)  # a chained plan
+        assert isinstance(no_arm, models.ErrorResponse)
+        assert no_arm.code is models.ErrorCode.NOT_AN_ARM_PLAN
 
         refused = create_plan.sync_detailed(
             client=client,
@@ -215,7 +227,16 @@ def ts_build(spec_file: Path) -> Path:
 def test_typescript_client_names(ts_build: Path) -> None:
     types = (ts_build / "schema.d.ts").read_text()
     assert 'post: operations["create_plan"];' in types
-    for operation in ("create_plan", "get_plan", "get_plan_log", "get_plan_figure", "get_health"):
+    for operation in (
+        "create_plan",
+        "get_plan",
+        "get_plan_log",
+        "get_plan_figure",
+        "get_plan_urdf",
+        "get_plan_mjcf",
+        "get_plan_trajectory",
+        "get_health",
+    ):
         assert f"    {operation}: {{" in types, operation
     assert 'fmt: components["schemas"]["FigureFormat"];' in types
     assert '"image/png": string;' in types and '"application/x-mcap": string;' in types
