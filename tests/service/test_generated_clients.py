@@ -257,3 +257,6 @@ def test_typescript_client_drives_the_server(ts_build: Path, live_server: str) -
     assert bytes(got["figure"]["head"]) == PNG_MAGIC
     assert got["refused"] == {"status": 422, "code": "duration_required", "argument": "duration"}
     assert got["health"] == "ok"
+    assert got["trajectory"]["status"] == 200
+    assert got["trajectory"]["header"].startswith("t_s,xi1,xi2,xi3,xi1_dot_per_s,")
+    assert got["no_arm"] == {"status": 404, "code": "not_an_arm_plan"}

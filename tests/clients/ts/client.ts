@@ -51,6 +51,14 @@ const figure = await client.GET("/plans/{plan_id}/figure.{fmt}", {
   parseAs: "arrayBuffer",
 });
 if (figure.data === undefined) throw new Error(`GET figure: ${figure.response.status}`);
+const table = await client.GET("/plans/{plan_id}/trajectory.csv", {
+  params: { path },
+  parseAs: "text",
+});
+if (table.data === undefined) throw new Error(`GET trajectory.csv: ${table.response.status}`);
+const noArm = await client.GET("/plans/{plan_id}/arm.urdf", { params: { path } });
+if (noArm.error === undefined) throw new Error("a chained plan had a URDF");
+const noArmCode: ErrorCode = noArm.error.code;
 // @ts-expect-error: "gif" is no FigureFormat
 client.GET("/plans/{plan_id}/figure.{fmt}", { params: { path: { plan_id: id, fmt: "gif" } } });
 
@@ -74,6 +82,8 @@ console.log(
     part: { status: part.response.status, size: part.data.byteLength },
     figure: { status: figure.response.status, type: figure.response.headers.get("content-type"), head: head(figure.data, 8) },
     refused: { status: refused.response.status, code, argument },
+    trajectory: { status: table.response.status, header: String(table.data).split("\n")[0] },
+    no_arm: { status: noArm.response.status, code: noArmCode },
     health: health.data?.status,
   }),
 );
