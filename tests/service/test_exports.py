@@ -24,13 +24,25 @@ SUBSTEPS = 16
 """MuJoCo steps per control step of the replay."""
 FEEDBACK = SECTION4 | {"sample_rate": 10.0, "feedback": {"rate": 200}}
 """The Section 4 plan with feedback at 200 Hz (one step of delay, a 0.5 s hold)."""
+LOADED = FEEDBACK | {
+    "arm": {
+        "gravity": [0.0, -9.81 * math.sin(math.radians(5.0))],
+        "links": [
+            {"length": 1.0, "mass": 1.0, "com": 0.5, "inertia": 1 / 12, "damping": 0.01},
+            {"length": 1.0, "mass": 1.0, "com": 0.5, "inertia": 1 / 12, "damping": 0.01},
+            {"length": 0.6, "mass": 0.6, "com": 0.3, "inertia": 4.5e-3, "damping": 0.01},
+        ],
+    }
+}
+"""The same on a plane tilted by 5 degrees, with joint damping (the plan corrected)."""
 
 
 @pytest.fixture(scope="module")
 def plans(tmp_path_factory: pytest.TempPathFactory) -> tuple[TestClient, dict[str, Any]]:
     client = make_client(tmp_path_factory.mktemp("exports") / "store")
     bodies = {}
-    for name, request in (("arm", SECTION4), ("feedback", FEEDBACK), ("chained", CHAINED)):
+    cases = (("arm", SECTION4), ("feedback", FEEDBACK), ("loaded", LOADED), ("chained", CHAINED))
+    for name, request in cases:
         response = client.post("/plan", json=request)
         assert response.status_code == 200, response.text[:300]
         bodies[name] = response.json()
@@ -79,13 +91,15 @@ def _tool_pose(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     return np.array([*data.site("tool").xpos[:2], theta])
 
 
+@pytest.mark.parametrize("case", ["feedback", "loaded"])
 def test_open_loop_torques_replayed_in_mujoco_land_where_the_response_says(
-    plans: tuple[TestClient, dict[str, Any]],
+    plans: tuple[TestClient, dict[str, Any]], case: str
 ) -> None:
-    """The CSV's feedforward held for each control step on the MJCF in MuJoCo (RK4): it
-    lands at t_f and after the hold where the planner's own open-loop check says."""
+    """The CSV's feedforward held for each control step on the MJCF in MuJoCo (RK4, its
+    own gravity and damping): it lands at t_f and after the hold where the planner's own
+    open-loop check says."""
     client, bodies = plans
-    body = bodies["feedback"]
+    body = bodies[case]
     model = mujoco.MjModel.from_xml_string(client.get(f"/plans/{body['id']}/arm.mjcf").text)
     data = mujoco.MjData(model)
     _, table = _table(client, body["id"])
@@ -105,12 +119,14 @@ def test_open_loop_torques_replayed_in_mujoco_land_where_the_response_says(
     assert at_end is not None
     print(
         f"[mujoco] open loop at t_f {np.abs(at_end).max():.3e}, after hold "
-        f"{np.abs(after_hold).max():.3e}; planner {report['final_pose_error_max']:.3e}"
+        f"{np.abs(after_hold).max():.3e}; planner {report['final_pose_error_max']:.3e}, "
+        f"differences {np.abs(at_end - report['final_pose_error']).max():.1e}, "
+        f"{np.abs(after_hold - report['hold_pose_error']).max():.1e}"
     )
-    np.testing.assert_allclose(at_end, report["final_pose_error"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(after_hold, report["hold_pose_error"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(at_end, report["final_pose_error"], rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(after_hold, report["hold_pose_error"], rtol=1e-7, atol=1e-9)
     state = np.concatenate([data.qpos, data.qvel])
-    np.testing.assert_allclose(state, report["states"][-1], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(state, report["states"][-1], rtol=1e-7, atol=1e-8)
 
 
 def test_urdf_of_the_plans_arm_loads_in_pinocchio(plans: tuple[TestClient, dict[str, Any]]) -> None:

@@ -12,7 +12,7 @@ import pinocchio
 import pytest
 
 from planner import Arm, Link
-from planner.arm.dynamics import bias_forces, forward_dynamics, mass_matrix
+from planner.arm.dynamics import bias_forces, forward_dynamics, joint_loads, mass_matrix
 from service.artefacts.robot import JOINT_NAMES, TOOL_FRAME, arm_mjcf, arm_urdf
 
 ODD = Arm(
@@ -50,6 +50,11 @@ def test_urdf_in_pinocchio_has_the_planners_mass_matrix(arm: Arm) -> None:
         w = rng.uniform(-4.0, 4.0, 3)
         c = pinocchio.rnea(model, data, q, w, np.zeros(3))
         np.testing.assert_allclose(c, bias_forces(arm, q, w), rtol=0, atol=1e-11)
+    # the plane's gravity, given to Pinocchio by hand, is the planner's g(q)
+    model.gravity.linear = np.array([*arm.gravity, 0.0])
+    for q in _states(20, 6):
+        g = pinocchio.rnea(model, model.createData(), q, np.zeros(3), np.zeros(3))
+        np.testing.assert_allclose(g, joint_loads(arm, q, np.zeros(3)), rtol=0, atol=1e-12)
     # the tool frame is the centre of percussion: K from joint 3 along link 3
     q = np.array([0.4, -0.9, 1.3])
     pinocchio.framesForwardKinematics(model, data, q)
