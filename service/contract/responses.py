@@ -485,13 +485,12 @@ class ModelCorrectionReport(BaseModel):
 
 
 ARM_CONVENTIONS = (
-    "Relative joint angles, rad, counter-clockwise positive: q1 is link 1 from the task "
-    "frame's X axis, q2 link 2 from link 1, q3 link 3 from link 2; joints 1 and 2 are "
-    "actuated (tau1, tau2, N m), joint 3 is passive (tau3 = 0). Each link: length and com "
-    "(distance of its centre of mass from its joint, along the link), m; mass, kg; "
-    "inertia about its centre of mass, about the plane's normal, kg m^2. The tool point "
-    "(x, y) is link 3's centre of percussion, 'percussion' = K = (I3 + m3 d3^2) / (m3 d3) "
-    "m from joint 3 along link 3; theta = q1 + q2 + q3."
+    "relative joint angles in rad counter-clockwise (q1 link 1 from the task frame's X axis;"
+    " q2 link 2 from link 1; q3 link 3 from link 2); joints 1 and 2 actuated (tau1 tau2 in"
+    " N m) and joint 3 passive (tau3 = 0); com = distance in m of a link's centre of mass"
+    " from its joint along the link; inertia in kg m^2 about the centre of mass and the"
+    " plane's normal; the tool point (x y) is link 3's centre of percussion at percussion ="
+    " K = (I3 + m3 d3^2) / (m3 d3) m from joint 3 along link 3; theta = q1 + q2 + q3"
 )
 """The arm echo's ``conventions``: what a user needs to build the arm elsewhere."""
 

@@ -142,7 +142,7 @@ def test_urdf_of_the_plans_arm_loads_in_pinocchio(plans: tuple[TestClient, dict[
     np.testing.assert_allclose(m, mass_matrix(Arm(), q), rtol=0, atol=1e-12)
     assert bodies["arm"]["arm"]["percussion"] == pytest.approx(Arm().percussion, abs=1e-15)
     assert math.isclose(Arm().percussion, 0.325)
-    assert "inertia about its centre of mass" in bodies["arm"]["arm"]["conventions"]
+    assert "inertia in kg m^2 about the centre of mass" in bodies["arm"]["arm"]["conventions"]
 
 
 def test_a_chained_plan_has_no_arm(plans: tuple[TestClient, dict[str, Any]]) -> None:
