@@ -506,13 +506,35 @@ class ModelCorrectionReport(BaseModel):
     seconds: float = Field(description="Wall time of the correction, s.")
 
 
+ARM_CONVENTIONS = (
+    "relative joint angles in rad counter-clockwise (q1 link 1 from the task frame's X axis;"
+    " q2 link 2 from link 1; q3 link 3 from link 2); joints 1 and 2 actuated (tau1 tau2 in"
+    " N m) and joint 3 passive (tau3 = 0); com = distance in m of a link's centre of mass"
+    " from its joint along the link; inertia in kg m^2 about the centre of mass and the"
+    " plane's normal; the tool point (x y) is link 3's centre of percussion at percussion ="
+    " K = (I3 + m3 d3^2) / (m3 d3) m from joint 3 along link 3; theta = q1 + q2 + q3"
+)
+"""The arm echo's ``conventions``: what a user needs to build the arm elsewhere."""
+
+
+class ArmEcho(ArmSpec):
+    """The arm planned for (the request's, defaults filled), with its centre of
+    percussion and the conventions of its numbers."""
+
+    percussion: float = Field(
+        description="K = (I3 + m3 d3^2) / (m3 d3), m: the tool point's distance from joint 3 "
+        "along link 3 (d3 = links[2].com, I3 = links[2].inertia)."
+    )
+    conventions: str = Field(description="The angles' and the links' conventions, in words.")
+
+
 class ManipulatorPlanResponse(_PlanResponse):
     """A validated arm plan."""
 
     system: Literal["manipulator"]
-    arm: ArmSpec = Field(
+    arm: ArmEcho = Field(
         description="The arm planned for (the request's, defaults filled; an arm given as "
-        "'urdf' as the links, base and gravity read from it)."
+        "'urdf' as the links, base and gravity read from it), with K and the conventions."
     )
     obstacles: list[Obstacle] = Field(description="The request's obstacles.")
     elbow: Literal["up", "down"]

@@ -15,6 +15,7 @@ from pydantic import BaseModel
 import planner
 from service.contract import requests as rq
 from service.contract import responses as rs
+from service.planning.problems import arm as planner_arm
 from service.planning.problems import arm_spec
 
 __all__ = ["arm_response", "chained_response", "figure_url", "log_url"]
@@ -256,7 +257,11 @@ def arm_response(
     end = len(traj.t) - 1
     return rs.ManipulatorPlanResponse(
         system="manipulator",
-        arm=arm_spec(request.arm),
+        arm=rs.ArmEcho(
+            **arm_spec(request.arm).model_dump(),
+            percussion=planner_arm(request.arm).percussion,
+            conventions=rs.ARM_CONVENTIONS,
+        ),
         obstacles=request.obstacles,
         elbow=arm_plan.elbow,
         chart_rotation=arm_plan.chart_rotation,
