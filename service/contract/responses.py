@@ -28,6 +28,10 @@ Reported = Annotated[float, BeforeValidator(reported)]
 """An error figure of a simulation: inf (a failed run) is sent as the largest float."""
 
 
+
+Finite = float | None
+"""A simulated figure: null when it is not finite (the run diverged)."""
+
 class InputTerm(BaseModel):
     """u(t) = sin * sin(omega tau) + cos * cos(omega tau), tau = t - t_start; per s^2."""
 
@@ -303,26 +307,28 @@ class LoopReport(BaseModel):
     """A closed- or open-loop simulation of the full nonlinear system, zero-order hold.
 
     Arm: pose error (x, y in m, theta in rad) of the tool point, joint speeds rad/s,
-    torques N m; chained form: xi, xi', u.
+    torques N m; chained form: xi, xi', u. A run that diverged (a controller that cannot
+    hold this plan at this rate, delay or weights) reports null where a figure is not
+    finite: read null as "diverged".
     """
 
-    final_pose_error: list[float] = Field(description="Signed, at t_f.")
-    final_pose_error_max: float
-    final_speeds: list[float] = Field(description="At t_f.")
-    final_speed_max: float
-    hold_pose_error: list[float] = Field(
+    final_pose_error: list[Finite] = Field(description="Signed, at t_f.")
+    final_pose_error_max: Finite
+    final_speeds: list[Finite] = Field(description="At t_f.")
+    final_speed_max: Finite
+    hold_pose_error: list[Finite] = Field(
         description="Signed, at the end of the hold, t_f + hold (t_f without hold)."
     )
-    hold_pose_error_max: float
-    hold_speeds: list[float] = Field(description="At the end of the hold.")
-    hold_speed_max: float
-    max_deviation: list[float] = Field(
+    hold_pose_error_max: Finite
+    hold_speeds: list[Finite] = Field(description="At the end of the hold.")
+    hold_speed_max: Finite
+    max_deviation: list[Finite] = Field(
         description="Max over steps (plan and hold) of |x_k - x_ref_k|."
     )
-    max_position_deviation: float
-    max_rate_deviation: float
-    peak_torques: list[float] = Field(description="Largest |input| applied (after clipping).")
-    peak_demanded_torque: list[float] = Field(
+    max_position_deviation: Finite
+    max_rate_deviation: Finite
+    peak_torques: list[Finite] = Field(description="Largest |input| applied (after clipping).")
+    peak_demanded_torque: list[Finite] = Field(
         description="Largest |input| the controller demanded, before clipping at the limits "
         "(N m for the arm); peak_torques without limits."
     )
@@ -330,10 +336,10 @@ class LoopReport(BaseModel):
         description="Fraction of the steps (plan and hold) on which an input was clipped at "
         "the limits (0 without limits)."
     )
-    states: list[list[float]] = Field(
+    states: list[list[Finite]] = Field(
         description="x at every t_k and at the end of the hold, (N+1, 6)."
     )
-    torques: list[list[float]] = Field(
+    torques: list[list[Finite]] = Field(
         description="Applied input on every step, clipped at the limits, (N, 2)."
     )
 
@@ -388,13 +394,14 @@ class FeedbackReport(BaseModel):
 
 
 class Spread(BaseModel):
-    """Over the Monte Carlo samples."""
+    """Over the Monte Carlo samples; null where a figure is not finite (samples that
+    diverged)."""
 
     model_config = _FROM
 
-    p50: float
-    p95: float
-    max: float
+    p50: Finite
+    p95: Finite
+    max: Finite
     n: int = Field(description="Number of samples.")
     p95_upper: float | None = Field(
         description="95 % upper confidence bound on the true p95, distribution-free: the "

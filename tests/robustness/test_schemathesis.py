@@ -58,6 +58,9 @@ OPERATIONS = (
     ("GET", "/plans/{plan_id}"),
     ("GET", "/plans/{plan_id}/log.mcap"),
     ("GET", "/plans/{plan_id}/figure.{fmt}"),
+    ("GET", "/plans/{plan_id}/arm.urdf"),
+    ("GET", "/plans/{plan_id}/arm.mjcf"),
+    ("GET", "/plans/{plan_id}/trajectory.csv"),
     ("GET", "/healthz"),
 )
 """Every operation of the schema (test_every_operation_is_covered keeps this honest)."""
@@ -100,6 +103,9 @@ RUNS: dict[tuple[str, str], tuple[int, int]] = {
     ("GET /plans/{plan_id}/log.mcap", "stored"): (150, 100),
     ("GET /plans/{plan_id}/figure.{fmt}", "positive"): (100, 60),
     ("GET /plans/{plan_id}/figure.{fmt}", "negative"): (60, 30),
+    ("GET /plans/{plan_id}/arm.urdf", "positive"): (40, 20),
+    ("GET /plans/{plan_id}/arm.mjcf", "positive"): (40, 20),
+    ("GET /plans/{plan_id}/trajectory.csv", "positive"): (40, 20),
     ("GET /healthz", "positive"): (5, 1),
 }
 assert sum(minimum for _, minimum in RUNS.values()) >= MIN_TOTAL_REQUESTS
@@ -107,6 +113,9 @@ assert sum(minimum for _, minimum in RUNS.values()) >= MIN_TOTAL_REQUESTS
 NOT_NEGATABLE = {
     "GET /plans/{plan_id}": "plan_id is declared as any non-empty string",
     "GET /plans/{plan_id}/log.mcap": "plan_id and the Range header are declared as any string",
+    "GET /plans/{plan_id}/arm.urdf": "plan_id is declared as any non-empty string",
+    "GET /plans/{plan_id}/arm.mjcf": "plan_id is declared as any non-empty string",
+    "GET /plans/{plan_id}/trajectory.csv": "plan_id is declared as any non-empty string",
     "GET /healthz": "it has no inputs",
 }
 """Operations whose schema leaves schemathesis nothing to violate (positive mode already
