@@ -37,9 +37,12 @@ HEALTHCHECK_PERIOD_S = 0.5
 answer within ``timeout_worker_healthcheck`` is killed and replaced). A worker that dies
 is replaced at once: its SIGCHLD wakes the master."""
 
-READY_PING_S = 0.1
+READY_PING_S = 0.5
 """Seconds the master waits for a live worker not yet known to serve to answer a ping,
-before it starts another: if none serves, the new one listens at once."""
+before it starts another: if none serves, the new one listens at once. 0.5 s, not less: a
+busy worker's pong can take a few hundred ms, and a serving worker taken for a silent one
+sends the replacement listening at once, with connections waiting seconds in its queue
+while it warms up (seen with 0.1 s under the test suite's load)."""
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
