@@ -1,7 +1,8 @@
 """The channels of an MCAP log as the writer takes them: a topic, a JSON schema, and the
-text of its messages cut into fixed pieces around each message's own numbers; the time
-bases they are sampled on; and the flat ``holoplan.<TopicName>`` channels of named
-signals. The design is in docs/mcap.md.
+text of its messages cut into fixed pieces around each message's own numbers (or, for
+ROS 2, a fixed binary message with its numbers at fixed offsets); the time bases they
+are sampled on; and the flat ``holoplan.<TopicName>`` channels of named signals. The
+design is in docs/mcap.md.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import json
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -64,11 +65,42 @@ class Channel:
     """The text before sec, between sec and nsec, after nsec, then after each slot."""
     columns: Sequence[NDArray[np.float64]]
     slots: tuple[int, ...]
+    schema_encoding: ClassVar[str] = "jsonschema"
+    message_encoding: ClassVar[str] = "json"
+    metadata: ClassVar[tuple[tuple[str, str], ...]] = ()
 
     @functools.cached_property
     def fixed_size(self) -> int:
         """Bytes of a message other than its numbers."""
         return sum(map(len, self.pieces))
+
+
+@dataclass(frozen=True)
+class BinaryChannel:
+    """One channel of fixed-size binary messages (ROS 2 CDR): every message is
+    ``template`` with, at each of ``fields``' byte offsets, that field's value at the
+    sample (``(offset, dtype, values)``: a little-endian numpy dtype such as ``"<f8"``,
+    one value per sample of the time base)."""
+
+    topic: str
+    schema_name: str
+    schema: bytes
+    template: bytes
+    fields: Sequence[tuple[int, str, NDArray[Any]]]
+    schema_encoding: str = "ros2msg"
+    message_encoding: str = "cdr"
+    metadata: tuple[tuple[str, str], ...] = ()
+    """The channel record's metadata, ``(key, value)`` pairs in order."""
+
+    def rows(self, start: int, stop: int) -> NDArray[np.uint8]:
+        """The messages of samples ``start:stop``, shape (stop - start, len(template))."""
+        template = np.frombuffer(self.template, dtype=np.uint8)
+        out = np.tile(template, (stop - start, 1))
+        for offset, dtype, values in self.fields:
+            part = np.ascontiguousarray(values[start:stop], dtype=dtype)
+            width = part.dtype.itemsize
+            out[:, offset : offset + width] = part.view(np.uint8).reshape(-1, width)
+        return out
 
 
 @dataclass(frozen=True)
@@ -78,7 +110,8 @@ class Source:
 
     log_times: NDArray[np.uint64]
     """Log and publish times of the samples, non-decreasing, ns."""
-    channels: Sequence[Channel]
+    channels: Sequence[Channel] | Sequence[BinaryChannel]
+    """The channels: all JSON or all binary."""
 
 
 def log_times(times: NDArray[np.float64]) -> NDArray[np.uint64]:

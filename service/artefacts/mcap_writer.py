@@ -19,7 +19,7 @@ from mcap.writer import MCAP0_MAGIC
 from numpy.typing import NDArray
 
 from planner import Deadline
-from service.artefacts.channel import NSEC_PIECE, Source
+from service.artefacts.channel import NSEC_PIECE, BinaryChannel, Channel, Source
 from service.artefacts.number_text import byte_lengths, float_texts, stamp_texts
 
 SCHEMA_ENCODING = "jsonschema"
@@ -136,7 +136,15 @@ def encode(
     )
     channels = [channel for source in sources for channel in source.channels]
     definitions = [
-        _definitions(number, channel.schema_name, channel.schema, channel.topic)
+        _definitions(
+            number,
+            channel.schema_name,
+            channel.schema,
+            channel.topic,
+            channel.schema_encoding,
+            channel.message_encoding,
+            channel.metadata,
+        )
         for number, channel in enumerate(channels, start=1)
     ]
     schemas = b"".join(schema for schema, _ in definitions)
@@ -293,7 +301,9 @@ class _Block:
     def __init__(
         self, parts: Sequence[tuple[Source, int, int, int]], order: NDArray[np.intp] | None
     ) -> None:
-        made = [_records(*part) for part in parts]
+        made = [
+            _binary_records(*part) if _is_binary(part[0]) else _records(*part) for part in parts
+        ]
         data = b"".join(records for records, _ in made)
         header = np.concatenate([headers for _, headers in made])
         self.count = header.size
@@ -328,6 +338,55 @@ class _Block:
         return self.data[int(self.starts[start]) : int(self.ends[stop - 1])]
 
 
+def _is_binary(source: Source) -> bool:
+    """Whether the source's channels are binary (:class:`BinaryChannel`), not JSON."""
+    return bool(source.channels) and isinstance(source.channels[0], BinaryChannel)
+
+
+def _message_headers(
+    source: Source, first_id: int, start: int, stop: int, sizes: NDArray[np.uint64]
+) -> NDArray[np.void]:
+    """The Message headers of samples ``start:stop`` of ``source``, sample by sample,
+    each sample's in channel order (ids from ``first_id``); ``sizes`` (n, width): each
+    message's data, B."""
+    width = len(source.channels)
+    n = stop - start
+    header = np.empty(n * width, dtype=_MESSAGE_HEADER)
+    header["opcode"] = Opcode.MESSAGE
+    header["length"] = sizes.ravel() + np.uint64(_MESSAGE_FIELDS_SIZE)
+    header["channel_id"] = np.tile(np.arange(first_id, first_id + width, dtype=np.uint16), n)
+    header["sequence"] = np.repeat(np.arange(start, stop, dtype=np.uint32), width)
+    header["log_time"] = np.repeat(source.log_times[start:stop], width)
+    header["publish_time"] = header["log_time"]
+    return header
+
+
+def _binary_records(
+    source: Source, first_id: int, start: int, stop: int
+) -> tuple[bytes, NDArray[np.void]]:
+    """The message records of samples ``start:stop`` of a source of binary channels, as
+    :func:`_records` makes a JSON source's: each message its channel's fixed-size row,
+    so a sample's records are one fixed-size row of bytes."""
+    channels = [channel for channel in source.channels if isinstance(channel, BinaryChannel)]
+    n = stop - start
+    width = len(channels)
+    rows = [channel.rows(start, stop) for channel in channels]
+    sizes = np.array([[row.shape[1] for row in rows]] * n, dtype=np.uint64).reshape(n, width)
+    header = _message_headers(source, first_id, start, stop, sizes)
+    if n == 0:
+        return b"", header
+    item = _MESSAGE_HEADER.itemsize
+    header_bytes = header.view(np.uint8).reshape(n, width, item)
+    out = np.empty((n, width * item + sum(row.shape[1] for row in rows)), dtype=np.uint8)
+    position = 0
+    for c, row in enumerate(rows):
+        out[:, position : position + item] = header_bytes[:, c]
+        position += item
+        out[:, position : position + row.shape[1]] = row
+        position += row.shape[1]
+    return out.tobytes(), header
+
+
 def _records(
     source: Source, first_id: int, start: int, stop: int
 ) -> tuple[bytes, NDArray[np.void]]:
@@ -340,13 +399,12 @@ def _records(
     once by slice assignment (a record's header with its message's opening, its
     timestamp, each float).
     """
-    channels = source.channels
+    channels = [channel for channel in source.channels if isinstance(channel, Channel)]
     times = source.log_times[start:stop]
     n = times.size
     width = len(channels)
-    header = np.empty(n * width, dtype=_MESSAGE_HEADER)
     if n == 0:
-        return b"", header
+        return b"", np.empty(0, dtype=_MESSAGE_HEADER)
     stamps = stamp_texts(times)
     stamp_sizes = byte_lengths(stamps) - np.uint64(len(NSEC_PIECE))
     values = np.array([column[start:stop] for channel in channels for column in channel.columns])
@@ -369,12 +427,7 @@ def _records(
         rows = first + np.array(channel.slots, dtype=np.intp)
         sizes[:, c] = channel.fixed_size + stamp_sizes + text_sizes[rows].sum(axis=0)
         first += len(channel.columns)
-    header["opcode"] = Opcode.MESSAGE
-    header["length"] = sizes.ravel() + np.uint64(_MESSAGE_FIELDS_SIZE)
-    header["channel_id"] = np.tile(np.arange(first_id, first_id + width, dtype=np.uint16), n)
-    header["sequence"] = np.repeat(np.arange(start, stop, dtype=np.uint32), width)
-    header["log_time"] = np.repeat(times, width)
-    header["publish_time"] = header["log_time"]
+    header = _message_headers(source, first_id, start, stop, sizes)
     header_bytes = header.view(np.uint8).reshape(n, width, _MESSAGE_HEADER.itemsize)
     for c, channel in enumerate(channels):
         opening = np.frombuffer(channel.pieces[0], dtype=np.uint8)
@@ -530,14 +583,22 @@ def _string_map(mapping: Mapping[str, str]) -> bytes:
 
 
 @functools.lru_cache(maxsize=256)
-def _definitions(number: int, name: str, schema: bytes, topic: str) -> tuple[bytes, bytes]:
+def _definitions(
+    number: int,
+    name: str,
+    schema: bytes,
+    topic: str,
+    schema_encoding: str = SCHEMA_ENCODING,
+    message_encoding: str = MESSAGE_ENCODING,
+    metadata: tuple[tuple[str, str], ...] = (),
+) -> tuple[bytes, bytes]:
     """The Schema and Channel records of channel ``number`` (its schema's id too): the
     same in the first chunk and in the summary, and for every log of such channels."""
     schema_record = _record(
         Opcode.SCHEMA,
         _U16.pack(number),
         _string(name),
-        _string(SCHEMA_ENCODING),
+        _string(schema_encoding),
         _U32.pack(len(schema)),
         schema,
     )
@@ -545,8 +606,8 @@ def _definitions(number: int, name: str, schema: bytes, topic: str) -> tuple[byt
         Opcode.CHANNEL,
         _U16.pack(number) * 2,  # channel id, schema id
         _string(topic),
-        _string(MESSAGE_ENCODING),
-        _string_map({}),
+        _string(message_encoding),
+        _string_map(dict(metadata)),
     )
     return schema_record, channel_record
 

@@ -1,8 +1,8 @@
 """The MCAP log of a plan (opens in Foxglove and Lichtblick): :func:`write_plan_log`
 checks the sampled signals and assembles the channels (one per signal topic, the arm's
-``/scene``, a controller's own time bases), the plan summary as metadata and the
-request as attachment, then writes them with service.artefacts.mcap_writer. The design
-is in docs/mcap.md.
+``/scene``, a controller's own time bases, the arm's ROS 2 channels), the plan summary
+as metadata and the request as attachment, then writes them with
+service.artefacts.mcap_writer. The design is in docs/mcap.md.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from planner import Deadline
 from service.artefacts.channel import (
     MAX_LOG_TIME_S,
+    BinaryChannel,
     Source,
     canonical_json,
     check_finite,
@@ -42,6 +43,7 @@ def write_plan_log(
     timed_series: Sequence[
         tuple[NDArray[np.float64], Mapping[str, Mapping[str, NDArray[np.float64]]]]
     ] = (),
+    binary_series: Sequence[tuple[NDArray[np.float64], Sequence[BinaryChannel]]] = (),
 ) -> bytes:
     """Encode sampled plan signals as an MCAP file.
 
@@ -75,6 +77,10 @@ def write_plan_log(
         checked like ``t``; message ``j`` has sequence number ``j``. Topics are unique
         across ``series``, every group and ``/scene`` (with ``arm_points``). Channel ids
         follow ``series``, ``/scene``, then the groups in the given order.
+    binary_series : sequence of (ndarray, shape (M,), s; sequence of BinaryChannel), optional
+        Binary (ROS 2 CDR) channels on time bases of their own (service.artefacts.ros2),
+        after every other: each group's channels have one message per time, made from
+        values of M samples each; topics unique across the whole file.
 
     Messages are in log-time order in the file (as streaming readers want them). Ties
     go to the main time base ``t`` first, its samples in order, each sample's messages
@@ -131,6 +137,15 @@ def write_plan_log(
             schema_names[channel.schema_name] = topic
             group_channels.append(channel)
         sources.append(Source(log_times(group_times), group_channels))
+    for k, (group_t, binary) in enumerate(binary_series):
+        where = f"binary_series[{k}]"
+        group_times = _times(group_t, f"{where} t")
+        for binary_channel in binary:
+            topic = binary_channel.topic
+            if topic in topics:
+                raise ValueError(f"{where}: topic {topic!r} is already in {topics[topic]}")
+            topics[topic] = where
+        sources.append(Source(log_times(group_times), list(binary)))
     request_bytes = canonical_json(request, "request").encode()
     plan_metadata = _metadata(metadata)
 

@@ -5,7 +5,9 @@ Topics: ``/inputs`` (u1, u2), ``/chained_state`` (xi, xi'); the arm's ``/task_st
 ``/feedback`` (reference, feedforward, gains per control step), ``/closed_loop``
 (the nominal closed loop, its tracking error and the open loop's, and the worst Monte
 Carlo sample) and with robustness ``/feedback/envelope`` (the Monte Carlo's tracking-error
-envelope). See docs/mcap.md and README.
+envelope); the arm's ROS 2 channels (``/joint_states``, ``/tf``, ``/tf_static``,
+``/robot_description``, ``/joint_trajectory``: service.artefacts.ros2). See docs/mcap.md
+and README.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import planner
+from service.artefacts import ros2
 from service.artefacts.plan_log import write_plan_log
 from service.contract.responses import reported
 
@@ -214,6 +217,9 @@ def _arm_log(
         },
     }
     clearance = solution.clearance
+    per_sample, once = ros2.arm_channels(
+        arm_plan.arm, traj.t, traj.q, traj.q_dot, traj.q_ddot, traj.tau
+    )
     return write_plan_log(
         request=request,
         metadata=metadata
@@ -229,4 +235,5 @@ def _arm_log(
         outlines=[planner.outline(o, CIRCLE_OUTLINE_POINTS) for o in obstacles],
         deadline=deadline,
         timed_series=_feedback_topics(solution.tracking, ARM_STATE_NAMES, ("tau1", "tau2")),
+        binary_series=[(traj.t, per_sample), (np.zeros(1), once)],
     )

@@ -89,6 +89,12 @@ RESPONSE_MEMORY_FACTOR = 2
 or the figure written from the same solution (on their first GET, in the same pool)."""
 
 
+ROS2_LOG_MEMORY_PER_SAMPLE = 960
+"""Peak bytes per sample that an arm log's ROS 2 channels add to writing it (its
+JointState, TFMessage and JointTrajectory point, and the chunk and output holding them:
+636 B measured with tracemalloc at 100,001 samples, x 1.5)."""
+
+
 def cache_directory() -> str:
     """Where the compiled kernels' cache is: ``NUMBA_CACHE_DIR`` (set from
     ``HOLOPLAN_NUMBA_CACHE_DIR`` before numba is imported), else numba's default."""
@@ -127,6 +133,10 @@ def check_request(request: PlanRequestModel, settings: Settings) -> float:
         # The body, and the log or figure drawn from the same solution on their first GET.
         memory = cost.memory | {"response": RESPONSE_MEMORY_FACTOR * body}
         fields = cost.fields | {"response": "sample_rate"}
+        if request.system == "manipulator":
+            samples = planner.sample_count(request.duration, request.sample_rate)
+            memory["ros2_log"] = ROS2_LOG_MEMORY_PER_SAMPLE * samples
+            fields["ros2_log"] = "sample_rate"
         planner.check_memory(memory, fields, settings.max_plan_memory)
     return cost.total / 1e6
 

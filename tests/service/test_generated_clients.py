@@ -194,6 +194,19 @@ def test_python_client_drives_the_server(python_client: Path, live_server: str) 
         assert isinstance(alive, models.Health) and alive.status == "ok"
 
 
+def test_the_readmes_generated_client_example_runs(python_client: Path, live_server: str) -> None:
+    """The README's example, run as written on the package generated here."""
+    readme = (REPO / "README.md").read_text()
+    blocks = [b.split("```")[0] for b in readme.split("```python\n")[1:]]
+    (source,) = [b for b in blocks if "holoplan_client" in b]
+    source = source.replace("holoplan_client", PACKAGE)
+    source = source.replace("http://127.0.0.1:8000", live_server)
+    scope: dict[str, Any] = {}
+    exec(compile(source, "README.md", "exec"), scope)
+    assert scope["plan"].validation.passed
+    assert scope["log"].startswith(MCAP_MAGIC) and scope["log"].endswith(MCAP_MAGIC)
+
+
 # -- TypeScript ---------------------------------------------------------------------------
 
 

@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 from .conftest import CHAINED, mcap_doctor, pymcap_cli
 
 ARM_TOPICS = {"/inputs", "/chained_state", "/task_state", "/joints", "/torques", "/scene"}
+"""The arm's JSON channels (its ROS 2 channels: tests/service/test_ros2_log.py)."""
 
 
 def read_log(data: bytes):
@@ -21,6 +22,9 @@ def read_log(data: bytes):
     messages: dict[str, list[dict]] = {}
     times: dict[str, list[int]] = {}
     for schema, channel, message in reader.iter_messages():
+        if channel.message_encoding == "cdr":
+            assert schema.encoding == "ros2msg"
+            continue
         messages.setdefault(channel.topic, []).append(json.loads(message.data))
         times.setdefault(channel.topic, []).append(message.log_time)
         assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
@@ -50,7 +54,7 @@ def test_arm_log_has_every_channel_and_matches_the_response(arm_run) -> None:
     assert metadata["plan"]["id"] == body["id"] and metadata["plan"]["system"] == "manipulator"
     request = json.loads(attachments["request.json"].data)
     assert request["system"] == "manipulator" and request["holonomy"]["form"] == "48"
-    assert summary.statistics.message_count == n * len(ARM_TOPICS)
+    assert summary.statistics.message_count == n * (len(ARM_TOPICS) + 2) + 3
 
 
 def test_chained_log_and_independent_reader(client, tmp_path: Path) -> None:
