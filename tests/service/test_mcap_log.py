@@ -42,6 +42,8 @@ from service.artefacts import CHUNK_SIZE, COMPRESSION_LEVEL, mcap_writer, write_
 
 from .conftest import mcap_doctor, pymcap_cli
 
+NODE_MODULES = Path(__file__).parents[1] / "clients" / "ts" / "node_modules"
+"""The npm packages of tests/clients/ts (package-lock.json), installed by .ci/run."""
 N = 57
 K = 4
 TOPIC_FIELDS = {
@@ -630,7 +632,7 @@ def test_typescript_mcap_reader_agrees(log: bytes, inputs: dict[str, Any], tmp_p
     node = shutil.which("node")
     if node is None:
         pytest.skip("node is not installed")
-    env = {**os.environ}
+    env = {**os.environ, "NODE_PATH": str(NODE_MODULES)}
     probe = subprocess.run(
         [node, "-e", "require.resolve('@mcap/core'); require.resolve('@mcap/support')"],
         capture_output=True,
@@ -641,7 +643,7 @@ def test_typescript_mcap_reader_agrees(log: bytes, inputs: dict[str, Any], tmp_p
     if probe.returncode != 0:
         pytest.skip(
             "node cannot resolve @mcap/core and @mcap/support "
-            "(npm install them and point NODE_PATH at that node_modules)"
+            "(`npm ci` in tests/clients/ts installs them, as .ci/run does)"
         )
     (tmp_path / "check.js").write_text(NODE_CHECK)
     (tmp_path / "plan.mcap").write_bytes(log)

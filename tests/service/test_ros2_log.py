@@ -6,7 +6,11 @@ the URDF export and the encoder's bytes message by message."""
 from __future__ import annotations
 
 import io
+import json
 import math
+import os
+import shutil
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -311,3 +315,80 @@ def test_the_readmes_ros2_example_reads_the_log(
     exec(compile(source, "README.md", "exec"), scope)
     assert scope["m"].log_time_ns == round(run[1]["trajectory"]["t"][-1] * 1e9)
     assert list(scope["m"].ros_msg.position) == run[1]["trajectory"]["q"][-1]
+
+
+FOXGLOVE_DECODE = r"""
+const fs = require("node:fs");
+const { McapIndexedReader } = require("@mcap/core");
+const { loadDecompressHandlers } = require("@mcap/support");
+const { parse } = require("@foxglove/rosmsg");
+const { MessageReader } = require("@foxglove/rosmsg2-serialization");
+
+async function main() {
+  const bytes = fs.readFileSync(process.argv[2]);
+  const readable = {
+    size: async () => BigInt(bytes.length),
+    read: async (offset, size) => bytes.subarray(Number(offset), Number(offset + size)),
+  };
+  const reader = await McapIndexedReader.Initialize({
+    readable, decompressHandlers: await loadDecompressHandlers() });
+  const readers = new Map();
+  const out = {};
+  for (const channel of reader.channelsById.values()) {
+    if (channel.messageEncoding !== "cdr") continue;
+    const schema = reader.schemasById.get(channel.schemaId);
+    const text = new TextDecoder().decode(schema.data);
+    readers.set(channel.id, new MessageReader(parse(text, { ros2: true })));
+    out[channel.topic] = { schema: schema.name, messages: [] };
+  }
+  for await (const message of reader.readMessages()) {
+    if (!readers.has(message.channelId)) continue;
+    const decoded = readers.get(message.channelId).readMessage(message.data);
+    out[reader.channelsById.get(message.channelId).topic].messages.push(decoded);
+  }
+  process.stdout.write(JSON.stringify(out, (k, v) =>
+    ArrayBuffer.isView(v) ? Array.from(v) : typeof v === "bigint" ? String(v) : v));
+}
+main().catch((error) => { process.stderr.write(String(error.stack ?? error)); process.exit(1); });
+"""
+
+
+def test_foxgloves_own_decoder_reads_every_ros2_message(
+    run: tuple[Any, Any, bytes], tmp_path: Path
+) -> None:
+    """@foxglove/rosmsg (schema parser) and @foxglove/rosmsg2-serialization (CDR reader),
+    the libraries Foxglove decodes ROS 2 channels with, over @mcap/core's indexed reader
+    (npm, tests/clients/ts): every message, the same values as the response."""
+    from .test_mcap_log import NODE_MODULES
+
+    node = shutil.which("node")
+    if node is None or not (NODE_MODULES / "@foxglove" / "rosmsg2-serialization").is_dir():
+        pytest.skip("node or the npm packages of tests/clients/ts (npm ci there) are missing")
+    _, body, log = run
+    (tmp_path / "decode.js").write_text(FOXGLOVE_DECODE)
+    (tmp_path / "plan.mcap").write_bytes(log)
+    done = subprocess.run(
+        [node, "decode.js", "plan.mcap"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "NODE_PATH": str(NODE_MODULES)},
+        cwd=tmp_path,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    seen = json.loads(done.stdout)
+    assert {topic: entry["schema"] for topic, entry in seen.items()} == {
+        topic: name for topic, (name, _) in TOPICS.items()
+    }
+    traj = body["trajectory"]
+    states = seen["/joint_states"]["messages"]
+    assert [m["position"] for m in states] == traj["q"]
+    assert [m["effort"][:2] for m in states] == traj["tau"]
+    assert [m["header"]["stamp"]["nanosec"] for m in states][:2] == [0, round(traj["t"][1] * 1e9)]
+    (description,) = seen["/robot_description"]["messages"]
+    assert description["data"].startswith("<?xml") and 'name="joint3"' in description["data"]
+    (trajectory,) = seen["/joint_trajectory"]["messages"]
+    assert [p["velocities"] for p in trajectory["points"]] == traj["q_dot"]
+    frames = [tf["child_frame_id"] for tf in seen["/tf"]["messages"][-1]["transforms"]]
+    assert frames == ["link1", "link2", "link3"]
