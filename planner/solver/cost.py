@@ -72,14 +72,14 @@ COST_DELAY_CUBE = 0.006
 """us per control step and unit of ``(6 + 2 d)^3 - 6^3`` (its dense products)."""
 COST_OBSERVER_STEP = 5.0
 """us per control step of the disturbance observer (``feedback.integral``): ``E_k``, the
-Riccati recursion on one more state and the observer in the checks (3.6 us measured at
+Riccati recursion on two more states and the observer in the checks (3.6 us measured at
 1 kHz on Section 4, 12.3 -> 15.9 us per step for the design)."""
 COST_OBSERVER_SAMPLE_STEP = 1.0
 """us per control step and Monte Carlo sample of the observer in the closed loop (0.5 us
 measured: 2.3 -> 2.8 us)."""
-BYTES_OBSERVER_STEP = 400.0
-"""Bytes per control step of the observer: ``E_k``, ``L_k``, one more gain column and
-the larger ``P_k`` (248 B, x 1.5)."""
+BYTES_OBSERVER_STEP = 640.0
+"""Bytes per control step of the observer: ``E_k``, ``L_k``, ``v_k``, two more gain
+columns (``c``, ``beta``) and the larger ``P_k`` (424 B at d = 1, x 1.5)."""
 COST_MARGIN_STEP = 6.0
 """us per control step of one delay-margin simulation (one nominal run; 4.2 us measured
 at 1 kHz, 1.6 us at 10 kHz), times :data:`MARGIN_RUNS`."""

@@ -353,7 +353,18 @@ class ObserverReport(BaseModel):
     disturbance_input: list[list[float]] = Field(
         description="E_k, the response to a unit torque on joint 3 over step k, (N, 6)."
     )
-    observer_gain: list[list[float]] = Field(description="L_k, (N, 6).")
+    observer_gain: list[list[float]] = Field(
+        description="L_k = (0, E_k,v / |E_k,v|^2): the torque a rate prediction error "
+        "implies, (N, 6)."
+    )
+    load_shape: list[float] = Field(
+        description="v_k, the reference's passive-joint rate averaged over step k (0 on "
+        "the hold), rad/s, (N,): the modelled torque is c + beta v_k."
+    )
+    observer_covariance: list[list[float]] = Field(
+        description="P_0, the initial covariance of the least-squares estimate of "
+        "(c, beta), (2, 2)."
+    )
 
 
 class FeedbackReport(BaseModel):
@@ -364,7 +375,9 @@ class FeedbackReport(BaseModel):
     hold: float = Field(description="Length of the hold after t_f, s (whole steps).")
     hold_steps: int = Field(description="Steps of the hold, the last of the N.")
     integral: bool = Field(
-        False, description="Integral action: the gains' last 3 columns act on the sums s_k."
+        False,
+        description="Disturbance observer: the gains' last 2 columns act on the estimated "
+        "c_k, beta_k of the torque c + beta v_k on joint 3.",
     )
     delay_margin: float | None = Field(
         description="Largest extra delay beyond the design's at which the nominal closed "
@@ -384,10 +397,11 @@ class FeedbackReport(BaseModel):
     )
     gains: list[list[list[float]]] = Field(
         description="K_k on (x_k - x_ref_k, du_k-d, ..., du_k-1), (N, 2, 6 + 2 d); with "
-        "integral, on (.., s_k), (N, 2, 9 + 2 d)."
+        "integral, on (.., c_k, beta_k), (N, 2, 8 + 2 d)."
     )
     observer: ObserverReport | None = Field(
-        None, description="With integral: Phi_k, Gamma_k, E_k, L_k of the observer."
+        None,
+        description="With integral: Phi_k, Gamma_k, E_k, L_k, v_k and P_0 of the observer.",
     )
     closed_loop: LoopReport
     open_loop: LoopReport

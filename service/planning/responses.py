@@ -180,6 +180,8 @@ def _tracking(
             input_matrix=fb.input_matrix,
             disturbance_input=fb.disturbance_input,
             observer_gain=fb.observer_gain,
+            load_shape=fb.load_shape,
+            observer_covariance=fb.observer_covariance,
         ),
         closed_loop=_loop(tracking.closed_loop),
         open_loop=_loop(tracking.open_loop),

@@ -72,12 +72,14 @@ def test_limits_clip_the_closed_loop(tmp_path: Path) -> None:
     plan = response.json()
     fb = plan["feedback"]
     assert fb["delay_steps"] == 2 and fb["hold_steps"] == 20
-    assert fb["integral"] and np.array(fb["gains"]).shape[1:] == (2, 11)  # 6 + 2 d + w
+    assert fb["integral"] and np.array(fb["gains"]).shape[1:] == (2, 12)  # 6 + 2 d + c, beta
     observer, n = fb["observer"], len(fb["t"])
     assert np.array(observer["transition"]).shape == (n, 6, 6)
     assert np.array(observer["input_matrix"]).shape == (n, 6, 2)
     assert np.array(observer["disturbance_input"]).shape == (n, 6)
     assert np.array(observer["observer_gain"]).shape == (n, 6)
+    assert np.array(observer["load_shape"]).shape == (n,)
+    assert np.array(observer["observer_covariance"]).shape == (2, 2)
     closed = fb["closed_loop"]
     assert np.max(np.abs(np.array(closed["torques"])[:, 1])) <= 5.0
     assert closed["peak_demanded_torque"][1] >= closed["peak_torques"][1]

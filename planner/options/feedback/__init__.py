@@ -21,6 +21,7 @@ from planner.options.feedback.closed_loop import simulate_batch as simulate_batc
 from planner.options.feedback.closed_loop import warm_up as _warm_closed_loop
 from planner.options.feedback.design import ARM_Q as ARM_Q
 from planner.options.feedback.design import ARM_Q_FINAL as ARM_Q_FINAL
+from planner.options.feedback.design import ARM_Q_FINAL_INTEGRAL as ARM_Q_FINAL_INTEGRAL
 from planner.options.feedback.design import ARM_R as ARM_R
 from planner.options.feedback.design import CHAINED_Q as CHAINED_Q
 from planner.options.feedback.design import CHAINED_Q_FINAL as CHAINED_Q_FINAL
@@ -33,7 +34,8 @@ from planner.options.feedback.design import DEFAULT_RATE as DEFAULT_RATE
 from planner.options.feedback.design import MAX_DELAY_STEPS as MAX_DELAY_STEPS
 from planner.options.feedback.design import MAX_HOLD as MAX_HOLD
 from planner.options.feedback.design import MIN_STEPS_PER_SEGMENT as MIN_STEPS_PER_SEGMENT
-from planner.options.feedback.design import OBSERVER_TIME_CONSTANT as OBSERVER_TIME_CONSTANT
+from planner.options.feedback.design import OBSERVER_COVARIANCE as OBSERVER_COVARIANCE
+from planner.options.feedback.design import OBSERVER_PARAMETERS as OBSERVER_PARAMETERS
 from planner.options.feedback.design import WEIGHT_RANGE as WEIGHT_RANGE
 from planner.options.feedback.design import Feedback as Feedback
 from planner.options.feedback.design import FeedbackOptions as FeedbackOptions
@@ -50,6 +52,7 @@ from planner.options.feedback.discretise import warm_up as _warm_discretise
 __all__ = [
     "ARM_Q",
     "ARM_Q_FINAL",
+    "ARM_Q_FINAL_INTEGRAL",
     "ARM_R",
     "CHAINED_Q",
     "CHAINED_Q_FINAL",
@@ -66,7 +69,8 @@ __all__ = [
     "MAX_DELAY_STEPS",
     "MAX_HOLD",
     "MIN_STEPS_PER_SEGMENT",
-    "OBSERVER_TIME_CONSTANT",
+    "OBSERVER_COVARIANCE",
+    "OBSERVER_PARAMETERS",
     "WEIGHT_RANGE",
     "Backend",
     "DelayMargin",

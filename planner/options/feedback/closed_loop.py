@@ -145,6 +145,7 @@ def _simulate_numba(
     gamma: FloatArray,
     disturbance: FloatArray,
     observer_gain: FloatArray,
+    load_shape: FloatArray,
     observer: FloatArray,
     limits: FloatArray,
     demanded: FloatArray,
@@ -159,7 +160,7 @@ def _simulate_numba(
     x = np.empty(6)
     err = np.empty(6)
     observed = disturbance.shape[0] > 0
-    top = 6 + 2 * design_delay  # the estimated torque's column of the gains
+    top = 6 + 2 * design_delay  # the columns of the gains on c, beta
     noisy = noise.shape[1] > 1
     limited = np.isfinite(limits[0]) or np.isfinite(limits[1])
     d = design_delay
@@ -168,27 +169,43 @@ def _simulate_numba(
         for k in range(k_start, k_stop):
             u0 = u_ref[k, 0]
             u1 = u_ref[k, 1]
-            if closed[s] and observed:  # observer[s]: dx_k-1, w_k-1, a_k-1
+            if closed[s] and observed:  # observer[s]: dx_k-1, c, beta, a_k-1, P (3)
                 j = k - delay if k >= delay else 0
                 for i in range(6):
                     err[i] = states[s, j, i] - state_ref[j, i]
                     if noisy:
                         err[i] += noise[s, j, i]
-                last = observer[s, 6]
-                w = last
-                if k > 0:  # w_k from the last step's prediction error
+                if k > 0:  # (c, beta) by recursive least squares on the implied torque
                     m = k - 1
+                    v = load_shape[m]
+                    w = observer[s, 6] + observer[s, 7] * v
+                    y = 0.0
                     for i in range(6):
                         predicted = (
-                            gamma[m, i, 0] * observer[s, 7]
-                            + gamma[m, i, 1] * observer[s, 8]
-                            + disturbance[m, i] * last
+                            gamma[m, i, 0] * observer[s, 8]
+                            + gamma[m, i, 1] * observer[s, 9]
+                            + disturbance[m, i] * w
                         )
                         for c in range(6):
                             predicted += phi[m, i, c] * observer[s, c]
-                        w += observer_gain[m, i] * (err[i] - predicted)
-                c0 = -gains[k, 0, top] * w
-                c1 = -gains[k, 1, top] * w
+                        y += observer_gain[m, i] * (err[i] - predicted)
+                    p00 = observer[s, 10]
+                    p01 = observer[s, 11]
+                    p11 = observer[s, 12]
+                    ph0 = p00 + p01 * v
+                    ph1 = p01 + p11 * v
+                    scale = 1.0 / (1.0 + ph0 + ph1 * v)
+                    g0 = ph0 * scale
+                    g1 = ph1 * scale
+                    observer[s, 6] += g0 * y
+                    observer[s, 7] += g1 * y
+                    observer[s, 10] = p00 - g0 * ph0
+                    observer[s, 11] = p01 - g0 * ph1
+                    observer[s, 12] = p11 - g1 * ph1
+                est0 = observer[s, 6]
+                est1 = observer[s, 7]
+                c0 = -gains[k, 0, top] * est0 - gains[k, 0, top + 1] * est1
+                c1 = -gains[k, 1, top] * est0 - gains[k, 1, top + 1] * est1
                 for i in range(6):
                     c0 -= gains[k, 0, i] * err[i]
                     c1 -= gains[k, 1, i] * err[i]
@@ -216,9 +233,8 @@ def _simulate_numba(
                         a1 = (limits[1] if u1 > 0.0 else -limits[1]) - u_ref[k, 1]
                 for i in range(6):
                     observer[s, i] = err[i]
-                observer[s, 6] = w
-                observer[s, 7] = a0
-                observer[s, 8] = a1
+                observer[s, 8] = a0
+                observer[s, 9] = a1
             elif closed[s]:
                 j = k - delay if k >= delay else 0
                 if d == 0:
@@ -331,6 +347,7 @@ def _simulate_numpy(
     gamma: FloatArray,
     disturbance: FloatArray,
     observer_gain: FloatArray,
+    load_shape: FloatArray,
     observer: FloatArray,
     limits: FloatArray,
     demanded: FloatArray,
@@ -346,17 +363,33 @@ def _simulate_numpy(
         if noisy:
             error = error + noise[:, j]
         u = np.broadcast_to(u_ref[k], (states.shape[0], 2)).copy()
-        if disturbance.shape[0] > 0:  # observer: dx_k-1, w_k-1, a_k-1
-            w = observer[:, 6].copy()
-            if k > 0:
+        if disturbance.shape[0] > 0:  # observer: dx_k-1, c, beta, a_k-1, P (3)
+            theta = observer[:, 6:8].copy()
+            cov = observer[:, 10:13].copy()
+            if k > 0:  # recursive least squares on the torque the rates imply
                 m = k - 1
-                predicted = (observer[:, :6] @ phi[m].T + observer[:, 7:9] @ gamma[m].T) + w[
-                    :, None
-                ] * disturbance[m]
-                w = w + (error - predicted) @ observer_gain[m]
+                v = load_shape[m]
+                w = theta[:, 0] + theta[:, 1] * v
+                predicted = (
+                    observer[:, :6] @ phi[m].T
+                    + observer[:, 8:10] @ gamma[m].T
+                    + w[:, None] * disturbance[m]
+                )
+                y = (error - predicted) @ observer_gain[m]
+                ph = np.stack([cov[:, 0] + cov[:, 1] * v, cov[:, 1] + cov[:, 2] * v], axis=1)
+                gain_rls = ph / (1.0 + ph[:, 0] + ph[:, 1] * v)[:, None]
+                theta = theta + gain_rls * y[:, None]
+                cov = cov - np.stack(
+                    [
+                        gain_rls[:, 0] * ph[:, 0],
+                        gain_rls[:, 0] * ph[:, 1],
+                        gain_rls[:, 1] * ph[:, 1],
+                    ],
+                    axis=1,
+                )
             slots = (k + np.arange(d)) % d
             flight = pending[:, slots].reshape(error.shape[0], 2 * d)
-            z = np.concatenate([error, flight, w[:, None]], axis=1)
+            z = np.concatenate([error, flight, theta], axis=1)
             correction = -(z @ gains[k].T)
             if d > 0:
                 applied_now = pending[:, k % d].copy()
@@ -369,8 +402,9 @@ def _simulate_numpy(
                 clipped = np.clip(u, -limits, limits) - u_ref[k]
                 applied_now = np.where(outside, clipped, applied_now)
             observer[closed, :6] = error[closed]
-            observer[closed, 6] = w[closed]
-            observer[closed, 7:9] = applied_now[closed]
+            observer[closed, 6:8] = theta[closed]
+            observer[closed, 8:10] = applied_now[closed]
+            observer[closed, 10:13] = cov[closed]
         elif d == 0:
             u[closed] -= error[closed] @ gains[k].T
         else:
@@ -480,7 +514,12 @@ def simulate_batch(
     gain = np.zeros((samples, 2)) if input_gain is None else np.ascontiguousarray(input_gain)
     noise_array = np.zeros((samples, 1, 6)) if noise is None else np.ascontiguousarray(noise)
     pending = np.zeros((samples, max(1, feedback.delay_steps), 2))
-    observer = np.zeros((samples, 9))  # dx_k-1, w_k-1, the correction applied on k-1
+    # dx_k-1, (c, beta), the correction applied on k-1, the estimate's covariance P_00,
+    # P_01, P_11 (from P_0)
+    observer = np.zeros((samples, 13))
+    if feedback.integral:
+        cov0 = feedback.observer_covariance
+        observer[:, 10:13] = (cov0[0, 0], cov0[0, 1], cov0[1, 1])
     demanded = np.zeros((samples, 2))
     saturated = np.zeros(samples, dtype=np.int64)
     limits = np.ascontiguousarray(feedback.input_limits, dtype=np.float64)
@@ -510,6 +549,7 @@ def simulate_batch(
             feedback.input_matrix,
             feedback.disturbance_input,
             feedback.observer_gain,
+            feedback.load_shape,
             observer,
             limits,
             demanded,
@@ -870,7 +910,7 @@ def warm_up() -> None:
             np.array([1], dtype=np.int64),
             np.zeros((1, 6)),
             np.zeros((1, 2)),
-            np.zeros((1, 2, 6)),
+            np.zeros((1, 2, 8 if observed else 6)),  # + c, beta
             np.array([True]),
             np.zeros((1, 1, 6)),
             np.zeros((1, 2)),
@@ -881,7 +921,8 @@ def warm_up() -> None:
             np.zeros((1, 6, 2)),
             np.zeros((1, 6)) if observed else np.zeros((0, 6)),
             np.zeros((1, 6)) if observed else np.zeros((0, 6)),
-            np.zeros((1, 9)),
+            np.zeros(1) if observed else np.zeros(0),
+            np.zeros((1, 13)),
             np.array([np.inf, np.inf]),
             np.zeros((1, 2)),
             np.zeros(1, dtype=np.int64),

@@ -64,39 +64,44 @@ Disturbance observer (``integral``, default off)
 ------------------------------------------------
 A torque the model does not have on the passive joint (unknown friction, an unknown
 tilt) cannot be fought by joints 1-2 directly, and a proportional law leaves its effect
-in place. With ``integral`` the model gains an unknown torque ``w`` on joint 3, constant
-in the design, and the drive estimates it from the measurements (integral action on
-the one-step prediction error):
+in place. With ``integral`` the model gains an unknown torque on joint 3 of a known
+shape along the plan, ``w_k = c + beta v_k``: ``v_k`` the reference's passive-joint rate
+averaged over step ``k`` (0 on the hold), ``c`` and ``beta`` unknown constants (a
+constant torque and a viscous friction, ``beta = -b3``). The design puts the constant
+*parameters* in the state, so the Riccati recursion sees how the torque varies along
+the rest of the plan; the drive estimates them from the measurements:
 
 * ``E_k`` (6,): the discretised response to a unit torque on joint 3 over step ``k``,
   ``E_k = (dt_k^2 / 2 b_k, dt_k b_k)``, ``b_k = M^-1 e3`` averaged over the reference at
-  ``t_k`` and ``t_k+1`` (chained form: ``b = e3``, a unit acceleration of ``xi3``);
-* the design is the same recursion on ``z_k = (dx_k, du_k-d, ..., du_k-1, w_k)``
-  (dimension ``7 + 2 d``) with ``dx_k+1 = Phi_k dx_k + Gamma_k du_k-d + E_k w_k``,
-  ``w_k+1 = w_k``, ``w`` not weighted: ``K_k`` of shape ``(2, 7 + 2 d)``, its last
-  column the compensation of ``w``;
-* the observer gain ``L_k = a_k E_k,v / |E_k,v|^2`` on the rates' prediction error
-  (``E_k,v`` the rate rows of ``E_k``; position rows 0), ``a_k = min(1, dt_k /``
-  :data:`OBSERVER_TIME_CONSTANT` ``)``: each step moves ``w`` the fraction ``a_k`` of the
-  way to the torque that explains the last step's rates.
+  ``t_k`` and ``t_k+1`` (chained form: ``b = e3``, a unit acceleration of ``xi3``; ``v_k``
+  the rate of ``xi3``);
+* the design is the same recursion on ``z_k = (dx_k, du_k-d, ..., du_k-1, c_k, beta_k)``
+  (dimension ``8 + 2 d``) with ``dx_k+1 = Phi_k dx_k + Gamma_k du_k-d + E_k (c_k + beta_k
+  v_k)``, ``c``, ``beta`` constant and not weighted: ``K_k`` of shape ``(2, 8 + 2 d)``,
+  its last two columns the compensation of ``c`` and ``beta``; the arm's default final
+  weights are :data:`ARM_Q_FINAL_INTEGRAL` (100 times :data:`ARM_Q_FINAL`);
+* ``L_k = (0, E_k,v / |E_k,v|^2)`` (``E_k,v`` the rate rows of ``E_k``): ``y = L_k . e``
+  is the torque that best explains a rate prediction error ``e``;
+* the estimate is a recursive least squares on ``y_k = c + beta v_k + noise`` (unit
+  noise variance, no forgetting) from ``P_0`` = ``observer_covariance``
+  (:data:`OBSERVER_COVARIANCE`).
 
-The law a drive implements, at every step ``k`` (``w_0 = 0``):
+The law a drive implements, at every step ``k`` (``c_0 = beta_0 = 0``, ``P = P_0``):
 
 1. measure ``x_k``; ``dx_k = x_k - state_ref_k``;
-2. for ``k >= 1``: ``w_k = w_k-1 + L_k-1 . (dx_k - Phi_k-1 dx_k-1 - Gamma_k-1 a_k-1 -
-   E_k-1 w_k-1)``, ``a_k-1`` the correction applied on step ``k - 1`` (``du_k-1-d``, 0
-   on the first ``d`` steps; where the drive clipped ``tau_k-1`` at its limit, the
-   limit minus ``tau_ref_k-1``: without this the estimate winds up and the loop
-   diverges under saturation);
-3. ``du_k = -K_k (dx_k, du_k-d, ..., du_k-1, w_k)``;
-4. apply ``tau_k = tau_ref_k + du_k-d`` (``d = 0``: ``+ du_k``); keep ``dx_k``, ``w_k``,
-   the applied correction and ``du_k``.
+2. for ``k >= 1``, with ``m = k - 1``, ``h = (1, v_m)``: ``y = L_m . (dx_k - Phi_m dx_m -
+   Gamma_m a_m - E_m (c + beta v_m))``, ``g = P h / (1 + h' P h)``, ``(c, beta) += g y``,
+   ``P -= g (P h)'``; ``a_m`` the correction applied on step ``m`` (``du_m-d``, 0 on the
+   first ``d`` steps; where the drive clipped ``tau_m`` at its limit, the limit minus
+   ``tau_ref_m``: without this the estimate winds up and the loop diverges under
+   saturation);
+3. ``du_k = -K_k (dx_k, du_k-d, ..., du_k-1, c, beta)``;
+4. apply ``tau_k = tau_ref_k + du_k-d`` (``d = 0``: ``+ du_k``); keep ``dx_k``, ``c``,
+  ``beta``, ``P``, the applied correction and ``du_k``.
 
-The drive's own gain error is not in ``a_k-1``: the observer reads it as disturbance.
-Off, nothing of this exists (the law and arithmetic above, bit for bit). On the hold
-``w`` is still modelled constant: a torque the passive link meets at rest cannot be
-held, and the design that knows this lands better at the end of the hold
-(docs/features.md, section 9).
+The drive's own gain error is not in ``a_m``: the observer reads it as disturbance.
+Off, nothing of this exists (the law and arithmetic above, bit for bit). On the hold the
+reference is at rest (``v = 0``): only ``c`` is modelled and learnt there.
 
 Hold (``hold`` s, default 0.5)
 ------------------------------
@@ -135,6 +140,7 @@ from planner.options.feedback.discretise import Backend, discretise, rest_discre
 __all__ = [
     "ARM_Q",
     "ARM_Q_FINAL",
+    "ARM_Q_FINAL_INTEGRAL",
     "ARM_R",
     "CHAINED_Q",
     "CHAINED_Q_FINAL",
@@ -147,7 +153,8 @@ __all__ = [
     "MAX_DELAY_STEPS",
     "MAX_HOLD",
     "MIN_STEPS_PER_SEGMENT",
-    "OBSERVER_TIME_CONSTANT",
+    "OBSERVER_COVARIANCE",
+    "OBSERVER_PARAMETERS",
     "Feedback",
     "FeedbackOptions",
     "augmented_dimension",
@@ -192,13 +199,20 @@ ARM_R = (1.0, 1.0)
 ARM_Q_FINAL = (3e4, 3e4, 3e4, 300.0, 300.0, 300.0)
 """Default final-state weights of the arm (angles, rates), not per second: the state
 weights' proportions (those of the former 1e6, 1e4)."""
-OBSERVER_TIME_CONSTANT = 0.1
-"""Time constant of the disturbance observer (``feedback.integral``), s: at 1 kHz each
-step moves the estimate 1 % of the way (at 10 Hz and below, all of it). On Section 4
-with unknown damping 0.005 on joint 3 (docs/features.md, section 9), 20 ms lands the
-single case better (miss 2.5e-3 against 4.6e-3 over the end time and the end of the hold)
-but one of 64 samples of a Monte Carlo with 2 % mass and inertia errors diverges with
-it; 100 ms keeps all 64 (max 5.2e-3); 500 ms is too slow (1.9e-2)."""
+ARM_Q_FINAL_INTEGRAL = (3e6, 3e6, 3e6, 3e4, 3e4, 3e4)
+"""Default final-state weights of the arm with the disturbance observer
+(``feedback.integral``): 100 times :data:`ARM_Q_FINAL`. Fighting a load on the passive
+joint means leaving the reference along the way, which the running weights charge; with
+:data:`ARM_Q_FINAL` the design that knows the load exactly still misses by 3.4e-3 on
+Section 4 with damping 0.005 on joint 3 (docs/features.md, section 9), with 100 times it
+2.3e-4 (30 times: 7.6e-4; 300 times: 1.0e-4 but 8.8e-4 at the end of the hold with
+0.01)."""
+OBSERVER_PARAMETERS = 2
+"""Parameters of the disturbance observer's load model ``w = c + beta v``: ``c``, ``beta``."""
+OBSERVER_COVARIANCE = (1e-2, 1e-2)
+"""Diagonal of ``P_0``, the initial covariance of the observer's recursive least squares
+on ``(c, beta)`` (N^2 m^2, (N m s/rad)^2), against a unit variance of the torque each
+step's rates imply: after ``n`` steps the gain is about ``1 / (100 + n)``."""
 CHAINED_Q = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
 """Default state weights of the chained form on ``(xi, xi')``."""
 CHAINED_R = (1.0, 1.0)
@@ -253,7 +267,8 @@ class FeedbackOptions:
         Diagonal input weights on ``(tau1, tau2)`` (N m) or ``(u1, u2)``, per second.
         Default :data:`ARM_R` / :data:`CHAINED_R`.
     q_final : sequence of 6 float, optional
-        Diagonal weights on the final state error. Default :data:`ARM_Q_FINAL` /
+        Diagonal weights on the final state error. Default :data:`ARM_Q_FINAL`
+        (:data:`ARM_Q_FINAL_INTEGRAL` with ``integral``) /
         :data:`CHAINED_Q_FINAL`.
     feedforward : {"average", "sample"}, default "average"
         The held ``tau_ref_k``: the plan's input averaged over the step, or sampled at
@@ -356,12 +371,12 @@ class Feedback:
     tau_ref : ndarray, shape (N, 2)
         Feedforward held on each step: torques (N m) or chained inputs, step averages
         (0 on the hold).
-    gains : ndarray, shape (N, 2, 6 + 2 d (+ 1))
-        ``K_k`` on ``z_k = (dx_k, du_k-d, ..., du_k-1 (, w_k))`` (module docstring);
+    gains : ndarray, shape (N, 2, 6 + 2 d (+ 2))
+        ``K_k`` on ``z_k = (dx_k, du_k-d, ..., du_k-1 (, c_k, beta_k))`` (module docstring);
         ``d = 0`` without observer: ``tau_k = tau_ref_k - K_k (x_k - state_ref_k)``.
     transition, input_matrix : ndarray, shapes (N, 6, 6) and (N, 6, 2)
         ``Phi_k`` and ``Gamma_k`` of the discretised linearisation.
-    cost_to_go : ndarray, shape (N + 1, n, n), ``n = 6 + 2 d (+ 1)``
+    cost_to_go : ndarray, shape (N + 1, n, n), ``n = 6 + 2 d (+ 2)``
         Riccati matrices ``P_k``, ``P_N = diag(q_final, 0)``.
     q, r, q_final : ndarray, shapes (6,), (2,), (6,)
         The weights used.
@@ -379,12 +394,21 @@ class Feedback:
         The drive's limits on ``|tau1|``, ``|tau2|`` (N m) or ``|u1|``, ``|u2|`` (inf:
         none): the closed-loop simulations clip the applied inputs there.
     integral : bool
-        With the disturbance observer: the last column of ``gains`` acts on ``w_k``.
+        With the disturbance observer: the last two columns of ``gains`` act on the
+        estimated parameters ``c_k``, ``beta_k``.
     disturbance_input : ndarray, shape (N, 6) or (0, 6)
         ``E_k``, the response to a unit torque on joint 3 over each step (empty without
         the observer).
     observer_gain : ndarray, shape (N, 6) or (0, 6)
-        ``L_k`` of the observer (empty without it).
+        ``L_k = (0, E_k,v / |E_k,v|^2)``: the torque that explains a rate prediction
+        error best (empty without the observer).
+    load_shape : ndarray, shape (N,) or (0,)
+        ``v_k``, the reference's passive-joint rate averaged over the step (rad/s; 0 on
+        the hold): the modelled torque is ``w_k = c + beta v_k`` (empty without the
+        observer).
+    observer_covariance : ndarray, shape (2, 2) or (0, 2)
+        ``P_0``, the initial covariance of the estimate of ``(c, beta)`` (empty without
+        the observer).
     """
 
     kind: Literal["arm", "chained"]
@@ -412,11 +436,16 @@ class Feedback:
     integral: bool = False
     disturbance_input: FloatArray = field(default_factory=lambda: np.zeros((0, 6)))
     observer_gain: FloatArray = field(default_factory=lambda: np.zeros((0, 6)))
+    load_shape: FloatArray = field(default_factory=lambda: np.zeros(0))
+    observer_covariance: FloatArray = field(
+        default_factory=lambda: np.zeros((0, OBSERVER_PARAMETERS))
+    )
 
     @property
     def disturbance_states(self) -> int:
-        """Estimated torques in the augmented state: 1 with the observer, else 0."""
-        return 1 if self.integral else 0
+        """Estimated parameters in the augmented state: 2 (``c``, ``beta``) with the
+        observer, else 0."""
+        return OBSERVER_PARAMETERS if self.integral else 0
 
     @property
     def steps(self) -> int:
@@ -444,21 +473,22 @@ class Feedback:
 
 
 def augmented_dimension(delay_steps: int, integral: bool = False) -> int:
-    """Dimension ``6 + 2 d`` (``+ 1`` with the disturbance observer) of the augmented
-    state ``z_k`` (see the module docstring)."""
-    return 6 + 2 * delay_steps + (1 if integral else 0)
+    """Dimension ``6 + 2 d`` (``+ 2`` with the disturbance observer: its parameters ``c``,
+    ``beta``) of the augmented state ``z_k`` (see the module docstring)."""
+    return 6 + 2 * delay_steps + (OBSERVER_PARAMETERS if integral else 0)
 
 
 def _augmented(
     phi: FloatArray, gamma: FloatArray, delay: int, disturbance: FloatArray | None = None
 ) -> tuple[FloatArray, FloatArray]:
-    """``(F, G)`` of ``z_k+1 = F z_k + G du_k`` for one step (``disturbance``: ``E_k``,
-    the constant torque's column): ``Phi``, ``Gamma`` themselves without delay and
-    observer."""
+    """``(F, G)`` of ``z_k+1 = F z_k + G du_k`` for one step (``disturbance``: ``D_k``,
+    shape (m, 6), the columns of the ``m`` constant parameters): ``Phi``, ``Gamma``
+    themselves without delay and observer."""
     if delay == 0 and disturbance is None:
         return phi, gamma
     top = 6 + 2 * delay
-    n = top + (0 if disturbance is None else 1)
+    m = 0 if disturbance is None else disturbance.shape[0]
+    n = top + m
     f = np.zeros((n, n))
     g = np.zeros((n, 2))
     f[:6, :6] = phi
@@ -470,8 +500,8 @@ def _augmented(
             f[6 + 2 * i : 8 + 2 * i, 8 + 2 * i : 10 + 2 * i] = np.eye(2)
         g[top - 2 : top, :] = np.eye(2)
     if disturbance is not None:
-        f[:6, top] = disturbance
-        f[top, top] = 1.0
+        f[:6, top:] = disturbance.T
+        f[top:, top:] = np.eye(m)
     return f, g
 
 
@@ -490,7 +520,7 @@ def _riccati_numpy(
 ) -> None:
     """Riccati steps ``k = k_stop - 1 .. k_start`` (reference; fills ``gains``, ``cost``)."""
     observed = disturbance.shape[0] > 0
-    n = augmented_dimension(delay, observed)
+    n = 6 + 2 * delay + (disturbance.shape[1] if observed else 0)
     weights = np.zeros(n)
     weights[:6] = q
     for k in range(k_stop - 1, k_start - 1, -1):
@@ -519,11 +549,12 @@ def _riccati_numba(
     k_start: int,
     k_stop: int,
 ) -> None:  # pragma: no cover - compiled; the numpy twin is the tested reference
-    # Dense in n = 6 + 2 d (+ 1) with the loops of the 6 x 6 case: without delay and
+    # Dense in n = 6 + 2 d (+ m) with the loops of the 6 x 6 case: without delay and
     # observer (F = Phi, G = Gamma) every operation is the one of the design before them.
     observed = disturbance.shape[0] > 0
-    top = 6 + 2 * delay  # the estimated torque's slot
-    n = top + 1 if observed else top
+    top = 6 + 2 * delay  # the first estimated parameter's slot
+    params = disturbance.shape[1] if observed else 0
+    n = top + params
     f = np.zeros((n, n))
     g = np.zeros((n, 2))
     for i in range(delay - 1):  # the pending corrections shift by one slot per step
@@ -532,8 +563,8 @@ def _riccati_numba(
     if delay > 0:  # the new correction enters the last slot
         g[top - 2, 0] = 1.0
         g[top - 1, 1] = 1.0
-    if observed:  # w_k+1 = w_k
-        f[top, top] = 1.0
+    for j in range(params):  # theta_k+1 = theta_k
+        f[top + j, top + j] = 1.0
     pf = np.empty((n, n))
     pg = np.empty((n, 2))
     for k in range(k_stop - 1, k_start - 1, -1):
@@ -547,8 +578,8 @@ def _riccati_numba(
             else:
                 g[i, 0] = gamma[k, i, 0]
                 g[i, 1] = gamma[k, i, 1]
-            if observed:
-                f[i, top] = disturbance[k, i]
+            for j in range(params):
+                f[i, top + j] = disturbance[k, j, i]
         for i in range(n):
             for j in range(n):
                 acc = 0.0
@@ -618,9 +649,10 @@ def riccati(
     dt : ndarray, shape (N,), s
     delay_steps : int, default 0
         ``d``: the correction computed at step ``k`` is applied on step ``k + d``.
-    disturbance : ndarray, shape (N, 6), optional
-        ``E_k``: the state is augmented with a constant unknown torque entering by it
-        (the disturbance observer's design; not weighted). None: none.
+    disturbance : ndarray, shape (N, 6) or (N, 6, m), optional
+        ``D_k``: the state is augmented with ``m`` constant unknown parameters entering
+        by its columns (the disturbance observer's design: ``m = 2``, ``D_k = (E_k, v_k
+        E_k)``; not weighted; shape (N, 6) is one parameter). None: none.
     end_step : int, optional
         The plan's last step + 1 when steps of hold follow it: ``diag(q_final)`` is added
         to ``P`` there as well as at ``N`` (default ``N``: once, at the end).
@@ -630,12 +662,17 @@ def riccati(
 
     Returns
     -------
-    gains : ndarray, shape (N, 2, n), ``n = 6 + 2 d (+ 1)``
+    gains : ndarray, shape (N, 2, n), ``n = 6 + 2 d (+ m)``
     cost_to_go : ndarray, shape (N + 1, n, n)
     """
     n = dt.size
-    columns = np.zeros((0, 6)) if disturbance is None else np.ascontiguousarray(disturbance)
-    dim = augmented_dimension(delay_steps, disturbance is not None)
+    if disturbance is None:
+        columns = np.zeros((0, 0, 6))
+    else:  # (N, m, 6): parameter j's column at step k is columns[k, j]
+        given = np.asarray(disturbance, dtype=np.float64)
+        given = given[:, :, None] if given.ndim == 2 else given
+        columns = np.ascontiguousarray(np.swapaxes(given, 1, 2))
+    dim = 6 + 2 * delay_steps + columns.shape[1]
     end = n if end_step is None else end_step
     gains = np.empty((n, 2, dim))
     cost = np.zeros((n + 1, dim, dim))
@@ -758,11 +795,19 @@ def design_feedback(
     q_final = np.array(
         options.q_final
         if options.q_final is not None
-        else (ARM_Q_FINAL if is_arm else CHAINED_Q_FINAL)
+        else (
+            (ARM_Q_FINAL_INTEGRAL if options.integral else ARM_Q_FINAL)
+            if is_arm
+            else CHAINED_Q_FINAL
+        )
     )
     disturbance = None
+    shape = np.zeros(0)
+    columns = None
     if options.integral:
         disturbance = _disturbance_input(plan, state_ref, final_state, dt)
+        shape = _load_shape(state_ref, final_state)
+        columns = np.stack([disturbance, shape[:, None] * disturbance], axis=2)
     gains, cost = riccati(
         phi,
         gamma,
@@ -771,7 +816,7 @@ def design_feedback(
         q_final,
         dt,
         delay_steps=options.delay_steps,
-        disturbance=disturbance,
+        disturbance=columns,
         end_step=plan_steps,
         backend=backend,
         deadline=deadline,
@@ -815,7 +860,13 @@ def design_feedback(
         input_limits=limits,
         integral=options.integral,
         disturbance_input=np.zeros((0, 6)) if disturbance is None else disturbance,
-        observer_gain=np.zeros((0, 6)) if disturbance is None else _observer_gain(disturbance, dt),
+        observer_gain=np.zeros((0, 6)) if disturbance is None else _observer_gain(disturbance),
+        load_shape=shape,
+        observer_covariance=(
+            np.zeros((0, OBSERVER_PARAMETERS))
+            if disturbance is None
+            else np.diag(OBSERVER_COVARIANCE).astype(np.float64)
+        ),
     )
 
 
@@ -846,14 +897,21 @@ def _disturbance_input(
     return np.concatenate([0.5 * dt[:, None] ** 2 * mean, dt[:, None] * mean], axis=1)
 
 
-def _observer_gain(disturbance: FloatArray, dt: FloatArray) -> FloatArray:
-    """``L_k`` (N, 6): the fraction ``min(1, dt / tau)`` of the least-squares torque of
-    the rates' prediction error (module docstring)."""
+def _load_shape(state_ref: FloatArray, final_state: FloatArray) -> FloatArray:
+    """``v_k`` (N,): the reference's passive-joint rate (arm: ``q3'``, chained: ``xi3'``)
+    averaged over step ``k`` (the mean of its ends; 0 on the hold)."""
+    ends = np.concatenate([state_ref[:, 5], final_state[5:6]])
+    shape: FloatArray = 0.5 * (ends[:-1] + ends[1:])
+    return shape
+
+
+def _observer_gain(disturbance: FloatArray) -> FloatArray:
+    """``L_k`` (N, 6): the least-squares torque of a rate prediction error, ``(0, E_k,v /
+    |E_k,v|^2)`` (module docstring)."""
     rates = disturbance[:, 3:]
     norm = np.sum(rates**2, axis=1)
-    fraction = np.minimum(1.0, dt / OBSERVER_TIME_CONSTANT)
     gain = np.zeros_like(disturbance)
-    gain[:, 3:] = (fraction / norm)[:, None] * rates
+    gain[:, 3:] = rates / norm[:, None]
     return gain
 
 
@@ -865,7 +923,7 @@ def warm_up() -> None:
     ones = np.ones(6)
     for delay in (0, 1):
         riccati(eye, gamma, ones, np.ones(2), ones, np.ones(1), delay_steps=delay)
-    riccati(eye, gamma, ones, np.ones(2), ones, np.ones(1), disturbance=np.ones((1, 6)))
+    riccati(eye, gamma, ones, np.ones(2), ones, np.ones(1), disturbance=np.ones((1, 6, 2)))
 
 
 register_warm_up("feedback.design", warm_up)

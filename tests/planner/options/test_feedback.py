@@ -603,8 +603,9 @@ def _friction3(damping: float) -> Arm:
 
 def _observer_torques(fb: Feedback, states: Any, torques: Any, extra: int = 0) -> Any:
     """The documented law (design module, "Disturbance observer"), in plain numpy from
-    the run's states: w from the last step's prediction error, du_k = -K_k (dx, pending,
-    w), tau_k = tau_ref_k + du_k-d. The correction applied on step k - 1 is read from the
+    the run's states: (c, beta) by recursive least squares on the torque the last step's
+    rate prediction error implies, du_k = -K_k (dx, pending, c, beta), tau_k = tau_ref_k
+    + du_k-d. The correction applied on step k - 1 is read from the
     run's torques (what the drive applied): recomputed from this function's own, any
     rounding would grow through the observer's loop, which the plant closes in the run
     (a change of a_k-1 moves x_k by the same Gamma a_k-1)."""
@@ -612,18 +613,23 @@ def _observer_torques(fb: Feedback, states: Any, torques: Any, extra: int = 0) -
     du = np.zeros((fb.steps + d, 2))  # du[m + d] is du_m
     run_torques = torques
     torques = np.empty((fb.steps, 2))
-    w, last_dx, last_applied = 0.0, np.zeros(6), np.zeros(2)
+    theta, cov = np.zeros(2), fb.observer_covariance.copy()
+    last_dx, last_applied = np.zeros(6), np.zeros(2)
     for k in range(fb.steps):
         j = max(k - extra, 0)
         dx = states[j] - fb.state_ref[j]
         if k > 0:
+            h = np.array([1.0, fb.load_shape[k - 1]])
             predicted = (
                 fb.transition[k - 1] @ last_dx
                 + fb.input_matrix[k - 1] @ last_applied
-                + fb.disturbance_input[k - 1] * w
+                + fb.disturbance_input[k - 1] * (h @ theta)
             )
-            w += fb.observer_gain[k - 1] @ (dx - predicted)
-        z = np.concatenate([dx, du[k : k + d].ravel(), [w]])
+            y = fb.observer_gain[k - 1] @ (dx - predicted)
+            gain = cov @ h / (1.0 + h @ cov @ h)
+            theta = theta + gain * y
+            cov = cov - np.outer(gain, cov @ h)
+        z = np.concatenate([dx, du[k : k + d].ravel(), theta])
         du[k + d] = -fb.gains[k] @ z
         applied = du[k]  # du_k-d (d = 0: du_k)
         torques[k] = fb.tau_ref[k] + applied
@@ -638,8 +644,9 @@ def test_the_observer_loop_applies_the_documented_law(
     fb = design_feedback(
         solution.arm_plan, FeedbackOptions(rate=100.0, delay_steps=delay, hold=0.1, integral=True)
     )
-    assert fb.integral and fb.gains.shape == (fb.steps, 2, 7 + 2 * delay)
+    assert fb.integral and fb.gains.shape == (fb.steps, 2, 8 + 2 * delay)
     assert fb.disturbance_input.shape == fb.observer_gain.shape == (fb.steps, 6)
+    assert fb.load_shape.shape == (fb.steps,) and fb.observer_covariance.shape == (2, 2)
     closed, _ = closed_loop_check(
         fb,
         arm=_friction3(0.005),
@@ -648,15 +655,16 @@ def test_the_observer_loop_applies_the_documented_law(
     )
     expected = _observer_torques(fb, closed.states, closed.torques, extra)
     np.testing.assert_allclose(closed.torques, expected, rtol=1e-12, atol=1e-9)
-    assert np.max(np.abs(fb.gains[:, :, -1])) > 1.0  # the estimate is used
+    assert np.max(np.abs(fb.gains[:, :, -2:])) > 1.0  # the estimate is used
 
 
 def test_the_observer_gains_satisfy_the_augmented_recursion(solution: Any) -> None:
-    """K_k of the design on z = (dx, du_k-1, w) with w constant, entering by E_k."""
+    """K_k of the design on z = (dx, du_k-1, c, beta), c and beta constant, entering by
+    E_k and v_k E_k."""
     fb = design_feedback(
         solution.arm_plan, FeedbackOptions(rate=100.0, hold=0.1, integral=True), backend="numpy"
     )
-    n = 9
+    n = 10
     worst = 0.0
     for k in range(fb.steps):
         f = np.zeros((n, n))
@@ -664,7 +672,8 @@ def test_the_observer_gains_satisfy_the_augmented_recursion(solution: Any) -> No
         f[:6, :6] = fb.transition[k]
         f[:6, 6:8] = fb.input_matrix[k]
         f[:6, 8] = fb.disturbance_input[k]
-        f[8, 8] = 1.0
+        f[:6, 9] = fb.load_shape[k] * fb.disturbance_input[k]
+        f[8:, 8:] = np.eye(2)
         g[6:8] = np.eye(2)
         p_next = fb.cost_to_go[k + 1]
         s = np.diag(fb.r * fb.dt[k]) + g.T @ p_next @ g
@@ -713,18 +722,40 @@ def test_backends_agree_with_the_observer(solution: Any) -> None:
 
 
 def test_the_observer_rejects_unknown_friction_on_the_passive_joint(solution: Any) -> None:
-    """Section 4 at 1 kHz, default design, unknown damping 0.005 N m s/rad on joint 3
-    (docs/features.md section 9): the miss over the end time and the end of the hold is
-    1.4e-2 without the observer, 4.6e-3 with it (not the issue's 1e-3); the nominal arm
-    still lands (2.2e-6)."""
+    """The issue's target: Section 4 at 1 kHz, default design (one step of delay, 0.5 s
+    hold), unknown damping 0.005 N m s/rad on joint 3 (docs/features.md section 9): with
+    the observer the miss is <= 1e-3 at the end time and at the end of the hold (2.7e-4,
+    8.7e-5), without it 1.2e-3 and 1.4e-2; the nominal arm still lands."""
     misses = {}
     for integral in (False, True):
         fb = design_feedback(solution.arm_plan, FeedbackOptions(integral=integral))
         closed, _ = closed_loop_check(fb, arm=_friction3(0.005))
-        misses[integral] = max(closed.final_pose_error_max, closed.hold_pose_error_max)
+        misses[integral] = (closed.final_pose_error_max, closed.hold_pose_error_max)
         nominal, _ = closed_loop_check(fb)
         assert nominal.final_pose_error_max < 1e-5 and nominal.hold_pose_error_max < 1e-5
-    assert misses[False] > 1e-2 and misses[True] < 5e-3 and misses[True] < misses[False] / 3
+    assert misses[False][0] > 1e-3 and misses[False][1] > 1e-2
+    assert misses[True][0] <= 1e-3 and misses[True][1] <= 1e-3
+
+
+def test_the_observer_learns_the_friction(solution: Any) -> None:
+    """The estimate of (c, beta) at the end of the plan, read from the documented law:
+    beta about -0.005 (the damping), c about 0."""
+    fb = design_feedback(solution.arm_plan, FeedbackOptions(integral=True, hold=0.0))
+    closed, _ = closed_loop_check(fb, arm=_friction3(0.005))
+    theta, cov = np.zeros(2), fb.observer_covariance.copy()
+    for k in range(1, fb.steps):
+        h = np.array([1.0, fb.load_shape[k - 1]])
+        applied = closed.torques[k - 1] - fb.tau_ref[k - 1]
+        dx, last = (closed.states[i] - fb.state_ref[i] for i in (k, k - 1))
+        predicted = (
+            fb.transition[k - 1] @ last
+            + fb.input_matrix[k - 1] @ applied
+            + fb.disturbance_input[k - 1] * (h @ theta)
+        )
+        gain = cov @ h / (1.0 + h @ cov @ h)
+        theta = theta + gain * (fb.observer_gain[k - 1] @ (dx - predicted))
+        cov = cov - np.outer(gain, cov @ h)
+    assert theta[1] == pytest.approx(-0.005, rel=0.05) and abs(theta[0]) < 3e-4
 
 
 def test_integral_must_be_a_bool() -> None:
@@ -753,5 +784,5 @@ def test_the_observer_has_its_cost_and_memory(solution: Any) -> None:
     assert "integral" not in off.factors and "integral" not in off.memory
     assert on.fields["integral"] == "feedback.integral"
     assert on.factors["integral"] == pytest.approx(3500 * 5.0)  # 3.6 us per step measured
-    assert on.memory["integral"] == pytest.approx(3500 * 400.0)
+    assert on.memory["integral"] == pytest.approx(3500 * 640.0)
     assert sampled.factors["integral"] == pytest.approx(3500 * (5.0 + 64 * 1.0))
