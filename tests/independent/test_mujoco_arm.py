@@ -568,32 +568,47 @@ def test_a_model_with_known_damping_and_tilt_lands_in_mujoco() -> None:
 def observer_law(feedback: Feedback) -> Law:
     """The documented law of the disturbance observer (``feedback.integral``;
     planner/options/feedback/design.py, "Disturbance observer"), written here from the
-    docstring alone: ``w_k = w_k-1 + L_k-1 . (dx_k - Phi_k-1 dx_k-1 - Gamma_k-1 a_k-1 -
-    E_k-1 w_k-1)``, ``du_k = -K_k (dx_k, du_k-d, ..., du_k-1, w_k)``, applied at step
-    ``k + d`` as ``tau_ref_k+d + du_k``; ``a_k-1`` the correction applied on step ``k - 1``
-    (no limits here, so nothing is clipped)."""
+    docstring alone, from ``Phi_k``, ``Gamma_k``, ``E_k``, ``P_0`` and the reference: the
+    load ``w = c + beta v_k`` with ``v_k`` the reference's ``q3'`` averaged over the step
+    (computed here from ``state_ref``, 0 on the hold), the torque a rate prediction error
+    implies ``y = E_v . e / |E_v|^2``, ``(c, beta)`` by recursive least squares on ``y =
+    (1, v) . (c, beta)``, ``du_k = -K_k (dx_k, du_k-d, ..., du_k-1, c, beta)``, applied at
+    step ``k + d`` as ``tau_ref_k+d + du_k``; ``a_k-1`` the correction applied on step
+    ``k - 1`` (no limits here, so nothing is clipped)."""
     d = int(feedback.delay_steps)
-    if feedback.gains.shape[2] != 7 + 2 * d:
+    if feedback.gains.shape[2] != 8 + 2 * d:
         raise ValueError(f"gains {feedback.gains.shape} are not an observer design for d = {d}")
+    rates = np.append(feedback.state_ref[:, 5], feedback.final_state[5])
+    shape = 0.5 * (rates[:-1] + rates[1:])
     in_flight: deque[FloatArray] = deque(np.zeros(2) for _ in range(d))
-    memory = {"w": 0.0, "dx": np.zeros(6), "applied": np.zeros(2)}
+    memory = {
+        "theta": np.zeros(2),
+        "cov": np.array(feedback.observer_covariance, dtype=np.float64),
+        "dx": np.zeros(6),
+        "applied": np.zeros(2),
+    }
 
     def law(k: int, x: FloatArray) -> FloatArray:
         dx = x - feedback.state_ref[k]
-        w = float(memory["w"])  # type: ignore[arg-type]
+        theta, cov = memory["theta"], memory["cov"]
         if k > 0:
             m = k - 1
+            h = np.array([1.0, shape[m]])
+            torque = feedback.disturbance_input[m]
             predicted = (
                 feedback.transition[m] @ memory["dx"]
                 + feedback.input_matrix[m] @ memory["applied"]
-                + feedback.disturbance_input[m] * w
+                + torque * float(h @ theta)
             )
-            w += float(feedback.observer_gain[m] @ (dx - predicted))
-        du = -(feedback.gains[k] @ np.concatenate([dx, *in_flight, [w]]))
+            y = float(torque[3:] @ (dx - predicted)[3:]) / float(torque[3:] @ torque[3:])
+            gain = cov @ h / (1.0 + float(h @ cov @ h))
+            theta = theta + gain * y
+            cov = cov - np.outer(gain, cov @ h)
+        du = -(feedback.gains[k] @ np.concatenate([dx, *in_flight, theta]))
         applied = in_flight[0] if d > 0 else du  # du_k-d, on this step
         in_flight.append(du)
         in_flight.popleft()
-        memory.update(w=w, dx=dx, applied=applied)
+        memory.update(theta=theta, cov=cov, dx=dx, applied=applied)
         return np.asarray(feedback.tau_ref[k + d] + du, dtype=np.float64)
 
     return law
@@ -603,9 +618,9 @@ def test_unknown_damping_with_the_disturbance_observer_in_mujoco() -> None:
     """Viscous friction 0.005 N m s/rad on joint 3 in MuJoCo only (the model and design
     know none), the default design (1 kHz, one step of delay, 0.5 s hold) with and
     without ``feedback.integral``, run by this file's own laws: MuJoCo lands where the
-    planner's closed-loop check says, and the observer cuts the miss (the larger of the
-    end time's and the end of the hold's) from 1.4e-2 to 4.6e-3 (docs/features.md,
-    section 9: not the issue's 1e-3)."""
+    planner's closed-loop check says, and with the observer the miss is within the
+    issue's 1e-3 at the end time and at the end of the hold (docs/features.md, section 9:
+    2.7e-4 and 8.7e-5; without it 1.2e-3 and 1.4e-2)."""
     if "integral" not in {field.name for field in dataclasses.fields(FeedbackOptions)}:
         pytest.skip("FeedbackOptions.integral is not in this tree yet")
     friction = _arm_with_damping3(5e-3)
@@ -623,8 +638,9 @@ def test_unknown_damping_with_the_disturbance_observer_in_mujoco() -> None:
         _report(f"damping_j3_0.005 {name}", closed, None, check.hold_pose_error_max)
         np.testing.assert_allclose(closed.plan_end_error, check.final_pose_error, atol=1e-7)
         np.testing.assert_allclose(closed.pose_error, check.hold_pose_error, atol=1e-7)
-        misses[integral] = max(closed.miss, closed.plan_end_miss)
-    assert misses[False] > 1e-2 and misses[True] < 5e-3 and misses[True] < misses[False] / 3
+        misses[integral] = (closed.plan_end_miss, closed.miss)
+    assert misses[False][0] > 1e-3 and misses[False][1] > 1e-2
+    assert misses[True][0] <= 1e-3 and misses[True][1] <= 1e-3
 
 
 def _arm_with_damping3(damping: float) -> Arm:
