@@ -5,6 +5,9 @@ docs/features.md, section 9.
 
 Run: ``python -m benchmarks.friction`` (about 10 s). The true arm has ``damping`` on joint
 3, the model and the design none; the planner's closed-loop check (RK4, 0.5 ms substeps).
+The observer's design has the arm's final weights :data:`ARM_Q_FINAL_INTEGRAL` (100 times
+the default); the rows "off, q_final x100" give the design without observer on those
+weights, for comparison (what the weights alone do).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import dataclasses
 
 from planner import Arm, ArmProblem, Holonomy, TaskPose, solve
 from planner.options.feedback import (
+    ARM_Q_FINAL_INTEGRAL,
     FeedbackOptions,
     closed_loop_check,
     design_feedback,
@@ -41,14 +45,19 @@ def main() -> None:
         "speed at t_f (rad/s) | peak tau1, tau2 (N m) |"
     )
     print("|---" * 6 + "|")
-    for integral in (False, True):
-        fb = design_feedback(solution.arm_plan, FeedbackOptions(integral=integral))
+    designs = (
+        ("off", FeedbackOptions()),
+        ("on", FeedbackOptions(integral=True)),
+        ("off, q_final x100", FeedbackOptions(q_final=ARM_Q_FINAL_INTEGRAL)),
+    )
+    for name, options in designs:
+        fb = design_feedback(solution.arm_plan, options)
         for damping in DAMPINGS:
             arm = Arm(links=(l1, l2, dataclasses.replace(l3, damping=damping)))
             closed, _ = closed_loop_check(fb, arm=arm)
             peaks = closed.peak_torques
             print(
-                f"| {damping:g} | {'on' if integral else 'off'} | "
+                f"| {damping:g} | {name} | "
                 f"{closed.final_pose_error_max:.2e} | {closed.hold_pose_error_max:.2e} | "
                 f"{closed.final_speed_max:.2e} | {peaks[0]:.1f}, {peaks[1]:.1f} |",
                 flush=True,

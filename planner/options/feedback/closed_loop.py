@@ -16,8 +16,9 @@ correction computed ``d`` steps earlier from that step's measurement and the cor
 then pending (``tau_ref_k`` alone on the first ``d`` steps); ``d = 0`` is ``tau_ref_k -
 K_k e_k``, the arithmetic of the design before the delay. With the disturbance observer
 (``feedback.integral``) the drive also keeps the last measured error, the estimated
-torque ``w`` and the correction it applied, and updates ``w`` from the prediction error
-before computing ``du_k`` (the design's law, steps 2-4). An extra, unknown delay (the
+load parameters ``(c, beta)`` with their covariance and the correction it applied, and
+updates the estimate by recursive least squares on the prediction error before
+computing ``du_k`` (the design's law, steps 2-4). An extra, unknown delay (the
 Monte Carlo's, the delay margin's) feeds it older measurements. The drive's limits
 (``feedback.input_limits``) clip the applied input, after its gain error; the runs
 record the largest demand before clipping and the steps clipped. The simulated horizon
