@@ -16,8 +16,12 @@ the feedforward ``tau_ref_k`` held over the step (0 on the hold), then ``dt_s`` 
 step's length) and the gains ``K_k`` row by row: for each input ``i`` (1, 2) one column
 per entry of ``z = (x - x_ref, du_{k-d}, ..., du_{k-1})``, named ``K{i}_{entry}_{unit}``,
 the entries ``q1 .. q3_dot`` (chained: ``xi1 .. xi3_dot``) and ``du{j}_lag{m}`` (the
-input correction applied ``m`` steps before; ``d`` of them per input). The drive's law
-is ``tau_k = tau_ref_k - K_k z_k`` (docs/features.md, "Feedback").
+input correction applied ``m`` steps before; ``d`` of them per input). With
+``feedback.integral`` ``z`` ends with the observer's estimates ``c``, ``beta`` of the load
+``c + beta v_k`` on joint 3: two more columns per input, ``K{i}_c_1`` and
+``K{i}_beta_rad_per_s`` (chained: ``K{i}_beta_per_s``); the observer's own arrays (``Phi_k``
+.. ``P_0``) are in the JSON response only. The drive's law is ``tau_k = tau_ref_k - K_k
+z_k`` (docs/features.md, "Feedback"; with the observer, section 9).
 """
 
 from __future__ import annotations
@@ -77,10 +81,13 @@ _GAIN_ENTRIES = {
 }
 
 
-def gain_columns(system: str, delay_steps: int) -> tuple[str, ...]:
-    """The ``2 (6 + 2 d)`` gain columns of ``system`` with ``d = delay_steps``."""
+def gain_columns(system: str, delay_steps: int, integral: bool = False) -> tuple[str, ...]:
+    """The ``2 (6 + 2 d)`` gain columns of ``system`` with ``d = delay_steps`` (``2 (8 +
+    2 d)`` with the observer's ``c``, ``beta``)."""
     entries = [f"{name}_{unit}" for name, unit in _GAIN_ENTRIES[system]]
     entries += [f"du{j}_lag{m}_1" for m in range(delay_steps, 0, -1) for j in (1, 2)]
+    if integral:
+        entries += ["c_1", "beta_rad_per_s" if system == "manipulator" else "beta_per_s"]
     return tuple(f"K{i}_{entry}" for i in (1, 2) for entry in entries)
 
 
@@ -102,7 +109,8 @@ def trajectory_csv(response: ChainedPlanResponse | ManipulatorPlanResponse) -> s
     columns = MANIPULATOR_COLUMNS if system == "manipulator" else CHAINED_COLUMNS
     feedback = response.feedback
     if feedback is not None:
-        header = (*columns, "dt_s", *gain_columns(system, feedback.delay_steps))
+        gains = gain_columns(system, feedback.delay_steps, feedback.integral)
+        header = (*columns, "dt_s", *gains)
         rows = _feedback_rows(feedback, response.duration + feedback.hold)
     else:
         header = columns

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -154,3 +155,21 @@ def test_a_chained_plan_has_no_arm(plans: tuple[TestClient, dict[str, Any]]) -> 
             "not_an_arm_plan",
             "plan_id",
         )
+
+
+def test_csv_with_the_observer_names_its_gain_columns(tmp_path: Path) -> None:
+    """With ``feedback.integral`` the gains end with the columns on c and beta: the
+    header names all 2 (8 + 2 d) of them and the rows carry them."""
+    request = SECTION4 | {"feedback": {"rate": 100, "hold": 0.1, "integral": True}}
+    with make_client(tmp_path / "store") as client:
+        response = client.post("/plan", json=request)
+        assert response.status_code == 200, response.text[:300]
+        body = response.json()
+        header, table = _table(client, body["id"])
+    assert tuple(header) == (
+        *MANIPULATOR_COLUMNS,
+        "dt_s",
+        *gain_columns("manipulator", 1, integral=True),
+    )
+    assert len(header) == 9 + 1 + 2 * 10 and header[-2:] == ["K2_c_1", "K2_beta_rad_per_s"]
+    np.testing.assert_array_equal(table[:, 10:].reshape(-1, 2, 10), body["feedback"]["gains"])
