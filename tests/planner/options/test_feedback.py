@@ -24,6 +24,8 @@ from planner.core.chained import jacobians as chained_jacobians
 from planner.core.deadline import Deadline
 from planner.errors import DeadlineExceededError, InvalidInputError
 from planner.options.feedback import (
+    ARM_Q_FINAL_INTEGRAL,
+    CHAINED_Q_FINAL,
     MARGIN_TOLERANCE,
     WEIGHT_RANGE,
     Feedback,
@@ -756,6 +758,28 @@ def test_the_observer_learns_the_friction(solution: Any) -> None:
         theta = theta + gain * (fb.observer_gain[k - 1] @ (dx - predicted))
         cov = cov - np.outer(gain, cov @ h)
     assert theta[1] == pytest.approx(-0.005, rel=0.05) and abs(theta[0]) < 3e-4
+
+
+def test_the_observer_on_the_chained_form(solution: Any) -> None:
+    """The chained form's observer (a load on xi3'', v_k the reference's xi3'): its
+    usual final weights, two more gain columns, the nominal loop lands and the backends
+    agree."""
+    fb = design_feedback(solution.plan, FeedbackOptions(rate=200.0, integral=True))
+    assert fb.gains.shape == (fb.steps, 2, 10)
+    np.testing.assert_array_equal(fb.q_final, CHAINED_Q_FINAL)
+    np.testing.assert_array_equal(fb.disturbance_input[:, 3:5], 0.0)  # b = e3
+    run = {"state_error": [0.01, 0.0, 0.0, 0.0, 0.0, 0.0]}
+    fast, _ = closed_loop_check(fb, **run)
+    slow, _ = closed_loop_check(fb, **run, backend="numpy")
+    assert fast.final_pose_error_max < 1e-4 and fast.hold_pose_error_max < 1e-4
+    np.testing.assert_allclose(fast.states, slow.states, rtol=1e-9, atol=1e-9)
+
+
+def test_the_arms_observer_defaults_to_the_larger_final_weights(solution: Any) -> None:
+    on = design_feedback(solution.arm_plan, FeedbackOptions(rate=100.0, integral=True))
+    np.testing.assert_array_equal(on.q_final, ARM_Q_FINAL_INTEGRAL)
+    given = FeedbackOptions(rate=100.0, integral=True, q_final=(1.0,) * 6)
+    np.testing.assert_array_equal(design_feedback(solution.arm_plan, given).q_final, 1.0)
 
 
 def test_integral_must_be_a_bool() -> None:
