@@ -620,7 +620,7 @@ def test_unknown_damping_with_the_disturbance_observer_in_mujoco() -> None:
     without ``feedback.integral``, run by this file's own laws: MuJoCo lands where the
     planner's closed-loop check says, and with the observer the miss is within the
     issue's 1e-3 at the end time and at the end of the hold (docs/features.md, section 9:
-    2.7e-4 and 8.7e-5; without it 1.2e-3 and 1.4e-2)."""
+    4.2e-4 and 2.7e-4; without it 1.2e-3 and 1.4e-2)."""
     if "integral" not in {field.name for field in dataclasses.fields(FeedbackOptions)}:
         pytest.skip("FeedbackOptions.integral is not in this tree yet")
     friction = _arm_with_damping3(5e-3)

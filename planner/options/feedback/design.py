@@ -205,14 +205,18 @@ ARM_Q_FINAL_INTEGRAL = (3e6, 3e6, 3e6, 3e4, 3e4, 3e4)
 joint means leaving the reference along the way, which the running weights charge; with
 :data:`ARM_Q_FINAL` the design that knows the load exactly still misses by 3.4e-3 on
 Section 4 with damping 0.005 on joint 3 (docs/features.md, section 9), with 100 times it
-2.3e-4 (30 times: 7.6e-4; 300 times: 1.0e-4 but 8.8e-4 at the end of the hold with
-0.01)."""
+2.3e-4; with the estimate, 100 times lands 4.2e-4 (30 times: 9.0e-4)."""
 OBSERVER_PARAMETERS = 2
 """Parameters of the disturbance observer's load model ``w = c + beta v``: ``c``, ``beta``."""
-OBSERVER_COVARIANCE = (1e-2, 1e-2)
+OBSERVER_COVARIANCE = (1e-3, 1e-3)
 """Diagonal of ``P_0``, the initial covariance of the observer's recursive least squares
 on ``(c, beta)`` (N^2 m^2, (N m s/rad)^2), against a unit variance of the torque each
-step's rates imply: after ``n`` steps the gain is about ``1 / (100 + n)``."""
+step's rates imply: after ``n`` steps the gain is about ``1 / (1000 + n)``. On Section 4
+(docs/features.md, section 9) with damping 0.005 on joint 3, 1e-3 misses by 4.2e-4 at the
+end time and 2.7e-4 at the end of the hold with a delay margin of 13 steps at 1 kHz;
+1e-2 lands better (2.7e-4, 8.7e-5) but its nominal loop diverges from 4 steps of extra
+delay (margin 3); 1e-4 5.8e-4, 5.4e-4, margin 16."""
+
 CHAINED_Q = (1e6, 1e6, 1e6, 1e3, 1e3, 1e3)
 """Default state weights of the chained form on ``(xi, xi')``."""
 CHAINED_R = (1.0, 1.0)
