@@ -75,6 +75,7 @@ Weight = Annotated[
 every pair gives finite gains."""
 Weights2 = Annotated[list[Weight], Field(min_length=2, max_length=2)]
 Weights6 = Annotated[list[Weight], Field(min_length=6, max_length=6)]
+Feedforward = Literal["average", "sample"]
 
 
 class FeedbackSpec(BaseModel):
@@ -119,9 +120,17 @@ class FeedbackSpec(BaseModel):
     )
     integral: StrictBool = Field(
         False,
-        description="Integral action: the drive also keeps s_k, the running sums of the "
-        "position errors (s_k+1 = s_k + dt_k (q_k - q_ref_k)), and du_k gains the term "
-        "-K_k[:, 6+2d:] s_k; the gains have 3 more columns (features §9).",
+        description="Disturbance observer: the design adds an unknown load on joint 3, "
+        "w = c + beta v_k (a constant torque and viscous friction along the reference's "
+        "q3' rate v_k), estimated in the drive by recursive least squares; the gains have "
+        "2 more columns (on c, beta), the final weights default 100x larger, and the "
+        "response's feedback.observer holds what a drive needs (features §9).",
+    )
+    feedforward: Feedforward = Field(
+        "average",
+        description="The held reference torque of each step: the plan's input averaged "
+        "over the step ('average'), or sampled at its start ('sample': lags the plan by "
+        "half a step; for comparison).",
     )
 
 

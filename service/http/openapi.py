@@ -409,6 +409,7 @@ NAMED_ENUMS: dict[tuple[str, ...], tuple[str, str]] = {
     ),
     ("ok", "unavailable", "full"): ("StoreState", "The plan store's state."),
     ("up", "down"): ("Elbow", "The elbow branch: up, q2 < 0; down, q2 > 0."),
+    ("average", "sample"): ("Feedforward", "The held reference torque of a control step."),
 }
 """Names of the string enums the models declare inline (``Literal``), by their values:
 generated clients name a named schema after it (``HolonomyForm``), an inline one after

@@ -108,6 +108,7 @@ def _options(request: PlanRequestModel) -> _Options:
             delay_steps=fb.delay_steps,
             hold=fb.hold,
             integral=fb.integral,
+            feedforward=fb.feedforward,
         ),
         "robustness": None
         if request.robustness is None

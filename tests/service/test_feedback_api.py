@@ -130,6 +130,26 @@ def test_the_monte_carlo_is_deterministic_for_a_seed(tmp_path: Path) -> None:
         assert a.post("/plan", json=body).content == b.post("/plan", json=body).content
 
 
+def test_feedforward_sample_holds_the_plans_torque_at_each_step_start(tmp_path: Path) -> None:
+    """``feedback.feedforward``: "average" (default) holds the step's mean torque,
+    "sample" the torque at its start (planner.FeedbackOptions.feedforward)."""
+    with make_client(tmp_path / "s") as client:
+        bodies = {
+            mode: client.post(
+                "/plan", json=ARM | {"feedback": {"rate": 100, "feedforward": mode}}
+            ).json()
+            for mode in ("average", "sample")
+        }
+        default = client.post("/plan", json=ARM | {"feedback": {"rate": 100}}).json()
+    assert default["feedback"]["tau_ref"] == bodies["average"]["feedback"]["tau_ref"]
+    average = np.array(bodies["average"]["feedback"]["tau_ref"])
+    sample = np.array(bodies["sample"]["feedback"]["tau_ref"])
+    assert average.shape == sample.shape and not np.array_equal(average, sample)
+    # sampled at t_k: the torque of the plan's first sample, which is at t = 0
+    np.testing.assert_allclose(sample[0], bodies["sample"]["trajectory"]["tau"][0], atol=1e-12)
+    assert bodies["sample"]["feedback"]["closed_loop"]["final_pose_error_max"] < 1e-3
+
+
 @pytest.mark.parametrize(
     ("change", "argument"),
     [
@@ -147,6 +167,7 @@ def test_the_monte_carlo_is_deterministic_for_a_seed(tmp_path: Path) -> None:
         ({"robustness": {"samples": 4, "friction": [0.1, 0.1]}}, "robustness.friction"),
         ({"robustness": {"samples": 4, "gravity": -1.0}}, "robustness.gravity"),
         ({"feedback": {"integral": 1}}, "feedback.integral"),
+        ({"feedback": {"feedforward": "mean"}}, "feedback.feedforward"),
     ],
 )
 def test_bad_feedback_input_is_a_422_naming_the_field(
