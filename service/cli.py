@@ -585,22 +585,30 @@ def plan_remote(
             raise _http_failure(status, log)
         outputs["log.mcap"] = log
     if out is not None:
-        for fmt in FIGURE_FORMATS:
-            progress.step(f"downloading figure.{fmt}")
-            url = f"{base}/plans/{pid}/figure.{fmt}"
-            status, figure = _exchange(
-                "GET", url, timeout=timeout, server=base, progress=progress, retries=retries
-            )
-            if status == 404:
-                progress.warn(
-                    f"GET {url} answered 404 {_error_code(figure)}(a server without figures, "
-                    "older than this holoplan?): no figure written"
-                )
-                break
-            if status != 200:
-                raise _http_failure(status, figure)
-            outputs[f"figure.{fmt}"] = figure
-        outputs |= _download_exports(base, pid, data, progress, timeout, retries)
+        figures = [f"figure.{fmt}" for fmt in FIGURE_FORMATS]
+        outputs |= _download_optional(
+            base,
+            pid,
+            figures,
+            "a server without figures, older than this holoplan?",
+            "no figure written",
+            progress,
+            timeout,
+            retries,
+        )
+        exports = ["trajectory.csv"]
+        if data.get("system") == "manipulator":
+            exports += ["arm.urdf", "arm.mjcf"]
+        outputs |= _download_optional(
+            base,
+            pid,
+            exports,
+            "a server older than this holoplan?",
+            "no export written",
+            progress,
+            timeout,
+            retries,
+        )
     progress.step("writing files")
     written = []
     for name, content in outputs.items():
@@ -609,14 +617,19 @@ def plan_remote(
     return Result(pid, data, written)
 
 
-def _download_exports(
-    base: str, pid: str, data: dict[str, Any], progress: Progress, timeout: float, retries: int
+def _download_optional(
+    base: str,
+    pid: str,
+    names: Sequence[str],
+    why: str,
+    consequence: str,
+    progress: Progress,
+    timeout: float,
+    retries: int,
 ) -> dict[str, bytes]:
-    """trajectory.csv, and for an arm plan arm.urdf and arm.mjcf, from the server; none
-    past a 404 (a server older than the exports), with a note on stderr."""
-    names = ["trajectory.csv"]
-    if data.get("system") == "manipulator":
-        names += ["arm.urdf", "arm.mjcf"]
+    """``GET {base}/plans/{pid}/{name}`` of each of ``names``, in order; none from the first
+    404 on (a server without these routes: ``why``), with a note on stderr that ends in
+    ``consequence``; any other failure raises."""
     files: dict[str, bytes] = {}
     for name in names:
         progress.step(f"downloading {name}")
@@ -625,10 +638,7 @@ def _download_exports(
             "GET", url, timeout=timeout, server=base, progress=progress, retries=retries
         )
         if status == 404:
-            progress.warn(
-                f"GET {url} answered 404 {_error_code(content)}(a server older than this "
-                "holoplan?): no export written"
-            )
+            progress.warn(f"GET {url} answered 404 {_error_code(content)}({why}): {consequence}")
             break
         if status != 200:
             raise _http_failure(status, content)
