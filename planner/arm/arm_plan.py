@@ -339,8 +339,17 @@ class ArmPlan:
             q1, bad, r = track_angles(chained, constants, sign, self.chart_rotation, t)
             if bad >= 0:
                 raise motion_unreachable_error(float(t[bad]), r, constants)
-        else:
-            q1 = self._motion_ik(t, self._task(t)[0])[:, 0]
+        else:  # compiled too where the motion has it (a corrected plan)
+            track = getattr(chained, "track_angles", None)
+            found = None
+            if track is not None:
+                found = track(self.arm.constants, elbow_sign(self.elbow), self.chart_rotation, t)
+            if found is None:
+                q1 = self._motion_ik(t, self._task(t)[0])[:, 0]
+            else:
+                q1, bad, r = found
+                if bad >= 0:
+                    raise motion_unreachable_error(float(t[bad]), r, self.arm.constants)
         q1_start = self.start_q[0] - self.q_offset[0]
         q1[0] = q1[0] + TWO_PI * round((q1_start - q1[0]) / TWO_PI)
         return t, np.unwrap(q1)

@@ -309,6 +309,41 @@ def _node_accelerations(
         out[k] = _xi3_acceleration(pieces[k], t[k], y[k, 0], y[k, 1], args)
 
 
+@jit
+def _track_q1(
+    tables: Any,
+    coefficients: FloatArray,
+    nodes: Any,
+    arm: ArmConstants,
+    sign: float,
+    rotation: tuple[float, float, float],
+    t: FloatArray,
+    q1: FloatArray,
+) -> tuple[int, float]:  # pragma: no cover - compiled; tested against evaluate
+    """q1 by inverse kinematics into ``q1`` at the sorted times ``t`` of a corrected motion
+    (the seed's tables, the correction, the stacked Hermite nodes): ``(-1, 0)``, or the
+    first index out of reach and joint 3's distance from the base there (m)."""
+    starts = tables[0]
+    duration = tables[4]
+    node_t, values, slopes, offsets = nodes
+    phi, c, s = rotation
+    last = starts.size - 1
+    for j in range(t.size):
+        tt = min(max(t[j], 0.0), duration)
+        piece = int(min(max(int(np.searchsorted(starts, tt, side="right")) - 1, 0), last))
+        x1, x2, v1, v2, _, _ = corrected_state_terms(tables, coefficients, piece, tt)
+        xi3, xi3_dot = hermite_terms(node_t, values, slopes, offsets[piece], offsets[piece + 1], tt)
+        x, y, theta, _, _, _ = task_state_terms(math, arm.k, (x1, x2, xi3), (v1, v2, xi3_dot))
+        if phi != 0.0:  # planner.arm.charts.from_chart
+            x, y = rotation_terms(c, s, x, y)
+            theta = theta + phi
+        px, py, r = wrist_terms(math, arm, x, y, theta)
+        if unreachable(arm, r):
+            return j, r
+        q1[j] = elbow_terms(math, arm, sign, px, py, r, theta)[0]
+    return -1, 0.0
+
+
 NODES_PER_SECOND = 4096
 """Hermite nodes of the compiled xi3 per second of motion (at least 64 per piece): the
 cubic Hermite interpolant of (xi3, xi3') with (xi3', xi3'') is then within h^4 / 384 =
@@ -372,6 +407,11 @@ class CorrectedMotion:
         every piece is a :class:`HermitePiece` of a ChainedPlan seed."""
         self._starts = np.array([p[0] for p in self._pieces])
         self._coefficient_lists = self.coefficients.tolist()
+        self._tables = (
+            plan_tables(seed)
+            if self.nodes is not None and isinstance(seed, ChainedPlan) and seed.segments
+            else None
+        )
 
     @property
     def start(self) -> FloatArray:
@@ -411,6 +451,31 @@ class CorrectedMotion:
 
     def sample_times(self, rate: float) -> FloatArray:
         return self.seed.sample_times(rate)
+
+    def track_angles(
+        self, arm: ArmConstants, sign: float, chart_rotation: float, t: FloatArray
+    ) -> tuple[FloatArray, int, float] | None:
+        """q1 (rad, (-pi, pi]) at the sorted times ``t`` (s) by inverse kinematics on the
+        branch ``sign``, compiled (:func:`planner.arm.follow.track_angles` for this
+        motion): ``(q1, -1, 0)``, or with the first index out of reach and joint 3's
+        distance from the base there (m); None where the motion has no compiled form
+        (a refined seed)."""
+        if self._tables is None or self.nodes is None:
+            return None
+        times = np.array(t, dtype=np.float64)
+        q1 = np.empty(times.size)
+        phi = float(chart_rotation)
+        bad, r = _track_q1(
+            self._tables,
+            self.coefficients,
+            self.nodes,
+            arm,
+            float(sign),
+            (phi, math.cos(phi), math.sin(phi)),
+            times,
+            q1,
+        )
+        return q1, int(bad), float(r)
 
     def _xi3(self, t: FloatArray) -> FloatArray:
         """(xi3, xi3') at times ``t`` (N,): (N, 2), right-continuous at piece starts."""
