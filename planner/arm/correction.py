@@ -23,7 +23,10 @@ Python floats for a refined one) and the coefficients are found by Gauss-Newton 
 landing ``(xi3(T) - goal, xi3'(T))``: minimum-norm steps, the sensitivities ``d xi3(T) /
 dc = int (T - t) d(xi2 u1)/dc dt`` (and ``d xi3'(T) / dc`` likewise) by quadrature along
 the current motion (they leave out the dependence of ``a_n`` on ``c``), then Broyden
-updates; a step that leaves the workspace or more than doubles the miss is halved.
+updates; within :data:`FINE_FROM` of the landing the sensitivities are differenced on the
+coarse integrations and the steps are Newton's smallest steps at the final tolerances
+(one or two of them land); a step that leaves the workspace or more than doubles the miss
+is halved.
 Where the uncorrected motion leaves the workspace the loads are scaled from 0 to 1
 (continuation, each stage predicted linearly from the last). The final ``xi3`` is kept
 as cubic Hermite pieces on :data:`NODES_PER_SECOND` nodes. The corrected arm plan
@@ -104,8 +107,15 @@ COARSE_RTOL = 1e-7
 COARSE_ATOL = 1e-8
 """DOP853 tolerances of the first steps (m, m/s), until the landing is within
 :data:`FINE_FROM`."""
-FINE_FROM = 1e-6
-"""Landing residual (m) below which the steps integrate at the final tolerances."""
+FINE_FROM = 1e-5
+"""Landing residual (m) below which the steps integrate at the final tolerances: there the
+sensitivities are differenced afresh (:data:`DIFFERENCE_STEP`) and the steps are Newton's
+minimum-norm steps, which land in one or two steps."""
+DIFFERENCE_STEP = 1e-6
+"""Forward-difference step of each coefficient (m or -) of the sensitivities differenced
+at :data:`FINE_FROM`, on the coarse integrations: the landing is smooth in the
+coefficients far below the coarse tolerances (the integration's steps change
+continuously), so the differences agree with the fine integration's to ~1e-6."""
 CONTINUATION_TOLERANCE = 1e-4
 """Landing residual (m) at which a step of the continuation in the loads (below the full
 loads) is taken as solved: it only seeds the next."""
@@ -804,6 +814,20 @@ def correct_plan(
             return None, []
         return np.array([end[0] - goal3, end[1]]), pieces
 
+    def differenced(c: FloatArray, residual: FloatArray, scale: float) -> FloatArray | None:
+        """``d landing / dc`` (2, 2J) by forward differences of the coarse integrations
+        from ``c`` (coarse ``residual``); None if a neighbour leaves the workspace."""
+        flat = c.ravel()
+        columns = []
+        for k in range(flat.size):
+            trial = flat.copy()
+            trial[k] += DIFFERENCE_STEP
+            found, _ = _landing(trial.reshape(c.shape), False, scale)
+            if found is None:
+                return None
+            columns.append((found - residual) / DIFFERENCE_STEP)
+        return np.column_stack(columns)
+
     def newton(
         c: FloatArray, scale: float, final: bool
     ) -> tuple[FloatArray, FloatArray, list[DensePiece]] | None:
@@ -823,6 +847,9 @@ def correct_plan(
                 return c, residual, pieces
             if not fine and landing <= FINE_FROM:  # again at the final tolerances
                 fine = True
+                differences = differenced(c, residual, scale)
+                if differences is not None:
+                    sensitivity = differences
                 found, pieces = landing_of(c, fine, scale)
                 if found is None:
                     return None
@@ -833,8 +860,11 @@ def correct_plan(
             if steps >= MAX_CORRECTION_ITERATIONS:
                 return None
             flat = c.ravel()
-            delta = np.linalg.lstsq(sensitivity, sensitivity @ flat - residual, rcond=None)[0]
-            delta -= flat
+            if fine:  # Newton: the smallest step (c itself no longer moves far)
+                delta = -np.linalg.lstsq(sensitivity, residual, rcond=None)[0]
+            else:  # the smallest coefficients on the linearised landing
+                delta = np.linalg.lstsq(sensitivity, sensitivity @ flat - residual, rcond=None)[0]
+                delta -= flat
             alpha = 1.0
             for _ in range(MAX_HALVINGS):
                 step = alpha * delta
