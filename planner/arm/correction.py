@@ -741,18 +741,28 @@ def _integrate_compiled(
     return pieces, run.final
 
 
-def _sensitivity(plan: ArmPlan, coefficients: FloatArray) -> FloatArray:
-    """``d (xi3(T), xi3'(T)) / dc`` (2, 2J) of the chained term ``xi2 u1`` (quadrature on
-    the seed corrected by ``coefficients``; xi3 itself does not enter)."""
+SensitivityGrid = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
+"""``(t, seed xi2, seed u1, psi, psi'', weights)`` of :func:`_sensitivity` on its grid."""
+
+
+def _sensitivity_grid(plan: ArmPlan) -> SensitivityGrid:
+    """What :func:`_sensitivity` needs of the seed (the same for every ``c``)."""
     seed = plan.chained
     duration = seed.duration
     t = grid_with_boundaries(seed, SENSITIVITY_SAMPLES)
     traj = seed.evaluate(t)
-    psi, _, psi2 = shape_functions(coefficients.shape[1], duration, t)
-    xi2 = traj.xi[:, 1] + psi @ coefficients[1]
-    u1 = traj.u[:, 0] + psi2 @ coefficients[0]
-    integrand = np.hstack([xi2[:, None] * psi2, psi * u1[:, None]])  # (N, 2J)
+    psi, _, psi2 = shape_functions(CORRECTION_MODES, duration, t)
     weights = np.stack([duration - t, np.ones_like(t)])  # xi3(T), xi3'(T)
+    return t, traj.xi[:, 1], traj.u[:, 0], psi, psi2, weights
+
+
+def _sensitivity(grid: SensitivityGrid, coefficients: FloatArray) -> FloatArray:
+    """``d (xi3(T), xi3'(T)) / dc`` (2, 2J) of the chained term ``xi2 u1`` (quadrature on
+    the seed corrected by ``coefficients``; xi3 itself does not enter)."""
+    t, seed_xi2, seed_u1, psi, psi2, weights = grid
+    xi2 = seed_xi2 + psi @ coefficients[1]
+    u1 = seed_u1 + psi2 @ coefficients[0]
+    integrand = np.hstack([xi2[:, None] * psi2, psi * u1[:, None]])  # (N, 2J)
     out: FloatArray = np.trapezoid(weights[:, :, None] * integrand[None], t, axis=1)
     return out
 
@@ -789,6 +799,7 @@ def correct_plan(
     goal3 = float(seed.goal[2])
     fast = isinstance(seed, ChainedPlan) and bool(seed.segments)
     counts = [0]
+    quadrature: list[SensitivityGrid] = []  # the seed on the sensitivities' grid, once
 
     memo: dict[tuple[bytes, bool, float], tuple[FloatArray | None, list[DensePiece]]] = {}
 
@@ -839,7 +850,9 @@ def correct_plan(
         if found is None:
             return None
         residual = found
-        sensitivity = _sensitivity(plan, c)
+        if not quadrature:
+            quadrature.append(_sensitivity_grid(plan))
+        sensitivity = _sensitivity(quadrature[0], c)
         steps = 0
         while True:
             landing = float(np.max(np.abs(residual)))
