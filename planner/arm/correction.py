@@ -24,9 +24,9 @@ landing ``(xi3(T) - goal, xi3'(T))``: minimum-norm steps, the sensitivities ``d 
 dc = int (T - t) d(xi2 u1)/dc dt`` (and ``d xi3'(T) / dc`` likewise) by quadrature along
 the current motion (they leave out the dependence of ``a_n`` on ``c``), then Broyden
 updates; within :data:`FINE_FROM` of the landing the sensitivities are differenced on the
-coarse integrations and the steps are Newton's smallest steps at the final tolerances
-(one or two of them land); a step that leaves the workspace or more than doubles the miss
-is halved.
+coarse integrations (along the two directions of the steps) and the steps are Newton's at
+the final tolerances (one or two of them land); a step that leaves the workspace or
+more than doubles the miss is halved.
 Where the uncorrected motion leaves the workspace the loads are scaled from 0 to 1
 (continuation, each stage predicted linearly from the last). The final ``xi3`` is kept
 as cubic Hermite pieces on :data:`NODES_PER_SECOND` nodes. The corrected arm plan
@@ -109,13 +109,14 @@ COARSE_ATOL = 1e-8
 :data:`FINE_FROM`."""
 FINE_FROM = 1e-5
 """Landing residual (m) below which the steps integrate at the final tolerances: there the
-sensitivities are differenced afresh (:data:`DIFFERENCE_STEP`) and the steps are Newton's
-minimum-norm steps, which land in one or two steps."""
+sensitivities are differenced afresh (:data:`DIFFERENCE_STEP`) on the row space of the
+Broyden ones, and the steps are Newton's (the smallest in that plane), which land in one
+or two steps."""
 DIFFERENCE_STEP = 1e-6
-"""Forward-difference step of each coefficient (m or -) of the sensitivities differenced
-at :data:`FINE_FROM`, on the coarse integrations: the landing is smooth in the
-coefficients far below the coarse tolerances (the integration's steps change
-continuously), so the differences agree with the fine integration's to ~1e-6."""
+"""Forward-difference step (along a unit vector of coefficients, m and -) of the
+sensitivities differenced at :data:`FINE_FROM`, on the coarse integrations: the landing is
+smooth in the coefficients far below the coarse tolerances (the integration's steps
+change continuously), so the differences agree with the fine integration's to ~1e-6."""
 CONTINUATION_TOLERANCE = 1e-4
 """Landing residual (m) at which a step of the continuation in the loads (below the full
 loads) is taken as solved: it only seeds the next."""
@@ -825,19 +826,24 @@ def correct_plan(
             return None, []
         return np.array([end[0] - goal3, end[1]]), pieces
 
-    def differenced(c: FloatArray, residual: FloatArray, scale: float) -> FloatArray | None:
-        """``d landing / dc`` (2, 2J) by forward differences of the coarse integrations
-        from ``c`` (coarse ``residual``); None if a neighbour leaves the workspace."""
+    def differenced(
+        c: FloatArray, residual: FloatArray, scale: float, sensitivity: FloatArray
+    ) -> FloatArray | None:
+        """``d landing / dc`` (2, 2J) on the row space of ``sensitivity`` (the directions
+        of the minimum-norm steps), by forward differences of the coarse integrations
+        from ``c`` (coarse ``residual``) along its two orthonormal directions; None if a
+        neighbour leaves the workspace."""
+        basis = np.linalg.qr(sensitivity.T)[0]  # (2J, 2)
         flat = c.ravel()
         columns = []
-        for k in range(flat.size):
-            trial = flat.copy()
-            trial[k] += DIFFERENCE_STEP
+        for k in range(basis.shape[1]):
+            trial = flat + DIFFERENCE_STEP * basis[:, k]
             found, _ = _landing(trial.reshape(c.shape), False, scale)
             if found is None:
                 return None
             columns.append((found - residual) / DIFFERENCE_STEP)
-        return np.column_stack(columns)
+        out: FloatArray = np.column_stack(columns) @ basis.T
+        return out
 
     def newton(
         c: FloatArray, scale: float, final: bool
@@ -860,7 +866,7 @@ def correct_plan(
                 return c, residual, pieces
             if not fine and landing <= FINE_FROM:  # again at the final tolerances
                 fine = True
-                differences = differenced(c, residual, scale)
+                differences = differenced(c, residual, scale, sensitivity)
                 if differences is not None:
                     sensitivity = differences
                 found, pieces = landing_of(c, fine, scale)
