@@ -24,6 +24,7 @@ from planner.arm.arm_plan import ArmPlan
 from planner.arm.correction import CorrectedMotion, correct_plan
 from planner.arm.dynamics import forward_dynamics
 from planner.arm.kinematics import jacobian, task_pose
+from planner.arm.manipulator import elbow_sign
 from planner.arm.multibody import simulate_arm
 from planner.arm.pointwise import PointwiseArmPlan
 
@@ -160,3 +161,19 @@ def test_compiled_and_scipy_checks_of_a_corrected_plan_agree() -> None:
     assert compiled.success and reference.success
     np.testing.assert_allclose(compiled.q, reference.q, rtol=0, atol=1e-8)
     assert max(compiled.final_error_chi, reference.final_error_chi) <= LANDING
+
+
+def test_compiled_q1_track_of_a_corrected_plan_agrees_with_numpy() -> None:
+    corrected = solve(section4(tilted(5.0, -90.0))).arm_plan
+    motion = corrected.chained
+    assert isinstance(motion, CorrectedMotion)
+    t, q1 = corrected.q1_track  # compiled (CorrectedMotion.track_angles)
+    raw = corrected._motion_ik(t, corrected._task(t)[0])[:, 0]  # numpy, as for any motion
+    q1_start = corrected.start_q[0] - corrected.q_offset[0]
+    raw[0] += 2 * math.pi * round((q1_start - raw[0]) / (2 * math.pi))
+    assert np.max(np.abs(np.unwrap(raw) - q1)) < 1e-12
+    ends = np.array([0.0, motion.duration])
+    sign = elbow_sign(corrected.elbow)
+    found = motion.track_angles(corrected.arm.constants, sign, corrected.chart_rotation, ends)
+    assert found is not None and found[1] == -1  # both ends within reach
+    assert np.allclose(np.cos(found[0] - q1[[0, -1]]), 1.0)  # the same angles modulo 2 pi
