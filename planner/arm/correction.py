@@ -23,7 +23,10 @@ Python floats for a refined one) and the coefficients are found by Gauss-Newton 
 landing ``(xi3(T) - goal, xi3'(T))``: minimum-norm steps, the sensitivities ``d xi3(T) /
 dc = int (T - t) d(xi2 u1)/dc dt`` (and ``d xi3'(T) / dc`` likewise) by quadrature along
 the current motion (they leave out the dependence of ``a_n`` on ``c``), then Broyden
-updates; a step that leaves the workspace or more than doubles the miss is halved.
+updates; within :data:`FINE_FROM` of the landing the sensitivities are differenced on the
+coarse integrations (along the two directions of the steps) and the steps are Newton's at
+the final tolerances (one or two of them land); a step that leaves the workspace or
+more than doubles the miss is halved.
 Where the uncorrected motion leaves the workspace the loads are scaled from 0 to 1
 (continuation, each stage predicted linearly from the last). The final ``xi3`` is kept
 as cubic Hermite pieces on :data:`NODES_PER_SECOND` nodes. The corrected arm plan
@@ -104,8 +107,16 @@ COARSE_RTOL = 1e-7
 COARSE_ATOL = 1e-8
 """DOP853 tolerances of the first steps (m, m/s), until the landing is within
 :data:`FINE_FROM`."""
-FINE_FROM = 1e-6
-"""Landing residual (m) below which the steps integrate at the final tolerances."""
+FINE_FROM = 1e-5
+"""Landing residual (m) below which the steps integrate at the final tolerances: there the
+sensitivities are differenced afresh (:data:`DIFFERENCE_STEP`) on the row space of the
+Broyden ones, and the steps are Newton's (the smallest in that plane), which land in one
+or two steps."""
+DIFFERENCE_STEP = 1e-6
+"""Forward-difference step (along a unit vector of coefficients, m and -) of the
+sensitivities differenced at :data:`FINE_FROM`, on the coarse integrations: the landing is
+smooth in the coefficients far below the coarse tolerances (the integration's steps
+change continuously), so the differences agree with the fine integration's to ~1e-6."""
 CONTINUATION_TOLERANCE = 1e-4
 """Landing residual (m) at which a step of the continuation in the loads (below the full
 loads) is taken as solved: it only seeds the next."""
@@ -309,6 +320,41 @@ def _node_accelerations(
         out[k] = _xi3_acceleration(pieces[k], t[k], y[k, 0], y[k, 1], args)
 
 
+@jit
+def _track_q1(
+    tables: Any,
+    coefficients: FloatArray,
+    nodes: Any,
+    arm: ArmConstants,
+    sign: float,
+    rotation: tuple[float, float, float],
+    t: FloatArray,
+    q1: FloatArray,
+) -> tuple[int, float]:  # pragma: no cover - compiled; tested against evaluate
+    """q1 by inverse kinematics into ``q1`` at the sorted times ``t`` of a corrected motion
+    (the seed's tables, the correction, the stacked Hermite nodes): ``(-1, 0)``, or the
+    first index out of reach and joint 3's distance from the base there (m)."""
+    starts = tables[0]
+    duration = tables[4]
+    node_t, values, slopes, offsets = nodes
+    phi, c, s = rotation
+    last = starts.size - 1
+    for j in range(t.size):
+        tt = min(max(t[j], 0.0), duration)
+        piece = int(min(max(int(np.searchsorted(starts, tt, side="right")) - 1, 0), last))
+        x1, x2, v1, v2, _, _ = corrected_state_terms(tables, coefficients, piece, tt)
+        xi3, xi3_dot = hermite_terms(node_t, values, slopes, offsets[piece], offsets[piece + 1], tt)
+        x, y, theta, _, _, _ = task_state_terms(math, arm.k, (x1, x2, xi3), (v1, v2, xi3_dot))
+        if phi != 0.0:  # planner.arm.charts.from_chart
+            x, y = rotation_terms(c, s, x, y)
+            theta = theta + phi
+        px, py, r = wrist_terms(math, arm, x, y, theta)
+        if unreachable(arm, r):
+            return j, r
+        q1[j] = elbow_terms(math, arm, sign, px, py, r, theta)[0]
+    return -1, 0.0
+
+
 NODES_PER_SECOND = 4096
 """Hermite nodes of the compiled xi3 per second of motion (at least 64 per piece): the
 cubic Hermite interpolant of (xi3, xi3') with (xi3', xi3'') is then within h^4 / 384 =
@@ -372,6 +418,11 @@ class CorrectedMotion:
         every piece is a :class:`HermitePiece` of a ChainedPlan seed."""
         self._starts = np.array([p[0] for p in self._pieces])
         self._coefficient_lists = self.coefficients.tolist()
+        self._tables = (
+            plan_tables(seed)
+            if self.nodes is not None and isinstance(seed, ChainedPlan) and seed.segments
+            else None
+        )
 
     @property
     def start(self) -> FloatArray:
@@ -411,6 +462,31 @@ class CorrectedMotion:
 
     def sample_times(self, rate: float) -> FloatArray:
         return self.seed.sample_times(rate)
+
+    def track_angles(
+        self, arm: ArmConstants, sign: float, chart_rotation: float, t: FloatArray
+    ) -> tuple[FloatArray, int, float] | None:
+        """q1 (rad, (-pi, pi]) at the sorted times ``t`` (s) by inverse kinematics on the
+        branch ``sign``, compiled (:func:`planner.arm.follow.track_angles` for this
+        motion): ``(q1, -1, 0)``, or with the first index out of reach and joint 3's
+        distance from the base there (m); None where the motion has no compiled form
+        (a refined seed)."""
+        if self._tables is None or self.nodes is None:
+            return None
+        times = np.array(t, dtype=np.float64)
+        q1 = np.empty(times.size)
+        phi = float(chart_rotation)
+        bad, r = _track_q1(
+            self._tables,
+            self.coefficients,
+            self.nodes,
+            arm,
+            float(sign),
+            (phi, math.cos(phi), math.sin(phi)),
+            times,
+            q1,
+        )
+        return q1, int(bad), float(r)
 
     def _xi3(self, t: FloatArray) -> FloatArray:
         """(xi3, xi3') at times ``t`` (N,): (N, 2), right-continuous at piece starts."""
@@ -666,18 +742,28 @@ def _integrate_compiled(
     return pieces, run.final
 
 
-def _sensitivity(plan: ArmPlan, coefficients: FloatArray) -> FloatArray:
-    """``d (xi3(T), xi3'(T)) / dc`` (2, 2J) of the chained term ``xi2 u1`` (quadrature on
-    the seed corrected by ``coefficients``; xi3 itself does not enter)."""
+SensitivityGrid = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
+"""``(t, seed xi2, seed u1, psi, psi'', weights)`` of :func:`_sensitivity` on its grid."""
+
+
+def _sensitivity_grid(plan: ArmPlan) -> SensitivityGrid:
+    """What :func:`_sensitivity` needs of the seed (the same for every ``c``)."""
     seed = plan.chained
     duration = seed.duration
     t = grid_with_boundaries(seed, SENSITIVITY_SAMPLES)
     traj = seed.evaluate(t)
-    psi, _, psi2 = shape_functions(coefficients.shape[1], duration, t)
-    xi2 = traj.xi[:, 1] + psi @ coefficients[1]
-    u1 = traj.u[:, 0] + psi2 @ coefficients[0]
-    integrand = np.hstack([xi2[:, None] * psi2, psi * u1[:, None]])  # (N, 2J)
+    psi, _, psi2 = shape_functions(CORRECTION_MODES, duration, t)
     weights = np.stack([duration - t, np.ones_like(t)])  # xi3(T), xi3'(T)
+    return t, traj.xi[:, 1], traj.u[:, 0], psi, psi2, weights
+
+
+def _sensitivity(grid: SensitivityGrid, coefficients: FloatArray) -> FloatArray:
+    """``d (xi3(T), xi3'(T)) / dc`` (2, 2J) of the chained term ``xi2 u1`` (quadrature on
+    the seed corrected by ``coefficients``; xi3 itself does not enter)."""
+    t, seed_xi2, seed_u1, psi, psi2, weights = grid
+    xi2 = seed_xi2 + psi @ coefficients[1]
+    u1 = seed_u1 + psi2 @ coefficients[0]
+    integrand = np.hstack([xi2[:, None] * psi2, psi * u1[:, None]])  # (N, 2J)
     out: FloatArray = np.trapezoid(weights[:, :, None] * integrand[None], t, axis=1)
     return out
 
@@ -714,6 +800,7 @@ def correct_plan(
     goal3 = float(seed.goal[2])
     fast = isinstance(seed, ChainedPlan) and bool(seed.segments)
     counts = [0]
+    quadrature: list[SensitivityGrid] = []  # the seed on the sensitivities' grid, once
 
     memo: dict[tuple[bytes, bool, float], tuple[FloatArray | None, list[DensePiece]]] = {}
 
@@ -739,6 +826,25 @@ def correct_plan(
             return None, []
         return np.array([end[0] - goal3, end[1]]), pieces
 
+    def differenced(
+        c: FloatArray, residual: FloatArray, scale: float, sensitivity: FloatArray
+    ) -> FloatArray | None:
+        """``d landing / dc`` (2, 2J) on the row space of ``sensitivity`` (the directions
+        of the minimum-norm steps), by forward differences of the coarse integrations
+        from ``c`` (coarse ``residual``) along its two orthonormal directions; None if a
+        neighbour leaves the workspace."""
+        basis = np.linalg.qr(sensitivity.T)[0]  # (2J, 2)
+        flat = c.ravel()
+        columns = []
+        for k in range(basis.shape[1]):
+            trial = flat + DIFFERENCE_STEP * basis[:, k]
+            found, _ = _landing(trial.reshape(c.shape), False, scale)
+            if found is None:
+                return None
+            columns.append((found - residual) / DIFFERENCE_STEP)
+        out: FloatArray = np.column_stack(columns) @ basis.T
+        return out
+
     def newton(
         c: FloatArray, scale: float, final: bool
     ) -> tuple[FloatArray, FloatArray, list[DensePiece]] | None:
@@ -750,7 +856,9 @@ def correct_plan(
         if found is None:
             return None
         residual = found
-        sensitivity = _sensitivity(plan, c)
+        if not quadrature:
+            quadrature.append(_sensitivity_grid(plan))
+        sensitivity = _sensitivity(quadrature[0], c)
         steps = 0
         while True:
             landing = float(np.max(np.abs(residual)))
@@ -758,6 +866,9 @@ def correct_plan(
                 return c, residual, pieces
             if not fine and landing <= FINE_FROM:  # again at the final tolerances
                 fine = True
+                differences = differenced(c, residual, scale, sensitivity)
+                if differences is not None:
+                    sensitivity = differences
                 found, pieces = landing_of(c, fine, scale)
                 if found is None:
                     return None
@@ -768,8 +879,11 @@ def correct_plan(
             if steps >= MAX_CORRECTION_ITERATIONS:
                 return None
             flat = c.ravel()
-            delta = np.linalg.lstsq(sensitivity, sensitivity @ flat - residual, rcond=None)[0]
-            delta -= flat
+            if fine:  # Newton: the smallest step (c itself no longer moves far)
+                delta = -np.linalg.lstsq(sensitivity, residual, rcond=None)[0]
+            else:  # the smallest coefficients on the linearised landing
+                delta = np.linalg.lstsq(sensitivity, sensitivity @ flat - residual, rcond=None)[0]
+                delta -= flat
             alpha = 1.0
             for _ in range(MAX_HALVINGS):
                 step = alpha * delta
