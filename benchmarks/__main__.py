@@ -32,6 +32,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 from benchmarks import (
     capacity,
     cold_start,
+    correction,
     figure,
     flatness,
     inprocess,
@@ -249,6 +250,8 @@ def run(cfg: Config, out: Path) -> dict[str, Any]:
     case_a, arm = CASES[0], CASES[-1]
     _log("feedback and Monte Carlo of the Section 4 plan, paired with IPOPT", t0)
     results["feedback"] = tracking.measure(arm, shooting, cfg.feedback_rounds)
+    _log("model correction (friction and tilt), paired with IPOPT", t0)
+    results["correction"] = correction.measure(arm, shooting, cfg.feedback_rounds)
     _log("obstacle search with select", t0)
     results["search"] = search.measure(cfg.search_rounds)
 

@@ -103,6 +103,7 @@ def render(r: dict[str, Any]) -> str:
     _peers(r, w)
     _refinement(r, w)
     _feedback(r, w)
+    _correction(r, w)
     _search(r, w)
     _http(r, w)
     capacity.section(r, w)
@@ -463,6 +464,42 @@ def _feedback(r: dict[str, Any], w: Any) -> None:
             f"{sci(open_['max'])}."
         )
         w("")
+
+
+def _correction(r: dict[str, Any], w: Any) -> None:
+    c = r.get("correction")
+    if not c:
+        return
+    m, fd = c["model_correction"], c["full_dynamics"]
+    w("## Model correction")
+    w("")
+    w(
+        f"The Section 4 plan's holonomy seed on the arm with viscous friction {c['damping']:g} "
+        f"N m s/rad on every joint and a {c['tilt_degrees']:g} degree tilt (downhill along "
+        "-y), corrected until the full model lands (`planner.correct_plan`, "
+        "docs/features.md section 8), paired per round with one IPOPT solve of the arm "
+        f"case. {c['rounds']} rounds; `python -m benchmarks.correction` alone."
+    )
+    w("")
+    w("| step | median [q1, q3] | min | max |")
+    w("|---|---|---|---|")
+    for key, label in (("correction", "model correction"), ("ipopt_solve", "IPOPT solve")):
+        x = c["summary"][key]
+        w(f"| {label} | {spread(x)} | {t(x['min'])} | {t(x['max'])} |")
+    w(f"| correction / IPOPT (paired) | {_q(c['correction_over_ipopt'])} | - | - |")
+    w("")
+    before = m["landing_before"]
+    seed = (
+        f"the seed misses by {sci(before)}"
+        if before is not None and math.isfinite(before)
+        else "the uncorrected motion leaves the workspace"
+    )
+    w(
+        f"{m['iterations']} steps ({seed}); the corrected model lands within "
+        f"{sci(m['landing_after'])}, the full-dynamics check lands within "
+        f"{sci(max(fd['final_error_chi'], fd['final_error_chi_dot']))}."
+    )
+    w("")
 
 
 def _search(r: dict[str, Any], w: Any) -> None:

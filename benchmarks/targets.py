@@ -44,6 +44,9 @@ OVERLOAD_HEALTHZ_P99_SECONDS = 0.1
 """/healthz p99 while the overload burst is served, s."""
 FEEDBACK_OVER_IPOPT = 1.0
 """Feedback gains at 1 kHz for the 3 s Section 4 plan, in IPOPT solves."""
+CORRECTION_OVER_IPOPT = 1.0
+"""The model correction of Section 4 (damping 0.01 on every joint, 5 degree tilt), in
+IPOPT solves (issue "plans that survive real hardware")."""
 ROBUSTNESS_SECONDS = 1.0
 """The 64-sample Monte Carlo of the Section 4 plan, s."""
 SELECT_SECONDS = 0.1
@@ -174,7 +177,8 @@ def judge(results: dict[str, Any]) -> list[dict[str, Any]]:
         out.append(
             _judged(
                 "feedback",
-                f"feedback gains at {fb['rate']:g} Hz for the 3 s Sec. 4 plan <= "
+                f"delay-aware feedback gains (delay_steps {fb.get('delay_steps', 1)}) at "
+                f"{fb['rate']:g} Hz for the 3 s Sec. 4 plan <= "
                 f"{FEEDBACK_OVER_IPOPT:g} x one IPOPT solve (design / IPOPT, paired)",
                 {"arm": fb["feedback_over_ipopt"]["median"]},
                 FEEDBACK_OVER_IPOPT,
@@ -203,6 +207,18 @@ def judge(results: dict[str, Any]) -> list[dict[str, Any]]:
                     unit="s",
                 )
             )
+    corrected = results.get("correction")
+    if corrected:
+        out.append(
+            _judged(
+                "correction",
+                f"model correction of the Sec. 4 plan (damping {corrected['damping']:g} on "
+                f"every joint, {corrected['tilt_degrees']:g} degree tilt) <= "
+                f"{CORRECTION_OVER_IPOPT:g} x one IPOPT solve (correction / IPOPT, paired)",
+                {"arm": corrected["correction_over_ipopt"]["median"]},
+                CORRECTION_OVER_IPOPT,
+            )
+        )
     search = results.get("search")
     if search:
         out.append(

@@ -104,6 +104,7 @@ def measure(case: Case, shooting: MultipleShooting, rounds: int) -> dict[str, An
     return {
         "case": case.name,
         "rate": FEEDBACK_RATE,
+        "delay_steps": int(options.delay_steps),
         "steps": int(feedback.steps),
         "robustness_options": dict(ROBUSTNESS),
         "warm_up_seconds": warm_seconds,
