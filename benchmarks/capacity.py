@@ -370,6 +370,12 @@ def _is_busy(answer: dict[str, Any]) -> bool:
     return answer["status"] == 503 and answer.get("code") == "busy"
 
 
+def _is_capped(answer: dict[str, Any]) -> bool:
+    """503 ``over_capacity``: a connection cap (one client's connections beyond
+    HOLOPLAN_MAX_CONNECTIONS_PER_CLIENT, or the process's), refused before its request."""
+    return answer["status"] == 503 and answer.get("code") == "over_capacity"
+
+
 def _probe_summary(probe: dict[str, Any]) -> dict[str, Any]:
     lat = sorted(probe["latencies"])
     return {
@@ -407,9 +413,10 @@ def overload(server: Server, n: int) -> dict[str, Any]:
     served_retries = [r["attempts"][-1] for r in retried if r["served"]]
     read_back = asyncio.run(_read_back(server.port, served + served_retries))
     busy = [a for a in answers if _is_busy(a)]
+    capped = [a for a in answers if _is_capped(a)]
     others: dict[str, int] = {}
     for a in answers:
-        if a["status"] != 200 and not _is_busy(a):
+        if a["status"] != 200 and not _is_busy(a) and not _is_capped(a):
             key = f"{a['status']} {a.get('code') or a.get('error') or a.get('body', '')}"
             others[key] = others.get(key, 0) + 1
     retry_values = sorted(int(a["retry_after"]) for a in busy if a["retry_after_ok"])
@@ -432,6 +439,8 @@ def overload(server: Server, n: int) -> dict[str, Any]:
         "busy": len(busy),
         "other": others,
         "busy_retry_after_ok": sum(1 for a in busy if a["retry_after_ok"]),
+        "capped": len(capped),
+        "capped_retry_after_ok": sum(1 for a in capped if a["retry_after_ok"]),
         "retry_after": summarize(retry_values).as_dict() if retry_values else None,
         "ok_in_deadline": sum(1 for x in ok_lat if x <= DEADLINE_S),
         "ok_latency": summarize(ok_lat).as_dict() if ok_lat else None,
@@ -666,14 +675,16 @@ def _overload_tables(o: dict[str, Any], w: Callable[[str], None]) -> None:
     ra = o["retry_after"] or {}
     refusal = o["refusal_latency"] or {}
     w(
-        "| sent | 200 (in time) | 503 busy (Retry-After >= 1) | other | 200 latency median / "
-        "p99 / max | busy latency median | Retry-After min-max | burst wall | worker CPU s "
-        "| load |"
+        "| sent | 200 (in time) | 503 busy (Retry-After >= 1) | 503 over_capacity "
+        "(Retry-After >= 1) | other | 200 latency median / p99 / max | busy latency median | "
+        "Retry-After min-max | burst wall | worker CPU s | load |"
     )
-    w("|---|---|---|---|---|---|---|---|---|---|")
+    w("|---|---|---|---|---|---|---|---|---|---|---|")
     w(
         f"| {o['requests']} | {o['ok']} ({o['ok_in_deadline']}) | {o['busy']} "
-        f"({o['busy_retry_after_ok']}) | {_statuses(o['other'])} | {_ms(ok.get('median'))} / "
+        f"({o['busy_retry_after_ok']}) | {o.get('capped', 0)} "
+        f"({o.get('capped_retry_after_ok', 0)}) | {_statuses(o['other'])} | "
+        f"{_ms(ok.get('median'))} / "
         f"{_ms(o['ok_p99'])} / {_ms(ok.get('max'))} | {_ms(refusal.get('median'))} | "
         + (f"{ra['min']:g}-{ra['max']:g} s" if ra else "-")
         + f" | {_ms(o['wall_seconds'])} | {_cpu(o)} | {_load(o)} |"

@@ -317,7 +317,8 @@ def capacity_targets(c: dict[str, Any]) -> list[dict[str, Any]]:
 
 def _overload_targets(o: dict[str, Any]) -> list[dict[str, Any]]:
     n = o["requests"]
-    well = min(o["ok_in_deadline"], o["ok"]) + o["busy_retry_after_ok"]
+    capped = o.get("capped_retry_after_ok", 0)
+    well = min(o["ok_in_deadline"], o["ok"]) + o["busy_retry_after_ok"] + capped
     probe = o["healthz_probe"]
     retried, read = o["retried"], o["read_back"]
     failed_probes = sum(probe["errors"].values())
@@ -325,14 +326,16 @@ def _overload_targets(o: dict[str, Any]) -> list[dict[str, Any]]:
         _judged(
             "overload_answers",
             f"overload ({n} heavy arm POSTs at once): each answered 200 within the deadline or "
-            "503 busy with a numeric Retry-After >= 1 (share of the requests)",
+            "503 busy (or over_capacity: the per-client connection cap) with a numeric "
+            "Retry-After >= 1 (share of the requests)",
             {f"{n} sent": well / n},
             SERVED_SHARE,
             unit="share",
             at_least=True,
             also={
-                "200 / busy / other": {
-                    f"{n} sent": f"{o['ok']} / {o['busy']} / {sum(o['other'].values())}"
+                "200 / busy / over_capacity / other": {
+                    f"{n} sent": f"{o['ok']} / {o['busy']} / {o.get('capped', 0)} / "
+                    f"{sum(o['other'].values())}"
                 }
             },
         ),
