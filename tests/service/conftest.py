@@ -120,3 +120,25 @@ def mcap_doctor(tool: str, path: Path) -> dict[str, Any]:
     lines = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
     (summary,) = [line for line in lines if line.get("type") == "summary"]
     return {"returncode": run.returncode, "summary": summary, "findings": lines}
+
+
+NODE_MODULES = Path(__file__).parents[1] / "clients" / "ts" / "node_modules"
+"""The npm packages of tests/clients/ts (package-lock.json), installed by .ci/run."""
+
+
+def run_node(
+    node: str, script: str, log: bytes, tmp_path: Path
+) -> subprocess.CompletedProcess[str]:
+    """``node script.js plan.mcap`` in ``tmp_path`` with ``log`` as plan.mcap and the
+    packages of :data:`NODE_MODULES` resolvable."""
+    (tmp_path / "script.js").write_text(script)
+    (tmp_path / "plan.mcap").write_bytes(log)
+    return subprocess.run(
+        [node, "script.js", "plan.mcap"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "NODE_PATH": str(NODE_MODULES)},
+        cwd=tmp_path,
+        timeout=120,
+        check=False,
+    )

@@ -40,10 +40,8 @@ from planner.core.deadline import Deadline
 from planner.errors import CancelledError
 from service.artefacts import CHUNK_SIZE, COMPRESSION_LEVEL, mcap_writer, write_plan_log
 
-from .conftest import mcap_doctor, pymcap_cli
+from .conftest import NODE_MODULES, mcap_doctor, pymcap_cli, run_node
 
-NODE_MODULES = Path(__file__).parents[1] / "clients" / "ts" / "node_modules"
-"""The npm packages of tests/clients/ts (package-lock.json), installed by .ci/run."""
 N = 57
 K = 4
 TOPIC_FIELDS = {
@@ -645,17 +643,7 @@ def test_typescript_mcap_reader_agrees(log: bytes, inputs: dict[str, Any], tmp_p
             "node cannot resolve @mcap/core and @mcap/support "
             "(`npm ci` in tests/clients/ts installs them, as .ci/run does)"
         )
-    (tmp_path / "check.js").write_text(NODE_CHECK)
-    (tmp_path / "plan.mcap").write_bytes(log)
-    run = subprocess.run(
-        [node, "check.js", "plan.mcap"],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-        timeout=120,
-        check=False,
-    )
+    run = run_node(node, NODE_CHECK, log, tmp_path)
     assert run.returncode == 0, run.stderr
     seen = json.loads(run.stdout)
     assert seen["library"] == "holoplan"

@@ -8,9 +8,7 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 import shutil
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +31,7 @@ from service.artefacts.ros2_schemas import (
     schema_text,
 )
 
-from .conftest import SECTION4, make_client, mcap_doctor, pymcap_cli
+from .conftest import NODE_MODULES, SECTION4, make_client, mcap_doctor, pymcap_cli, run_node
 
 TOPICS = {
     "/joint_states": (JOINT_STATE, "per sample"),
@@ -359,23 +357,11 @@ def test_foxgloves_own_decoder_reads_every_ros2_message(
     """@foxglove/rosmsg (schema parser) and @foxglove/rosmsg2-serialization (CDR reader),
     the libraries Foxglove decodes ROS 2 channels with, over @mcap/core's indexed reader
     (npm, tests/clients/ts): every message, the same values as the response."""
-    from .test_mcap_log import NODE_MODULES
-
     node = shutil.which("node")
     if node is None or not (NODE_MODULES / "@foxglove" / "rosmsg2-serialization").is_dir():
         pytest.skip("node or the npm packages of tests/clients/ts (npm ci there) are missing")
     _, body, log = run
-    (tmp_path / "decode.js").write_text(FOXGLOVE_DECODE)
-    (tmp_path / "plan.mcap").write_bytes(log)
-    done = subprocess.run(
-        [node, "decode.js", "plan.mcap"],
-        capture_output=True,
-        text=True,
-        env={**os.environ, "NODE_PATH": str(NODE_MODULES)},
-        cwd=tmp_path,
-        timeout=120,
-        check=False,
-    )
+    done = run_node(node, FOXGLOVE_DECODE, log, tmp_path)
     assert done.returncode == 0, done.stderr
     seen = json.loads(done.stdout)
     assert {topic: entry["schema"] for topic, entry in seen.items()} == {
