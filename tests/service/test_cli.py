@@ -1,4 +1,4 @@
-"""``holoplan`` (service/cli.py): the files and errors of a plan are the service's.
+"""``holoplan`` (service/cli/): the files and errors of a plan are the service's.
 
 Local mode against ``POST /plan`` of an in-process app (TestClient, same default settings):
 response.json and log.mcap byte for byte, every refusal with the API's code, detail and
@@ -27,6 +27,7 @@ from fastapi.testclient import TestClient
 
 from service import cli
 from service.app import create_app
+from service.cli import local as cli_local
 from service.settings import Settings, get_settings
 from tests.robustness.load import free_port, run_server
 from tests.service.conftest import CHAINED, SECTION4
@@ -204,7 +205,7 @@ def test_utf16_json_is_accepted_as_by_the_api(
     env: dict[str, str], api: TestClient, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """validate_json takes UTF-8 only; the API (json.loads) also takes UTF-16/32."""
-    monkeypatch.setattr(cli, "_figures", lambda *_: {})
+    monkeypatch.setattr(cli_local, "_figures", lambda *_: {})
     body = json.dumps(CHAINED).encode("utf-16")
     path = tmp_path / "utf16.json"
     path.write_bytes(body)
@@ -424,7 +425,7 @@ def test_stdin_dash_in_process(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    monkeypatch.setattr(cli, "_figures", lambda *_: {})
+    monkeypatch.setattr(cli_local, "_figures", lambda *_: {})
     body = json.dumps(CHAINED).encode()
     monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(body)))
     status, stdout, _ = run(["plan", "-", "--out", str(tmp_path), "-q"], capsys)
