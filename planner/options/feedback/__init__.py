@@ -1,8 +1,11 @@
 """Tracking feedback along a plan: the LQR design for a measurement-to-torque delay of
-whole steps, through a hold after the end (:mod:`.design`, on the discretised
-linearisation of :mod:`.discretise`), and its check on the true nonlinear system with
-the drive's limits and its delay margin (:mod:`.closed_loop`, also the kernel of the
-Monte Carlo in :mod:`planner.options.robustness`)."""
+whole steps, through a hold after the end (:mod:`.design`, with its options and defaults
+in :mod:`.options`, on the discretised linearisation of :mod:`.discretise`, by the
+Riccati recursion of :mod:`.lqr`, with the disturbance observer's pieces in
+:mod:`.observer`; the designed controller is :class:`Feedback`, :mod:`.controller`),
+and its check on the true nonlinear system with the drive's limits and its delay margin
+(:mod:`.closed_loop`, also the kernel of the Monte Carlo in
+:mod:`planner.options.robustness`)."""
 
 from planner.options.feedback.closed_loop import DEFAULT_MAX_SUBSTEP as DEFAULT_MAX_SUBSTEP
 from planner.options.feedback.closed_loop import MARGIN_CAP_STEPS as MARGIN_CAP_STEPS
@@ -19,35 +22,35 @@ from planner.options.feedback.closed_loop import kinematic_arm as kinematic_arm
 from planner.options.feedback.closed_loop import loop_report as loop_report
 from planner.options.feedback.closed_loop import simulate_batch as simulate_batch
 from planner.options.feedback.closed_loop import warm_up as _warm_closed_loop
-from planner.options.feedback.design import ARM_Q as ARM_Q
-from planner.options.feedback.design import ARM_Q_FINAL as ARM_Q_FINAL
-from planner.options.feedback.design import ARM_Q_FINAL_INTEGRAL as ARM_Q_FINAL_INTEGRAL
-from planner.options.feedback.design import ARM_R as ARM_R
-from planner.options.feedback.design import CHAINED_Q as CHAINED_Q
-from planner.options.feedback.design import CHAINED_Q_FINAL as CHAINED_Q_FINAL
-from planner.options.feedback.design import CHAINED_R as CHAINED_R
-from planner.options.feedback.design import DEADLINE_STRIDE as DEADLINE_STRIDE
-from planner.options.feedback.design import DEFAULT_DELAY_STEPS as DEFAULT_DELAY_STEPS
-from planner.options.feedback.design import DEFAULT_HOLD as DEFAULT_HOLD
-from planner.options.feedback.design import DEFAULT_MAX_RATE as DEFAULT_MAX_RATE
-from planner.options.feedback.design import DEFAULT_RATE as DEFAULT_RATE
-from planner.options.feedback.design import MAX_DELAY_STEPS as MAX_DELAY_STEPS
-from planner.options.feedback.design import MAX_HOLD as MAX_HOLD
-from planner.options.feedback.design import MIN_STEPS_PER_SEGMENT as MIN_STEPS_PER_SEGMENT
-from planner.options.feedback.design import OBSERVER_COVARIANCE as OBSERVER_COVARIANCE
-from planner.options.feedback.design import OBSERVER_PARAMETERS as OBSERVER_PARAMETERS
-from planner.options.feedback.design import WEIGHT_RANGE as WEIGHT_RANGE
-from planner.options.feedback.design import Feedback as Feedback
-from planner.options.feedback.design import FeedbackOptions as FeedbackOptions
-from planner.options.feedback.design import augmented_dimension as augmented_dimension
-from planner.options.feedback.design import control_steps as control_steps
+from planner.options.feedback.controller import Feedback as Feedback
 from planner.options.feedback.design import design_feedback as design_feedback
-from planner.options.feedback.design import hold_steps as hold_steps
-from planner.options.feedback.design import riccati as riccati
-from planner.options.feedback.design import warm_up as _warm_design
 from planner.options.feedback.discretise import Backend as Backend
 from planner.options.feedback.discretise import discretise as discretise
 from planner.options.feedback.discretise import warm_up as _warm_discretise
+from planner.options.feedback.lqr import augmented_dimension as augmented_dimension
+from planner.options.feedback.lqr import riccati as riccati
+from planner.options.feedback.lqr import warm_up as _warm_riccati
+from planner.options.feedback.options import ARM_Q as ARM_Q
+from planner.options.feedback.options import ARM_Q_FINAL as ARM_Q_FINAL
+from planner.options.feedback.options import ARM_Q_FINAL_INTEGRAL as ARM_Q_FINAL_INTEGRAL
+from planner.options.feedback.options import ARM_R as ARM_R
+from planner.options.feedback.options import CHAINED_Q as CHAINED_Q
+from planner.options.feedback.options import CHAINED_Q_FINAL as CHAINED_Q_FINAL
+from planner.options.feedback.options import CHAINED_R as CHAINED_R
+from planner.options.feedback.options import DEADLINE_STRIDE as DEADLINE_STRIDE
+from planner.options.feedback.options import DEFAULT_DELAY_STEPS as DEFAULT_DELAY_STEPS
+from planner.options.feedback.options import DEFAULT_HOLD as DEFAULT_HOLD
+from planner.options.feedback.options import DEFAULT_MAX_RATE as DEFAULT_MAX_RATE
+from planner.options.feedback.options import DEFAULT_RATE as DEFAULT_RATE
+from planner.options.feedback.options import MAX_DELAY_STEPS as MAX_DELAY_STEPS
+from planner.options.feedback.options import MAX_HOLD as MAX_HOLD
+from planner.options.feedback.options import MIN_STEPS_PER_SEGMENT as MIN_STEPS_PER_SEGMENT
+from planner.options.feedback.options import OBSERVER_COVARIANCE as OBSERVER_COVARIANCE
+from planner.options.feedback.options import OBSERVER_PARAMETERS as OBSERVER_PARAMETERS
+from planner.options.feedback.options import WEIGHT_RANGE as WEIGHT_RANGE
+from planner.options.feedback.options import FeedbackOptions as FeedbackOptions
+from planner.options.feedback.options import control_steps as control_steps
+from planner.options.feedback.options import hold_steps as hold_steps
 
 __all__ = [
     "ARM_Q",
@@ -98,5 +101,5 @@ __all__ = [
 def warm_up() -> None:
     """Compile (or load from numba's cache) every feedback kernel on tiny inputs."""
     _warm_discretise()
-    _warm_design()
+    _warm_riccati()
     _warm_closed_loop()

@@ -54,8 +54,9 @@ from planner.core.chained import dynamics_terms
 from planner.core.compiled import jit, jitable, register_warm_up
 from planner.core.deadline import Deadline, check
 from planner.errors import InvalidInputError
-from planner.options.feedback.design import DEADLINE_STRIDE, Feedback
+from planner.options.feedback.controller import Feedback
 from planner.options.feedback.discretise import Backend
+from planner.options.feedback.options import DEADLINE_STRIDE
 
 __all__ = [
     "DEFAULT_MAX_SUBSTEP",
