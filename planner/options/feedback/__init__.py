@@ -3,25 +3,15 @@ whole steps, through a hold after the end (:mod:`.design`, with its options and 
 in :mod:`.options`, on the discretised linearisation of :mod:`.discretise`, by the
 Riccati recursion of :mod:`.lqr`, with the disturbance observer's pieces in
 :mod:`.observer`; the designed controller is :class:`Feedback`, :mod:`.controller`),
-and its check on the true nonlinear system with the drive's limits and its delay margin
-(:mod:`.closed_loop`, also the kernel of the Monte Carlo in
-:mod:`planner.options.robustness`)."""
+and its check on the true nonlinear system with the drive's limits (:mod:`.closed_loop`,
+on the simulation kernel of :mod:`.simulation`, also the kernel of the Monte Carlo in
+:mod:`planner.options.robustness`) and its delay margin (:mod:`.margin`)."""
 
-from planner.options.feedback.closed_loop import DEFAULT_MAX_SUBSTEP as DEFAULT_MAX_SUBSTEP
-from planner.options.feedback.closed_loop import MARGIN_CAP_STEPS as MARGIN_CAP_STEPS
-from planner.options.feedback.closed_loop import MARGIN_RUNS as MARGIN_RUNS
-from planner.options.feedback.closed_loop import MARGIN_TOLERANCE as MARGIN_TOLERANCE
-from planner.options.feedback.closed_loop import DelayMargin as DelayMargin
 from planner.options.feedback.closed_loop import LoopReport as LoopReport
-from planner.options.feedback.closed_loop import SimulationBatch as SimulationBatch
-from planner.options.feedback.closed_loop import arm_parameters as arm_parameters
 from planner.options.feedback.closed_loop import closed_loop_check as closed_loop_check
-from planner.options.feedback.closed_loop import delay_margin as delay_margin
 from planner.options.feedback.closed_loop import final_errors as final_errors
 from planner.options.feedback.closed_loop import kinematic_arm as kinematic_arm
 from planner.options.feedback.closed_loop import loop_report as loop_report
-from planner.options.feedback.closed_loop import simulate_batch as simulate_batch
-from planner.options.feedback.closed_loop import warm_up as _warm_closed_loop
 from planner.options.feedback.controller import Feedback as Feedback
 from planner.options.feedback.design import design_feedback as design_feedback
 from planner.options.feedback.discretise import Backend as Backend
@@ -30,6 +20,11 @@ from planner.options.feedback.discretise import warm_up as _warm_discretise
 from planner.options.feedback.lqr import augmented_dimension as augmented_dimension
 from planner.options.feedback.lqr import riccati as riccati
 from planner.options.feedback.lqr import warm_up as _warm_riccati
+from planner.options.feedback.margin import MARGIN_CAP_STEPS as MARGIN_CAP_STEPS
+from planner.options.feedback.margin import MARGIN_RUNS as MARGIN_RUNS
+from planner.options.feedback.margin import MARGIN_TOLERANCE as MARGIN_TOLERANCE
+from planner.options.feedback.margin import DelayMargin as DelayMargin
+from planner.options.feedback.margin import delay_margin as delay_margin
 from planner.options.feedback.options import ARM_Q as ARM_Q
 from planner.options.feedback.options import ARM_Q_FINAL as ARM_Q_FINAL
 from planner.options.feedback.options import ARM_Q_FINAL_INTEGRAL as ARM_Q_FINAL_INTEGRAL
@@ -51,6 +46,11 @@ from planner.options.feedback.options import WEIGHT_RANGE as WEIGHT_RANGE
 from planner.options.feedback.options import FeedbackOptions as FeedbackOptions
 from planner.options.feedback.options import control_steps as control_steps
 from planner.options.feedback.options import hold_steps as hold_steps
+from planner.options.feedback.simulation import DEFAULT_MAX_SUBSTEP as DEFAULT_MAX_SUBSTEP
+from planner.options.feedback.simulation import SimulationBatch as SimulationBatch
+from planner.options.feedback.simulation import arm_parameters as arm_parameters
+from planner.options.feedback.simulation import simulate_batch as simulate_batch
+from planner.options.feedback.simulation import warm_up as _warm_simulation
 
 __all__ = [
     "ARM_Q",
@@ -102,4 +102,4 @@ def warm_up() -> None:
     """Compile (or load from numba's cache) every feedback kernel on tiny inputs."""
     _warm_discretise()
     _warm_riccati()
-    _warm_closed_loop()
+    _warm_simulation()

@@ -31,7 +31,7 @@ from planner.arm.manipulator import (
     has_load,
 )
 from planner.errors import InvalidInputError
-from planner.options.feedback.closed_loop import _rhs, _rhs_numpy, arm_parameters
+from planner.options.feedback.simulation import _rhs, _rhs_numpy, arm_parameters
 from tests.planner.arm.test_manipulator import pinocchio_model
 
 DAMPING = (0.02, 0.015, 0.01)
