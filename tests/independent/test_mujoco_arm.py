@@ -567,8 +567,8 @@ def test_a_model_with_known_damping_and_tilt_lands_in_mujoco() -> None:
 
 def observer_law(feedback: Feedback) -> Law:
     """The documented law of the disturbance observer (``feedback.integral``;
-    planner/options/feedback/design.py, "Disturbance observer"), written here from the
-    docstring alone, from ``Phi_k``, ``Gamma_k``, ``E_k``, ``P_0`` and the reference: the
+    planner/options/feedback/observer.py), written here from the docstring alone, from
+    ``Phi_k``, ``Gamma_k``, ``E_k``, ``P_0`` and the reference: the
     load ``w = c + beta v_k`` with ``v_k`` the reference's ``q3'`` averaged over the step
     (computed here from ``state_ref``, 0 on the hold), the torque a rate prediction error
     implies ``y = E_v . e / |E_v|^2``, ``(c, beta)`` by recursive least squares on ``y =
