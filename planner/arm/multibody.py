@@ -44,12 +44,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from planner.arm.arm_plan import ArmPlan, TaskPose, plan_arm
 from planner.arm.charts import wrap_angle
-from planner.arm.correction import (
-    CorrectedMotion,
-    correct_plan,
-    corrected_state_terms,
-    hermite_terms,
-)
+from planner.arm.corrected_motion import CorrectedMotion, corrected_state_terms, hermite_terms
+from planner.arm.correction import correct_plan
 from planner.arm.kinematics import jacobian, task_pose
 from planner.arm.manipulator import Arm
 from planner.arm.pointwise import (

@@ -21,7 +21,8 @@ from planner import (
     solve,
 )
 from planner.arm.arm_plan import ArmPlan
-from planner.arm.correction import CorrectedMotion, correct_plan
+from planner.arm.corrected_motion import CorrectedMotion
+from planner.arm.correction import correct_plan
 from planner.arm.dynamics import forward_dynamics
 from planner.arm.kinematics import jacobian, task_pose
 from planner.arm.manipulator import elbow_sign
