@@ -14,12 +14,12 @@ no web types, no work at import time (:func:`warm_up` compiles the kernels when 
 
 from planner.arm.arm_plan import ArmPlan as ArmPlan
 from planner.arm.arm_plan import ArmTrajectory as ArmTrajectory
-from planner.arm.arm_plan import JointPose as JointPose
-from planner.arm.arm_plan import Pose as Pose
-from planner.arm.arm_plan import TaskPose as TaskPose
 from planner.arm.arm_plan import plan_arm as plan_arm
 from planner.arm.correction import ModelCorrection as ModelCorrection
 from planner.arm.correction import correct_plan as correct_plan
+from planner.arm.endpoints import JointPose as JointPose
+from planner.arm.endpoints import Pose as Pose
+from planner.arm.endpoints import TaskPose as TaskPose
 from planner.arm.kinematics import arm_points as arm_points
 from planner.arm.manipulator import DEFAULT_BASE as DEFAULT_BASE
 from planner.arm.manipulator import DEFAULT_LINK as DEFAULT_LINK
