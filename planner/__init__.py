@@ -26,6 +26,7 @@ from planner.arm.manipulator import DEFAULT_LINK as DEFAULT_LINK
 from planner.arm.manipulator import PAPER_LINK3 as PAPER_LINK3
 from planner.arm.manipulator import Arm as Arm
 from planner.arm.manipulator import Link as Link
+from planner.arm.manipulator import planar_inertia as planar_inertia
 from planner.arm.multibody import ArmSimulationResult as ArmSimulationResult
 from planner.arm.multibody import simulate_arm as simulate_arm
 from planner.core.compiled import KernelCache as KernelCache
@@ -229,6 +230,7 @@ __all__ = [
     "outline",
     "plan",
     "plan_arm",
+    "planar_inertia",
     "sample_count",
     "simulate",
     "simulate_arm",

@@ -91,6 +91,7 @@ __all__ = [
     "elbow_sign",
     "has_load",
     "matching_stack",
+    "planar_inertia",
     "state_stack",
 ]
 
@@ -202,6 +203,56 @@ class Link:
                 raise InvalidInputError(
                     f"{name} must be non-negative, got {getattr(self, name)!r}", argument=name
                 )
+
+
+def planar_inertia(inertia: ArrayLike, rpy: ArrayLike | None = None) -> float:
+    """A link's :attr:`Link.inertia` from a 3-D inertia tensor in a rotated frame.
+
+    The tensor is about the link's centre of mass, in a frame rotated from the link's
+    frame by ``rpy`` (URDF's ``<inertial><origin rpy>``); the planar arm turns about the
+    link frame's z axis, so its inertia is the zz component of the tensor rotated into
+    the link frame, ``(R I R^T)[2, 2]``. Validates the shapes only (no finiteness check).
+
+    Parameters
+    ----------
+    inertia : array_like, shape (3, 3)
+        Symmetric inertia tensor ``I``, kg m^2.
+    rpy : array_like, shape (3,), optional
+        Roll, pitch and yaw of the tensor's frame in the link frame, rad, about fixed
+        axes: ``R = Rz(yaw) Ry(pitch) Rx(roll)``. None: the frames coincide (``R = 1``).
+
+    Returns
+    -------
+    float
+        kg m^2.
+
+    Raises
+    ------
+    InvalidInputError
+        ``inertia`` not of shape (3, 3) or ``rpy`` not of shape (3,).
+    """
+    tensor = np.asarray(inertia, dtype=np.float64)
+    if tensor.shape != (3, 3):
+        raise InvalidInputError(
+            f"inertia must have shape (3, 3), got {tensor.shape}", argument="inertia"
+        )
+    if rpy is not None:
+        angles = np.asarray(rpy, dtype=np.float64)
+        if angles.shape != (3,):
+            raise InvalidInputError(f"rpy must have shape (3,), got {angles.shape}", argument="rpy")
+        r, p, y = (float(v) for v in angles)
+        cr, sr = math.cos(r), math.sin(r)
+        cp, sp = math.cos(p), math.sin(p)
+        cy, sy = math.cos(y), math.sin(y)
+        rotation = np.array(
+            [
+                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                [-sp, cp * sr, cp * cr],
+            ]
+        )
+        tensor = rotation @ tensor @ rotation.T
+    return float(tensor[2, 2])
 
 
 class ArmConstants(NamedTuple):

@@ -17,7 +17,8 @@ task plane is the root frame's x-y plane, angles counter-clockwise about +z) and
   positive effort (or, continuous, no ``<limit>``);
 - every link has an ``<inertial>``: ``mass``, a centre at ``(com, 0, *)`` in its frame
   (off the link's line is refused), ``izz`` about the centre (with an inertial ``rpy``,
-  the zz of the rotated tensor); ``<dynamics damping friction>`` of joint i are link i's.
+  the zz of the rotated tensor, :func:`planner.planar_inertia`); ``<dynamics damping
+  friction>`` of joint i are link i's.
 
 Anything else is a :class:`~service.contract.ServiceError` 422 ``urdf_invalid`` whose
 detail names the element and why, ``argument`` ``arm.urdf``.
@@ -153,17 +154,14 @@ def _link(robot: Any, joint: Any, length: float, index: int) -> rq.LinkSpec:
     if not np.isfinite(tensor).all():
         raise _refuse(f"{where}: <inertial><inertia> is not finite")
     rpy = inertial.origin.rpy if inertial.origin is not None and inertial.origin.rpy else None
-    if rpy is not None:
-        if not all(math.isfinite(float(v)) for v in rpy):
-            raise _refuse(f"{where}: <inertial><origin rpy> is not finite")
-        rotation = _rotation(rpy)
-        tensor = rotation @ tensor @ rotation.T
+    if rpy is not None and not all(math.isfinite(float(v)) for v in rpy):
+        raise _refuse(f"{where}: <inertial><origin rpy> is not finite")
     dynamics = joint.dynamics
     values = {
         "length": length,
         "mass": float(inertial.mass),
         "com": com,
-        "inertia": float(tensor[2, 2]),
+        "inertia": planner.planar_inertia(tensor, rpy),
         "damping": float(dynamics.damping or 0.0) if dynamics is not None else 0.0,
         "friction": float(dynamics.friction or 0.0) if dynamics is not None else 0.0,
     }
@@ -183,21 +181,6 @@ def _link(robot: Any, joint: Any, length: float, index: int) -> rq.LinkSpec:
         raise _refuse(
             f"{where} (link {index}): {source} = {values.get(field)!r}: {first['msg']}"
         ) from exc
-
-
-def _rotation(rpy: Any) -> np.ndarray:
-    """URDF's fixed-axis roll-pitch-yaw rotation matrix, Rz(y) Ry(p) Rx(r)."""
-    r, p, y = (float(v) for v in rpy)
-    cr, sr = math.cos(r), math.sin(r)
-    cp, sp = math.cos(p), math.sin(p)
-    cy, sy = math.cos(y), math.sin(y)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 def arm_spec_from_urdf(text: str, gravity: tuple[float, float] = (0.0, 0.0)) -> rq.ArmSpec:
