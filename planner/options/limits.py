@@ -102,8 +102,13 @@ class Bound:
 
     @property
     def utilization(self) -> float:
-        """``peak / allowed``: 1 is on the bound (less the headroom), above 1 violates it."""
-        return float(self.peak / self.allowed)
+        """``peak / allowed``: 1 is on the bound (less the headroom), above 1 violates it;
+        ``inf`` where a tiny limit leaves no room at all. Divided by ``limit``, then by
+        ``1 - headroom``, so that a subnormal limit whose ``allowed`` underflows to 0 does
+        not divide by zero (0 for no peak)."""
+        if self.peak == 0.0:
+            return 0.0
+        return float(self.peak / self.limit / (1.0 - self.headroom))
 
     def shortest(self, duration: float) -> float:
         """Shortest duration, s, at which this bound holds (plan evaluated at ``duration``).

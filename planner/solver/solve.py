@@ -15,6 +15,7 @@ module and an entry of :data:`SYSTEMS` (see :mod:`planner.solver.system`).
 
 from __future__ import annotations
 
+import math
 from typing import Any, overload
 
 import numpy as np
@@ -164,8 +165,11 @@ def solve(
             raise duration_required()
         shortest = scout.shortest_duration
         if shortest > limits_given.max_duration:
+            takes = (
+                f"takes {shortest:.6g} s" if math.isfinite(shortest) else "takes no finite time"
+            )
             raise LimitsUnreachableError(
-                f"meeting the limits takes {shortest:.6g} s ({scout.binding} binds), longer "
+                f"meeting the limits {takes} ({scout.binding} binds), longer "
                 f"than the longest duration accepted, {limits_given.max_duration:g} s: "
                 "loosen the binding limit",
                 argument="limits",

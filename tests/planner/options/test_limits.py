@@ -25,7 +25,7 @@ from planner import (
 from planner.arm.arm_plan import TaskPose, plan_arm
 from planner.arm.manipulator import Arm
 from planner.arm.multibody import simulate_arm
-from planner.errors import InvalidInputError, LimitsViolatedError
+from planner.errors import InvalidInputError, LimitsUnreachableError, LimitsViolatedError
 from planner.options.limits import arm_limits, chained_limits
 
 ARM = Arm()
@@ -131,6 +131,27 @@ def _section4_limited(headroom: float, **options: Any) -> Any:
             **options,
         )
     )
+
+
+def test_a_subnormal_limit_with_headroom_is_unreachable_not_a_division_by_zero() -> None:
+    """5e-324 x (1 - 0.5) underflows to 0 (schemathesis found the ZeroDivisionError):
+    the shortest duration is infinite, refused as unreachable, naming the limits."""
+    with pytest.raises(LimitsUnreachableError, match="no finite time") as info:
+        solve(
+            ArmProblem(
+                start=TaskPose(0, 0, 0),
+                goal=TaskPose(1, 1, 0),
+                holonomy=Holonomy(form="48"),
+                limits=ArmLimits(tau1_max=5e-324, headroom=0.5),
+            )
+        )
+    assert info.value.argument == "limits"
+    limits = arm_limits(
+        plan_arm(Arm(), TaskPose(0, 0, 0), TaskPose(1, 1, 0), 3.0, form="48"),
+        (5e-324, None),
+        headroom=0.5,
+    )
+    assert math.isinf(limits.shortest_duration)
 
 
 @pytest.mark.parametrize("value", [-0.1, 1.0, 1.5, math.nan, math.inf, True, "0.2", None])
