@@ -60,3 +60,13 @@ def output_dir(path: Path) -> Path:
             status=EXIT_IO,
         ) from None
     return path
+
+
+def write_outputs(directory: Path, outputs: dict[str, bytes]) -> list[Path]:
+    """Each ``name: content`` of ``outputs`` written atomically to ``directory / name``,
+    in order; the paths written."""
+    written = []
+    for name, content in outputs.items():
+        write_atomic(directory / name, content)
+        written.append(directory / name)
+    return written

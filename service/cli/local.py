@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, NoReturn
 
 from service.cli.errors import EXIT_REQUEST, EXIT_SERVER, CliError
-from service.cli.files import output_dir, write_atomic
+from service.cli.files import output_dir, write_outputs
 from service.cli.progress import Progress, ProgressDeadline, Result
 
 if TYPE_CHECKING:
@@ -142,8 +142,4 @@ def plan_local(body: bytes, out: Path, progress: Progress) -> Result:
     progress.step("writing the exports")
     outputs |= plan_exports(request, outcome.body)
     progress.step("writing files")
-    written = []
-    for name, content in outputs.items():
-        write_atomic(out / name, content)
-        written.append(out / name)
-    return Result(pid, data, written)
+    return Result(pid, data, write_outputs(out, outputs))

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from service.cli.errors import EXIT_IO, EXIT_REQUEST, EXIT_SERVER, CliError, RawError
-from service.cli.files import output_dir, write_atomic
+from service.cli.files import output_dir, write_outputs
 from service.cli.local import FIGURE_FORMATS
 from service.cli.progress import Progress, Result
 
@@ -248,11 +248,7 @@ def plan_remote(
             retries,
         )
     progress.step("writing files")
-    written = []
-    for name, content in outputs.items():
-        write_atomic(directory / name, content)
-        written.append(directory / name)
-    return Result(pid, data, written)
+    return Result(pid, data, write_outputs(directory, outputs))
 
 
 def _download_optional(
