@@ -21,6 +21,7 @@ from planner.arm.endpoints import JointPose as JointPose
 from planner.arm.endpoints import Pose as Pose
 from planner.arm.endpoints import TaskPose as TaskPose
 from planner.arm.kinematics import arm_points as arm_points
+from planner.arm.kinematics import joint_quaternions as joint_quaternions
 from planner.arm.manipulator import DEFAULT_BASE as DEFAULT_BASE
 from planner.arm.manipulator import DEFAULT_LINK as DEFAULT_LINK
 from planner.arm.manipulator import PAPER_LINK3 as PAPER_LINK3
@@ -226,6 +227,7 @@ __all__ = [
     "correct_plan",
     "estimate_cost",
     "grid_with_boundaries",
+    "joint_quaternions",
     "kernel_cache",
     "outline",
     "plan",

@@ -39,6 +39,7 @@ __all__ = [
     "joint_acceleration_terms",
     "joint_accelerations",
     "joint_angles",
+    "joint_quaternions",
     "joint_rate_terms",
     "joint_velocities",
     "reach",
@@ -93,6 +94,20 @@ def task_pose(arm: Arm, q: ArrayLike) -> FloatArray:
     points, theta = _arm_points(arm, q)
     centre = points[..., PERCUSSION_POINT, :]
     return np.stack([centre[..., 0], centre[..., 1], theta], axis=-1)
+
+
+def joint_quaternions(q: ArrayLike) -> FloatArray:
+    """Each joint's rotation as a unit quaternion ``(x, y, z, w)``: about z by its
+    relative angle, ``(0, 0, sin(q/2), cos(q/2))``.
+
+    ``q`` : array, shape (..., 3), rad. Returns shape (..., 3, 4) (ROS's and URDF's
+    order: x, y, z, w).
+    """
+    angles = np.asarray(q, dtype=float)
+    out = np.zeros((*angles.shape, 4))
+    out[..., 2] = np.sin(angles / 2.0)
+    out[..., 3] = np.cos(angles / 2.0)
+    return out
 
 
 def arm_points(arm: Arm, q: ArrayLike) -> FloatArray:

@@ -31,7 +31,7 @@ import numpy as np
 from mcap_ros2._dynamic import serialize_dynamic
 from numpy.typing import NDArray
 
-from planner import Arm
+from planner import Arm, joint_quaternions
 from service.artefacts.channel import NS_PER_S, BinaryChannel
 from service.artefacts.robot import BASE_LINK, JOINT_NAMES, LINK_NAMES, TOOL_FRAME, arm_urdf
 from service.artefacts.ros2_schemas import (
@@ -215,12 +215,6 @@ def _fields(
     ]
 
 
-def _rotation_z(angle: NDArray[np.float64]) -> list[NDArray[np.float64]]:
-    """Quaternion (x, y, z, w) of rotations about z by ``angle`` (rad)."""
-    zero = np.zeros_like(angle)
-    return [zero, zero, np.sin(angle / 2.0), np.cos(angle / 2.0)]
-
-
 def _trajectory_of(points: int) -> _Layout:
     """The layout of a trajectory of ``points`` points."""
     return _layout(JOINT_TRAJECTORY, lambda m: _trajectory(m, points))
@@ -311,10 +305,11 @@ def arm_channels(
         ),
     )
     origins = [np.full(n, arm.base[0]), np.full(n, arm.base[1])]
+    rotations = joint_quaternions(q)
     floats: list[NDArray[np.float64]] = []
     for i in range(3):
         x, y = origins if i == 0 else [np.full(n, arm.links[i - 1].length), np.zeros(n)]
-        floats += [x, y, np.zeros(n), *_rotation_z(q[:, i])]
+        floats += [x, y, np.zeros(n), *rotations[:, i].T]
     tf_layout = _tf_layout(_LINK_FRAMES)
     tf = BinaryChannel(
         topic=TF_TOPIC,
