@@ -371,7 +371,7 @@ def _binary_records(
     n = stop - start
     width = len(channels)
     rows = [channel.rows(start, stop) for channel in channels]
-    sizes = np.array([[row.shape[1] for row in rows]] * n, dtype=np.uint64).reshape(n, width)
+    sizes = np.tile(np.array([row.shape[1] for row in rows], dtype=np.uint64), (n, 1))
     header = _message_headers(source, first_id, start, stop, sizes)
     if n == 0:
         return b"", header

@@ -32,7 +32,7 @@ from mcap_ros2._dynamic import serialize_dynamic
 from numpy.typing import NDArray
 
 from planner import Arm, joint_quaternions
-from service.artefacts.channel import NS_PER_S, BinaryChannel
+from service.artefacts.channel import NS_PER_S, BinaryChannel, log_times
 from service.artefacts.robot import BASE_LINK, JOINT_NAMES, LINK_NAMES, TOOL_FRAME, arm_urdf
 from service.artefacts.ros2_schemas import (
     JOINT_STATE,
@@ -199,8 +199,8 @@ def _times(t: NDArray[np.float64]) -> tuple[NDArray[np.int32], NDArray[np.uint32
     time ``round(t * 1e9)`` ns (the messages' log time)."""
     if t.size and float(t.max()) > MAX_STAMP_S:
         raise ValueError(f"t: ROS 2 stamps reach {MAX_STAMP_S} s (int32 sec)")
-    ns = np.rint(t * NS_PER_S).astype(np.int64)
-    return (ns // NS_PER_S).astype(np.int32), (ns % NS_PER_S).astype(np.uint32)
+    sec, nanosec = np.divmod(log_times(t), np.uint64(NS_PER_S))
+    return sec.astype(np.int32), nanosec.astype(np.uint32)
 
 
 def _fields(

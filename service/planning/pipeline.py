@@ -123,9 +123,10 @@ def check_request(request: PlanRequestModel, settings: Settings) -> float:
     if request.duration is not None:
         tracked = request.feedback is not None or request.robustness is not None
         options = built.feedback or planner.FeedbackOptions()
+        samples = planner.sample_count(request.duration, request.sample_rate)
         body = check_response_size(
             request.system,
-            planner.sample_count(request.duration, request.sample_rate),
+            samples,
             settings,
             planner.control_steps(request.duration, options) if tracked else 0,
             options.delay_steps if tracked else 0,
@@ -134,7 +135,6 @@ def check_request(request: PlanRequestModel, settings: Settings) -> float:
         memory = cost.memory | {"response": RESPONSE_MEMORY_FACTOR * body}
         fields = cost.fields | {"response": "sample_rate"}
         if request.system == "manipulator":
-            samples = planner.sample_count(request.duration, request.sample_rate)
             memory["ros2_log"] = ROS2_LOG_MEMORY_PER_SAMPLE * samples
             fields["ros2_log"] = "sample_rate"
         planner.check_memory(memory, fields, settings.max_plan_memory)
